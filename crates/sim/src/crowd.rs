@@ -1,0 +1,474 @@
+//! Walkers: social-force motion on sidewalks and crossings, routed over the walk graph.
+//!
+//! Each walker steers towards the next node of its route with the social-force model of
+//! Helbing and Molnar (1995): a relaxation towards the preferred velocity, exponential
+//! repulsion from nearby walkers (anisotropic, weaker from behind, as in Helbing, Farkas and
+//! Vicsek 2000) and from the ego, and repulsion from the edges of the walkway. Two hard
+//! rules keep the model honest where forces alone are soft: a walker's centre never leaves
+//! the walkway (sidewalks and crossings) and never moves into the ego's disc. Neighbours come
+//! from a spatial hash rebuilt every tick, so the cost is linear in the number of walkers.
+
+use crate::math::{PI, Vec2, exp};
+use crate::scenario::CrowdConfig;
+use crate::signals::{PedSignal, SignalPlan};
+use crate::town::{CrossingKind, Town, WalkEdgeKind};
+use crate::traffic::Traffic;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BinaryHeap;
+
+/// Walkers notice each other within this distance.
+const NEIGHBOUR_RANGE_M: f64 = 2.0;
+/// Spatial hash: cell size and bucket count (a power of two).
+const HASH_CELL_M: f64 = 2.0;
+const HASH_BUCKETS: usize = 4096;
+/// Anisotropy of the walker-walker force (lambda in Helbing et al. 2000).
+const ANISOTROPY: f64 = 0.35;
+/// Unsignalised crossing: wait while a vehicle would reach the crossing sooner than this.
+const CROSSING_GAP_S: f64 = 5.0;
+/// A route node counts as reached within this distance.
+const ARRIVAL_M: f64 = 0.8;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Walker {
+    pub id: u32,
+    pub pos: Vec2,
+    pub vel: Vec2,
+    pub radius: f64,
+    pub preferred_speed: f64,
+    /// Remaining route: walk-graph nodes, next first.
+    pub route: Vec<usize>,
+    /// Node the walker last reached.
+    pub last_node: usize,
+    /// Keeps to this side of the path (metres right of the direction of travel).
+    pub lateral_offset: f64,
+    pub signal_compliant: bool,
+    /// Crossing the walker is on or about to step on.
+    pub crossing: Option<usize>,
+    pub waiting: bool,
+    /// Height and appearance for the renderer; `gait_phase` advances with distance walked.
+    pub height: f64,
+    pub style: u32,
+    pub gait_phase: f64,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct Crowd {
+    pub walkers: Vec<Walker>,
+    bucket_start: Vec<u32>,
+    bucket_items: Vec<u32>,
+}
+
+/// What the crowd needs to know about the ego.
+#[derive(Clone, Copy, Debug)]
+pub struct EgoDisc {
+    pub pos: Vec2,
+    pub vel: Vec2,
+    pub radius: f64,
+}
+
+fn bucket_of(p: Vec2) -> usize {
+    let cx = (p.x / HASH_CELL_M).floor() as i64;
+    let cy = (p.y / HASH_CELL_M).floor() as i64;
+    let h = (cx.wrapping_mul(73_856_093) ^ cy.wrapping_mul(19_349_663)) as u64;
+    (h as usize) & (HASH_BUCKETS - 1)
+}
+
+/// Shortest route between walk-graph nodes (Dijkstra), excluding `from`.
+pub fn shortest_route(town: &Town, from: usize, to: usize) -> Option<Vec<usize>> {
+    #[derive(PartialEq)]
+    struct Item(f64, usize);
+    impl Eq for Item {}
+    impl PartialOrd for Item {
+        fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+            Some(self.cmp(o))
+        }
+    }
+    impl Ord for Item {
+        fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+            o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
+        }
+    }
+    let n = town.walk_nodes.len();
+    let mut dist = vec![f64::INFINITY; n];
+    let mut prev = vec![usize::MAX; n];
+    let mut heap = BinaryHeap::new();
+    dist[from] = 0.0;
+    heap.push(Item(0.0, from));
+    while let Some(Item(d, u)) = heap.pop() {
+        if u == to {
+            break;
+        }
+        if d > dist[u] {
+            continue;
+        }
+        for e in &town.walk_nodes[u].edges {
+            let nd = d + e.length;
+            if nd < dist[e.to] {
+                dist[e.to] = nd;
+                prev[e.to] = u;
+                heap.push(Item(nd, e.to));
+            }
+        }
+    }
+    if !dist[to].is_finite() {
+        return None;
+    }
+    let mut route = vec![to];
+    let mut u = to;
+    while prev[u] != from && prev[u] != usize::MAX {
+        u = prev[u];
+        route.push(u);
+    }
+    route.reverse();
+    Some(route)
+}
+
+fn edge_between(town: &Town, a: usize, b: usize) -> Option<&crate::town::WalkEdge> {
+    town.walk_nodes[a].edges.iter().find(|e| e.to == b)
+}
+
+impl Crowd {
+    /// Places `cfg.walkers` walkers on sidewalks; a fraction of them near `focus` points.
+    pub fn spawn(
+        town: &Town,
+        cfg: &CrowdConfig,
+        compliance: f64,
+        focus: &[Vec2],
+        keep_clear: (Vec2, f64),
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let mut crowd = Crowd::default();
+        let sidewalk_edges: Vec<(usize, usize)> = town
+            .walk_nodes
+            .iter()
+            .enumerate()
+            .flat_map(|(a, n)| {
+                n.edges
+                    .iter()
+                    .filter(move |e| e.kind == WalkEdgeKind::Sidewalk && e.to > a)
+                    .map(move |e| (a, e.to))
+            })
+            .collect();
+        let near: Vec<(usize, usize)> = sidewalk_edges
+            .iter()
+            .copied()
+            .filter(|&(a, b)| {
+                let mid = town.walk_nodes[a].pos.lerp(town.walk_nodes[b].pos, 0.5);
+                focus.iter().any(|f| f.distance(mid) < 40.0)
+            })
+            .collect();
+        let mut attempts = 0;
+        while crowd.walkers.len() < cfg.walkers && attempts < cfg.walkers * 30 {
+            attempts += 1;
+            let pool = if !near.is_empty() && rng.random_bool(cfg.near_ego_fraction) {
+                &near
+            } else {
+                &sidewalk_edges
+            };
+            let (a, b) = pool[rng.random_range(0..pool.len())];
+            let edge = edge_between(town, a, b).expect("edge exists");
+            let (pa, pb) = (town.walk_nodes[a].pos, town.walk_nodes[b].pos);
+            let along = rng.random_range(0.0..1.0);
+            let lateral = rng.random_range(-edge.half_width..edge.half_width);
+            let pos = pa.lerp(pb, along) + (pb - pa).normalized().perp() * lateral;
+            let radius = rng.random_range(0.22..0.3);
+            if !town.walker_may_enter(pos) || pos.distance(keep_clear.0) < keep_clear.1 + 1.0 {
+                continue;
+            }
+            if crowd
+                .walkers
+                .iter()
+                .any(|w| w.pos.distance(pos) < w.radius + radius + 0.1)
+            {
+                continue;
+            }
+            let (last_node, first) = if rng.random_bool(0.5) { (a, b) } else { (b, a) };
+            let id = crowd.walkers.len() as u32;
+            let mut w = Walker {
+                id,
+                pos,
+                vel: Vec2::ZERO,
+                radius,
+                preferred_speed: rng.random_range(cfg.speed_mps.lo..=cfg.speed_mps.hi),
+                route: vec![first],
+                last_node,
+                lateral_offset: rng.random_range(0.0..edge.half_width.max(0.01)),
+                signal_compliant: rng.random_bool(compliance),
+                crossing: None,
+                waiting: false,
+                height: rng.random_range(1.5..1.95),
+                style: rng.random_range(0..64),
+                gait_phase: rng.random_range(0.0..2.0 * PI),
+            };
+            extend_route(town, &mut w, first, rng);
+            crowd.walkers.push(w);
+        }
+        crowd
+    }
+
+    fn rebuild_hash(&mut self) {
+        let mut counts = vec![0u32; HASH_BUCKETS + 1];
+        for w in &self.walkers {
+            counts[bucket_of(w.pos) + 1] += 1;
+        }
+        for i in 0..HASH_BUCKETS {
+            counts[i + 1] += counts[i];
+        }
+        self.bucket_items.clear();
+        self.bucket_items.resize(self.walkers.len(), 0);
+        let mut fill = counts.clone();
+        for (i, w) in self.walkers.iter().enumerate() {
+            let b = bucket_of(w.pos);
+            self.bucket_items[fill[b] as usize] = i as u32;
+            fill[b] += 1;
+        }
+        self.bucket_start = counts;
+    }
+
+    /// Walkers whose centre lies within `range` of `p` (approximately: every such walker is
+    /// visited, plus a few from colliding buckets that the caller's distance test removes).
+    pub fn for_each_near(&self, p: Vec2, range: f64, mut f: impl FnMut(usize, &Walker)) {
+        if self.bucket_start.is_empty() {
+            return;
+        }
+        let reach = (range / HASH_CELL_M).ceil() as i64;
+        let cx = (p.x / HASH_CELL_M).floor() as i64;
+        let cy = (p.y / HASH_CELL_M).floor() as i64;
+        let mut seen_buckets: [usize; 49] = [usize::MAX; 49];
+        let mut n_seen = 0;
+        for dy in -reach..=reach {
+            for dx in -reach..=reach {
+                let q = Vec2::new(
+                    (cx + dx) as f64 * HASH_CELL_M + 0.5,
+                    (cy + dy) as f64 * HASH_CELL_M + 0.5,
+                );
+                let b = bucket_of(q);
+                if n_seen < seen_buckets.len() {
+                    if seen_buckets[..n_seen].contains(&b) {
+                        continue;
+                    }
+                    seen_buckets[n_seen] = b;
+                    n_seen += 1;
+                }
+                for &i in &self.bucket_items
+                    [self.bucket_start[b] as usize..self.bucket_start[b + 1] as usize]
+                {
+                    let w = &self.walkers[i as usize];
+                    if w.pos.distance(p) <= range {
+                        f(i as usize, w);
+                    }
+                }
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub fn tick(
+        &mut self,
+        town: &Town,
+        cfg: &CrowdConfig,
+        plan: &SignalPlan,
+        traffic: &Traffic,
+        ego: EgoDisc,
+        t: f64,
+        dt: f64,
+        rng: &mut ChaCha8Rng,
+    ) {
+        self.rebuild_hash();
+        let mut forces = Vec::with_capacity(self.walkers.len());
+        for i in 0..self.walkers.len() {
+            forces.push(self.force(town, cfg, plan, traffic, ego, t, i));
+        }
+        for (i, (force, waiting)) in forces.into_iter().enumerate() {
+            let w = &mut self.walkers[i];
+            w.waiting = waiting;
+            let mut vel = w.vel + force * dt;
+            let cap = 1.3 * w.preferred_speed;
+            if vel.norm() > cap {
+                vel = vel.normalized() * cap;
+            }
+            let step = vel * dt;
+            let mut next = w.pos + step;
+            if !town.walker_may_enter(next) {
+                // Slide along the walkway edge: keep whichever axis stays walkable.
+                let xs = Vec2::new(w.pos.x + step.x, w.pos.y);
+                let ys = Vec2::new(w.pos.x, w.pos.y + step.y);
+                if town.walker_may_enter(xs) {
+                    next = xs;
+                    vel.y = 0.0;
+                } else if town.walker_may_enter(ys) {
+                    next = ys;
+                    vel.x = 0.0;
+                } else {
+                    next = w.pos;
+                    vel = Vec2::ZERO;
+                }
+            }
+            let min_gap = w.radius + ego.radius + 0.02;
+            let to_ego = next - ego.pos;
+            if to_ego.norm() < min_gap {
+                let pushed = ego.pos + to_ego.normalized() * min_gap;
+                if to_ego.norm() > 1e-9
+                    && town.walker_may_enter(pushed)
+                    && w.pos.distance(ego.pos) >= min_gap
+                {
+                    next = pushed;
+                } else {
+                    next = w.pos;
+                }
+                vel = Vec2::ZERO;
+            }
+            w.gait_phase = (w.gait_phase + next.distance(w.pos) * 2.2) % (2.0 * PI);
+            w.pos = next;
+            w.vel = vel;
+            advance_route(town, w, rng);
+        }
+    }
+
+    /// Social force on walker `i`, and whether it is waiting at a crossing.
+    #[allow(clippy::too_many_arguments)]
+    fn force(
+        &self,
+        town: &Town,
+        cfg: &CrowdConfig,
+        plan: &SignalPlan,
+        traffic: &Traffic,
+        ego: EgoDisc,
+        t: f64,
+        i: usize,
+    ) -> (Vec2, bool) {
+        let w = &self.walkers[i];
+        let target_node = w.route[0];
+        let from = town.walk_nodes[w.last_node].pos;
+        let to = town.walk_nodes[target_node].pos;
+        let edge_dir = (to - from).normalized();
+        let target = to
+            - edge_dir.perp()
+                * w.lateral_offset.min(
+                    edge_between(town, w.last_node, target_node).map_or(0.0, |e| e.half_width),
+                );
+        let waiting = self.must_wait(town, plan, traffic, w, t);
+        let desired = if waiting {
+            Vec2::ZERO
+        } else {
+            (target - w.pos).normalized() * w.preferred_speed
+        };
+        let mut f = (desired - w.vel) * (1.0 / cfg.relaxation_s);
+        let heading = if w.vel.norm() > 0.05 {
+            w.vel.normalized()
+        } else {
+            edge_dir
+        };
+        let mut repel = |p: Vec2, r: f64, strength: f64| {
+            let d = w.pos - p;
+            let dist = d.norm().max(1e-6);
+            let n = d * (1.0 / dist);
+            let cos_phi = -n.dot(heading);
+            let aniso = ANISOTROPY + (1.0 - ANISOTROPY) * (1.0 + cos_phi) / 2.0;
+            f += n * (strength * exp((w.radius + r - dist) / cfg.repulsion_range_m) * aniso);
+        };
+        self.for_each_near(w.pos, NEIGHBOUR_RANGE_M, |j, o| {
+            if j != i {
+                repel(o.pos, o.radius, cfg.repulsion_n);
+            }
+        });
+        if w.pos.distance(ego.pos) < NEIGHBOUR_RANGE_M + 1.0 {
+            repel(ego.pos + ego.vel * 0.5, ego.radius, 2.0 * cfg.repulsion_n);
+        }
+        for axis in [
+            Vec2::new(1.0, 0.0),
+            Vec2::new(-1.0, 0.0),
+            Vec2::new(0.0, 1.0),
+            Vec2::new(0.0, -1.0),
+        ] {
+            for d in [0.25, 0.5] {
+                if !town.walker_may_enter(w.pos + axis * d) {
+                    f -= axis * (cfg.wall_repulsion_n * exp(-(d - 0.25) / 0.2));
+                    break;
+                }
+            }
+        }
+        (f, waiting)
+    }
+
+    /// A walker at the start of a crossing waits for WALK (if it complies) or for a gap in
+    /// the traffic (at unsignalised crossings, and for non-compliant walkers).
+    fn must_wait(
+        &self,
+        town: &Town,
+        plan: &SignalPlan,
+        traffic: &Traffic,
+        w: &Walker,
+        t: f64,
+    ) -> bool {
+        let Some(c) = w.crossing else { return false };
+        let crossing = &town.crossings[c];
+        if crossing.area.contains(w.pos) {
+            return false;
+        }
+        let at_start = w.pos.distance(town.walk_nodes[w.last_node].pos) < 1.5;
+        if !at_start {
+            return false;
+        }
+        if let (true, CrossingKind::Intersection { intersection, .. }) =
+            (crossing.signalized, crossing.kind)
+            && w.signal_compliant
+        {
+            let offset = plan.offset_of(&town.intersections[intersection]);
+            return plan.pedestrian(crossing.road_axis, t, offset) != PedSignal::Walk;
+        }
+        let center = crossing.area.center();
+        traffic.vehicles.iter().any(|v| {
+            let rel = center - v.pos;
+            let closing = v.velocity().dot(rel.normalized());
+            let dist = rel.norm();
+            dist < 60.0 && closing > 1.0 && dist / closing < CROSSING_GAP_S
+        })
+    }
+}
+
+/// Moves to the next node when the current one is reached; picks a new destination at the
+/// end of the route.
+fn advance_route(town: &Town, w: &mut Walker, rng: &mut ChaCha8Rng) {
+    let target = w.route[0];
+    let to = town.walk_nodes[target].pos;
+    let from = town.walk_nodes[w.last_node].pos;
+    let along = (w.pos - from).dot((to - from).normalized());
+    let reached = w.pos.distance(to) < ARRIVAL_M + w.lateral_offset || along >= from.distance(to);
+    if !reached {
+        return;
+    }
+    w.last_node = target;
+    w.route.remove(0);
+    if w.route.is_empty() {
+        extend_route(town, w, target, rng);
+    }
+    let next = w.route[0];
+    w.crossing = match edge_between(town, w.last_node, next).map(|e| e.kind) {
+        Some(WalkEdgeKind::Crossing(c)) => Some(c),
+        _ => None,
+    };
+}
+
+/// Appends a route from `from` to a random destination node at least 30 m away.
+fn extend_route(town: &Town, w: &mut Walker, from: usize, rng: &mut ChaCha8Rng) {
+    let n = town.walk_nodes.len();
+    for _ in 0..20 {
+        let goal = rng.random_range(0..n);
+        if town.walk_nodes[goal]
+            .pos
+            .distance(town.walk_nodes[from].pos)
+            < 30.0
+        {
+            continue;
+        }
+        if let Some(route) = shortest_route(town, from, goal) {
+            w.route.extend(route);
+            return;
+        }
+    }
+    let fallback = town.walk_nodes[from].ring_next;
+    w.route.push(fallback);
+}

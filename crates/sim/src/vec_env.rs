@@ -1,0 +1,83 @@
+//! N environments stepped in parallel threads, with automatic resets.
+//!
+//! Environment `i` runs episodes with seeds `derive_seed(base, i, k)` for k = 0, 1, ...; so the
+//! sequence of episodes of every copy is fixed by the base seed alone, whatever the number of
+//! threads. A finished episode is reset inside `step`; its last observation and statistics
+//! are returned in [`VecStep::finished`].
+
+use crate::ego::Action;
+use crate::episode::{Env, EpisodeStats, Observation, SimError, StepResult, derive_seed};
+use crate::scenario::Scenario;
+use rayon::prelude::*;
+
+pub struct VecEnv {
+    envs: Vec<Env>,
+    base_seed: u64,
+    episodes: Vec<u64>,
+}
+
+/// One environment's step, and the episode it finished, if any.
+pub struct VecStep {
+    pub result: StepResult,
+    pub finished: Option<(Observation, EpisodeStats)>,
+}
+
+impl VecEnv {
+    pub fn new(scenario: &Scenario, n: usize, base_seed: u64) -> Result<Self, SimError> {
+        let envs = (0..n)
+            .map(|_| Env::new(scenario.clone()))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self {
+            envs,
+            base_seed,
+            episodes: vec![0; n],
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    pub fn envs(&self) -> &[Env] {
+        &self.envs
+    }
+
+    pub fn reset(&mut self) -> Result<Vec<Observation>, SimError> {
+        let base = self.base_seed;
+        self.episodes.iter_mut().for_each(|e| *e = 0);
+        self.envs
+            .par_iter_mut()
+            .enumerate()
+            .map(|(i, env)| env.reset(derive_seed(base, i as u64, 0)))
+            .collect()
+    }
+
+    /// Steps every environment with its action; `actions.len()` must equal `len()`.
+    pub fn step(&mut self, actions: &[Action]) -> Result<Vec<VecStep>, SimError> {
+        assert_eq!(actions.len(), self.envs.len(), "one action per environment");
+        let base = self.base_seed;
+        self.envs
+            .par_iter_mut()
+            .zip(self.episodes.par_iter_mut())
+            .zip(actions.par_iter())
+            .enumerate()
+            .map(|(i, ((env, episode), &action))| {
+                let mut result = env.step(action);
+                let mut finished = None;
+                if result.terminated || result.truncated {
+                    *episode += 1;
+                    let last = std::mem::replace(
+                        &mut result.obs,
+                        env.reset(derive_seed(base, i as u64, *episode))?,
+                    );
+                    finished = Some((last, env.stats().clone()));
+                }
+                Ok(VecStep { result, finished })
+            })
+            .collect()
+    }
+}
