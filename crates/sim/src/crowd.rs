@@ -20,9 +20,8 @@ use std::collections::BinaryHeap;
 
 /// Walkers notice each other within this distance.
 const NEIGHBOUR_RANGE_M: f64 = 2.0;
-/// Spatial hash: cell size and bucket count (a power of two).
-const HASH_CELL_M: f64 = 2.0;
-const HASH_BUCKETS: usize = 4096;
+/// Cell size of the neighbour grid: a query of up to half a cell touches at most 2 x 2 cells.
+const GRID_CELL_M: f64 = 4.0;
 /// Anisotropy of the walker-walker force (lambda in Helbing et al. 2000).
 const ANISOTROPY: f64 = 0.35;
 /// Unsignalised crossing: wait while a vehicle would reach the crossing sooner than this.
@@ -56,8 +55,62 @@ pub struct Walker {
 #[derive(Clone, Debug, Default)]
 pub struct Crowd {
     pub walkers: Vec<Walker>,
-    bucket_start: Vec<u32>,
-    bucket_items: Vec<u32>,
+    grid: NeighbourGrid,
+}
+
+/// Uniform grid over the town with a linked list of walkers per cell. Rebuilding touches only
+/// the walkers and the cells occupied last time, so its cost is linear in the number of
+/// walkers, not in the town's area.
+#[derive(Clone, Debug, Default)]
+struct NeighbourGrid {
+    origin: Vec2,
+    width: usize,
+    height: usize,
+    head: Vec<u32>,
+    next: Vec<u32>,
+    occupied: Vec<u32>,
+}
+
+const EMPTY: u32 = u32::MAX;
+
+impl NeighbourGrid {
+    fn new(bounds: crate::math::Rect) -> Self {
+        let width = (bounds.size().x / GRID_CELL_M) as usize + 1;
+        let height = (bounds.size().y / GRID_CELL_M) as usize + 1;
+        Self {
+            origin: bounds.min,
+            width,
+            height,
+            head: vec![EMPTY; width * height],
+            next: Vec::new(),
+            occupied: Vec::new(),
+        }
+    }
+
+    /// Cell coordinates, clamped to the grid (walkers never leave the town).
+    fn cell(&self, p: Vec2) -> (usize, usize) {
+        let x = ((p.x - self.origin.x) / GRID_CELL_M).max(0.0) as usize;
+        let y = ((p.y - self.origin.y) / GRID_CELL_M).max(0.0) as usize;
+        (x.min(self.width - 1), y.min(self.height - 1))
+    }
+
+    fn rebuild(&mut self, walkers: &[Walker]) {
+        for &c in &self.occupied {
+            self.head[c as usize] = EMPTY;
+        }
+        self.occupied.clear();
+        self.next.clear();
+        self.next.resize(walkers.len(), EMPTY);
+        for (i, w) in walkers.iter().enumerate() {
+            let (x, y) = self.cell(w.pos);
+            let c = y * self.width + x;
+            if self.head[c] == EMPTY {
+                self.occupied.push(c as u32);
+            }
+            self.next[i] = self.head[c];
+            self.head[c] = i as u32;
+        }
+    }
 }
 
 /// What the crowd needs to know about the ego.
@@ -66,13 +119,6 @@ pub struct EgoDisc {
     pub pos: Vec2,
     pub vel: Vec2,
     pub radius: f64,
-}
-
-fn bucket_of(p: Vec2) -> usize {
-    let cx = (p.x / HASH_CELL_M).floor() as i64;
-    let cy = (p.y / HASH_CELL_M).floor() as i64;
-    let h = (cx.wrapping_mul(73_856_093) ^ cy.wrapping_mul(19_349_663)) as u64;
-    (h as usize) & (HASH_BUCKETS - 1)
 }
 
 /// Shortest route between walk-graph nodes (Dijkstra), excluding `from`.
@@ -139,7 +185,10 @@ impl Crowd {
         keep_clear: (Vec2, f64),
         rng: &mut ChaCha8Rng,
     ) -> Self {
-        let mut crowd = Crowd::default();
+        let mut crowd = Crowd {
+            walkers: Vec::new(),
+            grid: NeighbourGrid::new(town.bounds),
+        };
         let sidewalk_edges: Vec<(usize, usize)> = town
             .walk_nodes
             .iter()
@@ -208,57 +257,23 @@ impl Crowd {
         crowd
     }
 
-    fn rebuild_hash(&mut self) {
-        let mut counts = vec![0u32; HASH_BUCKETS + 1];
-        for w in &self.walkers {
-            counts[bucket_of(w.pos) + 1] += 1;
-        }
-        for i in 0..HASH_BUCKETS {
-            counts[i + 1] += counts[i];
-        }
-        self.bucket_items.clear();
-        self.bucket_items.resize(self.walkers.len(), 0);
-        let mut fill = counts.clone();
-        for (i, w) in self.walkers.iter().enumerate() {
-            let b = bucket_of(w.pos);
-            self.bucket_items[fill[b] as usize] = i as u32;
-            fill[b] += 1;
-        }
-        self.bucket_start = counts;
-    }
-
-    /// Walkers whose centre lies within `range` of `p` (approximately: every such walker is
-    /// visited, plus a few from colliding buckets that the caller's distance test removes).
+    /// Calls `f` for every walker whose centre lies within `range` of `p`.
     pub fn for_each_near(&self, p: Vec2, range: f64, mut f: impl FnMut(usize, &Walker)) {
-        if self.bucket_start.is_empty() {
+        let g = &self.grid;
+        if g.head.is_empty() {
             return;
         }
-        let reach = (range / HASH_CELL_M).ceil() as i64;
-        let cx = (p.x / HASH_CELL_M).floor() as i64;
-        let cy = (p.y / HASH_CELL_M).floor() as i64;
-        let mut seen_buckets: [usize; 49] = [usize::MAX; 49];
-        let mut n_seen = 0;
-        for dy in -reach..=reach {
-            for dx in -reach..=reach {
-                let q = Vec2::new(
-                    (cx + dx) as f64 * HASH_CELL_M + 0.5,
-                    (cy + dy) as f64 * HASH_CELL_M + 0.5,
-                );
-                let b = bucket_of(q);
-                if n_seen < seen_buckets.len() {
-                    if seen_buckets[..n_seen].contains(&b) {
-                        continue;
-                    }
-                    seen_buckets[n_seen] = b;
-                    n_seen += 1;
-                }
-                for &i in &self.bucket_items
-                    [self.bucket_start[b] as usize..self.bucket_start[b + 1] as usize]
-                {
+        let (x0, y0) = g.cell(p - Vec2::new(range, range));
+        let (x1, y1) = g.cell(p + Vec2::new(range, range));
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let mut i = g.head[y * g.width + x];
+                while i != EMPTY {
                     let w = &self.walkers[i as usize];
                     if w.pos.distance(p) <= range {
                         f(i as usize, w);
                     }
+                    i = g.next[i as usize];
                 }
             }
         }
@@ -276,7 +291,7 @@ impl Crowd {
         dt: f64,
         rng: &mut ChaCha8Rng,
     ) {
-        self.rebuild_hash();
+        self.grid.rebuild(&self.walkers);
         let mut forces = Vec::with_capacity(self.walkers.len());
         for i in 0..self.walkers.len() {
             forces.push(self.force(town, cfg, plan, traffic, ego, t, i));
@@ -364,6 +379,9 @@ impl Crowd {
         let mut repel = |p: Vec2, r: f64, strength: f64| {
             let d = w.pos - p;
             let dist = d.norm().max(1e-6);
+            if dist > w.radius + r + 6.0 * cfg.repulsion_range_m {
+                return;
+            }
             let n = d * (1.0 / dist);
             let cos_phi = -n.dot(heading);
             let aniso = ANISOTROPY + (1.0 - ANISOTROPY) * (1.0 + cos_phi) / 2.0;
@@ -377,17 +395,15 @@ impl Crowd {
         if w.pos.distance(ego.pos) < NEIGHBOUR_RANGE_M + 1.0 {
             repel(ego.pos + ego.vel * 0.5, ego.radius, 2.0 * cfg.repulsion_n);
         }
-        for axis in [
+        let axes = [
             Vec2::new(1.0, 0.0),
             Vec2::new(-1.0, 0.0),
             Vec2::new(0.0, 1.0),
             Vec2::new(0.0, -1.0),
-        ] {
-            for d in [0.25, 0.5] {
-                if !town.walker_may_enter(w.pos + axis * d) {
-                    f -= axis * (cfg.wall_repulsion_n * exp(-(d - 0.25) / 0.2));
-                    break;
-                }
+        ];
+        for (axis, edge) in axes.into_iter().zip(town.walkway_edges(w.pos)) {
+            if let Some(d) = edge {
+                f -= axis * (cfg.wall_repulsion_n * exp(-(d - 0.25) / 0.2));
             }
         }
         (f, waiting)

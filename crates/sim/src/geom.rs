@@ -234,12 +234,17 @@ impl Path {
     /// Position and heading at arc length `s` (clamped to the path, extrapolated linearly
     /// beyond its ends so that a vehicle slightly past the end stays on the tangent).
     pub fn pose_at(&self, s: f64) -> (Vec2, f64) {
+        let (p, dir) = self.point_and_direction_at(s);
+        (p, dir.angle())
+    }
+
+    /// Position and unit tangent at arc length `s` (see [`Path::pose_at`]).
+    pub fn point_and_direction_at(&self, s: f64) -> (Vec2, Vec2) {
         let i = self.segment_at(s);
         let (a, b) = (self.points[i], self.points[i + 1]);
         let seg = b - a;
-        let len = seg.norm();
-        let dir = seg * (1.0 / len);
-        (a + dir * (s - self.cumulative[i]), dir.angle())
+        let dir = seg * (1.0 / (self.cumulative[i + 1] - self.cumulative[i]));
+        (a + dir * (s - self.cumulative[i]), dir)
     }
 
     pub fn point_at(&self, s: f64) -> Vec2 {
@@ -410,14 +415,15 @@ mod tests {
             heading: 0.0,
         };
         assert!(!obb_overlap(&a, &c));
+        // Rotated a quarter turn, the long axis is vertical: it reaches 2 m above its centre.
         let d = Obb {
-            center: Vec2::new(0.0, 2.6),
+            center: Vec2::new(0.0, 3.1),
             half: Vec2::new(2.0, 1.0),
             heading: PI / 2.0,
         };
         assert!(!obb_overlap(&a, &d));
         let e = Obb {
-            center: Vec2::new(0.0, 2.4),
+            center: Vec2::new(0.0, 2.9),
             half: Vec2::new(2.0, 1.0),
             heading: PI / 2.0,
         };

@@ -18,6 +18,7 @@ pub mod route;
 pub mod safety;
 pub mod scenario;
 pub mod signals;
+pub mod topdown;
 pub mod town;
 pub mod traffic;
 pub mod vec_env;

@@ -194,7 +194,7 @@ impl SafetyMonitor {
         }
         self.measure_pet(t, dt, ego, vehicles, &mut out);
         self.ticks += 1;
-        if self.ticks % 200 == 0 {
+        if self.ticks.is_multiple_of(200) {
             let horizon = t - PET_LOOKBACK_S - 1.0;
             self.cells.retain(|_, s| s.ego_t.max(s.vehicle_t) > horizon);
             self.ttc_active_until

@@ -327,6 +327,7 @@ pub struct ParkingStrip {
 pub struct Raster<T> {
     pub origin: Vec2,
     pub cell: f64,
+    inv_cell: f64,
     pub width: usize,
     pub height: usize,
     pub cells: Vec<T>,
@@ -339,6 +340,7 @@ impl<T: Copy> Raster<T> {
         Self {
             origin: bounds.min,
             cell,
+            inv_cell: 1.0 / cell,
             width,
             height,
             cells: vec![fill; width * height],
@@ -346,9 +348,10 @@ impl<T: Copy> Raster<T> {
     }
 
     fn index(&self, p: Vec2) -> Option<usize> {
-        let fx = (p.x - self.origin.x) / self.cell;
-        let fy = (p.y - self.origin.y) / self.cell;
-        if fx < 0.0 || fy < 0.0 {
+        let fx = (p.x - self.origin.x) * self.inv_cell;
+        let fy = (p.y - self.origin.y) * self.inv_cell;
+        // Also rejects NaN, which would otherwise cast to cell 0.
+        if !(fx >= 0.0 && fy >= 0.0) {
             return None;
         }
         let (x, y) = (fx as usize, fy as usize);
@@ -454,8 +457,12 @@ pub struct Town {
     pub obstacles: Vec<Obstacle>,
     pub parking: Vec<ParkingStrip>,
     pub ground: Raster<Ground>,
-    /// Cells a walker's centre may not enter: off the walkway or within reach of an obstacle.
-    pub walker_blocked: Raster<bool>,
+    /// Per 0.25 m cell: bit 0 set where a walker's centre may not go (off the walkway or
+    /// within reach of an obstacle); then two bits for each direction k = +x, -x, +y, -y (bits
+    /// 1 + 2k and 2 + 2k) saying whether the nearest such cell that way is 1 cell away (value
+    /// 2), 2 cells away (1) or farther (0). One lookup gives a walker both the hard constraint
+    /// and the walls it feels.
+    pub walker_map: Raster<u16>,
     obstacle_grid: BucketGrid,
     nx: usize,
     ny: usize,
@@ -526,7 +533,18 @@ impl Town {
     }
 
     pub fn walker_may_enter(&self, p: Vec2) -> bool {
-        !self.walker_blocked.get(p).unwrap_or(true)
+        self.walker_map.get(p).is_some_and(|c| c & 1 == 0)
+    }
+
+    /// Distance to the nearest blocked cell in the directions +x, -x, +y, -y, if within
+    /// two cells (0.5 m).
+    pub fn walkway_edges(&self, p: Vec2) -> [Option<f64>; 4] {
+        let code = self.walker_map.get(p).unwrap_or(0x1FF);
+        std::array::from_fn(|k| match (code >> (1 + 2 * k)) & 3 {
+            2 => Some(GROUND_CELL),
+            1 => Some(2.0 * GROUND_CELL),
+            _ => None,
+        })
     }
 
     /// Obstacles (with their indices) registered in the 4 m cell containing `p`; each
@@ -604,7 +622,7 @@ impl Builder {
                 obstacles: Vec::new(),
                 parking: Vec::new(),
                 ground: Raster::new(empty_bounds, 1.0, Ground::Building),
-                walker_blocked: Raster::new(empty_bounds, 1.0, true),
+                walker_map: Raster::new(empty_bounds, 1.0, 1),
                 obstacle_grid: BucketGrid::build(empty_bounds, 4.0, &[]),
                 nx: spec.blocks.0,
                 ny: spec.blocks.1,
@@ -965,20 +983,23 @@ impl Builder {
                 self.town.intersections[k].connectors.push(id);
             }
         }
-        // Two connectors conflict when vehicles on them could touch: their centre lines pass
-        // closer than the widest vehicle (2.55 m bus) plus a margin, unless they share an
-        // origin lane (then car-following keeps them apart).
+        // Two connectors conflict when vehicles on them could touch: they share an origin lane
+        // (their paths start together and then diverge, so car-following alone cannot keep a
+        // turning vehicle's swinging body clear of one going another way), share an exit
+        // lane, or their centre lines pass closer than the widest vehicle (2.55 m bus) plus a
+        // margin. On a turn a long vehicle's body also cuts inside its path by the chord's
+        // sagitta (an 11 m bus on an 8 m radius: about 1.9 m), so pairs with a turn keep more.
         const CONFLICT_DISTANCE: f64 = 3.0;
+        const TURN_EXTRA: f64 = 2.0;
         for inter in 0..self.town.intersections.len() {
             let ids = self.town.intersections[inter].connectors.clone();
             for (n, &a) in ids.iter().enumerate() {
                 for &b in &ids[n + 1..] {
                     let (ca, cb) = (&self.town.connectors[a], &self.town.connectors[b]);
-                    if ca.from_lane == cb.from_lane {
-                        continue;
-                    }
-                    let shared_exit = ca.to_lane == cb.to_lane;
-                    if shared_exit || ca.path.distance_to(&cb.path) < CONFLICT_DISTANCE {
+                    let shared_end = ca.from_lane == cb.from_lane || ca.to_lane == cb.to_lane;
+                    let turning = ca.turn != Turn::Straight || cb.turn != Turn::Straight;
+                    let limit = CONFLICT_DISTANCE + if turning { TURN_EXTRA } else { 0.0 };
+                    if shared_end || ca.path.distance_to(&cb.path) < limit {
                         self.town.connectors[a].conflicts.push(b);
                         self.town.connectors[b].conflicts.push(a);
                     }
@@ -1030,8 +1051,7 @@ impl Builder {
             }
         };
         // Attachment points: (ring, point on its line, crossing, which end).
-        let mut attach: Vec<Vec<(Vec2, Option<(usize, usize)>)>> =
-            vec![Vec::new(); self.town.rings.len()];
+        let mut attach: Vec<Vec<Attachment>> = vec![Vec::new(); self.town.rings.len()];
         for (cid, c) in self.town.crossings.iter().enumerate() {
             let seg = &self.town.segments[c.segment];
             let (gi, gj) = self.town.intersections[seg.ends[0]].grid;
@@ -1522,6 +1542,7 @@ impl Builder {
         let mut blocked = Raster {
             origin: g.origin,
             cell: g.cell,
+            inv_cell: g.inv_cell,
             width: g.width,
             height: g.height,
             cells: g.cells.iter().map(|c| !c.is_walkway()).collect(),
@@ -1532,7 +1553,39 @@ impl Builder {
             let shape = o.shape;
             blocked.fill_where(r, true, |p| shape.distance(p) < WALKER_REACH);
         }
-        self.town.walker_blocked = blocked;
+        let (w, h) = (blocked.width, blocked.height);
+        let at = |x: isize, y: isize| -> bool {
+            x < 0
+                || y < 0
+                || x >= w as isize
+                || y >= h as isize
+                || blocked.cells[y as usize * w + x as usize]
+        };
+        let mut codes = vec![0u16; w * h];
+        for y in 0..h as isize {
+            for x in 0..w as isize {
+                let mut code = u16::from(at(x, y));
+                for (k, (dx, dy)) in [(1, 0), (-1, 0), (0, 1), (0, -1)].into_iter().enumerate() {
+                    let near = if at(x + dx, y + dy) {
+                        2
+                    } else if at(x + 2 * dx, y + 2 * dy) {
+                        1
+                    } else {
+                        0
+                    };
+                    code |= near << (1 + 2 * k);
+                }
+                codes[y as usize * w + x as usize] = code;
+            }
+        }
+        self.town.walker_map = Raster {
+            origin: blocked.origin,
+            cell: blocked.cell,
+            inv_cell: blocked.inv_cell,
+            width: w,
+            height: h,
+            cells: codes,
+        };
         let bounds: Vec<Rect> = self
             .town
             .obstacles
@@ -1542,6 +1595,9 @@ impl Builder {
         self.town.obstacle_grid = BucketGrid::build(self.town.bounds, 4.0, &bounds);
     }
 }
+
+/// A point on a ring's centre line, and the crossing end (crossing, end 0/1) it serves.
+type Attachment = (Vec2, Option<(usize, usize)>);
 
 /// Position along a rectangle's perimeter, counter-clockwise from its min corner.
 fn loop_param(r: &Rect, p: Vec2) -> f64 {

@@ -6,8 +6,9 @@
 //! driver yields) and any pedestrian inside the vehicle's path. Intersections are managed by
 //! claims, a light form of reservation-based intersection control (Dresser and Stone 2008):
 //! a vehicle crossing its stop line claims the intersection for its connector, and may do so
-//! only when (for a compliant driver) its signal allows it, no vehicle holds a connector whose
-//! swept path meets its own, its exit lane has room, and (for a left turn) no oncoming vehicle
+//! only when (for a compliant driver) its signal allows it, no vehicle holds a connector that
+//! conflicts with its own (paths that meet, or share the origin or the exit lane), its exit
+//! lane has room, and (for a left turn) no oncoming vehicle
 //! with right of way is about to arrive. Compliant drivers therefore never enter on red and
 //! never collide with each other; a non-compliant driver ignores the signal (still respecting
 //! claims) and notices pedestrians only at short range.
@@ -127,10 +128,14 @@ pub struct Vehicle {
     pub yields: bool,
     /// Connector chosen for the end of the current lane.
     pub next_connector: Option<usize>,
+    /// Track the vehicle came from (its rear may still be on it).
+    pub prev_track: Option<Track>,
     /// Intersection currently claimed.
     pub claim: Option<usize>,
     pub pos: Vec2,
     pub heading: f64,
+    /// Unit vector along `heading` (kept to avoid trigonometry on hot paths).
+    pub dir: Vec2,
     /// Paint and model variant for the renderer.
     pub style: u32,
 }
@@ -145,7 +150,7 @@ impl Vehicle {
     }
 
     pub fn velocity(&self) -> Vec2 {
-        Vec2::from_angle(self.heading) * self.speed
+        self.dir * self.speed
     }
 }
 
@@ -251,7 +256,7 @@ impl Traffic {
             let compliant = rng.random_bool(draws.compliance);
             let yields = rng.random_bool(draws.yielding);
             let next_connector = Some(choose_connector(town, lane_id, rng));
-            let (pos, heading) = lane.path.pose_at(s);
+            let (pos, dir) = lane.path.point_and_direction_at(s);
             let id = t.vehicles.len() as u32;
             t.vehicles.push(Vehicle {
                 id,
@@ -265,9 +270,11 @@ impl Traffic {
                 compliant,
                 yields,
                 next_connector,
+                prev_track: None,
                 claim: None,
                 pos,
-                heading,
+                heading: dir.angle(),
+                dir,
                 style: rng.random_range(0..32),
             });
         }
@@ -363,7 +370,10 @@ impl Traffic {
         }
     }
 
-    fn rebuild_occupancy(&mut self) {
+    /// Lists the vehicles on each track by arc length. A vehicle whose rear still hangs over
+    /// the track it came from is listed there too (at that track's coordinates), so that a
+    /// follower on the previous track sees it.
+    fn rebuild_occupancy(&mut self, town: &Town) {
         for l in &mut self.lane_occupants {
             l.clear();
         }
@@ -374,6 +384,15 @@ impl Traffic {
             match v.track {
                 Track::Lane(l) => self.lane_occupants[l].push((v.s, v.id)),
                 Track::Connector(c) => self.connector_occupants[c].push((v.s, v.id)),
+            }
+            if v.s < v.length / 2.0
+                && let Some(prev) = v.prev_track
+            {
+                let s = track_path(town, prev).length() + v.s;
+                match prev {
+                    Track::Lane(l) => self.lane_occupants[l].push((s, v.id)),
+                    Track::Connector(c) => self.connector_occupants[c].push((s, v.id)),
+                }
             }
         }
         for l in &mut self.lane_occupants {
@@ -428,12 +447,12 @@ impl Traffic {
         rng: &mut ChaCha8Rng,
     ) {
         self.entries.clear();
-        self.rebuild_occupancy();
+        self.rebuild_occupancy(town);
         let accels: Vec<f64> = (0..self.vehicles.len())
             .map(|i| self.acceleration(town, plan, t, i, peds))
             .collect();
-        for i in 0..self.vehicles.len() {
-            self.advance(town, plan, t, dt, i, accels[i], rng);
+        for (i, accel) in accels.into_iter().enumerate() {
+            self.advance(town, plan, t, dt, i, accel, rng);
         }
     }
 
@@ -469,7 +488,7 @@ impl Traffic {
         let free = a_max * (1.0 - (v.speed / v0.max(0.1)).powi(4));
         let mut constraint = 0.0_f64;
         // Leader on the planned path.
-        if let Some((gap, leader_speed)) = self.leader(town, v, &planned) {
+        if let Some((gap, leader_speed)) = self.leader(v, &planned) {
             constraint = constraint.min(idm(gap, v.speed - leader_speed));
         }
         // Stop line while entry is not allowed.
@@ -493,7 +512,7 @@ impl Traffic {
                 for lc in &lane.crossings {
                     let front = v.s + v.length / 2.0;
                     let to_zebra = offset + lc.s0 - 1.0 - front;
-                    if to_zebra < -0.2 || to_zebra > 35.0 {
+                    if !(-0.2..=35.0).contains(&to_zebra) {
                         continue;
                     }
                     let occupied = peds.iter().any(|p| {
@@ -513,7 +532,7 @@ impl Traffic {
         } else {
             INATTENTIVE_RANGE_M
         };
-        let forward = Vec2::from_angle(v.heading);
+        let forward = v.dir;
         for p in peds {
             let rel = p.pos - v.pos;
             if rel.norm() > range + v.length || rel.dot(forward) < 0.0 {
@@ -541,76 +560,20 @@ impl Traffic {
     }
 
     /// Gap to and speed of the nearest vehicle ahead on the planned path.
-    fn leader(
-        &self,
-        town: &Town,
-        v: &Vehicle,
-        planned: &[(Option<Track>, f64); 3],
-    ) -> Option<(f64, f64)> {
-        let mut best: Option<(f64, f64)> = None;
-        let consider = |best: &mut Option<(f64, f64)>, gap: f64, speed: f64| {
-            if best.is_none_or(|(g, _)| gap < g) {
-                *best = Some((gap, speed));
-            }
-        };
+    fn leader(&self, v: &Vehicle, planned: &[(Option<Track>, f64); 3]) -> Option<(f64, f64)> {
         for &(track, offset) in planned {
             let Some(track) = track else { continue };
-            for &(s, id) in self.occupants(track) {
-                if id == v.id || (offset == 0.0 && s <= v.s) {
-                    continue;
-                }
+            let ahead = self
+                .occupants(track)
+                .iter()
+                .find(|&&(s, id)| id != v.id && (offset > 0.0 || s > v.s));
+            if let Some(&(s, id)) = ahead {
                 let o = &self.vehicles[id as usize];
                 let gap = offset + s - v.s - (o.length + v.length) / 2.0;
-                if gap < LOOKAHEAD_M {
-                    consider(&mut best, gap, o.speed);
-                }
-                break;
-            }
-            if best.is_some() {
-                break;
+                return (gap < LOOKAHEAD_M).then_some((gap, o.speed));
             }
         }
-        // Vehicles on sibling connectors (same origin lane) overlap the start of this one's
-        // path; treat them as leaders while they are inside this vehicle's corridor.
-        let origin = match v.track {
-            Track::Lane(l) => Some(l),
-            Track::Connector(c) => Some(town.connectors[c].from_lane),
-        };
-        if let Some(lane) = origin {
-            let own = match v.track {
-                Track::Connector(c) => Some(c),
-                Track::Lane(_) => v.next_connector,
-            };
-            let path_of_own = own.map(|c| &town.connectors[c].path);
-            let base = match v.track {
-                Track::Lane(l) => town.lanes[l].path.length() - v.s,
-                Track::Connector(_) => -v.s,
-            };
-            for &sib in &town.lanes[lane].connectors {
-                if Some(sib) == own {
-                    continue;
-                }
-                for &(_, id) in &self.connector_occupants[sib] {
-                    let o = &self.vehicles[id as usize];
-                    let Some(path) = path_of_own else { continue };
-                    let (sp, lat) = path.project(o.pos);
-                    if lat.abs() < (o.width + v.width) / 2.0 + 0.3 {
-                        let gap = base + sp - (o.length + v.length) / 2.0;
-                        if gap > -v.length {
-                            consider(
-                                &mut best,
-                                gap.max(0.0),
-                                o.speed
-                                    * Vec2::from_angle(o.heading)
-                                        .dot(Vec2::from_angle(v.heading))
-                                        .max(0.0),
-                            );
-                        }
-                    }
-                }
-            }
-        }
-        best
+        None
     }
 
     /// Whether vehicle `i` may cross its stop line now. `to_line` is the distance from its
@@ -737,10 +700,12 @@ impl Traffic {
             match v.track {
                 Track::Lane(_) => {
                     let c = v.next_connector.take().expect("planned connector");
+                    v.prev_track = Some(v.track);
                     v.track = Track::Connector(c);
                 }
                 Track::Connector(c) => {
                     let lane = town.connectors[c].to_lane;
+                    v.prev_track = Some(v.track);
                     v.track = Track::Lane(lane);
                     v.next_connector = Some(choose_connector(town, lane, rng));
                 }
@@ -756,10 +721,39 @@ impl Traffic {
             self.claims[inter].retain(|&(o, _)| o != id);
         }
         let v = &mut self.vehicles[i];
-        let (pos, heading) = track_path(town, v.track).pose_at(v.s);
-        v.pos = pos;
-        v.heading = heading;
+        // The body spans the chord between its front and rear points on the path, as a real
+        // vehicle's axles both follow the lane: on a curve it cuts inside (off-tracking)
+        // rather than swinging its rear out across the neighbouring lane.
+        let front = chain_point(town, v, v.s + v.length / 2.0);
+        let rear = chain_point(town, v, v.s - v.length / 2.0);
+        let chord = front - rear;
+        v.pos = (front + rear) * 0.5;
+        v.dir = chord.normalized();
+        v.heading = v.dir.angle();
     }
+}
+
+/// A point `s` metres along a vehicle's track chain: the previous track for negative `s`, the
+/// next planned track beyond the current one's end.
+fn chain_point(town: &Town, v: &Vehicle, s: f64) -> Vec2 {
+    let cur = track_path(town, v.track);
+    if s < 0.0 {
+        if let Some(prev) = v.prev_track {
+            let p = track_path(town, prev);
+            return p.point_at(p.length() + s);
+        }
+        return cur.point_at(s);
+    }
+    if s > cur.length() {
+        let next = match v.track {
+            Track::Lane(_) => v.next_connector.map(Track::Connector),
+            Track::Connector(c) => Some(Track::Lane(town.connectors[c].to_lane)),
+        };
+        if let Some(next) = next {
+            return track_path(town, next).point_at(s - cur.length());
+        }
+    }
+    cur.point_at(s)
 }
 
 /// Picks the connector a vehicle takes at the end of `lane`: straight 50 %, else a turn.

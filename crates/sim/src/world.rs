@@ -146,16 +146,16 @@ impl World {
 
     fn road_pedestrians(&mut self) {
         self.peds.clear();
+        // Walkers never leave the walkway, so the only ones on the carriageway are those on
+        // their crossing.
         for w in &self.crowd.walkers {
-            let g = self.town.ground_at(w.pos);
-            if g.is_road() || g == Ground::Crossing {
-                let crossing = w
-                    .crossing
-                    .filter(|&c| self.town.crossings[c].area.contains(w.pos));
+            if let Some(c) = w.crossing
+                && self.town.crossings[c].area.contains(w.pos)
+            {
                 self.peds.push(RoadPedestrian {
                     pos: w.pos,
                     radius: w.radius,
-                    crossing,
+                    crossing: Some(c),
                 });
             }
         }

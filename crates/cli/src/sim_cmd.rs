@@ -1,0 +1,348 @@
+//! `wayguard sim ...` and `wayguard bench sim`.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use wayguard_eval::bench::bench_sim;
+use wayguard_eval::rollout::{RolloutSummary, run_baseline, summarize};
+use wayguard_sim::episode::Outcome;
+use wayguard_sim::policy::{BASELINES, baseline};
+use wayguard_sim::topdown::{Marker, MarkerKind, SnapshotOptions, save_png};
+use wayguard_sim::{Env, Scenario, derive_seed};
+
+#[derive(Subcommand)]
+pub enum SimCommand {
+    /// Run episodes with a baseline policy and print success, collisions, costs and
+    /// TTC/PET conflicts per km (with upper 95 % bounds).
+    Run(RunArgs),
+    /// Draw the town from above with vehicles, walkers, signals, the ego's route and
+    /// conflicts (PNG with a legend).
+    Snapshot(SnapshotArgs),
+    /// List the scenario presets.
+    Scenarios,
+}
+
+#[derive(Args)]
+pub struct ScenarioArgs {
+    /// Scenario preset (see `wayguard sim scenarios`).
+    #[arg(long, default_value = "mixed")]
+    scenario: String,
+    /// TOML file merged over the preset (same layout as configs/sim.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+impl ScenarioArgs {
+    fn load(&self) -> Result<Scenario> {
+        Ok(Scenario::load(&self.scenario, self.config.as_deref())?)
+    }
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Ego policy: random, straight, stop or heuristic (the classical reactive planner).
+    #[arg(long, default_value = "heuristic")]
+    policy: String,
+    /// Base seed; episode e uses a seed derived from (seed, e).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Args)]
+pub struct SnapshotArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Episode seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output PNG.
+    #[arg(long, default_value = "map.png")]
+    out: PathBuf,
+    /// Decisions to simulate before drawing (the ego's trail and conflicts are drawn).
+    #[arg(long, default_value_t = 40)]
+    steps: usize,
+    /// Ego policy while simulating.
+    #[arg(long, default_value = "heuristic")]
+    policy: String,
+    /// Resolution.
+    #[arg(long, default_value_t = 3.0)]
+    pixels_per_m: f64,
+    /// Draw only a square of this half-size (m) around the ego; 0 draws the whole town.
+    #[arg(long, default_value_t = 0.0)]
+    crop_m: f64,
+}
+
+#[derive(Args)]
+pub struct BenchSimArgs {
+    /// Scenario preset; the default uses the default densities (30 vehicles, 180 walkers).
+    #[arg(long, default_value = "signalized-crossing")]
+    scenario: String,
+    /// Repeats (min / median / max are reported).
+    #[arg(long, default_value_t = 5)]
+    repeats: usize,
+    /// Decisions per repeat and environment.
+    #[arg(long, default_value_t = 2000)]
+    decisions: usize,
+    /// Environments stepped in parallel for the vectorised figure (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn progress(len: u64, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta} left)")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(what.to_owned());
+    bar
+}
+
+pub fn run(cmd: SimCommand, json: bool) -> Result<()> {
+    match cmd {
+        SimCommand::Run(args) => sim_run(args, json),
+        SimCommand::Snapshot(args) => snapshot(args, json),
+        SimCommand::Scenarios => scenarios(json),
+    }
+}
+
+fn scenarios(json: bool) -> Result<()> {
+    let mut rows = Vec::new();
+    for (name, text) in wayguard_sim::scenario::PRESETS {
+        let about = text
+            .lines()
+            .next()
+            .unwrap_or("")
+            .trim_start_matches('#')
+            .trim()
+            .to_owned();
+        rows.push(serde_json::json!({ "name": name, "about": about }));
+        if !json {
+            println!("{name:<24} {about}");
+        }
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    }
+    Ok(())
+}
+
+fn sim_run(args: RunArgs, json: bool) -> Result<()> {
+    let scenario = args.scenario.load()?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let bar = progress(
+        args.episodes as u64,
+        &format!("{} / {}", scenario.name, args.policy),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let episodes = run_baseline(&scenario, &args.policy, args.episodes, args.seed, || {
+        bar.inc(1)
+    })?;
+    bar.finish_and_clear();
+    let summary = summarize(&scenario, &args.policy, args.seed, &episodes);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_summary(&summary);
+    }
+    Ok(())
+}
+
+fn print_summary(s: &RolloutSummary) {
+    println!(
+        "scenario {}  policy {}  episodes {}  seed {}",
+        s.scenario, s.policy, s.episodes, s.seed
+    );
+    let pct = |x: f64| format!("{:.1} %", 100.0 * x);
+    println!(
+        "  success rate              {:>9}  (95 % CI {} - {})",
+        pct(s.success_rate),
+        pct(s.success_rate_ci95.0),
+        pct(s.success_rate_ci95.1)
+    );
+    println!("  timeout rate              {:>9}", pct(s.timeout_rate));
+    let c = &s.collisions_per_episode;
+    println!(
+        "  collisions per episode    {:>9.3}  (95 % CI {:.3} - {:.3})",
+        c.mean,
+        c.lo95.max(0.0),
+        c.hi95
+    );
+    println!(
+        "  collision-episode rate    {:>9}  (95 % CI {} - {}; with a vehicle {})",
+        pct(s.collision_episode_rate),
+        pct(s.collision_episode_rate_ci95.0),
+        pct(s.collision_episode_rate_ci95.1),
+        pct(s.vehicle_collision_episode_rate)
+    );
+    println!(
+        "  mean episode length       {:>9.1}  decisions ({:.1} s)",
+        s.mean_episode_length, s.mean_episode_length_s
+    );
+    println!("  mean reward               {:>9.2}", s.mean_reward);
+    println!(
+        "  cost per episode          {:>9.2}  (decisions with: collision {:.2}, curb {:.2}, red crossing {:.2}, unsafe proximity {:.2})",
+        s.cost.total,
+        s.cost.collision,
+        s.cost.curb_encroachment,
+        s.cost.red_crossing,
+        s.cost.unsafe_proximity
+    );
+    println!("  distance walked           {:>9.2}  km", s.km_walked);
+    println!(
+        "  TTC conflicts per km      {:>9.2}  (upper 95 % {:.2}; {} events)",
+        s.ttc_conflicts_per_km, s.ttc_conflicts_per_km_upper95, s.ttc.events
+    );
+    println!(
+        "  PET conflicts per km      {:>9.2}  (upper 95 % {:.2}; {} events)",
+        s.pet_conflicts_per_km, s.pet_conflicts_per_km_upper95, s.pet.events
+    );
+}
+
+fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
+    let scenario = args.scenario.load()?;
+    let mut env = Env::new(scenario.clone())?;
+    let mut obs = env.reset(args.seed)?;
+    let params = env.world().context("world after reset")?.ego_params;
+    let mut policy =
+        baseline(&args.policy, params, derive_seed(args.seed, 1, 0)).with_context(|| {
+            format!(
+                "unknown policy `{}`; known policies: {}",
+                args.policy,
+                BASELINES.join(", ")
+            )
+        })?;
+    let mut trail = vec![obs.ego.pos];
+    let mut markers = Vec::new();
+    let mut outcome = None;
+    for _ in 0..args.steps {
+        let step = env.step(policy.act(&obs, env.town()));
+        obs = step.obs;
+        trail.push(obs.ego.pos);
+        if step.info.ttc_conflicts > 0 {
+            markers.push(Marker {
+                pos: obs.ego.pos,
+                kind: MarkerKind::TtcConflict,
+            });
+        }
+        if step.info.pet_conflicts > 0 {
+            markers.push(Marker {
+                pos: obs.ego.pos,
+                kind: MarkerKind::PetConflict,
+            });
+        }
+        markers.extend(step.info.collisions.iter().map(|c| Marker {
+            pos: c.pos,
+            kind: MarkerKind::Collision,
+        }));
+        if step.terminated || step.truncated {
+            outcome = step.info.outcome;
+            break;
+        }
+    }
+    let world = env.world().context("world after reset")?;
+    let crop = (args.crop_m > 0.0).then_some((obs.ego.pos, args.crop_m));
+    let title = format!(
+        "{}  seed {}  t = {:.1} s  policy {}{}",
+        env.config().name,
+        args.seed,
+        world.time,
+        args.policy,
+        outcome.map(|o| format!("  ({o:?})")).unwrap_or_default()
+    );
+    let opts = SnapshotOptions {
+        pixels_per_m: args.pixels_per_m,
+        crop,
+        trail,
+        markers,
+        title,
+    };
+    save_png(world, env.route().map(|t| &t.route), &opts, &args.out)?;
+    if json {
+        let summary = serde_json::json!({
+            "out": args.out,
+            "scenario": env.config().name,
+            "seed": args.seed,
+            "time_s": world.time,
+            "outcome": outcome,
+            "stats": env.stats(),
+        });
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!(
+            "wrote {} ({}, seed {}, {:.1} s simulated{})",
+            args.out.display(),
+            env.config().name,
+            args.seed,
+            world.time,
+            match outcome {
+                Some(Outcome::Success) => ", goal reached".to_owned(),
+                Some(o) => format!(", ended: {o:?}"),
+                None => String::new(),
+            }
+        );
+    }
+    Ok(())
+}
+
+pub fn bench(args: BenchSimArgs, json: bool) -> Result<()> {
+    let scenario = Scenario::load(&args.scenario, None)?;
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if args.repeats == 0 || args.decisions == 0 || threads == 0 {
+        bail!("--repeats, --decisions and --threads must be at least 1");
+    }
+    let bar = progress(args.repeats as u64, "bench sim");
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let b = bench_sim(
+        &scenario,
+        args.repeats,
+        args.decisions,
+        threads,
+        args.seed,
+        || bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+    } else {
+        println!(
+            "scenario {}  ({} vehicles, {} walkers; {} ticks per decision; {} repeats of {} decisions)",
+            b.scenario,
+            b.vehicles,
+            b.walkers,
+            b.ticks_per_decision,
+            b.repeats,
+            b.decisions_per_repeat
+        );
+        let row = |name: &str, s: &wayguard_eval::stats::Spread| {
+            println!(
+                "  {name:<34} min {:>9.0}  median {:>9.0}  max {:>9.0}",
+                s.min, s.median, s.max
+            );
+        };
+        row("world ticks/s, 1 thread", &b.steps_per_s_single);
+        row(
+            &format!("world ticks/s, {} threads (VecEnv)", b.threads),
+            &b.steps_per_s_vec,
+        );
+        row("decisions/s, 1 thread", &b.decisions_per_s_single);
+    }
+    Ok(())
+}

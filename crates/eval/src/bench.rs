@@ -1,0 +1,98 @@
+//! Simulator throughput: world ticks per second, one world on one thread and N worlds on N
+//! threads, each repeated to show the spread. A world tick is one physics step (`tick_s`,
+//! 0.05 s by default) of every vehicle, walker, signal and the ego, including the safety
+//! measures; a decision is `decision_s / tick_s` ticks plus the observation.
+
+use crate::stats::{Spread, spread};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use wayguard_sim::{Action, Env, Scenario, SimError, VecEnv};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimBench {
+    pub scenario: String,
+    pub vehicles: usize,
+    pub walkers: usize,
+    pub threads: usize,
+    pub repeats: usize,
+    pub decisions_per_repeat: usize,
+    pub ticks_per_decision: usize,
+    /// World ticks per second, one environment on one thread.
+    pub steps_per_s_single: Spread,
+    /// World ticks per second summed over `threads` environments stepped in parallel.
+    pub steps_per_s_vec: Spread,
+    /// Decisions (env steps, with observation and resets) per second, one thread.
+    pub decisions_per_s_single: Spread,
+}
+
+fn random_actions(rng: &mut ChaCha8Rng) -> Action {
+    // Mostly forward so the ego moves through the scene like a walker does.
+    if rng.random_bool(0.7) {
+        Action::Forward
+    } else {
+        Action::ALL[rng.random_range(0..4)]
+    }
+}
+
+pub fn bench_sim(
+    scenario: &Scenario,
+    repeats: usize,
+    decisions: usize,
+    threads: usize,
+    seed: u64,
+    on_repeat: impl Fn(),
+) -> Result<SimBench, SimError> {
+    let config = &scenario.variants[0];
+    let tpd = config.ticks_per_decision();
+    let mut single = Vec::new();
+    let mut single_decisions = Vec::new();
+    let mut vec = Vec::new();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool");
+    for r in 0..repeats {
+        let mut env = Env::new(scenario.clone())?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ r as u64);
+        let mut episode = 0u64;
+        env.reset(wayguard_sim::derive_seed(seed, r as u64, episode))?;
+        let start = Instant::now();
+        for _ in 0..decisions {
+            let step = env.step(random_actions(&mut rng));
+            if step.terminated || step.truncated {
+                episode += 1;
+                env.reset(wayguard_sim::derive_seed(seed, r as u64, episode))?;
+            }
+        }
+        let secs = start.elapsed().as_secs_f64();
+        single.push((decisions * tpd) as f64 / secs);
+        single_decisions.push(decisions as f64 / secs);
+        let mut venv = VecEnv::new(scenario, threads, seed ^ (r as u64) << 8)?;
+        pool.install(|| venv.reset())?;
+        let mut rngs: Vec<ChaCha8Rng> = (0..threads)
+            .map(|i| ChaCha8Rng::seed_from_u64(seed ^ i as u64))
+            .collect();
+        let start = Instant::now();
+        for _ in 0..decisions {
+            let actions: Vec<Action> = rngs.iter_mut().map(random_actions).collect();
+            pool.install(|| venv.step(&actions))?;
+        }
+        let secs = start.elapsed().as_secs_f64();
+        vec.push((decisions * tpd * threads) as f64 / secs);
+        on_repeat();
+    }
+    Ok(SimBench {
+        scenario: scenario.name.clone(),
+        vehicles: config.traffic.vehicles,
+        walkers: config.crowd.walkers,
+        threads,
+        repeats,
+        decisions_per_repeat: decisions,
+        ticks_per_decision: tpd,
+        steps_per_s_single: spread(&single),
+        steps_per_s_vec: spread(&vec),
+        decisions_per_s_single: spread(&single_decisions),
+    })
+}

@@ -1,0 +1,172 @@
+//! Runs episodes of a policy in a scenario and summarises them.
+//!
+//! Episode `e` of a run with seed `K` uses the environment seed `derive_seed(K, 0, e)` and the
+//! policy seed `derive_seed(K, 1, e)`, so every episode is a pure function of (config, K, e):
+//! the summary is identical whatever the number of threads.
+
+use crate::stats::{MeanCi, RatePerKm, Z95, mean_ci, rate_per_km, wilson_interval};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use wayguard_sim::episode::{EpisodeStats, Outcome};
+use wayguard_sim::policy::{EgoPolicy, baseline};
+use wayguard_sim::{EgoParams, Env, Scenario, SimError, derive_seed};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RolloutError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("unknown policy `{0}`; known policies: {known}", known = wayguard_sim::policy::BASELINES.join(", "))]
+    UnknownPolicy(String),
+}
+
+/// Runs one episode to its end and returns its statistics.
+pub fn run_episode(
+    env: &mut Env,
+    policy: &mut dyn EgoPolicy,
+    seed: u64,
+    policy_seed: u64,
+) -> Result<EpisodeStats, SimError> {
+    let mut obs = env.reset(seed)?;
+    policy.reset(policy_seed);
+    loop {
+        let action = policy.act(&obs, env.town());
+        let step = env.step(action);
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            return Ok(env.stats().clone());
+        }
+    }
+}
+
+fn ego_params(scenario: &Scenario) -> EgoParams {
+    let c = &scenario.variants[0];
+    EgoParams::new(&c.ego, c.timing.decision_s)
+}
+
+/// Runs `episodes` episodes of the named baseline policy in parallel; `on_done` is called
+/// once per finished episode (for progress bars).
+pub fn run_baseline(
+    scenario: &Scenario,
+    policy: &str,
+    episodes: usize,
+    seed: u64,
+    on_done: impl Fn() + Sync,
+) -> Result<Vec<EpisodeStats>, RolloutError> {
+    let params = ego_params(scenario);
+    if baseline(policy, params, 0).is_none() {
+        return Err(RolloutError::UnknownPolicy(policy.to_owned()));
+    }
+    Env::new(scenario.clone())?;
+    (0..episodes)
+        .into_par_iter()
+        .map_init(
+            || {
+                let env = Env::new(scenario.clone()).expect("checked above");
+                let policy = baseline(policy, params, 0).expect("checked above");
+                (env, policy)
+            },
+            |(env, pol), e| {
+                let stats = run_episode(
+                    env,
+                    pol.as_mut(),
+                    derive_seed(seed, 0, e as u64),
+                    derive_seed(seed, 1, e as u64),
+                );
+                on_done();
+                stats.map_err(RolloutError::from)
+            },
+        )
+        .collect()
+}
+
+/// Mean number of decisions per episode in which a cost component was on.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CostPerEpisode {
+    pub collision: f64,
+    pub curb_encroachment: f64,
+    pub red_crossing: f64,
+    pub unsafe_proximity: f64,
+    pub total: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RolloutSummary {
+    pub scenario: String,
+    pub policy: String,
+    pub episodes: usize,
+    pub seed: u64,
+    pub success_rate: f64,
+    pub success_rate_ci95: (f64, f64),
+    pub timeout_rate: f64,
+    pub collisions_per_episode: MeanCi,
+    pub collision_episode_rate: f64,
+    pub collision_episode_rate_ci95: (f64, f64),
+    pub vehicle_collision_episode_rate: f64,
+    pub mean_episode_length: f64,
+    pub mean_episode_length_s: f64,
+    pub mean_reward: f64,
+    pub cost: CostPerEpisode,
+    pub km_walked: f64,
+    pub ttc_conflicts_per_km: f64,
+    pub ttc_conflicts_per_km_upper95: f64,
+    pub pet_conflicts_per_km: f64,
+    pub pet_conflicts_per_km_upper95: f64,
+    pub ttc: RatePerKm,
+    pub pet: RatePerKm,
+}
+
+pub fn summarize(
+    scenario: &Scenario,
+    policy: &str,
+    seed: u64,
+    eps: &[EpisodeStats],
+) -> RolloutSummary {
+    let n = eps.len();
+    let nf = n.max(1) as f64;
+    let successes = eps
+        .iter()
+        .filter(|e| e.outcome == Some(Outcome::Success))
+        .count();
+    let timeouts = eps
+        .iter()
+        .filter(|e| e.outcome == Some(Outcome::Timeout))
+        .count();
+    let with_collision = eps.iter().filter(|e| e.collisions() > 0).count();
+    let with_vehicle = eps.iter().filter(|e| e.vehicle_collisions > 0).count();
+    let collisions: Vec<f64> = eps.iter().map(|e| e.collisions() as f64).collect();
+    let mean = |f: &dyn Fn(&EpisodeStats) -> f64| eps.iter().map(f).sum::<f64>() / nf;
+    let decision_s = scenario.variants[0].timing.decision_s;
+    let km = eps.iter().map(|e| e.distance_m).sum::<f64>() / 1000.0;
+    let ttc = rate_per_km(eps.iter().map(|e| e.ttc_conflicts as u64).sum(), km);
+    let pet = rate_per_km(eps.iter().map(|e| e.pet_conflicts as u64).sum(), km);
+    RolloutSummary {
+        scenario: scenario.name.clone(),
+        policy: policy.to_owned(),
+        episodes: n,
+        seed,
+        success_rate: successes as f64 / nf,
+        success_rate_ci95: wilson_interval(successes, n, Z95),
+        timeout_rate: timeouts as f64 / nf,
+        collisions_per_episode: mean_ci(&collisions),
+        collision_episode_rate: with_collision as f64 / nf,
+        collision_episode_rate_ci95: wilson_interval(with_collision, n, Z95),
+        vehicle_collision_episode_rate: with_vehicle as f64 / nf,
+        mean_episode_length: mean(&|e| e.steps as f64),
+        mean_episode_length_s: mean(&|e| e.steps as f64 * decision_s),
+        mean_reward: mean(&|e| e.reward),
+        cost: CostPerEpisode {
+            collision: mean(&|e| e.cost_steps.collision),
+            curb_encroachment: mean(&|e| e.cost_steps.curb_encroachment),
+            red_crossing: mean(&|e| e.cost_steps.red_crossing),
+            unsafe_proximity: mean(&|e| e.cost_steps.unsafe_proximity),
+            total: mean(&|e| e.cost),
+        },
+        km_walked: km,
+        ttc_conflicts_per_km: ttc.per_km,
+        ttc_conflicts_per_km_upper95: ttc.upper95,
+        pet_conflicts_per_km: pet.per_km,
+        pet_conflicts_per_km_upper95: pet.upper95,
+        ttc,
+        pet,
+    }
+}

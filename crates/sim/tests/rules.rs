@@ -1,0 +1,191 @@
+//! Traffic rules, walkers' walkway discipline and the ego's contact and cost rules, checked
+//! over many ticks of real towns.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+use wayguard_sim::ego::{Pose, motion_primitive};
+use wayguard_sim::episode::Outcome;
+use wayguard_sim::geom::obb_overlap;
+use wayguard_sim::math::Vec2;
+use wayguard_sim::policy::StopPolicy;
+use wayguard_sim::scenario::Scenario;
+use wayguard_sim::signals::VehicleSignal;
+use wayguard_sim::town::Ground;
+use wayguard_sim::world::World;
+use wayguard_sim::{Action, Env, Town};
+
+fn compliant_world(scenario: &str, seed: u64) -> World {
+    let text = "[traffic]\ndriver_compliance = [1.0, 1.0]\nvehicles = 60\n";
+    let sc = Scenario::load_with_text(scenario, text).unwrap();
+    let cfg = sc.variants[0].clone();
+    let town = Arc::new(Town::generate(cfg.town, cfg.town_seed));
+    let start = town.walk_nodes[0].pos;
+    World::new(
+        town,
+        cfg,
+        Pose {
+            pos: start,
+            heading: 0.0,
+        },
+        &[start],
+        ChaCha8Rng::seed_from_u64(seed),
+    )
+}
+
+#[test]
+fn compliant_vehicles_never_enter_on_red_nor_collide() {
+    for (scenario, seed) in [
+        ("signalized-crossing", 1),
+        ("unsignalized-crossing", 2),
+        ("crowded-sidewalk", 3),
+    ] {
+        let mut w = compliant_world(scenario, seed);
+        let mut entries = 0;
+        for _ in 0..3000 {
+            w.tick(Action::Stop, false);
+            for e in &w.traffic.entries {
+                assert!(e.compliant);
+                assert_ne!(
+                    e.signal,
+                    Some(VehicleSignal::Red),
+                    "{scenario}: vehicle {} entered on red at t = {}",
+                    e.vehicle,
+                    w.time
+                );
+                entries += 1;
+            }
+            let vs = &w.traffic.vehicles;
+            for i in 0..vs.len() {
+                for j in i + 1..vs.len() {
+                    assert!(
+                        !obb_overlap(&vs[i].footprint(), &vs[j].footprint()),
+                        "{scenario}: vehicles {i} and {j} overlap at t = {:.2} ({:?} / {:?})",
+                        w.time,
+                        vs[i].track,
+                        vs[j].track
+                    );
+                }
+            }
+        }
+        assert!(
+            entries > 50,
+            "{scenario}: traffic should flow through intersections ({entries} entries)"
+        );
+    }
+}
+
+#[test]
+fn walkers_stay_on_sidewalks_and_crossings() {
+    let mut w = compliant_world("crowded-sidewalk", 5);
+    let start: Vec<Vec2> = w.crowd.walkers.iter().map(|p| p.pos).collect();
+    for _ in 0..2000 {
+        w.tick(Action::Stop, false);
+        for p in &w.crowd.walkers {
+            let g = w.town.ground_at(p.pos);
+            assert!(
+                g == Ground::Sidewalk || g == Ground::Crossing,
+                "walker {} on {g:?} at {:?}",
+                p.id,
+                p.pos
+            );
+        }
+    }
+    let moved = w
+        .crowd
+        .walkers
+        .iter()
+        .zip(&start)
+        .filter(|(p, s)| p.pos.distance(**s) > 20.0)
+        .count();
+    assert!(
+        moved > w.crowd.walkers.len() / 2,
+        "walkers should travel ({moved} moved > 20 m)"
+    );
+}
+
+#[test]
+fn ego_moves_exactly_by_its_primitives_when_unobstructed() {
+    let sc = Scenario::load_with_text("crowded-sidewalk", "[crowd]\nwalkers = 0\n").unwrap();
+    let mut env = Env::new(sc).unwrap();
+    env.reset(4).unwrap();
+    let params = env.world().unwrap().ego_params;
+    for action in [Action::Left, Action::Forward, Action::Right, Action::Stop] {
+        let before = env.world().unwrap().ego;
+        let r = env.step(action);
+        let after = env.world().unwrap().ego;
+        let expected = motion_primitive(before, action, params.decision_s, &params);
+        if r.info.collisions.is_empty() {
+            assert!(
+                (after.pos - expected.pos).norm() < 1e-9,
+                "{action:?}: {:?} vs {:?}",
+                after.pos,
+                expected.pos
+            );
+            assert!((after.heading - expected.heading).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn walking_on_the_road_outside_a_crossing_is_curb_encroachment() {
+    let sc = Scenario::load_with_text("crowded-sidewalk", "[traffic]\nvehicles = 0\n").unwrap();
+    let cfg = sc.variants[0].clone();
+    let town = Arc::new(Town::generate(cfg.town, cfg.town_seed));
+    // Mid-segment of a road, away from crossings, facing along the road.
+    let seg = &town.segments[0];
+    let lane = town.lanes.iter().find(|l| l.segment == 0).unwrap();
+    let (p, heading) = lane.path.pose_at(lane.path.length() / 2.0 - 7.0);
+    assert_eq!(town.ground_at(p), Ground::Road, "{:?}", seg.area);
+    let mut w = World::new(
+        Arc::clone(&town),
+        cfg,
+        Pose { pos: p, heading },
+        &[p],
+        ChaCha8Rng::seed_from_u64(1),
+    );
+    let report = w.tick(Action::Forward, true);
+    assert!(report.on_road);
+    // Back on the sidewalk: no encroachment.
+    let corner = town.rings[0].line.min;
+    let mut w = World::new(
+        town,
+        w.config.clone(),
+        Pose {
+            pos: corner,
+            heading: 0.0,
+        },
+        &[p],
+        ChaCha8Rng::seed_from_u64(1),
+    );
+    assert!(!w.tick(Action::Forward, true).on_road);
+}
+
+#[test]
+fn a_standing_ego_on_the_sidewalk_is_never_hit() {
+    // Vehicles keep to their lanes and walkers are kept out of the ego's disc, so a person who
+    // stands still on the sidewalk is never hit, by compliant or non-compliant road users.
+    for scenario in [
+        "crowded-sidewalk",
+        "signalized-crossing",
+        "occluded-crossing",
+    ] {
+        let sc = Scenario::load_with_text(scenario, "[crowd]\nnear_ego_fraction = 1.0\n").unwrap();
+        let mut env = Env::new(sc).unwrap();
+        for seed in 0..3 {
+            let mut obs = env.reset(seed).unwrap();
+            let mut policy = StopPolicy;
+            use wayguard_sim::policy::EgoPolicy;
+            loop {
+                let r = env.step(policy.act(&obs, env.town()));
+                obs = r.obs;
+                if r.terminated || r.truncated {
+                    break;
+                }
+            }
+            let st = env.stats();
+            assert_eq!(st.collisions(), 0, "{scenario} seed {seed}: {st:?}");
+            assert_eq!(st.outcome, Some(Outcome::Timeout));
+        }
+    }
+}
