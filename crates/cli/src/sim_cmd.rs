@@ -52,6 +52,9 @@ pub struct RunArgs {
     /// Base seed; episode e uses a seed derived from (seed, e).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Also write every episode's statistics to this file, one JSON object a line.
+    #[arg(long)]
+    per_episode: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -152,6 +155,15 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
         bar.inc(1)
     })?;
     bar.finish_and_clear();
+    if let Some(path) = &args.per_episode {
+        let mut text = String::new();
+        for (index, e) in episodes.iter().enumerate() {
+            let line = serde_json::json!({ "episode": index, "stats": e });
+            text.push_str(&serde_json::to_string(&line)?);
+            text.push('\n');
+        }
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
     let summary = summarize(&scenario, &args.policy, args.seed, &episodes);
     if json {
         println!("{}", serde_json::to_string_pretty(&summary)?);

@@ -283,10 +283,19 @@ impl Env {
         for _ in 0..warmup_ticks {
             world.tick(Action::Stop, false);
         }
+        // Waiting for WALK can take up to one signal cycle per signalised crossing.
+        let town = &self.towns[self.variant];
+        let signal_waits = route
+            .crossings
+            .iter()
+            .filter(|c| town.crossings[c.crossing].signalized)
+            .count();
+        let cycle_s = crate::signals::SignalPlan::new(&config.signals).cycle_s();
         let timeout_s = config
             .episode
             .timeout_min_s
-            .max(config.episode.timeout_factor * route.length() / config.ego.walk_speed_mps);
+            .max(config.episode.timeout_factor * route.length() / config.ego.walk_speed_mps)
+            + signal_waits as f64 * cycle_s;
         self.timeout_steps = (timeout_s / config.timing.decision_s).ceil() as u32;
         self.stats = EpisodeStats {
             scenario: config.name.clone(),

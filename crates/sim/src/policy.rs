@@ -2,9 +2,9 @@
 //!
 //! The heuristic is a reactive planner with a map, the kind of stack the reference compared
 //! against: follow the route waypoint; at a crossing, wait for WALK and for a gap in traffic;
-//! before each decision, predict every road user at constant velocity over a short horizon
-//! and drop candidate actions whose predicted path comes too close to one, or leaves the
-//! walkway outside a crossing, or hits a static obstacle; stop when no candidate is safe.
+//! before each decision, roll out a few short plans, predict every road user at constant
+//! velocity, and drop plans that come too close to one, leave the walkway or hit a static
+//! obstacle; take the best remaining plan's first action; stop when none is safe.
 
 use crate::ego::{Action, EgoParams, Pose, motion_primitive};
 use crate::episode::{ActorClass, Observation};
@@ -75,45 +75,93 @@ impl EgoPolicy for StopPolicy {
 
 pub struct HeuristicPolicy {
     params: EgoParams,
-    /// Prediction horizon for the path check, seconds.
-    pub horizon_s: f64,
-    /// Clearance kept from vehicles and from walkers, metres.
+    /// Prediction horizons for vehicles and for walkers (slower, and they give way), seconds.
+    pub vehicle_horizon_s: f64,
+    pub walker_horizon_s: f64,
+    /// Clearance kept from vehicles, from walkers and from static obstacles, metres.
     pub vehicle_margin_m: f64,
     pub walker_margin_m: f64,
+    pub wall_margin_m: f64,
 }
+
+/// Sampling step of the planner's rollouts, seconds.
+const PLAN_STEP_S: f64 = 0.25;
 
 impl HeuristicPolicy {
     pub fn new(params: EgoParams) -> Self {
         Self {
             params,
-            horizon_s: 2.0,
+            vehicle_horizon_s: 2.5,
+            walker_horizon_s: 1.5,
             vehicle_margin_m: 0.5,
             walker_margin_m: 0.1,
+            wall_margin_m: 0.05,
         }
     }
 
-    /// Whether any road user, moving at constant velocity, comes within the margin of the ego
-    /// following `action` for one decision and then walking straight on, over `horizon` s.
-    fn conflicts(&self, obs: &Observation, action: Action, horizon: f64) -> bool {
+    /// Whether a point is somewhere the ego may walk: walkway, terrain, or (when it is already
+    /// stranded there) the road.
+    fn walkable(town: &Town, q: Vec2, stranded: bool) -> bool {
+        let g = town.ground_at(q);
+        g.is_walkway() || g == crate::town::Ground::Terrain || (stranded && g.is_road())
+    }
+
+    /// Rolls out `first` repeated `repeats` times, then FORWARD, over the longer horizon.
+    /// Returns the sampled poses (at `PLAN_STEP_S`), or `None` if the plan leaves walkable
+    /// ground or touches a static obstacle. A turn whose arc is blocked turns in place, as the
+    /// world does.
+    fn rollout(
+        &self,
+        obs: &Observation,
+        town: &Town,
+        first: Action,
+        repeats: usize,
+    ) -> Option<Vec<Pose>> {
         let p = &self.params;
-        let step = 0.25;
-        let n = (horizon / step).ceil() as usize;
-        let after = motion_primitive(obs.ego, action, p.decision_s, p);
-        let (v_after, _) = p.twist(Action::Forward);
-        for k in 1..=n {
-            let t = k as f64 * step;
-            let ego_at = if t <= p.decision_s {
-                motion_primitive(obs.ego, action, t, p).pos
-            } else if action == Action::Stop {
-                after.pos
+        let stranded = obs.ground.is_road();
+        let horizon = self.vehicle_horizon_s.max(self.walker_horizon_s);
+        let per_decision = (p.decision_s / PLAN_STEP_S).round() as usize;
+        let steps = (horizon / PLAN_STEP_S).ceil() as usize;
+        let mut poses = Vec::with_capacity(steps);
+        let mut pose = obs.ego;
+        for k in 0..steps {
+            let action = if k < repeats * per_decision {
+                first
             } else {
-                after.pos + Vec2::from_angle(after.heading) * (v_after * (t - p.decision_s))
+                Action::Forward
             };
-            for a in &obs.actors {
+            let next = motion_primitive(pose, action, PLAN_STEP_S, p);
+            let blocked = town
+                .obstacle_hit(next.pos, p.radius + self.wall_margin_m)
+                .is_some()
+                || !Self::walkable(town, next.pos, stranded);
+            pose = match (blocked, action) {
+                (false, _) => next,
+                (true, Action::Left | Action::Right) => Pose {
+                    pos: pose.pos,
+                    heading: next.heading,
+                },
+                (true, _) if k > 0 => break,
+                (true, _) => return None,
+            };
+            poses.push(pose);
+        }
+        Some(poses)
+    }
+
+    /// Whether any road user, moving at constant velocity, comes within its margin of the
+    /// planned poses.
+    fn conflicts(&self, obs: &Observation, poses: &[Pose]) -> bool {
+        let p = &self.params;
+        poses.iter().enumerate().any(|(k, pose)| {
+            let t = (k + 1) as f64 * PLAN_STEP_S;
+            obs.actors.iter().any(|a| {
                 let at = a.pos + a.vel * t;
-                let clearance = match a.class {
+                match a.class {
                     ActorClass::Person => {
-                        at.distance(ego_at) - a.half_extent.x - p.radius - self.walker_margin_m
+                        t <= self.walker_horizon_s
+                            && at.distance(pose.pos)
+                                < a.half_extent.x + p.radius + self.walker_margin_m
                     }
                     ActorClass::Vehicle(_) => {
                         let b = Obb {
@@ -121,87 +169,91 @@ impl HeuristicPolicy {
                             half: a.half_extent,
                             heading: a.heading,
                         };
-                        b.distance(ego_at) - p.radius - self.vehicle_margin_m
+                        t <= self.vehicle_horizon_s
+                            && b.distance(pose.pos) < p.radius + self.vehicle_margin_m
                     }
-                };
-                if clearance < 0.0 {
-                    return true;
                 }
-            }
-        }
-        false
+            })
+        })
     }
 
-    /// Whether the pose after `action` is on the walkway (or on the route's crossing) and
-    /// clear of static obstacles.
-    fn admissible(&self, obs: &Observation, action: Action, town: &Town) -> bool {
-        let end: Pose = motion_primitive(obs.ego, action, self.params.decision_s, &self.params);
-        let probe = end.pos + Vec2::from_angle(end.heading) * self.params.radius;
-        let ground_ok = [end.pos, probe].iter().all(|&q| {
-            let g = town.ground_at(q);
-            g.is_walkway() || g == crate::town::Ground::Terrain
-        });
-        ground_ok
-            && town
-                .obstacle_hit(end.pos, self.params.radius + 0.05)
-                .is_none()
-    }
-
-    /// Whether to wait at the kerb: the next crossing is right ahead, and either its signal
-    /// is not WALK or a vehicle would reach it before the ego is across.
-    fn wait_at_kerb(&self, obs: &Observation) -> bool {
+    /// Whether to wait at the kerb: the next crossing is right ahead (or the ego is on the
+    /// sidewalk part of the route's crossing leg, which starts at the sidewalk's centre
+    /// line), and either its signal is not WALK or a vehicle is about to drive over it. At a
+    /// signal the planner trusts WALK but still lets a vehicle arriving within
+    /// `SIGNAL_GAP_S` pass (a red-light runner); at an unsignalised crossing it waits for a
+    /// gap long enough to get across. Once on the crossing surface the ego keeps going.
+    fn wait_at_kerb(&self, obs: &Observation, town: &Town) -> bool {
+        const SIGNAL_GAP_S: f64 = 2.0;
         let Some(c) = obs.next_crossing else {
             return false;
         };
-        if c.distance_m > 1.0 || c.distance_m < -0.2 {
+        if c.distance_m > 1.0 || obs.ground == crate::town::Ground::Crossing {
             return false;
         }
         if c.signal.is_some_and(|s| s != PedSignal::Walk) {
             return true;
         }
-        let time_to_cross = c.length_m / self.params.walk_speed + 1.5;
-        self.conflicts_along_route(obs, time_to_cross)
-    }
-
-    fn conflicts_along_route(&self, obs: &Observation, horizon: f64) -> bool {
-        let straight = Pose {
-            pos: obs.ego.pos,
-            heading: obs.ego.heading + obs.waypoint_in_ego.angle(),
+        let horizon = match c.signal {
+            Some(_) => SIGNAL_GAP_S,
+            None => (c.length_m + c.distance_m.max(0.0)) / self.params.walk_speed + 1.5,
         };
-        let probe = Observation {
-            ego: straight,
-            ..obs.clone()
-        };
-        self.conflicts(&probe, Action::Forward, horizon)
+        let zone = town.crossings[c.crossing].area.inset(-1.5);
+        obs.actors.iter().any(|a| {
+            let ActorClass::Vehicle(_) = a.class else {
+                return false;
+            };
+            let steps = (horizon / PLAN_STEP_S).ceil() as usize;
+            (0..=steps).any(|k| zone.contains(a.pos + a.vel * (k as f64 * PLAN_STEP_S)))
+        })
     }
 }
 
+/// A dynamic-window planner in the spirit of Fox, Burgard and Thrun (1997), over the ego's own
+/// four actions: roll out each turn held for one to three decisions (then walking on) and
+/// walking straight, drop rollouts that leave the walkway, touch an obstacle or come too
+/// close to a road user predicted at constant velocity, and take the first action of the
+/// rollout that ends nearest the route's waypoint. Kerb rules (WALK, gaps) come first; STOP
+/// when nothing is safe.
 impl EgoPolicy for HeuristicPolicy {
     fn name(&self) -> &'static str {
         "heuristic"
     }
 
     fn act(&mut self, obs: &Observation, town: &Town) -> Action {
-        if self.wait_at_kerb(obs) {
+        if self.wait_at_kerb(obs, town) {
             return Action::Stop;
         }
-        let bearing = obs.waypoint_in_ego.angle();
-        let half_turn = self.params.turn / 2.0;
-        let order = if bearing > half_turn {
-            [Action::Left, Action::Forward, Action::Right]
-        } else if bearing < -half_turn {
-            [Action::Right, Action::Forward, Action::Left]
-        } else {
-            [Action::Forward, Action::Left, Action::Right]
-        };
-        let on_crossing = obs.ground == crate::town::Ground::Crossing;
-        for a in order {
-            let ground_ok = on_crossing || self.admissible(obs, a, town);
-            if ground_ok && !self.conflicts(obs, a, self.horizon_s) {
-                return a;
+        let target = obs.ego.pos + obs.waypoint_in_ego.rotated(obs.ego.heading);
+        let plans = [
+            (Action::Forward, 0),
+            (Action::Left, 1),
+            (Action::Right, 1),
+            (Action::Left, 2),
+            (Action::Right, 2),
+            (Action::Left, 3),
+            (Action::Right, 3),
+        ];
+        let mut best: Option<(f64, Action)> = None;
+        for (first, repeats) in plans {
+            let Some(poses) = self.rollout(obs, town, first, repeats) else {
+                continue;
+            };
+            if poses.is_empty() || self.conflicts(obs, &poses) {
+                continue;
+            }
+            // Distance left to the waypoint, plus a small price per extra turning decision so
+            // that ties go to the simpler plan.
+            let end = poses[poses.len() - 1].pos;
+            let score = end.distance(target) + 0.05 * repeats as f64;
+            if best.is_none_or(|(b, _)| score < b) {
+                best = Some((score, first));
             }
         }
-        Action::Stop
+        match best {
+            Some((score, action)) if score < obs.waypoint_in_ego.norm() + 0.5 => action,
+            _ => Action::Stop,
+        }
     }
 }
 

@@ -199,8 +199,20 @@ impl World {
             &mut self.rng,
         );
         let mut report = TickReport::default();
-        let touching = self.contacts_at(start, wanted, wanted_vel);
+        let mut touching = self.contacts_at(start, wanted, wanted_vel);
         let blocked = !touching.is_empty();
+        // A person turning next to a wall or a parked car shuffles round on the spot instead
+        // of walking into it: a LEFT / RIGHT whose arc is blocked only by static things
+        // becomes a turn in place, not a contact. Walking into something is a contact.
+        let static_only = touching.iter().all(|t| {
+            matches!(
+                t,
+                ContactTarget::Static { .. } | ContactTarget::Parked { .. }
+            )
+        });
+        if matches!(action, Action::Left | Action::Right) && static_only {
+            touching.clear();
+        }
         for target in &touching {
             if !self.contacts.contains(target) {
                 report.collisions.push(Collision {
