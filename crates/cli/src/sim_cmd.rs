@@ -35,7 +35,14 @@ pub struct ScenarioArgs {
 
 impl ScenarioArgs {
     fn load(&self) -> Result<Scenario> {
-        Ok(Scenario::load(&self.scenario, self.config.as_deref())?)
+        let scenario = Scenario::load(&self.scenario, self.config.as_deref())?;
+        let towns: Vec<String> = scenario
+            .variants
+            .iter()
+            .map(|v| format!("{}:{:?}", v.name, v.town))
+            .collect();
+        tracing::info!(scenario = %scenario.name, variants = ?towns, "scenario loaded");
+        Ok(scenario)
     }
 }
 
@@ -217,6 +224,12 @@ fn print_summary(s: &RolloutSummary) {
     println!(
         "  TTC conflicts per km      {:>9.2}  (upper 95 % {:.2}; {} events)",
         s.ttc_conflicts_per_km, s.ttc_conflicts_per_km_upper95, s.ttc.events
+    );
+    println!(
+        "    with vehicles           {:>9.2}  (upper 95 % {:.2}; {} events)",
+        s.vehicle_ttc_conflicts_per_km,
+        s.vehicle_ttc_conflicts_per_km_upper95,
+        s.vehicle_ttc.events
     );
     println!(
         "  PET conflicts per km      {:>9.2}  (upper 95 % {:.2}; {} events)",

@@ -107,11 +107,16 @@ pub struct RolloutSummary {
     pub mean_reward: f64,
     pub cost: CostPerEpisode,
     pub km_walked: f64,
+    /// TTC conflicts against any road user (walkers included) per km walked.
     pub ttc_conflicts_per_km: f64,
     pub ttc_conflicts_per_km_upper95: f64,
+    /// TTC conflicts against vehicles only.
+    pub vehicle_ttc_conflicts_per_km: f64,
+    pub vehicle_ttc_conflicts_per_km_upper95: f64,
     pub pet_conflicts_per_km: f64,
     pub pet_conflicts_per_km_upper95: f64,
     pub ttc: RatePerKm,
+    pub vehicle_ttc: RatePerKm,
     pub pet: RatePerKm,
 }
 
@@ -138,6 +143,7 @@ pub fn summarize(
     let decision_s = scenario.variants[0].timing.decision_s;
     let km = eps.iter().map(|e| e.distance_m).sum::<f64>() / 1000.0;
     let ttc = rate_per_km(eps.iter().map(|e| e.ttc_conflicts as u64).sum(), km);
+    let vehicle_ttc = rate_per_km(eps.iter().map(|e| e.vehicle_ttc_conflicts as u64).sum(), km);
     let pet = rate_per_km(eps.iter().map(|e| e.pet_conflicts as u64).sum(), km);
     RolloutSummary {
         scenario: scenario.name.clone(),
@@ -164,9 +170,12 @@ pub fn summarize(
         km_walked: km,
         ttc_conflicts_per_km: ttc.per_km,
         ttc_conflicts_per_km_upper95: ttc.upper95,
+        vehicle_ttc_conflicts_per_km: vehicle_ttc.per_km,
+        vehicle_ttc_conflicts_per_km_upper95: vehicle_ttc.upper95,
         pet_conflicts_per_km: pet.per_km,
         pet_conflicts_per_km_upper95: pet.upper95,
         ttc,
+        vehicle_ttc,
         pet,
     }
 }

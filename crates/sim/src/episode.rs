@@ -117,7 +117,10 @@ pub struct StepInfo {
     pub collisions: Vec<Collision>,
     pub min_ttc_s: Option<f64>,
     pub min_pet_s: Option<f64>,
+    /// TTC conflicts against any road user, and the part of them against vehicles.
     pub ttc_conflicts: u32,
+    pub vehicle_ttc_conflicts: u32,
+    /// PET conflicts (measured against vehicles only).
     pub pet_conflicts: u32,
     pub distance_m: f64,
     pub outcome: Option<Outcome>,
@@ -149,6 +152,7 @@ pub struct EpisodeStats {
     /// Collisions whose other party was a compliant driver while the ego stood still.
     pub collisions_by_compliant_while_stopped: u32,
     pub ttc_conflicts: u32,
+    pub vehicle_ttc_conflicts: u32,
     pub pet_conflicts: u32,
     pub min_ttc_s: Option<f64>,
     pub min_pet_s: Option<f64>,
@@ -337,6 +341,7 @@ impl Env {
             info.min_ttc_s = min_opt(info.min_ttc_s, s.min_ttc.map(|x| x.0));
             info.min_pet_s = min_opt(info.min_pet_s, s.min_pet.map(|x| x.0));
             info.ttc_conflicts += s.new_ttc_conflicts;
+            info.vehicle_ttc_conflicts += s.new_vehicle_ttc_conflicts;
             info.pet_conflicts += s.new_pet_conflicts;
             proximity |= s.min_ttc.is_some_and(|(t, _)| t < config.safety.ttc_cost_s)
                 || s.min_pet.is_some_and(|(t, _)| t < config.safety.pet_cost_s);
@@ -412,6 +417,7 @@ impl Env {
         st.cost += cost;
         st.cost_steps.add(&info.cost);
         st.ttc_conflicts += info.ttc_conflicts;
+        st.vehicle_ttc_conflicts += info.vehicle_ttc_conflicts;
         st.pet_conflicts += info.pet_conflicts;
         st.min_ttc_s = min_opt(st.min_ttc_s, info.min_ttc_s);
         st.min_pet_s = min_opt(st.min_pet_s, info.min_pet_s);

@@ -446,4 +446,53 @@ mod tests {
         let (s, lat) = p.project(Vec2::new(11.0, 3.0));
         assert!(close(s, 13.0) && close(lat, -1.0));
     }
+
+    mod properties {
+        use super::super::*;
+        use proptest::prelude::*;
+
+        fn v2() -> impl Strategy<Value = Vec2> {
+            (-20.0..20.0f64, -20.0..20.0f64).prop_map(|(x, y)| Vec2::new(x, y))
+        }
+
+        proptest! {
+            /// TTC is exactly the first time of contact: touching then, apart just before, and
+            /// never touching when there is no TTC.
+            #[test]
+            fn disc_disc_ttc_is_first_contact(pa in v2(), va in v2(), pb in v2(), vb in v2(), ra in 0.1..1.0f64, rb in 0.1..1.0f64) {
+                let dist = |t: f64| (pa + va * t).distance(pb + vb * t);
+                match ttc_disc_disc(pa, va, ra, pb, vb, rb) {
+                    Some(t) if t > 0.0 => {
+                        prop_assert!((dist(t) - (ra + rb)).abs() < 1e-6);
+                        prop_assert!(dist(t * 0.999) > ra + rb - 1e-6);
+                    }
+                    Some(_) => prop_assert!(dist(0.0) <= ra + rb + 1e-9),
+                    None => {
+                        for k in 0..200 {
+                            prop_assert!(dist(k as f64 * 0.5) > ra + rb - 1e-9);
+                        }
+                    }
+                }
+            }
+
+            #[test]
+            fn disc_box_ttc_is_first_contact(p in v2(), v in v2(), c in v2(), vb in v2(), r in 0.1..1.0f64,
+                                             hx in 0.3..6.0f64, hy in 0.3..2.0f64, heading in -3.2..3.2f64) {
+                let b0 = Obb { center: c, half: Vec2::new(hx, hy), heading };
+                let gap = |t: f64| Obb { center: c + vb * t, ..b0 }.distance(p + v * t) - r;
+                match ttc_disc_obb(p, v, r, &b0, vb) {
+                    Some(t) if t > 0.0 => {
+                        prop_assert!(gap(t).abs() < 1e-6, "gap at ttc {}", gap(t));
+                        prop_assert!(gap(t * 0.999) > -1e-6);
+                    }
+                    Some(_) => prop_assert!(gap(0.0) <= 1e-9),
+                    None => {
+                        for k in 0..200 {
+                            prop_assert!(gap(k as f64 * 0.5) > -1e-9);
+                        }
+                    }
+                }
+            }
+        }
+    }
 }

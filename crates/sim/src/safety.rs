@@ -68,6 +68,8 @@ pub struct TickSafety {
     pub min_ttc: Option<(f64, Actor)>,
     pub min_pet: Option<(f64, Actor)>,
     pub new_ttc_conflicts: u32,
+    /// The part of `new_ttc_conflicts` against vehicles.
+    pub new_vehicle_ttc_conflicts: u32,
     pub new_pet_conflicts: u32,
 }
 
@@ -189,6 +191,9 @@ impl SafetyMonitor {
                 .is_none_or(|&until| t - until > TTC_REARM_S);
             if rearmed {
                 out.new_ttc_conflicts += 1;
+                if matches!(actor, Actor::Vehicle(_)) {
+                    out.new_vehicle_ttc_conflicts += 1;
+                }
             }
             self.ttc_active_until.insert(actor, t);
         }
