@@ -121,8 +121,9 @@ pub struct EgoDisc {
     pub radius: f64,
 }
 
-/// Shortest route between walk-graph nodes (Dijkstra), excluding `from`.
-pub fn shortest_route(town: &Town, from: usize, to: usize) -> Option<Vec<usize>> {
+/// Shortest walking distances from `from` to every walk-graph node (Dijkstra), with each
+/// node's predecessor on its shortest path (`usize::MAX` for `from` and unreachable nodes).
+pub fn walk_distances(town: &Town, from: usize) -> (Vec<f64>, Vec<usize>) {
     #[derive(PartialEq)]
     struct Item(f64, usize);
     impl Eq for Item {}
@@ -143,9 +144,6 @@ pub fn shortest_route(town: &Town, from: usize, to: usize) -> Option<Vec<usize>>
     dist[from] = 0.0;
     heap.push(Item(0.0, from));
     while let Some(Item(d, u)) = heap.pop() {
-        if u == to {
-            break;
-        }
         if d > dist[u] {
             continue;
         }
@@ -158,12 +156,23 @@ pub fn shortest_route(town: &Town, from: usize, to: usize) -> Option<Vec<usize>>
             }
         }
     }
-    if !dist[to].is_finite() {
+    (dist, prev)
+}
+
+/// The nodes after `from` on the shortest route to `to`, or `None` if unreachable or equal.
+pub fn shortest_route(town: &Town, from: usize, to: usize) -> Option<Vec<usize>> {
+    let (dist, prev) = walk_distances(town, from);
+    route_to(&dist, &prev, to)
+}
+
+/// Reconstructs the route to `to` from `walk_distances`' output.
+pub fn route_to(dist: &[f64], prev: &[usize], to: usize) -> Option<Vec<usize>> {
+    if !dist[to].is_finite() || prev[to] == usize::MAX {
         return None;
     }
     let mut route = vec![to];
     let mut u = to;
-    while prev[u] != from && prev[u] != usize::MAX {
+    while prev[prev[u]] != usize::MAX {
         u = prev[u];
         route.push(u);
     }

@@ -5,7 +5,7 @@
 //! and the reward measures progress along the route, so that cutting across a road outside a
 //! crossing earns nothing.
 
-use crate::crowd::shortest_route;
+use crate::crowd::{route_to, walk_distances};
 use crate::geom::Path;
 use crate::math::Vec2;
 use crate::scenario::{CrossingRequirement, Range};
@@ -135,15 +135,23 @@ pub fn sample_route(
             }
             CrossingRequirement::Any => {
                 let start = rng.random_range(0..town.walk_nodes.len());
-                let goal = rng.random_range(0..town.walk_nodes.len());
-                let nodes = shortest_route(town, start, goal)?;
-                let mut points = vec![town.walk_nodes[start].pos];
-                points.extend(nodes.iter().map(|&n| town.walk_nodes[n].pos));
-                let p = Path::new(dedup(points));
-                if p.length() < length.lo || p.length() > length.hi {
+                let (dist, prev) = walk_distances(town, start);
+                let goals: Vec<usize> = (0..dist.len())
+                    .filter(|&n| (length.lo..=length.hi).contains(&dist[n]))
+                    .collect();
+                if goals.is_empty() {
                     continue;
                 }
-                Route::from_points(town, p.points().to_vec())
+                let goal = goals[rng.random_range(0..goals.len())];
+                let Some(nodes) = route_to(&dist, &prev, goal) else {
+                    continue;
+                };
+                let mut points = vec![town.walk_nodes[start].pos];
+                points.extend(nodes.iter().map(|&n| town.walk_nodes[n].pos));
+                match Route::from_points(town, points) {
+                    Some(r) if (length.lo..=length.hi).contains(&r.length()) => Some(r),
+                    _ => continue,
+                }
             }
             _ => {
                 let candidates = candidate_crossings(town, req);

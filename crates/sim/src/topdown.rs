@@ -7,8 +7,14 @@
 //! vehicle signals in their current state, the ego's route and goal, parked and moving
 //! vehicles (coloured by kind, heading shown by a light triangle at the front, non-compliant
 //! drivers outlined in red), walkers (waiting ones highlighted), the ego with its heading and
-//! trail, and conflict / collision markers. On top sit the title line, a legend of the colours
-//! that appear in the image (text from `font8x8` bitmap glyphs) and a 10 m scale bar.
+//! trail, and conflict / collision markers, and a 10 m scale bar in the map's bottom-right
+//! corner.
+//!
+//! Nothing else covers the map. The image is the map with a title strip above it (only when
+//! there is a title) and a legend panel to its right listing the colours that appear in the
+//! map, in as many columns as the map's height needs; text is `font8x8` bitmap glyphs, doubled
+//! when the map is at least 600 px wide. The map occupies columns `0..map_w` and rows
+//! `title_h..title_h + map_h` of the image, which [`map_area`] returns.
 //!
 //! Sizes are in metres scaled by `pixels_per_m`, with a floor in pixels so that small things
 //! (poles, walkers, the ego, markers) stay visible in a whole-town overview.
@@ -22,8 +28,8 @@ use crate::traffic::VehicleKind;
 use crate::world::World;
 use font8x8::UnicodeFonts;
 use tiny_skia::{
-    ColorU8, FillRule, LineCap, LineJoin, Paint, PathBuilder, Pixmap, PremultipliedColorU8, Stroke,
-    Transform,
+    ColorU8, FillRule, IntRect, LineCap, LineJoin, Paint, PathBuilder, Pixmap,
+    PremultipliedColorU8, Stroke, Transform,
 };
 
 /// What a marker marks.
@@ -79,19 +85,65 @@ pub enum SnapshotError {
 /// Largest image side; beyond it the PNG is too big to look at and slow to encode.
 const MAX_SIDE: u32 = 8000;
 
-/// Draws the world, with `route` if given, as `opts` asks.
+/// Draws the world, with `route` if given, as `opts` asks: the map where [`map_area`] says,
+/// the title strip above it and the legend panel to its right.
 pub fn render(
     world: &World,
     route: Option<&Route>,
     opts: &SnapshotOptions,
 ) -> Result<Pixmap, SnapshotError> {
+    draw_map(world, route, opts)?.frame(&opts.title)
+}
+
+/// Where [`render`] puts the map in its image: x 0, y the title strip's height (0 without a
+/// title), and the map's own size, `ceil(side * pixels_per_m)` each way. The legend panel
+/// takes the columns right of the map.
+pub fn map_area(world: &World, opts: &SnapshotOptions) -> Result<IntRect, SnapshotError> {
     let view = View::new(world, opts)?;
-    // Within MAX_SIDE this fails only if the buffer cannot be had, which is a size problem too.
-    let pixmap = Pixmap::new(view.width, view.height).ok_or(SnapshotError::TooLarge {
-        width: view.width,
-        height: view.height,
+    let title_h = title_height(&opts.title, text_scale(view.width));
+    Ok(
+        IntRect::from_xywh(0, title_h as i32, view.width, view.height)
+            .expect("a map is at least 1x1 px and at most MAX_SIDE"),
+    )
+}
+
+fn too_large(width: u32, height: u32) -> SnapshotError {
+    SnapshotError::TooLarge {
+        width,
+        height,
         max: MAX_SIDE,
-    })?;
+    }
+}
+
+fn check_size(width: u32, height: u32) -> Result<(), SnapshotError> {
+    if width > MAX_SIDE || height > MAX_SIDE {
+        Err(too_large(width, height))
+    } else {
+        Ok(())
+    }
+}
+
+/// The map alone, scale bar included, with the legend entries it used.
+fn draw_map(
+    world: &World,
+    route: Option<&Route>,
+    opts: &SnapshotOptions,
+) -> Result<Canvas, SnapshotError> {
+    let view = View::new(world, opts)?;
+    // Refuse before drawing what the title strip and the narrowest possible legend panel
+    // (the ground always gives an entry) would take past the limit.
+    let scale = text_scale(view.width);
+    let min_panel = Key::ALL
+        .iter()
+        .map(|&k| Legend::new(vec![k], view.height, scale).width)
+        .min()
+        .unwrap_or(0);
+    check_size(
+        view.width.saturating_add(min_panel),
+        view.height + title_height(&opts.title, scale),
+    )?;
+    // Within MAX_SIDE this fails only if the buffer cannot be had, which is a size problem too.
+    let pixmap = Pixmap::new(view.width, view.height).ok_or(too_large(view.width, view.height))?;
     let mut c = Canvas {
         pixmap,
         view,
@@ -110,8 +162,8 @@ pub fn render(
     c.walkers(world);
     c.ego(world, &opts.trail);
     c.markers(&opts.markers);
-    c.overlays(&opts.title);
-    Ok(c.pixmap)
+    c.scale_bar(scale);
+    Ok(c)
 }
 
 /// Renders and writes a PNG to `path`.
@@ -216,7 +268,10 @@ const COLLISION: Rgba = Rgba::opaque(230, 20, 20);
 
 const INK: Rgba = Rgba::opaque(20, 20, 20);
 const SWATCH_EDGE: Rgba = Rgba::opaque(90, 90, 90);
+/// Behind the scale bar, over the map.
 const PANEL: Rgba = Rgba(255, 255, 255, 205);
+/// The title strip and the legend panel, beside the map.
+const SIDE: Rgba = Rgba::opaque(240, 240, 240);
 
 // ---------------------------------------------------------------------------------------------
 // Legend
@@ -997,81 +1052,61 @@ impl Canvas {
         }
     }
 
-    // Overlays: title, legend, scale bar.
+    // Around the map: title strip and legend panel.
 
-    fn overlays(&mut self, title: &str) {
-        let scale: u32 = if self.view.width >= 600 { 2 } else { 1 };
-        let s = scale as f32;
-        let pad = 4.0 * s;
-        let mut top = pad;
-        if !title.is_empty() {
-            let w = text_width(title, scale) as f32;
-            self.fill_px_rect(pad, top, w + 2.0 * pad, 8.0 * s + 2.0 * pad, PANEL);
-            self.draw_text(2.0 * pad, top + pad, title, scale, INK);
-            top += 8.0 * s + 3.0 * pad;
-        }
-        let bar = self.scale_bar(scale);
-        self.legend(top, scale, bar);
-    }
-
-    /// Draws the legend from `top` in as many columns as needed, keeping to the left half
-    /// of the image so that it never hides the centre, where a crop puts the ego, and above
-    /// the scale bar whose top-left corner is `bar` where the two would meet. Entries that
-    /// still do not fit are summed up as "+N more".
-    fn legend(&mut self, top: f32, scale: u32, bar: (f32, f32)) {
-        let keys: Vec<Key> = Key::ALL
+    fn used_keys(&self) -> Vec<Key> {
+        Key::ALL
             .iter()
             .copied()
             .filter(|&k| self.used[k as usize])
-            .collect();
-        if keys.is_empty() {
-            return;
-        }
-        let s = scale as f32;
-        let (pad, row_h, swatch, gap) = (4.0 * s, 9.0 * s, 8.0 * s, 3.0 * s);
-        let label_w = keys
-            .iter()
-            .map(|k| text_width(k.entry().0, scale))
-            .max()
-            .unwrap_or(0) as f32;
-        // Each column carries its own padding, so the box is `cols * col_step` wide.
-        let col_step = swatch + gap + label_w + 2.0 * pad;
-        let (w, h) = (self.view.width as f32, self.view.height as f32);
-        let max_cols = (((w / 2.0 - 2.0 * pad) / col_step).floor() as usize).max(1);
-        let rows_above =
-            |bottom: f32| (((bottom - top - 2.0 * pad + s) / row_h).floor() as usize).max(1);
-        let mut rows = rows_above(h - pad);
-        let mut cols = keys.len().div_ceil(rows).min(max_cols);
-        if pad + cols as f32 * col_step > bar.0 {
-            rows = rows_above(bar.1 - pad);
-            cols = keys.len().div_ceil(rows).min(max_cols);
-        }
-        let rows = rows.min(keys.len());
-        let capacity = rows * cols;
-        let shown = if keys.len() > capacity {
-            capacity - 1
+            .collect()
+    }
+
+    /// The whole image: the map under the title strip, with the legend panel to its right.
+    /// The image is as wide as the map and the panel together, or as the title where that is
+    /// wider (up to the size limit, beyond which the title is cut).
+    fn frame(self, title: &str) -> Result<Pixmap, SnapshotError> {
+        let (map_w, map_h) = (self.view.width, self.view.height);
+        let scale = text_scale(map_w);
+        let pad = 4 * scale;
+        let title_h = title_height(title, scale);
+        let legend = Legend::new(self.used_keys(), map_h, scale);
+        let title_w = if title.is_empty() {
+            0
         } else {
-            keys.len()
+            text_width(title, scale) + 2 * pad
         };
-        let (box_w, box_h) = (cols as f32 * col_step, 2.0 * pad + rows as f32 * row_h - s);
-        self.fill_px_rect(pad, top, box_w, box_h, PANEL);
-        self.stroke_px_rect(pad, top, box_w, box_h, 1.0, SWATCH_EDGE);
-        let slot = |i: usize| {
-            (
-                2.0 * pad + (i / rows) as f32 * col_step,
-                top + pad + (i % rows) as f32 * row_h,
-            )
-        };
-        for (i, key) in keys.iter().take(shown).enumerate() {
-            let (label, colour, kind) = key.entry();
-            let (x, y) = slot(i);
-            self.swatch(x, y, swatch, colour, kind);
-            self.draw_text(x + swatch + gap, y, label, scale, INK);
+        let width = map_w
+            .saturating_add(legend.width)
+            .max(title_w.min(MAX_SIDE));
+        let height = title_h + map_h;
+        check_size(width, height)?;
+        let mut out = Pixmap::new(width, height).ok_or(too_large(width, height))?;
+        out.pixels_mut().fill(SIDE.premultiplied());
+        let (map_w, w) = (map_w as usize, width as usize);
+        for (y, row) in self.pixmap.pixels().chunks_exact(map_w).enumerate() {
+            let at = (y + title_h as usize) * w;
+            out.pixels_mut()[at..at + map_w].copy_from_slice(row);
         }
-        if shown < keys.len() {
-            let (x, y) = slot(shown);
-            let more = format!("+{} more", keys.len() - shown);
-            self.draw_text(x, y, &more, scale, INK);
+        let mut c = Canvas {
+            pixmap: out,
+            ..self
+        };
+        c.draw_text(pad as f32, pad as f32, title, scale, INK);
+        c.legend(&legend, map_w as f32, title_h as f32);
+        Ok(c.pixmap)
+    }
+
+    /// Draws `legend` in its panel, whose top-left corner is (`x0`, `y0`).
+    fn legend(&mut self, legend: &Legend, x0: f32, y0: f32) {
+        let s = legend.scale as f32;
+        let (swatch, gap) = (8.0 * s, 3.0 * s);
+        for (i, key) in legend.keys.iter().enumerate() {
+            let (label, colour, kind) = key.entry();
+            let (x, y) = legend.slot(i);
+            let (x, y) = (x0 + x, y0 + y);
+            self.swatch(x, y, swatch, colour, kind);
+            self.draw_text(x + swatch + gap, y, label, legend.scale, INK);
         }
     }
 
@@ -1101,8 +1136,8 @@ impl Canvas {
         }
     }
 
-    /// A 10 m bar in the bottom-right corner; returns the top-left corner of its panel.
-    fn scale_bar(&mut self, scale: u32) -> (f32, f32) {
+    /// A 10 m bar in the map's bottom-right corner.
+    fn scale_bar(&mut self, scale: u32) {
         let s = scale as f32;
         let pad = 4.0 * s;
         let label = "10 m";
@@ -1120,13 +1155,12 @@ impl Canvas {
         for x in [bar_x, bar_x + bar - s] {
             self.fill_px_rect(x, bar_y - 4.0 * s, s, 4.0 * s, INK);
         }
-        (x0, y0)
     }
 
     /// Blits 8x8 glyphs, each set bit a `scale` x `scale` square; unknown characters show
     /// as '?'. Pixels outside the image are dropped.
     fn draw_text(&mut self, x: f32, y: f32, text: &str, scale: u32, c: Rgba) {
-        let (w, h) = (self.view.width as i64, self.view.height as i64);
+        let (w, h) = (self.pixmap.width() as i64, self.pixmap.height() as i64);
         let colour = c.premultiplied();
         let pixels = self.pixmap.pixels_mut();
         let (x0, y0, s) = (x.round() as i64, y.round() as i64, scale as i64);
@@ -1158,6 +1192,74 @@ impl Canvas {
 
 fn text_width(text: &str, scale: u32) -> u32 {
     text.chars().count() as u32 * 8 * scale
+}
+
+/// Glyph scale for a map `map_w` px wide: doubled from 600 px.
+fn text_scale(map_w: u32) -> u32 {
+    if map_w >= 600 { 2 } else { 1 }
+}
+
+/// The title strip: one line of glyphs with `4 * scale` px above and below; none without a
+/// title.
+fn title_height(title: &str, scale: u32) -> u32 {
+    if title.is_empty() { 0 } else { 16 * scale }
+}
+
+/// The legend panel's grid: entries top to bottom, in a further column each time the map's
+/// height runs out, so that none is dropped.
+#[derive(Clone, Debug)]
+struct Legend {
+    keys: Vec<Key>,
+    scale: u32,
+    rows: usize,
+    /// A column's width: swatch, gap, the longest label and `2 * pad` to the next column.
+    col_step: f32,
+    /// The panel's width in pixels, 0 without entries.
+    width: u32,
+}
+
+impl Legend {
+    /// Lays out `keys` in a panel `height` px tall (the map's height).
+    fn new(keys: Vec<Key>, height: u32, scale: u32) -> Self {
+        let s = scale as f32;
+        let (pad, row_h, swatch, gap) = (4.0 * s, 9.0 * s, 8.0 * s, 3.0 * s);
+        let label_w = keys
+            .iter()
+            .map(|k| text_width(k.entry().0, scale))
+            .max()
+            .unwrap_or(0) as f32;
+        let col_step = swatch + gap + label_w + 2.0 * pad;
+        // Rows from `pad` down, the last glyph ending `pad` above the bottom; at least one.
+        let fit = (((height as f32 - 2.0 * pad + s) / row_h).floor() as usize).max(1);
+        let cols = keys.len().div_ceil(fit);
+        // As many rows as the columns need, so the columns come out even.
+        let rows = keys.len().div_ceil(cols.max(1));
+        // `pad` left of the first column; the last one's `2 * pad` leaves `pad` on the right.
+        let width = (cols as f32 * col_step).ceil() as u32;
+        Self {
+            keys,
+            scale,
+            rows,
+            col_step,
+            width,
+        }
+    }
+
+    /// Columns in use; `new` leaves none empty.
+    #[cfg(test)]
+    fn cols(&self) -> usize {
+        self.keys.len().div_ceil(self.rows.max(1))
+    }
+
+    /// Top-left corner of entry `i`'s swatch, from the panel's top-left corner.
+    fn slot(&self, i: usize) -> (f32, f32) {
+        let s = self.scale as f32;
+        let (pad, row_h) = (4.0 * s, 9.0 * s);
+        (
+            pad + (i / self.rows) as f32 * self.col_step,
+            pad + (i % self.rows) as f32 * row_h,
+        )
+    }
 }
 
 #[cfg(test)]
@@ -1197,15 +1299,22 @@ mod tests {
         let opts = SnapshotOptions {
             pixels_per_m: 4.0,
             crop: Some((world.ego.pos, 40.0)),
+            title: "crop".into(),
             ..Default::default()
         };
         let p = render(world, route, &opts).unwrap();
-        assert_eq!((p.width(), p.height()), (320, 320));
+        let area = map_area(world, &opts).unwrap();
+        // Below a 16 px title strip (x1 glyphs under 600 px), at the left edge.
+        assert_eq!((area.x(), area.y()), (0, 16));
+        assert_eq!((area.width(), area.height()), (320, 320));
+        assert_eq!(p.height(), 16 + 320);
+        assert!(p.width() > 320, "no room for the legend: {}", p.width());
         let (x, y) = View::new(world, &opts).unwrap().px(world.ego.pos);
         assert_eq!((x.floor(), y.floor()), (160.0, 160.0));
-        assert_eq!(rgb_at(&p, x as u32, y as u32), rgb(EGO));
+        let (x, y) = (x as u32, y as u32 + area.y() as u32);
+        assert_eq!(rgb_at(&p, x, y), rgb(EGO));
         // The ego is a small disc, not the whole picture.
-        assert_ne!(rgb_at(&p, x as u32 + 40, y as u32), rgb(EGO));
+        assert_ne!(rgb_at(&p, x + 40, y), rgb(EGO));
     }
 
     #[test]
@@ -1214,12 +1323,124 @@ mod tests {
         let world = env.world().unwrap();
         let opts = SnapshotOptions {
             pixels_per_m: 1.0,
+            title: "full town".into(),
             ..Default::default()
         };
         let p = render(world, None, &opts).unwrap();
+        let area = map_area(world, &opts).unwrap();
         let size = world.town.bounds.size();
-        assert_eq!(p.width(), size.x.ceil() as u32);
-        assert_eq!(p.height(), size.y.ceil() as u32);
+        assert_eq!(area.width(), size.x.ceil() as u32);
+        assert_eq!(area.height(), size.y.ceil() as u32);
+        let scale = text_scale(area.width());
+        assert_eq!(area.y() as u32, title_height(&opts.title, scale));
+        assert_eq!(p.height(), area.y() as u32 + area.height());
+        assert!(p.width() > area.width());
+        // The strip above the map is plain left of the title's padding, and the map's first
+        // and last rows are the map drawn on its own.
+        assert_eq!(rgb_at(&p, 0, 0), rgb(SIDE));
+        let map = draw_map(world, None, &opts).unwrap().pixmap;
+        for y in [0, area.height() - 1] {
+            for x in 0..area.width() {
+                assert_eq!(
+                    p.pixel(x, y + area.y() as u32),
+                    map.pixel(x, y),
+                    "({x}, {y})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn legend_panel_sits_right_of_the_map_and_hides_none_of_it() {
+        let env = env();
+        let world = env.world().unwrap();
+        let route = env.route().map(|t| &t.route);
+        let opts = SnapshotOptions {
+            pixels_per_m: 7.0,
+            crop: Some((world.ego.pos, 30.0)),
+            trail: vec![world.ego.pos - Vec2::new(3.0, 0.0), world.ego.pos],
+            markers: vec![Marker {
+                pos: world.ego.pos + Vec2::new(2.0, 2.0),
+                kind: MarkerKind::TtcConflict,
+            }],
+            title: "crowded-sidewalk  seed 1".into(),
+        };
+        let map = draw_map(world, route, &opts).unwrap();
+        let keys = map.used_keys();
+        let p = render(world, route, &opts).unwrap();
+        let area = map_area(world, &opts).unwrap();
+        let (map_w, map_h, top) = (area.width(), area.height(), area.y() as u32);
+        assert_eq!((map_w, map_h), (420, 420));
+        let legend = Legend::new(keys.clone(), map_h, text_scale(map_w));
+        assert_eq!(legend.cols(), 1, "{} entries fit one column", keys.len());
+        assert_eq!(p.width(), map_w + legend.width);
+        assert_eq!(p.height(), top + map_h);
+        // Every map pixel is what the map alone has there: the legend and title cover none.
+        for y in 0..map_h {
+            for x in 0..map_w {
+                assert_eq!(
+                    p.pixel(x, y + top),
+                    map.pixmap.pixel(x, y),
+                    "map pixel ({x}, {y}) changed"
+                );
+            }
+        }
+        // Plain panel just right of the map, in the margin left of the swatches, all down.
+        for y in 0..p.height() {
+            assert_eq!(rgb_at(&p, map_w + 1, y), rgb(SIDE), "row {y}");
+        }
+        // Each entry's swatch is inside the panel.
+        for i in 0..keys.len() {
+            let (x, y) = legend.slot(i);
+            assert!(x >= 0.0 && x + 8.0 <= legend.width as f32, "entry {i}");
+            assert!(y >= 0.0 && y + 8.0 <= map_h as f32, "entry {i}");
+        }
+    }
+
+    #[test]
+    fn legend_wraps_into_columns_instead_of_dropping_entries() {
+        let all = Key::ALL.to_vec();
+        for (height, scale) in [(100, 1), (420, 1), (120, 2), (1300, 2), (1, 1)] {
+            let legend = Legend::new(all.clone(), height, scale);
+            assert!(
+                legend.rows * legend.cols() >= all.len(),
+                "{height} px x{scale}"
+            );
+            // Even columns: no column is left empty.
+            assert!(
+                (legend.cols() - 1) * legend.rows < all.len(),
+                "{height} px x{scale}"
+            );
+            let s = scale as f32;
+            let last_row = legend.slot(legend.rows - 1).1 + 8.0 * s;
+            assert!(
+                legend.rows == 1 || last_row <= height as f32 - 4.0 * s,
+                "{height} px x{scale}: rows end at {last_row}"
+            );
+            let last_col = legend.slot((legend.cols() - 1) * legend.rows).0;
+            assert!(last_col < legend.width as f32);
+        }
+        assert_eq!(Legend::new(all.clone(), 100, 1).cols(), 5);
+        assert_eq!(Legend::new(all.clone(), 1300, 2).cols(), 1);
+
+        // A short map gets a wider panel, not a taller image or lost entries.
+        let env = env();
+        let world = env.world().unwrap();
+        let opts = SnapshotOptions {
+            pixels_per_m: 4.0,
+            crop: Some((world.ego.pos, 6.0)),
+            ..Default::default()
+        };
+        let keys = draw_map(world, None, &opts).unwrap().used_keys();
+        let legend = Legend::new(keys.clone(), 48, 1);
+        assert!(
+            legend.cols() >= 2,
+            "{} entries in {} column",
+            keys.len(),
+            legend.cols()
+        );
+        let p = render(world, None, &opts).unwrap();
+        assert_eq!((p.width(), p.height()), (48 + legend.width, 48));
     }
 
     #[test]
@@ -1237,6 +1458,36 @@ mod tests {
                 assert!(e.to_string().contains("--pixels-per-m"), "{e}");
             }
             other => panic!("expected TooLarge, got {:?}", other.map(|p| p.width())),
+        }
+        assert!(matches!(
+            map_area(world, &opts),
+            Err(SnapshotError::TooLarge { .. })
+        ));
+        // A map within the limit is refused where the title strip or the panel takes the
+        // whole image past it (before anything is drawn).
+        let c = world.ego.pos;
+        let cases = [
+            // 7990 px square map, and the panel beside it.
+            (Some((c, 3995.0)), "", (true, false)),
+            // And a title strip above it.
+            (Some((c, 3995.0)), "title", (true, true)),
+        ];
+        for (crop, title, (too_wide, too_tall)) in cases {
+            let opts = SnapshotOptions {
+                pixels_per_m: 1.0,
+                crop,
+                title: title.into(),
+                ..Default::default()
+            };
+            let area = map_area(world, &opts).unwrap();
+            assert!(area.width() <= MAX_SIDE && area.height() <= MAX_SIDE);
+            match render(world, None, &opts) {
+                Err(SnapshotError::TooLarge { width, height, .. }) => {
+                    assert_eq!(width > MAX_SIDE, too_wide, "{width}x{height}");
+                    assert_eq!(height > MAX_SIDE, too_tall, "{width}x{height}");
+                }
+                other => panic!("expected TooLarge, got {:?}", other.map(|p| p.width())),
+            }
         }
     }
 
@@ -1256,9 +1507,10 @@ mod tests {
             ..Default::default()
         };
         let p = render(world, None, &opts).unwrap();
+        let top = map_area(world, &opts).unwrap().y() as u32;
         // 20 m north of the centre is 80 px above it.
-        assert_eq!(rgb_at(&p, 160, 80), rgb(COLLISION));
-        assert_ne!(rgb_at(&p, 160, 240), rgb(COLLISION));
+        assert_eq!(rgb_at(&p, 160, top + 80), rgb(COLLISION));
+        assert_ne!(rgb_at(&p, 160, top + 240), rgb(COLLISION));
     }
 
     #[test]
@@ -1371,5 +1623,64 @@ mod tests {
             std::path::Path::new("/tmp/topdown_crop.png"),
         )
         .unwrap();
+
+        // What `wayguard sim snapshot --crop-m 30 --pixels-per-m 7` shows: a 420 px crop
+        // around the ego after 200 decisions of the heuristic policy.
+        use crate::policy::{EgoPolicy, HeuristicPolicy};
+        let mut env = Env::new(Scenario::load("signalized-crossing", None).unwrap()).unwrap();
+        let mut obs = env.reset(1).unwrap();
+        let mut policy = HeuristicPolicy::new(env.world().unwrap().ego_params);
+        let mut trail = vec![obs.ego.pos];
+        let mut markers = Vec::new();
+        let mut steps = 0;
+        for _ in 0..200 {
+            let step = env.step(policy.act(&obs, env.town()));
+            steps += 1;
+            obs = step.obs;
+            trail.push(obs.ego.pos);
+            if step.info.ttc_conflicts > 0 {
+                markers.push(Marker {
+                    pos: obs.ego.pos,
+                    kind: MarkerKind::TtcConflict,
+                });
+            }
+            if step.info.pet_conflicts > 0 {
+                markers.push(Marker {
+                    pos: obs.ego.pos,
+                    kind: MarkerKind::PetConflict,
+                });
+            }
+            markers.extend(step.info.collisions.iter().map(|c| Marker {
+                pos: c.pos,
+                kind: MarkerKind::Collision,
+            }));
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        let world = env.world().unwrap();
+        let opts = SnapshotOptions {
+            pixels_per_m: 7.0,
+            crop: Some((obs.ego.pos, 30.0)),
+            trail,
+            markers,
+            title: format!(
+                "signalized-crossing  seed 1  t = {:.1} s  heuristic, {steps} steps",
+                world.time
+            ),
+        };
+        let path = std::path::Path::new("/tmp/topdown_crop_panel.png");
+        save_png(world, env.route().map(|t| &t.route), &opts, path).unwrap();
+        let area = map_area(world, &opts).unwrap();
+        let p = render(world, env.route().map(|t| &t.route), &opts).unwrap();
+        eprintln!(
+            "{}: {}x{} image, map {}x{} at (0, {}), {steps} steps",
+            path.display(),
+            p.width(),
+            p.height(),
+            area.width(),
+            area.height(),
+            area.y()
+        );
     }
 }
