@@ -45,11 +45,37 @@ pub struct Walker {
     pub signal_compliant: bool,
     /// Crossing the walker is on or about to step on.
     pub crossing: Option<usize>,
+    /// The current leg of the route, from `last_node` to `route[0]`.
+    pub leg: Leg,
     pub waiting: bool,
     /// Height and appearance for the renderer; `gait_phase` advances with distance walked.
     pub height: f64,
     pub style: u32,
     pub gait_phase: f64,
+}
+
+/// One leg of a walker's route, precomputed when the walker reaches a node.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct Leg {
+    pub from: Vec2,
+    pub dir: Vec2,
+    pub length: f64,
+    /// The end node shifted to the walker's side of the leg.
+    pub target: Vec2,
+}
+
+impl Leg {
+    fn new(town: &Town, from: usize, to: usize, lateral_offset: f64) -> Self {
+        let (a, b) = (town.walk_nodes[from].pos, town.walk_nodes[to].pos);
+        let dir = (b - a).normalized();
+        let half_width = edge_between(town, from, to).map_or(0.0, |e| e.half_width);
+        Self {
+            from: a,
+            dir,
+            length: a.distance(b),
+            target: b - dir.perp() * lateral_offset.min(half_width),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Default)]
@@ -255,12 +281,14 @@ impl Crowd {
                 lateral_offset: rng.random_range(0.0..edge.half_width.max(0.01)),
                 signal_compliant: rng.random_bool(compliance),
                 crossing: None,
+                leg: Leg::default(),
                 waiting: false,
                 height: rng.random_range(1.5..1.95),
                 style: rng.random_range(0..64),
                 gait_phase: rng.random_range(0.0..2.0 * PI),
             };
             extend_route(town, &mut w, first, rng);
+            w.leg = Leg::new(town, w.last_node, first, w.lateral_offset);
             crowd.walkers.push(w);
         }
         crowd
@@ -364,15 +392,7 @@ impl Crowd {
         i: usize,
     ) -> (Vec2, bool) {
         let w = &self.walkers[i];
-        let target_node = w.route[0];
-        let from = town.walk_nodes[w.last_node].pos;
-        let to = town.walk_nodes[target_node].pos;
-        let edge_dir = (to - from).normalized();
-        let target = to
-            - edge_dir.perp()
-                * w.lateral_offset.min(
-                    edge_between(town, w.last_node, target_node).map_or(0.0, |e| e.half_width),
-                );
+        let (edge_dir, target) = (w.leg.dir, w.leg.target);
         let waiting = self.must_wait(town, plan, traffic, w, t);
         let desired = if waiting {
             Vec2::ZERO
@@ -447,9 +467,13 @@ impl Crowd {
         let center = crossing.area.center();
         traffic.vehicles.iter().any(|v| {
             let rel = center - v.pos;
-            let closing = v.velocity().dot(rel.normalized());
-            let dist = rel.norm();
-            dist < 60.0 && closing > 1.0 && dist / closing < CROSSING_GAP_S
+            let d2 = rel.norm2();
+            if d2 > 60.0 * 60.0 {
+                return false;
+            }
+            let dist = d2.sqrt();
+            let closing = v.velocity().dot(rel) / dist.max(1e-9);
+            closing > 1.0 && dist / closing < CROSSING_GAP_S
         })
     }
 }
@@ -458,10 +482,10 @@ impl Crowd {
 /// end of the route.
 fn advance_route(town: &Town, w: &mut Walker, rng: &mut ChaCha8Rng) {
     let target = w.route[0];
-    let to = town.walk_nodes[target].pos;
-    let from = town.walk_nodes[w.last_node].pos;
-    let along = (w.pos - from).dot((to - from).normalized());
-    let reached = w.pos.distance(to) < ARRIVAL_M + w.lateral_offset || along >= from.distance(to);
+    let leg = w.leg;
+    let along = (w.pos - leg.from).dot(leg.dir);
+    let to = leg.from + leg.dir * leg.length;
+    let reached = along >= leg.length || w.pos.distance(to) < ARRIVAL_M + w.lateral_offset;
     if !reached {
         return;
     }
@@ -471,6 +495,7 @@ fn advance_route(town: &Town, w: &mut Walker, rng: &mut ChaCha8Rng) {
         extend_route(town, w, target, rng);
     }
     let next = w.route[0];
+    w.leg = Leg::new(town, w.last_node, next, w.lateral_offset);
     w.crossing = match edge_between(town, w.last_node, next).map(|e| e.kind) {
         Some(WalkEdgeKind::Crossing(c)) => Some(c),
         _ => None,
