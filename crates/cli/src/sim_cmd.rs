@@ -8,7 +8,7 @@ use wayguard_eval::bench::bench_sim;
 use wayguard_eval::rollout::{RolloutSummary, run_baseline, summarize};
 use wayguard_sim::episode::Outcome;
 use wayguard_sim::policy::{BASELINES, baseline};
-use wayguard_sim::topdown::{Marker, MarkerKind, SnapshotOptions, save_png};
+use wayguard_sim::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_sim::{Env, Scenario, derive_seed};
 
 #[derive(Subcommand)]
@@ -255,24 +255,9 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
     let mut outcome = None;
     for _ in 0..args.steps {
         let step = env.step(policy.act(&obs, env.town()));
+        markers.extend(Marker::from_step(&step));
         obs = step.obs;
         trail.push(obs.ego.pos);
-        if step.info.ttc_conflicts > 0 {
-            markers.push(Marker {
-                pos: obs.ego.pos,
-                kind: MarkerKind::TtcConflict,
-            });
-        }
-        if step.info.pet_conflicts > 0 {
-            markers.push(Marker {
-                pos: obs.ego.pos,
-                kind: MarkerKind::PetConflict,
-            });
-        }
-        markers.extend(step.info.collisions.iter().map(|c| Marker {
-            pos: c.pos,
-            kind: MarkerKind::Collision,
-        }));
         if step.terminated || step.truncated {
             outcome = step.info.outcome;
             break;

@@ -139,6 +139,18 @@ impl NeighbourGrid {
     }
 }
 
+/// Everything outside the crowd that walkers react to during a tick.
+#[derive(Clone, Copy)]
+pub struct Surroundings<'a> {
+    pub town: &'a Town,
+    pub cfg: &'a CrowdConfig,
+    pub plan: &'a SignalPlan,
+    pub traffic: &'a Traffic,
+    pub ego: EgoDisc,
+    /// Simulation time, for the signals.
+    pub time: f64,
+}
+
 /// What the crowd needs to know about the ego.
 #[derive(Clone, Copy, Debug)]
 pub struct EgoDisc {
@@ -316,22 +328,13 @@ impl Crowd {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
-    pub fn tick(
-        &mut self,
-        town: &Town,
-        cfg: &CrowdConfig,
-        plan: &SignalPlan,
-        traffic: &Traffic,
-        ego: EgoDisc,
-        t: f64,
-        dt: f64,
-        rng: &mut ChaCha8Rng,
-    ) {
+    /// Moves every walker by one tick of `dt` seconds.
+    pub fn tick(&mut self, around: &Surroundings, dt: f64, rng: &mut ChaCha8Rng) {
+        let Surroundings { town, ego, .. } = *around;
         self.grid.rebuild(&self.walkers);
         let mut forces = Vec::with_capacity(self.walkers.len());
         for i in 0..self.walkers.len() {
-            forces.push(self.force(town, cfg, plan, traffic, ego, t, i));
+            forces.push(self.force(around, i));
         }
         for (i, (force, waiting)) in forces.into_iter().enumerate() {
             let w = &mut self.walkers[i];
@@ -380,20 +383,11 @@ impl Crowd {
     }
 
     /// Social force on walker `i`, and whether it is waiting at a crossing.
-    #[allow(clippy::too_many_arguments)]
-    fn force(
-        &self,
-        town: &Town,
-        cfg: &CrowdConfig,
-        plan: &SignalPlan,
-        traffic: &Traffic,
-        ego: EgoDisc,
-        t: f64,
-        i: usize,
-    ) -> (Vec2, bool) {
+    fn force(&self, around: &Surroundings, i: usize) -> (Vec2, bool) {
+        let Surroundings { town, cfg, ego, .. } = *around;
         let w = &self.walkers[i];
         let (edge_dir, target) = (w.leg.dir, w.leg.target);
-        let waiting = self.must_wait(town, plan, traffic, w, t);
+        let waiting = self.must_wait(around, w);
         let desired = if waiting {
             Vec2::ZERO
         } else {
@@ -440,14 +434,14 @@ impl Crowd {
 
     /// A walker at the start of a crossing waits for WALK (if it complies) or for a gap in
     /// the traffic (at unsignalised crossings, and for non-compliant walkers).
-    fn must_wait(
-        &self,
-        town: &Town,
-        plan: &SignalPlan,
-        traffic: &Traffic,
-        w: &Walker,
-        t: f64,
-    ) -> bool {
+    fn must_wait(&self, around: &Surroundings, w: &Walker) -> bool {
+        let Surroundings {
+            town,
+            plan,
+            traffic,
+            time: t,
+            ..
+        } = *around;
         let Some(c) = w.crossing else { return false };
         let crossing = &town.crossings[c];
         if crossing.area.contains(w.pos) {

@@ -47,6 +47,32 @@ pub struct Marker {
     pub kind: MarkerKind,
 }
 
+impl Marker {
+    /// The markers one decision leaves: a TTC or PET conflict at the ego's position after the
+    /// step, a collision where it happened.
+    pub fn from_step(step: &crate::episode::StepResult) -> Vec<Marker> {
+        let at = step.obs.ego.pos;
+        let mut out = Vec::new();
+        if step.info.ttc_conflicts > 0 {
+            out.push(Marker {
+                pos: at,
+                kind: MarkerKind::TtcConflict,
+            });
+        }
+        if step.info.pet_conflicts > 0 {
+            out.push(Marker {
+                pos: at,
+                kind: MarkerKind::PetConflict,
+            });
+        }
+        out.extend(step.info.collisions.iter().map(|c| Marker {
+            pos: c.pos,
+            kind: MarkerKind::Collision,
+        }));
+        out
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct SnapshotOptions {
     /// Image scale; 3.0 by default (a whole town is then about 1300 px wide).
@@ -1636,24 +1662,9 @@ mod tests {
         for _ in 0..200 {
             let step = env.step(policy.act(&obs, env.town()));
             steps += 1;
+            markers.extend(Marker::from_step(&step));
             obs = step.obs;
             trail.push(obs.ego.pos);
-            if step.info.ttc_conflicts > 0 {
-                markers.push(Marker {
-                    pos: obs.ego.pos,
-                    kind: MarkerKind::TtcConflict,
-                });
-            }
-            if step.info.pet_conflicts > 0 {
-                markers.push(Marker {
-                    pos: obs.ego.pos,
-                    kind: MarkerKind::PetConflict,
-                });
-            }
-            markers.extend(step.info.collisions.iter().map(|c| Marker {
-                pos: c.pos,
-                kind: MarkerKind::Collision,
-            }));
             if step.terminated || step.truncated {
                 break;
             }

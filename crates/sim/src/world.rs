@@ -1,7 +1,7 @@
 //! The world state and its physics tick: signals, vehicles, walkers, the ego, contacts and
 //! safety measures, in that order every tick.
 
-use crate::crowd::{Crowd, EgoDisc};
+use crate::crowd::{Crowd, EgoDisc, Surroundings};
 use crate::ego::{Action, EgoParams, Pose, motion_primitive};
 use crate::geom::{Obb, ttc_disc_obb};
 use crate::math::Vec2;
@@ -188,16 +188,15 @@ impl World {
             vel: wanted_vel,
             radius: self.ego_params.radius,
         };
-        self.crowd.tick(
-            &town,
-            &self.config.crowd,
-            &plan,
-            &self.traffic,
-            ego_disc,
-            signal_time,
-            dt,
-            &mut self.rng,
-        );
+        let around = Surroundings {
+            town: &town,
+            cfg: &self.config.crowd,
+            plan: &plan,
+            traffic: &self.traffic,
+            ego: ego_disc,
+            time: signal_time,
+        };
+        self.crowd.tick(&around, dt, &mut self.rng);
         let mut report = TickReport::default();
         let mut touching = self.contacts_at(start, wanted, wanted_vel);
         let blocked = !touching.is_empty();
