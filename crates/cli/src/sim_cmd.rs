@@ -19,8 +19,24 @@ pub enum SimCommand {
     /// Draw the town from above with vehicles, walkers, signals, the ego's route and
     /// conflicts (PNG with a legend).
     Snapshot(SnapshotArgs),
+    /// Run `sim run` for every scenario preset and print one Markdown table row each (the
+    /// README's results table).
+    Table(TableArgs),
     /// List the scenario presets.
     Scenarios,
+}
+
+#[derive(Args)]
+pub struct TableArgs {
+    /// Episodes per scenario.
+    #[arg(long, default_value_t = 200)]
+    episodes: usize,
+    /// Ego policy: random, straight, stop or heuristic.
+    #[arg(long, default_value = "heuristic")]
+    policy: String,
+    /// Base seed (the same for every scenario).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
 }
 
 #[derive(Args)]
@@ -68,9 +84,12 @@ pub struct RunArgs {
 pub struct SnapshotArgs {
     #[command(flatten)]
     scenario: ScenarioArgs,
-    /// Episode seed.
+    /// Base seed, as for `sim run`.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Which episode of `sim run --seed <seed>` to draw (its seeds derive from both).
+    #[arg(long, default_value_t = 0)]
+    episode: u64,
     /// Output PNG.
     #[arg(long, default_value = "map.png")]
     out: PathBuf,
@@ -121,6 +140,7 @@ pub fn run(cmd: SimCommand, json: bool) -> Result<()> {
     match cmd {
         SimCommand::Run(args) => sim_run(args, json),
         SimCommand::Snapshot(args) => snapshot(args, json),
+        SimCommand::Table(args) => table(args, json),
         SimCommand::Scenarios => scenarios(json),
     }
 }
@@ -176,6 +196,62 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print_summary(&summary);
+    }
+    Ok(())
+}
+
+fn table(args: TableArgs, json: bool) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let names = wayguard_sim::scenario::preset_names();
+    let bar = progress(
+        (names.len() * args.episodes) as u64,
+        &format!("all scenarios / {}", args.policy),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut summaries = Vec::new();
+    for name in names {
+        let scenario = Scenario::load(name, None)?;
+        let episodes = run_baseline(&scenario, &args.policy, args.episodes, args.seed, || {
+            bar.inc(1)
+        })?;
+        summaries.push(summarize(&scenario, &args.policy, args.seed, &episodes));
+    }
+    bar.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summaries)?);
+        return Ok(());
+    }
+    println!(
+        "| scenario | success (95 % CI) | collisions / episode | collision episodes (with a vehicle) | mean length (decisions) | cost / episode: collision, curb, red, proximity | TTC conflicts / km (upper 95 %) | with vehicles / km (upper 95 %) | PET conflicts / km (upper 95 %) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let pct = |x: f64| format!("{:.1} %", 100.0 * x);
+    for s in &summaries {
+        println!(
+            "| {} | {} ({} - {}) | {:.3} | {} ({}) | {:.1} | {:.2}, {:.2}, {:.2}, {:.2} | {:.1} ({:.1}) | {:.2} ({:.2}) | {:.2} ({:.2}) |",
+            s.scenario,
+            pct(s.success_rate),
+            pct(s.success_rate_ci95.0),
+            pct(s.success_rate_ci95.1),
+            s.collisions_per_episode.mean,
+            pct(s.collision_episode_rate),
+            pct(s.vehicle_collision_episode_rate),
+            s.mean_episode_length,
+            s.cost.collision,
+            s.cost.curb_encroachment,
+            s.cost.red_crossing,
+            s.cost.unsafe_proximity,
+            s.ttc_conflicts_per_km,
+            s.ttc_conflicts_per_km_upper95,
+            s.vehicle_ttc_conflicts_per_km,
+            s.vehicle_ttc_conflicts_per_km_upper95,
+            s.pet_conflicts_per_km,
+            s.pet_conflicts_per_km_upper95,
+        );
     }
     Ok(())
 }
@@ -239,17 +315,28 @@ fn print_summary(s: &RolloutSummary) {
 
 fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
     let scenario = args.scenario.load()?;
+    if !(args.pixels_per_m.is_finite() && args.pixels_per_m > 0.0) {
+        bail!(
+            "--pixels-per-m must be a positive number, got {}",
+            args.pixels_per_m
+        );
+    }
     let mut env = Env::new(scenario.clone())?;
-    let mut obs = env.reset(args.seed)?;
+    // The same seeds as episode `--episode` of `sim run --seed <seed>` (see eval::rollout).
+    let mut obs = env.reset(derive_seed(args.seed, 0, args.episode))?;
     let params = env.world().context("world after reset")?.ego_params;
-    let mut policy =
-        baseline(&args.policy, params, derive_seed(args.seed, 1, 0)).with_context(|| {
-            format!(
-                "unknown policy `{}`; known policies: {}",
-                args.policy,
-                BASELINES.join(", ")
-            )
-        })?;
+    let mut policy = baseline(
+        &args.policy,
+        params,
+        derive_seed(args.seed, 1, args.episode),
+    )
+    .with_context(|| {
+        format!(
+            "unknown policy `{}`; known policies: {}",
+            args.policy,
+            BASELINES.join(", ")
+        )
+    })?;
     let mut trail = vec![obs.ego.pos];
     let mut markers = Vec::new();
     let mut outcome = None;
@@ -266,9 +353,10 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
     let world = env.world().context("world after reset")?;
     let crop = (args.crop_m > 0.0).then_some((obs.ego.pos, args.crop_m));
     let title = format!(
-        "{}  seed {}  t = {:.1} s  policy {}{}",
+        "{}  seed {} episode {}  t = {:.1} s  policy {}{}",
         env.config().name,
         args.seed,
+        args.episode,
         world.time,
         args.policy,
         outcome.map(|o| format!("  ({o:?})")).unwrap_or_default()
@@ -286,6 +374,7 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
             "out": args.out,
             "scenario": env.config().name,
             "seed": args.seed,
+            "episode": args.episode,
             "time_s": world.time,
             "outcome": outcome,
             "stats": env.stats(),
@@ -293,10 +382,11 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         println!(
-            "wrote {} ({}, seed {}, {:.1} s simulated{})",
+            "wrote {} ({}, seed {} episode {}, {:.1} s simulated{})",
             args.out.display(),
             env.config().name,
             args.seed,
+            args.episode,
             world.time,
             match outcome {
                 Some(Outcome::Success) => ", goal reached".to_owned(),

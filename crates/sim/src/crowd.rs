@@ -43,8 +43,11 @@ pub struct Walker {
     /// Keeps to this side of the path (metres right of the direction of travel).
     pub lateral_offset: f64,
     pub signal_compliant: bool,
-    /// Crossing the walker is on or about to step on.
+    /// Crossing the walker's current leg goes over.
     pub crossing: Option<usize>,
+    /// Crossing of the leg after the current one, so that the walker stops at the kerb
+    /// before it arrives at the crossing's end node.
+    pub next_crossing: Option<usize>,
     /// The current leg of the route, from `last_node` to `route[0]`.
     pub leg: Leg,
     pub waiting: bool,
@@ -270,7 +273,8 @@ impl Crowd {
             let lateral = rng.random_range(-edge.half_width..edge.half_width);
             let pos = pa.lerp(pb, along) + (pb - pa).normalized().perp() * lateral;
             let radius = rng.random_range(0.22..0.3);
-            if !town.walker_may_enter(pos) || pos.distance(keep_clear.0) < keep_clear.1 + 1.0 {
+            if !town.walker_may_enter(pos, None) || pos.distance(keep_clear.0) < keep_clear.1 + 1.0
+            {
                 continue;
             }
             if crowd
@@ -293,6 +297,7 @@ impl Crowd {
                 lateral_offset: rng.random_range(0.0..edge.half_width.max(0.01)),
                 signal_compliant: rng.random_bool(compliance),
                 crossing: None,
+                next_crossing: None,
                 leg: Leg::default(),
                 waiting: false,
                 height: rng.random_range(1.5..1.95),
@@ -301,8 +306,10 @@ impl Crowd {
             };
             extend_route(town, &mut w, first, rng);
             w.leg = Leg::new(town, w.last_node, first, w.lateral_offset);
+            w.next_crossing = crossing_after(town, &w.route);
             crowd.walkers.push(w);
         }
+        crowd.grid.rebuild(&crowd.walkers);
         crowd
     }
 
@@ -331,7 +338,6 @@ impl Crowd {
     /// Moves every walker by one tick of `dt` seconds.
     pub fn tick(&mut self, around: &Surroundings, dt: f64, rng: &mut ChaCha8Rng) {
         let Surroundings { town, ego, .. } = *around;
-        self.grid.rebuild(&self.walkers);
         let mut forces = Vec::with_capacity(self.walkers.len());
         for i in 0..self.walkers.len() {
             forces.push(self.force(around, i));
@@ -346,14 +352,28 @@ impl Crowd {
             }
             let step = vel * dt;
             let mut next = w.pos + step;
-            if !town.walker_may_enter(next) {
+            // A walker waiting at the kerb does not drift onto the crossing.
+            if waiting
+                && let Some(c) = waiting_crossing(w)
+                && town.crossings[c].area.contains(next)
+            {
+                next = w.pos;
+                vel = Vec2::ZERO;
+            }
+            // Crossing surface is for the crossing the route takes; a walker that is on some
+            // other crossing's surface (having just finished its crossing leg) may leave it.
+            let own_crossing = w
+                .crossing
+                .or_else(|| town.crossing_at(w.pos))
+                .map(|c| &town.crossings[c].area);
+            if !town.walker_may_enter(next, own_crossing) {
                 // Slide along the walkway edge: keep whichever axis stays walkable.
                 let xs = Vec2::new(w.pos.x + step.x, w.pos.y);
                 let ys = Vec2::new(w.pos.x, w.pos.y + step.y);
-                if town.walker_may_enter(xs) {
+                if town.walker_may_enter(xs, own_crossing) {
                     next = xs;
                     vel.y = 0.0;
-                } else if town.walker_may_enter(ys) {
+                } else if town.walker_may_enter(ys, own_crossing) {
                     next = ys;
                     vel.x = 0.0;
                 } else {
@@ -366,7 +386,7 @@ impl Crowd {
             if to_ego.norm() < min_gap {
                 let pushed = ego.pos + to_ego.normalized() * min_gap;
                 if to_ego.norm() > 1e-9
-                    && town.walker_may_enter(pushed)
+                    && town.walker_may_enter(pushed, own_crossing)
                     && w.pos.distance(ego.pos) >= min_gap
                 {
                     next = pushed;
@@ -380,6 +400,9 @@ impl Crowd {
             w.vel = vel;
             advance_route(town, w, rng);
         }
+        // Queries between ticks (contacts, safety measures, observations) see where the
+        // walkers are now.
+        self.grid.rebuild(&self.walkers);
     }
 
     /// Social force on walker `i`, and whether it is waiting at a crossing.
@@ -442,13 +465,17 @@ impl Crowd {
             time: t,
             ..
         } = *around;
-        let Some(c) = w.crossing else { return false };
+        let Some(c) = waiting_crossing(w) else {
+            return false;
+        };
         let crossing = &town.crossings[c];
         if crossing.area.contains(w.pos) {
             return false;
         }
-        let at_start = w.pos.distance(town.walk_nodes[w.last_node].pos) < 1.5;
-        if !at_start {
+        // At the kerb: close to the crossing's surface. Walkers keep to their side of the
+        // sidewalk, so the end node can be metres away; the margin covers the distance a
+        // walker needs to stop (preferred speed times the relaxation time, about 0.8 m).
+        if crossing.area.distance(w.pos) > 2.0 {
             return false;
         }
         if let (true, CrossingKind::Intersection { intersection, .. }) =
@@ -490,10 +517,33 @@ fn advance_route(town: &Town, w: &mut Walker, rng: &mut ChaCha8Rng) {
     }
     let next = w.route[0];
     w.leg = Leg::new(town, w.last_node, next, w.lateral_offset);
-    w.crossing = match edge_between(town, w.last_node, next).map(|e| e.kind) {
+    w.crossing = crossing_of(town, w.last_node, next);
+    w.next_crossing = crossing_after(town, &w.route);
+}
+
+fn crossing_of(town: &Town, a: usize, b: usize) -> Option<usize> {
+    match edge_between(town, a, b).map(|e| e.kind) {
         Some(WalkEdgeKind::Crossing(c)) => Some(c),
         _ => None,
-    };
+    }
+}
+
+/// The crossing of the leg that follows the current one (`route[0] -> route[1]`).
+fn crossing_after(town: &Town, route: &[usize]) -> Option<usize> {
+    (route.len() >= 2)
+        .then(|| crossing_of(town, route[0], route[1]))
+        .flatten()
+}
+
+/// The crossing a walker may have to wait for: the one its current leg starts with (until it
+/// is half-way along that leg, i.e. on or past the crossing), else the next leg's.
+fn waiting_crossing(w: &Walker) -> Option<usize> {
+    let progress = (w.pos - w.leg.from).dot(w.leg.dir);
+    match w.crossing {
+        Some(c) if progress < w.leg.length / 2.0 => Some(c),
+        Some(_) => None,
+        None => w.next_crossing,
+    }
 }
 
 /// Appends a route from `from` to a random destination node at least 30 m away.

@@ -26,10 +26,6 @@ impl Action {
         self as usize
     }
 
-    pub fn from_index(i: usize) -> Option<Action> {
-        Self::ALL.get(i).copied()
-    }
-
     pub fn name(self) -> &'static str {
         match self {
             Action::Forward => "forward",
@@ -100,12 +96,6 @@ pub fn motion_primitive(start: Pose, action: Action, t: f64, params: &EgoParams)
         pos,
         heading: wrap_angle(h1),
     }
-}
-
-/// World-frame velocity at time `t` into a primitive.
-pub fn primitive_velocity(start: Pose, action: Action, t: f64, params: &EgoParams) -> Vec2 {
-    let (v, w) = params.twist(action);
-    Vec2::from_angle(start.heading + w * t) * v
 }
 
 #[cfg(test)]

@@ -60,8 +60,10 @@ pub struct ActorState {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CrossingAhead {
     pub crossing: usize,
-    /// Along the route to its near edge (negative once on it).
+    /// Along the route to the start of the route's crossing leg, which begins at the end node
+    /// on the sidewalk's centre line (so it turns negative a metre or two before the kerb).
     pub distance_m: f64,
+    /// Length of the crossing leg, end node to end node.
     pub length_m: f64,
     pub signal: Option<PedSignal>,
     pub mid_block: bool,
@@ -79,7 +81,7 @@ pub struct Observation {
     pub route_remaining_m: f64,
     pub ground: Ground,
     pub next_crossing: Option<CrossingAhead>,
-    /// Road users within `safety.measure_range_m`, nearest first.
+    /// Vehicles within `safety.measure_range_m` and walkers within 25 m, nearest first.
     pub actors: Vec<ActorState>,
 }
 

@@ -49,10 +49,6 @@ impl Obb {
     }
 }
 
-pub fn disc_overlaps_obb(c: Vec2, r: f64, b: &Obb) -> bool {
-    b.distance(c) < r
-}
-
 /// Separating-axis test for two oriented boxes.
 pub fn obb_overlap(a: &Obb, b: &Obb) -> bool {
     let d = b.center - a.center;

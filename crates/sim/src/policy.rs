@@ -84,7 +84,7 @@ pub struct HeuristicPolicy {
     pub wall_margin_m: f64,
 }
 
-/// Sampling step of the planner's rollouts, seconds.
+/// Longest sampling step of the planner's rollouts, seconds.
 const PLAN_STEP_S: f64 = 0.25;
 
 impl HeuristicPolicy {
@@ -107,21 +107,22 @@ impl HeuristicPolicy {
     }
 
     /// Rolls out `first` repeated `repeats` times, then FORWARD, over the longer horizon.
-    /// Returns the sampled poses (at `PLAN_STEP_S`), or `None` if the plan leaves walkable
-    /// ground or touches a static obstacle. A turn whose arc is blocked turns in place, as the
-    /// world does.
+    /// Returns the sampled (time, pose) pairs, a whole number of samples per decision and at
+    /// most `PLAN_STEP_S` apart, or `None` if the plan leaves walkable ground or touches a
+    /// static obstacle at once. A turn whose arc is blocked turns in place, as the world does.
     fn rollout(
         &self,
         obs: &Observation,
         town: &Town,
         first: Action,
         repeats: usize,
-    ) -> Option<Vec<Pose>> {
+    ) -> Option<Vec<(f64, Pose)>> {
         let p = &self.params;
         let stranded = obs.ground.is_road();
         let horizon = self.vehicle_horizon_s.max(self.walker_horizon_s);
-        let per_decision = (p.decision_s / PLAN_STEP_S).round() as usize;
-        let steps = (horizon / PLAN_STEP_S).ceil() as usize;
+        let per_decision = ((p.decision_s / PLAN_STEP_S).ceil() as usize).max(1);
+        let step = p.decision_s / per_decision as f64;
+        let steps = (horizon / step).ceil() as usize;
         let mut poses = Vec::with_capacity(steps);
         let mut pose = obs.ego;
         for k in 0..steps {
@@ -130,7 +131,7 @@ impl HeuristicPolicy {
             } else {
                 Action::Forward
             };
-            let next = motion_primitive(pose, action, PLAN_STEP_S, p);
+            let next = motion_primitive(pose, action, step, p);
             let blocked = town
                 .obstacle_hit(next.pos, p.radius + self.wall_margin_m)
                 .is_some()
@@ -144,17 +145,16 @@ impl HeuristicPolicy {
                 (true, _) if k > 0 => break,
                 (true, _) => return None,
             };
-            poses.push(pose);
+            poses.push(((k + 1) as f64 * step, pose));
         }
         Some(poses)
     }
 
     /// Whether any road user, moving at constant velocity, comes within its margin of the
     /// planned poses.
-    fn conflicts(&self, obs: &Observation, poses: &[Pose]) -> bool {
+    fn conflicts(&self, obs: &Observation, poses: &[(f64, Pose)]) -> bool {
         let p = &self.params;
-        poses.iter().enumerate().any(|(k, pose)| {
-            let t = (k + 1) as f64 * PLAN_STEP_S;
+        poses.iter().any(|&(t, pose)| {
             obs.actors.iter().any(|a| {
                 let at = a.pos + a.vel * t;
                 match a.class {
@@ -244,7 +244,7 @@ impl EgoPolicy for HeuristicPolicy {
             }
             // Distance left to the waypoint, plus a small price per extra turning decision so
             // that ties go to the simpler plan.
-            let end = poses[poses.len() - 1].pos;
+            let end = poses[poses.len() - 1].1.pos;
             let score = end.distance(target) + 0.05 * repeats as f64;
             if best.is_none_or(|(b, _)| score < b) {
                 best = Some((score, first));

@@ -127,6 +127,11 @@ pub fn sample_route(
                 let start = ring.nodes[rng.random_range(0..ring.nodes.len())];
                 let lead = rng.random_range(0.0..10.0);
                 let forward = rng.random_bool(0.5);
+                // Once round the block at most: a longer route would overlap itself.
+                let perimeter = 2.0 * (ring.line.size().x + ring.line.size().y);
+                if lead + target > perimeter - 1.0 {
+                    continue;
+                }
                 let walk = Path::new(dedup(ring_walk(town, start, forward, lead + target)));
                 if walk.length() < lead + target - 1e-6 {
                     continue;

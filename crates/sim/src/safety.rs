@@ -6,15 +6,15 @@
 //!   actor that was not in conflict during the previous second.
 //! * Post-encroachment time (PET): the time between one road user leaving a conflict area and
 //!   the other arriving at it. Conflict areas are the cells of a grid (`pet_cell_m`); each cell
-//!   remembers when the ego and when a vehicle last occupied it. When one of them arrives in a
+//!   remembers when the ego and when a vehicle last overlapped it. When one of them arrives in a
 //!   cell the other left, PET is the time since the other left. As in SSAM, PET is a crossing
 //!   measure: arrivals whose directions differ by less than 30 degrees (following in line,
 //!   SSAM's rear-end class) are not PET events, and PET is measured against vehicles (walkers
 //!   sharing a sidewalk are measured by TTC alone).
 
 use crate::crowd::Crowd;
-use crate::geom::{Obb, ttc_disc_disc, ttc_disc_obb};
-use crate::math::Vec2;
+use crate::geom::{Obb, obb_overlap, ttc_disc_disc, ttc_disc_obb};
+use crate::math::{Rect, Vec2};
 use crate::scenario::SafetyConfig;
 use crate::traffic::Vehicle;
 use rustc_hash::FxHashMap;
@@ -29,8 +29,8 @@ pub enum Actor {
     Walker(u32),
 }
 
-/// SSAM's boundary between rear-end and crossing conflicts.
-const MIN_CONFLICT_ANGLE_RAD: f64 = 30.0 * std::f64::consts::PI / 180.0;
+/// SSAM's boundary between rear-end and crossing conflicts (30 degrees), as its cosine.
+const COS_MIN_CONFLICT_ANGLE: f64 = 0.866_025_403_784_438_6;
 /// PET looks back at most this far.
 const PET_LOOKBACK_S: f64 = 5.0;
 /// Vehicles farther than this from the ego do not stamp conflict cells.
@@ -92,12 +92,11 @@ pub struct SafetyMonitor {
     ticks: u64,
 }
 
-fn angle_between(a: Vec2, b: Vec2) -> f64 {
+/// Whether two directions of travel differ by at least SSAM's 30 degrees; a road user
+/// standing still counts as crossing. Compares cosines, so no trigonometry is involved.
+fn crossing_angle(a: Vec2, b: Vec2) -> bool {
     let (na, nb) = (a.norm(), b.norm());
-    if na < 1e-9 || nb < 1e-9 {
-        return std::f64::consts::PI / 2.0;
-    }
-    (a.dot(b) / (na * nb)).clamp(-1.0, 1.0).acos()
+    na < 1e-9 || nb < 1e-9 || a.dot(b) <= COS_MIN_CONFLICT_ANGLE * na * nb
 }
 
 impl SafetyMonitor {
@@ -127,19 +126,22 @@ impl SafetyMonitor {
         )
     }
 
-    /// Cells whose centre lies inside the footprint given by `inside`, within `bounds` of `c`.
-    fn cells_within(
+    /// Cells within `reach` of `c` that a footprint overlaps; `overlaps` is given each cell
+    /// as a square.
+    fn cells_overlapping(
         &self,
         c: Vec2,
         reach: f64,
-        inside: impl Fn(Vec2) -> bool,
+        overlaps: impl Fn(&Rect) -> bool,
         out: &mut Vec<(i32, i32)>,
     ) {
         let lo = self.cell_of(c - Vec2::new(reach, reach));
         let hi = self.cell_of(c + Vec2::new(reach, reach));
+        let half = self.cfg.pet_cell_m / 2.0;
         for y in lo.1..=hi.1 {
             for x in lo.0..=hi.0 {
-                if inside(self.cell_center((x, y))) {
+                let m = self.cell_center((x, y));
+                if overlaps(&Rect::new(m.x - half, m.y - half, m.x + half, m.y + half)) {
                     out.push((x, y));
                 }
             }
@@ -222,7 +224,7 @@ impl SafetyMonitor {
         let mut ego_now = std::mem::take(&mut self.ego_cells);
         ego_now.clear();
         let r = ego.radius;
-        self.cells_within(ego.pos, r, |p| p.distance(ego.pos) <= r, &mut ego_now);
+        self.cells_overlapping(ego.pos, r, |cell| cell.distance(ego.pos) < r, &mut ego_now);
         let mut veh_now = std::mem::take(&mut self.vehicle_cells);
         veh_now.clear();
         let mut scratch = Vec::new();
@@ -232,12 +234,23 @@ impl SafetyMonitor {
             }
             let fp: Obb = v.footprint();
             scratch.clear();
-            self.cells_within(
-                v.pos,
-                fp.bounding_radius(),
-                |p| fp.distance(p) <= 0.0,
-                &mut scratch,
-            );
+            // A cell whose centre is inside the box overlaps it; one whose centre is farther
+            // than half the cell's diagonal cannot; the rest get the exact test.
+            let half_diagonal = self.cfg.pet_cell_m * std::f64::consts::FRAC_1_SQRT_2;
+            let overlaps = |cell: &Rect| {
+                let d = fp.distance(cell.center());
+                d <= 0.0
+                    || (d <= half_diagonal
+                        && obb_overlap(
+                            &fp,
+                            &Obb {
+                                center: cell.center(),
+                                half: cell.size() * 0.5,
+                                heading: 0.0,
+                            },
+                        ))
+            };
+            self.cells_overlapping(v.pos, fp.bounding_radius(), overlaps, &mut scratch);
             let dir = v.velocity();
             veh_now.extend(scratch.iter().map(|&c| (c, v.id, dir)));
         }
@@ -265,7 +278,7 @@ impl SafetyMonitor {
                 && s.vehicle != u32::MAX
                 && !vehicle_here(c)
                 && t - s.vehicle_t <= PET_LOOKBACK_S
-                && angle_between(ego.vel, s.vehicle_dir) >= MIN_CONFLICT_ANGLE_RAD
+                && crossing_angle(ego.vel, s.vehicle_dir)
             {
                 record(
                     out,
@@ -283,7 +296,7 @@ impl SafetyMonitor {
                 && s.ego_t.is_finite()
                 && !ego_now.contains(&c)
                 && t - s.ego_t <= PET_LOOKBACK_S
-                && angle_between(dir, s.ego_dir) >= MIN_CONFLICT_ANGLE_RAD
+                && crossing_angle(dir, s.ego_dir)
             {
                 record(
                     out,

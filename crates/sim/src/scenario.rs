@@ -281,7 +281,16 @@ impl Scenario {
         } else {
             mixed_of
         };
-        let mut variants = Vec::with_capacity(components.len());
+        if let Some((origin, overrides)) = user
+            && overrides.contains_key("mixed_of")
+        {
+            return Err(ConfigError::Field {
+                origin: origin.to_owned(),
+                field: "mixed_of".into(),
+                message: "only the `mixed` preset draws from other presets; choose it with --scenario mixed".into(),
+            });
+        }
+        let mut variants: Vec<SimConfig> = Vec::with_capacity(components.len());
         for component in &components {
             let mut table = preset_table(component)?;
             if let Some(inner) = table.get("mixed_of").and_then(|v| v.as_array())
@@ -309,6 +318,19 @@ impl Scenario {
                     field,
                     message,
                 })?;
+            // Evaluation and the policies read the ego and timing of the first variant.
+            if let Some(first) = variants.first()
+                && (first.timing != config.timing || first.ego != config.ego)
+            {
+                return Err(ConfigError::Field {
+                    origin,
+                    field: "timing / ego".into(),
+                    message: format!(
+                        "`{component}` must share the timing and ego settings of `{}`",
+                        first.name
+                    ),
+                });
+            }
             variants.push(config);
         }
         Ok(Self {
@@ -397,7 +419,12 @@ impl SimConfig {
     /// Range checks beyond what the types enforce; the error names the field.
     pub fn validate(&self) -> Result<(), FieldError> {
         let t = &self.timing;
-        positive(t.tick_s, "timing.tick_s")?;
+        check(t.tick_s >= 0.001, "timing.tick_s", || {
+            format!("must be >= 0.001 s, got {}", t.tick_s)
+        })?;
+        check(t.decision_s <= 5.0, "timing.decision_s", || {
+            format!("must be <= 5 s, got {}", t.decision_s)
+        })?;
         positive(t.decision_s, "timing.decision_s")?;
         let ticks = t.decision_s / t.tick_s;
         check(
@@ -417,9 +444,24 @@ impl SimConfig {
             )
         })?;
         let s = &self.signals;
-        positive(s.green_s, "signals.green_s")?;
-        non_negative(s.yellow_s, "signals.yellow_s")?;
-        non_negative(s.all_red_s, "signals.all_red_s")?;
+        check(
+            s.green_s > 0.0 && s.green_s <= 300.0,
+            "signals.green_s",
+            || format!("must lie in (0, 300] s, got {}", s.green_s),
+        )?;
+        // Compliant drivers decide at the start of yellow whether they can stop comfortably;
+        // shorter than 2 s leaves ones at speed no safe choice (ITE's formula gives ~3 s at
+        // 50 km/h).
+        check(
+            (2.0..=10.0).contains(&s.yellow_s),
+            "signals.yellow_s",
+            || format!("must lie in [2, 10] s, got {}", s.yellow_s),
+        )?;
+        check(
+            (0.0..=30.0).contains(&s.all_red_s),
+            "signals.all_red_s",
+            || format!("must lie in [0, 30] s, got {}", s.all_red_s),
+        )?;
         check(
             s.walk_s > 0.0 && s.walk_s <= s.green_s,
             "signals.walk_s",
@@ -442,7 +484,11 @@ impl SimConfig {
         })?;
         probability(tr.driver_compliance, "traffic.driver_compliance")?;
         probability(tr.yield_probability, "traffic.yield_probability")?;
-        positive(tr.speed_limit_mps, "traffic.speed_limit_mps")?;
+        check(
+            tr.speed_limit_mps > 0.0 && tr.speed_limit_mps <= 40.0,
+            "traffic.speed_limit_mps",
+            || format!("must lie in (0, 40] m/s, got {}", tr.speed_limit_mps),
+        )?;
         let m = &tr.mix;
         for (v, f) in [
             (m.car, "traffic.mix.car"),
@@ -451,7 +497,9 @@ impl SimConfig {
             (m.motorcycle, "traffic.mix.motorcycle"),
             (m.bicycle, "traffic.mix.bicycle"),
         ] {
-            non_negative(v, f)?;
+            check(v.is_finite() && (0.0..=1000.0).contains(&v), f, || {
+                format!("relative weights must lie in [0, 1000], got {v}")
+            })?;
         }
         check(
             m.car + m.truck + m.bus + m.motorcycle + m.bicycle > 0.0,
@@ -515,13 +563,21 @@ impl SimConfig {
             },
         )?;
         positive(ep.success_radius_m, "episode.success_radius_m")?;
-        check(ep.timeout_factor >= 1.0, "episode.timeout_factor", || {
-            format!(
-                "must be >= 1 (the route at walking speed), got {}",
-                ep.timeout_factor
-            )
-        })?;
-        non_negative(ep.timeout_min_s, "episode.timeout_min_s")?;
+        check(
+            (1.0..=100.0).contains(&ep.timeout_factor),
+            "episode.timeout_factor",
+            || {
+                format!(
+                    "must lie in [1, 100] (1 = the route at walking speed), got {}",
+                    ep.timeout_factor
+                )
+            },
+        )?;
+        check(
+            (0.0..=3600.0).contains(&ep.timeout_min_s),
+            "episode.timeout_min_s",
+            || format!("must lie in [0, 3600] s, got {}", ep.timeout_min_s),
+        )?;
         check(
             (0.0..=120.0).contains(&ep.warmup_s),
             "episode.warmup_s",

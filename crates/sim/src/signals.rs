@@ -52,7 +52,7 @@ impl SignalPlan {
     /// The cycle offset this plan applies at an intersection.
     pub fn offset_of(&self, intersection: &Intersection) -> f64 {
         if self.use_offsets {
-            intersection.cycle_offset_s
+            intersection.cycle_offset_frac
         } else {
             0.0
         }

@@ -17,12 +17,16 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 pub const LANE_WIDTH: f64 = 3.25;
-pub const PARKING_WIDTH: f64 = 2.2;
+/// Lane and parking widths are multiples of the 0.25 m ground raster, so that the raster and
+/// the exact rectangles agree on where every surface begins.
+pub const PARKING_WIDTH: f64 = 2.25;
 /// Zebra crossings: distance from the intersection box and width along the road.
 pub const CROSSWALK_GAP: f64 = 0.5;
 pub const CROSSWALK_WIDTH: f64 = 3.0;
 /// Vehicles stop this far before a crossing.
 pub const STOP_LINE_GAP: f64 = 1.0;
+/// Bit of `Town::walker_map` set on crossing surface.
+const CROSSING_BIT: u16 = 1 << 9;
 /// Raster resolution of the ground map.
 pub const GROUND_CELL: f64 = 0.25;
 /// Dead band of buildings around the outer sidewalk.
@@ -110,7 +114,7 @@ pub struct Intersection {
     pub arms: [Option<usize>; 4],
     pub signalized: bool,
     /// Offset into the signal cycle, as a fraction of the cycle.
-    pub cycle_offset_s: f64,
+    pub cycle_offset_frac: f64,
     pub connectors: Vec<usize>,
 }
 
@@ -461,11 +465,9 @@ pub struct Town {
     /// within reach of an obstacle); then two bits for each direction k = +x, -x, +y, -y (bits
     /// 1 + 2k and 2 + 2k) saying whether the nearest such cell that way is 1 cell away (value
     /// 2), 2 cells away (1) or farther (0). One lookup gives a walker both the hard constraint
-    /// and the walls it feels.
+    /// and the walls it feels. Bit 9 (`CROSSING_BIT`) marks crossing surface.
     pub walker_map: Raster<u16>,
     obstacle_grid: BucketGrid,
-    nx: usize,
-    ny: usize,
 }
 
 /// Static lookup of obstacles by 4 m cells.
@@ -532,8 +534,12 @@ impl Town {
         self.ground.get(p).unwrap_or(Ground::Building)
     }
 
-    pub fn walker_may_enter(&self, p: Vec2) -> bool {
-        self.walker_map.get(p).is_some_and(|c| c & 1 == 0)
+    /// Whether a walker's centre may be at `p`: on the walkway, clear of obstacles, and on
+    /// crossing surface only within `crossing`, the area of the crossing its route is taking.
+    pub fn walker_may_enter(&self, p: Vec2, crossing: Option<&Rect>) -> bool {
+        self.walker_map.get(p).is_some_and(|c| {
+            c & 1 == 0 && (c & CROSSING_BIT == 0 || crossing.is_some_and(|r| r.contains(p)))
+        })
     }
 
     /// Distance to the nearest blocked cell in the directions +x, -x, +y, -y, if within
@@ -579,18 +585,6 @@ impl Town {
         }
         self.crossings.iter().position(|c| c.area.contains(p))
     }
-
-    pub fn grid_size(&self) -> (usize, usize) {
-        (self.nx, self.ny)
-    }
-
-    /// Total sidewalk-ring length, metres.
-    pub fn walkway_length(&self) -> f64 {
-        self.rings
-            .iter()
-            .map(|r| 2.0 * (r.line.size().x + r.line.size().y))
-            .sum()
-    }
 }
 
 struct Builder {
@@ -624,8 +618,6 @@ impl Builder {
                 ground: Raster::new(empty_bounds, 1.0, Ground::Building),
                 walker_map: Raster::new(empty_bounds, 1.0, 1),
                 obstacle_grid: BucketGrid::build(empty_bounds, 4.0, &[]),
-                nx: spec.blocks.0,
-                ny: spec.blocks.1,
             },
             spec,
             block_sidewalk: Vec::new(),
@@ -723,14 +715,14 @@ impl Builder {
                     v.center + v.half_width,
                     h.center + h.half_width,
                 );
-                let cycle_offset_s = self.rng.random_range(0.0..1.0);
+                let cycle_offset_frac = self.rng.random_range(0.0..1.0);
                 self.town.intersections.push(Intersection {
                     grid: (i, j),
                     center,
                     area,
                     arms: [None; 4],
                     signalized: true,
-                    cycle_offset_s,
+                    cycle_offset_frac,
                     connectors: Vec::new(),
                 });
             }
@@ -1574,6 +1566,9 @@ impl Builder {
                         0
                     };
                     code |= near << (1 + 2 * k);
+                }
+                if g.cells[y as usize * w + x as usize] == Ground::Crossing {
+                    code |= CROSSING_BIT;
                 }
                 codes[y as usize * w + x as usize] = code;
             }

@@ -63,11 +63,6 @@ impl VehicleKind {
         }
     }
 
-    /// Two-wheelers carry a rider (Cityscapes class `rider`).
-    pub fn has_rider(self) -> bool {
-        matches!(self, VehicleKind::Motorcycle | VehicleKind::Bicycle)
-    }
-
     pub fn name(self) -> &'static str {
         match self {
             VehicleKind::Car => "car",
@@ -474,18 +469,23 @@ impl Traffic {
         {
             v0 = v0.min(TURN_SPEED);
         }
+        // Slow for a coming turn from where comfortable braking needs to start.
+        let turn_braking = (v.speed * v.speed - TURN_SPEED * TURN_SPEED).max(0.0) / (2.0 * b) + 5.0;
         if let (Track::Lane(_), Some(c)) = (v.track, v.next_connector)
             && town.connectors[c].turn != Turn::Straight
-            && cur_len - v.s < 25.0
+            && cur_len - v.s < turn_braking
         {
             v0 = v0.min(TURN_SPEED);
         }
         let idm = |gap: f64, dv: f64| -> f64 {
             let s_star = JAM_GAP_M
                 + (v.speed * HEADWAY_S + v.speed * dv / (2.0 * (a_max * b).sqrt())).max(0.0);
-            -a_max * (s_star / gap.max(0.05)).powi(2)
+            // Plain products, not powi: powi's precision is platform-dependent.
+            let q = s_star / gap.max(0.05);
+            -a_max * q * q
         };
-        let free = a_max * (1.0 - (v.speed / v0.max(0.1)).powi(4));
+        let ratio = v.speed / v0.max(0.1);
+        let free = a_max * (1.0 - ratio * ratio * ratio * ratio);
         let mut constraint = 0.0_f64;
         // Leader on the planned path.
         if let Some((gap, leader_speed)) = self.leader(v, &planned) {
@@ -493,7 +493,7 @@ impl Traffic {
         }
         // Stop line while entry is not allowed.
         if let Track::Lane(l) = v.track
-            && v.claim.is_none()
+            && v.claim != Some(town.lanes[l].to_intersection)
         {
             let lane = &town.lanes[l];
             let to_line = lane.stop_s - (v.s + v.length / 2.0);
@@ -653,14 +653,16 @@ impl Traffic {
     ) {
         let mut speed = (self.vehicles[i].speed + accel * dt).max(0.0);
         let mut ds = (self.vehicles[i].speed + speed) * 0.5 * dt;
-        // Entering the intersection is decided at the stop line.
+        // Entering the intersection is decided at the stop line: no vehicle moves its front
+        // past the line without a claim on that intersection (even one that rounding left a
+        // hair past it).
         if let Track::Lane(l) = self.vehicles[i].track
-            && self.vehicles[i].claim.is_none()
+            && self.vehicles[i].claim != Some(town.lanes[l].to_intersection)
         {
             let lane = &town.lanes[l];
             let v = &self.vehicles[i];
             let front = v.s + v.length / 2.0;
-            if front <= lane.stop_s && front + ds > lane.stop_s {
+            if front + ds > lane.stop_s {
                 if self.may_enter(town, plan, t, i, lane.stop_s - front) {
                     let inter = lane.to_intersection;
                     let c = v
@@ -683,7 +685,7 @@ impl Traffic {
                     self.vehicles[i].claim = Some(inter);
                 } else {
                     // A hard stop at the line: the driver may not enter.
-                    ds = lane.stop_s - front;
+                    ds = (lane.stop_s - front).max(0.0);
                     speed = 0.0;
                 }
             }
@@ -712,7 +714,6 @@ impl Traffic {
             }
         }
         if let (Some(inter), Track::Lane(_)) = (v.claim, v.track)
-            && v.next_connector.is_some()
             && !matches!(v.track, Track::Lane(l) if town.lanes[l].to_intersection == inter)
             && v.s - v.length / 2.0 > 0.0
         {

@@ -69,12 +69,13 @@ impl VecEnv {
                 let mut result = env.step(action);
                 let mut finished = None;
                 if result.terminated || result.truncated {
+                    let stats = env.stats().clone();
                     *episode += 1;
                     let last = std::mem::replace(
                         &mut result.obs,
                         env.reset(derive_seed(base, i as u64, *episode))?,
                     );
-                    finished = Some((last, env.stats().clone()));
+                    finished = Some((last, stats));
                 }
                 Ok(VecStep { result, finished })
             })

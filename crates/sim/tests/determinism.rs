@@ -91,3 +91,24 @@ fn vec_env_episodes_do_not_depend_on_thread_count() {
     };
     assert_eq!(trace(1), trace(3));
 }
+
+#[test]
+fn vec_env_reports_the_finished_episode() {
+    let sc = Scenario::load_with_text(
+        "crowded-sidewalk",
+        "[episode]\ntimeout_min_s = 5.0\ntimeout_factor = 1.0\n",
+    )
+    .unwrap();
+    let mut venv = VecEnv::new(&sc, 2, 3).unwrap();
+    venv.reset().unwrap();
+    let mut finished = 0;
+    for _ in 0..400 {
+        for s in venv.step(&[Action::Stop, Action::Forward]).unwrap() {
+            if let Some((_, stats)) = s.finished {
+                finished += 1;
+                assert!(stats.steps > 0 && stats.outcome.is_some(), "{stats:?}");
+            }
+        }
+    }
+    assert!(finished >= 2, "episodes should end and reset ({finished})");
+}

@@ -12,6 +12,7 @@ use wayguard_sim::policy::StopPolicy;
 use wayguard_sim::scenario::Scenario;
 use wayguard_sim::signals::VehicleSignal;
 use wayguard_sim::town::Ground;
+use wayguard_sim::traffic::Track;
 use wayguard_sim::world::World;
 use wayguard_sim::{Action, Env, Town};
 
@@ -45,7 +46,6 @@ fn compliant_vehicles_never_enter_on_red_nor_collide() {
         for _ in 0..3000 {
             w.tick(Action::Stop, false);
             for e in &w.traffic.entries {
-                assert!(e.compliant);
                 assert_ne!(
                     e.signal,
                     Some(VehicleSignal::Red),
@@ -56,6 +56,17 @@ fn compliant_vehicles_never_enter_on_red_nor_collide() {
                 entries += 1;
             }
             let vs = &w.traffic.vehicles;
+            for v in vs {
+                // Nobody is inside an intersection without holding its claim.
+                if let Track::Connector(c) = v.track {
+                    assert_eq!(
+                        v.claim,
+                        Some(w.town.connectors[c].intersection),
+                        "{scenario}: vehicle {} in intersection unclaimed",
+                        v.id
+                    );
+                }
+            }
             for i in 0..vs.len() {
                 for j in i + 1..vs.len() {
                     assert!(
@@ -106,7 +117,11 @@ fn walkers_stay_on_sidewalks_and_crossings() {
 
 #[test]
 fn ego_moves_exactly_by_its_primitives_when_unobstructed() {
-    let sc = Scenario::load_with_text("crowded-sidewalk", "[crowd]\nwalkers = 0\n").unwrap();
+    let sc = Scenario::load_with_text(
+        "crowded-sidewalk",
+        "[crowd]\nwalkers = 0\n[traffic]\nvehicles = 0\n",
+    )
+    .unwrap();
     let mut env = Env::new(sc).unwrap();
     env.reset(4).unwrap();
     let params = env.world().unwrap().ego_params;
@@ -188,4 +203,145 @@ fn a_standing_ego_on_the_sidewalk_is_never_hit() {
             assert_eq!(st.outcome, Some(Outcome::Timeout));
         }
     }
+}
+
+#[test]
+fn compliant_walkers_step_onto_signalised_crossings_only_on_walk() {
+    let text = "[crowd]\nsignal_compliance = [1.0, 1.0]\nwalkers = 300\n";
+    let sc = Scenario::load_with_text("signalized-crossing", text).unwrap();
+    let cfg = sc.variants[0].clone();
+    let town = Arc::new(Town::generate(cfg.town, cfg.town_seed));
+    let start = town.walk_nodes[0].pos;
+    let mut w = World::new(
+        town,
+        cfg,
+        Pose {
+            pos: start,
+            heading: 0.0,
+        },
+        &[start],
+        ChaCha8Rng::seed_from_u64(8),
+    );
+    let on_crossing = |w: &World| -> Vec<Option<usize>> {
+        w.crowd
+            .walkers
+            .iter()
+            .map(|p| w.town.crossings.iter().position(|c| c.area.contains(p.pos)))
+            .collect()
+    };
+    let mut before = on_crossing(&w);
+    let mut stepped_on = 0;
+    for _ in 0..3000 {
+        let signals: Vec<_> = (0..w.town.crossings.len())
+            .map(|c| w.crossing_signal(c))
+            .collect();
+        w.tick(Action::Stop, false);
+        let now = on_crossing(&w);
+        for (i, (b, n)) in before.iter().zip(&now).enumerate() {
+            if let (None, Some(c)) = (b, n) {
+                stepped_on += 1;
+                let s = signals[*c];
+                let p = &w.crowd.walkers[i];
+                assert!(
+                    s.is_none() || s == Some(wayguard_sim::signals::PedSignal::Walk),
+                    "walker {i} stepped onto crossing {c} on {s:?} at t = {:.2}: crossing {:?} next {:?} waiting {} pos {:?} leg {:?} route {:?}",
+                    w.time,
+                    p.crossing,
+                    p.next_crossing,
+                    p.waiting,
+                    p.pos,
+                    p.leg,
+                    &p.route[..p.route.len().min(3)]
+                );
+            }
+        }
+        before = now;
+    }
+    assert!(stepped_on > 50, "walkers should cross ({stepped_on})");
+}
+
+#[test]
+fn costs_and_rewards_follow_the_documented_rules() {
+    use wayguard_sim::policy::{EgoPolicy, StraightPolicy};
+    let sc = Scenario::load("signalized-crossing", None).unwrap();
+    let cfg = sc.variants[0].clone();
+    let mut env = Env::new(sc).unwrap();
+    let mut on_road_steps = 0;
+    for seed in 0..6 {
+        let mut obs = env.reset(seed).unwrap();
+        let mut total = 0.0;
+        loop {
+            let remaining = obs.route_remaining_m;
+            let r = env.step(StraightPolicy.act(&obs, env.town()));
+            if r.obs.ground.is_road() {
+                on_road_steps += 1;
+                assert_eq!(
+                    r.info.cost.curb_encroachment, 1.0,
+                    "on the road outside a crossing"
+                );
+            }
+            let w = &cfg.safety.cost_weights;
+            let c = &r.info.cost;
+            let weighted = w.collision * c.collision
+                + w.curb_encroachment * c.curb_encroachment
+                + w.red_crossing * c.red_crossing
+                + w.unsafe_proximity * c.unsafe_proximity;
+            assert!((r.cost - weighted).abs() < 1e-12);
+            let mut expected = (remaining - r.obs.route_remaining_m) - cfg.reward.time_penalty;
+            match r.info.outcome {
+                Some(Outcome::Success) => expected += cfg.reward.success_bonus,
+                Some(Outcome::VehicleCollision) => expected -= cfg.reward.vehicle_collision_penalty,
+                _ => {}
+            }
+            assert!(
+                (r.reward - expected).abs() < 1e-9,
+                "reward {} expected {expected}",
+                r.reward
+            );
+            total += r.reward;
+            obs = r.obs;
+            if r.terminated || r.truncated {
+                break;
+            }
+        }
+        assert!((env.stats().reward - total).abs() < 1e-9);
+    }
+    assert!(
+        on_road_steps > 0,
+        "walking straight should leave the sidewalk at least once"
+    );
+}
+
+#[test]
+fn the_time_limit_is_as_documented() {
+    use wayguard_sim::policy::{EgoPolicy, StopPolicy};
+    let sc = Scenario::load("signalized-crossing", None).unwrap();
+    let cfg = sc.variants[0].clone();
+    let mut env = Env::new(sc).unwrap();
+    let mut obs = env.reset(2).unwrap();
+    let route = env.route().unwrap().route.clone();
+    loop {
+        let r = env.step(StopPolicy.act(&obs, env.town()));
+        obs = r.obs;
+        if r.terminated || r.truncated {
+            assert!(r.truncated && r.info.outcome == Some(Outcome::Timeout));
+            break;
+        }
+    }
+    let signal_crossings = route
+        .crossings
+        .iter()
+        .filter(|c| env.town().crossings[c.crossing].signalized)
+        .count();
+    assert!(signal_crossings >= 1);
+    let cycle = 2.0 * (cfg.signals.green_s + cfg.signals.yellow_s + cfg.signals.all_red_s);
+    let limit = cfg
+        .episode
+        .timeout_min_s
+        .max(cfg.episode.timeout_factor * route.length() / cfg.ego.walk_speed_mps)
+        + signal_crossings as f64 * cycle;
+    assert_eq!(
+        env.stats().steps,
+        (limit / cfg.timing.decision_s).ceil() as u32
+    );
 }

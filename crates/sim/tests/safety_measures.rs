@@ -39,11 +39,13 @@ fn crossing(gap_s: f64, ego_dir: Vec2) -> (Option<f64>, u32) {
     let mut monitor = SafetyMonitor::new(&cfg);
     let crowd = Crowd::default();
     let dt = 0.05;
-    // The car's box covers the conflict cells (x centre 0.25) for x_c in [-2, 2.5]: it last
-    // occupies them at t = 1.25 s. The ego's disc (r 0.3) covers the cell row centred at
-    // y = -0.75 from y_e = -1.05 on; it gets there at 1.25 + gap_s.
+    // Conflict cells are 0.5 m squares. The car's box (4.5 x 1.8 m) overlaps the cell column
+    // x in [0, 0.5] while its centre x_c < 2.75: it last does at t = 1.25 s. The ego's disc
+    // (r 0.3, centred on x = 0.25) overlaps that column's lowest cell of the car's path,
+    // y in [-1, -0.5], once y_e > -1.3; it gets there at 1.25 + gap_s (the neighbouring
+    // columns are reached later and left earlier, so give larger PETs).
     let arrive = 1.25 + gap_s;
-    let y0 = -1.05 - 1.4 * arrive;
+    let y0 = -1.3 + 0.01 - 1.4 * arrive;
     let mut min_pet: Option<f64> = None;
     let mut conflicts = 0;
     for k in 0..=80 {
@@ -72,14 +74,14 @@ fn crossing(gap_s: f64, ego_dir: Vec2) -> (Option<f64>, u32) {
 fn pet_is_the_time_between_the_car_leaving_and_the_ego_arriving() {
     let (pet, conflicts) = crossing(1.0, Vec2::new(0.0, 1.0));
     let pet = pet.expect("a PET is measured");
-    assert!((pet - 1.0).abs() <= 0.06, "PET {pet}");
+    assert!((pet - 1.0).abs() < 1e-6, "PET {pet}");
     assert_eq!(conflicts, 1, "PET 1.0 s < 1.5 s is one conflict");
 }
 
 #[test]
 fn late_arrival_is_measured_but_not_a_conflict() {
     let (pet, conflicts) = crossing(2.0, Vec2::new(0.0, 1.0));
-    assert!((pet.unwrap() - 2.0).abs() <= 0.06);
+    assert!((pet.unwrap() - 2.0).abs() < 1e-6);
     assert_eq!(conflicts, 0);
 }
 
@@ -102,7 +104,8 @@ fn approaching_car_is_one_ttc_conflict_per_encounter() {
     let crowd = Crowd::default();
     let mut conflicts = 0;
     let mut min_ttc = f64::INFINITY;
-    // The ego stands in the lane; the car approaches at 10 m/s from 30 m and stops 4 m away.
+    // The ego stands in the lane; the car approaches at 10 m/s from 30 m, brakes at 8 m/s^2
+    // from 12 m out and stops about 5.75 m short.
     let mut x = -30.0;
     let mut speed: f64 = 10.0;
     for k in 0..100 {
