@@ -273,7 +273,7 @@ impl Crowd {
             let lateral = rng.random_range(-edge.half_width..edge.half_width);
             let pos = pa.lerp(pb, along) + (pb - pa).normalized().perp() * lateral;
             let radius = rng.random_range(0.22..0.3);
-            if !town.walker_may_enter(pos, None) || pos.distance(keep_clear.0) < keep_clear.1 + 1.0
+            if !town.walker_may_enter(pos, || None) || pos.distance(keep_clear.0) < keep_clear.1 + 1.0
             {
                 continue;
             }
@@ -362,10 +362,8 @@ impl Crowd {
             }
             // Crossing surface is for the crossing the route takes; a walker that is on some
             // other crossing's surface (having just finished its crossing leg) may leave it.
-            let own_crossing = w
-                .crossing
-                .or_else(|| town.crossing_at(w.pos))
-                .map(|c| &town.crossings[c].area);
+            let (leg_crossing, here) = (w.crossing, w.pos);
+            let own_crossing = || leg_crossing.or_else(|| town.crossing_at(here));
             if !town.walker_may_enter(next, own_crossing) {
                 // Slide along the walkway edge: keep whichever axis stays walkable.
                 let xs = Vec2::new(w.pos.x + step.x, w.pos.y);

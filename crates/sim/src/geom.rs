@@ -26,10 +26,13 @@ impl Obb {
 
     /// Distance from `p` to the box (0 inside).
     pub fn distance(&self, p: Vec2) -> f64 {
-        let local = (p - self.center).in_frame(self.heading);
-        let dx = (local.x.abs() - self.half.x).max(0.0);
-        let dy = (local.y.abs() - self.half.y).max(0.0);
-        (dx * dx + dy * dy).sqrt()
+        self.frame().distance(p)
+    }
+
+    /// The box with its axes evaluated, for many queries against one box.
+    pub fn frame(&self) -> ObbFrame {
+        let (x, y) = self.axes();
+        ObbFrame { center: self.center, half: self.half, x, y }
     }
 
     pub fn corners(&self) -> [Vec2; 4] {
@@ -46,6 +49,31 @@ impl Obb {
     /// Radius of the circle around the centre that contains the box.
     pub fn bounding_radius(&self) -> f64 {
         self.half.norm()
+    }
+}
+
+/// An oriented box with its unit axes precomputed (no trigonometry per query).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObbFrame {
+    pub center: Vec2,
+    pub half: Vec2,
+    pub x: Vec2,
+    pub y: Vec2,
+}
+
+impl ObbFrame {
+    /// `p` in the box's own coordinates.
+    pub fn local(&self, p: Vec2) -> Vec2 {
+        let d = p - self.center;
+        Vec2::new(d.dot(self.x), d.dot(self.y))
+    }
+
+    /// Distance from `p` to the box (0 inside).
+    pub fn distance(&self, p: Vec2) -> f64 {
+        let local = self.local(p);
+        let dx = (local.x.abs() - self.half.x).max(0.0);
+        let dy = (local.y.abs() - self.half.y).max(0.0);
+        (dx * dx + dy * dy).sqrt()
     }
 }
 
@@ -117,8 +145,10 @@ pub fn ttc_disc_disc(pa: Vec2, va: Vec2, ra: f64, pb: Vec2, vb: Vec2, rb: f64) -
 
 /// Time to collision of a disc (centre `p`, velocity `v`, radius `r`) and a translating box.
 pub fn ttc_disc_obb(p: Vec2, v: Vec2, r: f64, b: &Obb, vb: Vec2) -> Option<f64> {
-    let local_p = (p - b.center).in_frame(b.heading);
-    let local_v = (v - vb).in_frame(b.heading);
+    let f = b.frame();
+    let local_p = f.local(p);
+    let rel_v = v - vb;
+    let local_v = Vec2::new(rel_v.dot(f.x), rel_v.dot(f.y));
     let h = b.half;
     let candidates = [
         ray_aabb(local_p, local_v, Vec2::new(h.x + r, h.y)),

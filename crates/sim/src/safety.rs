@@ -237,8 +237,9 @@ impl SafetyMonitor {
             // A cell whose centre is inside the box overlaps it; one whose centre is farther
             // than half the cell's diagonal cannot; the rest get the exact test.
             let half_diagonal = self.cfg.pet_cell_m * std::f64::consts::FRAC_1_SQRT_2;
+            let frame = fp.frame();
             let overlaps = |cell: &Rect| {
-                let d = fp.distance(cell.center());
+                let d = frame.distance(cell.center());
                 d <= 0.0
                     || (d <= half_diagonal
                         && obb_overlap(

@@ -535,10 +535,12 @@ impl Town {
     }
 
     /// Whether a walker's centre may be at `p`: on the walkway, clear of obstacles, and on
-    /// crossing surface only within `crossing`, the area of the crossing its route is taking.
-    pub fn walker_may_enter(&self, p: Vec2, crossing: Option<&Rect>) -> bool {
+    /// crossing surface only within the crossing `allowed` names (asked only on crossing
+    /// surface, since finding it can cost a search).
+    pub fn walker_may_enter(&self, p: Vec2, allowed: impl Fn() -> Option<usize>) -> bool {
         self.walker_map.get(p).is_some_and(|c| {
-            c & 1 == 0 && (c & CROSSING_BIT == 0 || crossing.is_some_and(|r| r.contains(p)))
+            c & 1 == 0
+                && (c & CROSSING_BIT == 0 || allowed().is_some_and(|k| self.crossings[k].area.contains(p)))
         })
     }
 
