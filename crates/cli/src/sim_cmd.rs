@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
-use wayguard_eval::bench::bench_sim;
+use wayguard_eval::bench::{bench_camera, bench_sim};
 use wayguard_eval::rollout::{RolloutSummary, run_baseline, summarize};
 use wayguard_sim::episode::Outcome;
 use wayguard_sim::policy::{BASELINES, baseline};
@@ -19,11 +19,35 @@ pub enum SimCommand {
     /// Draw the town from above with vehicles, walkers, signals, the ego's route and
     /// conflicts (PNG with a legend).
     Snapshot(SnapshotArgs),
+    /// Render the ego's head camera after some decisions: the RGB image and its colour-coded
+    /// Cityscapes labels side by side (PNG).
+    Camera(CameraArgs),
     /// Run `sim run` for every scenario preset and print one Markdown table row each (the
     /// README's results table).
     Table(TableArgs),
     /// List the scenario presets.
     Scenarios,
+}
+
+#[derive(Args)]
+pub struct CameraArgs {
+    #[command(flatten)]
+    scenario: ScenarioArgs,
+    /// Base seed, as for `sim run`.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Which episode of `sim run --seed <seed>` to show.
+    #[arg(long, default_value_t = 0)]
+    episode: u64,
+    /// Decisions of the heuristic planner before the frame is taken.
+    #[arg(long, default_value_t = 20)]
+    steps: usize,
+    /// Image size WIDTHxHEIGHT (default: the config's camera.width x camera.height).
+    #[arg(long)]
+    size: Option<String>,
+    /// Output PNG.
+    #[arg(long, default_value = "camera.png")]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -123,6 +147,12 @@ pub struct BenchSimArgs {
     threads: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Also measure the head camera's frames/s at the 256x130 and 512x260 presets.
+    #[arg(long)]
+    camera: bool,
+    /// Frames per repeat and size for --camera.
+    #[arg(long, default_value_t = 100)]
+    frames: usize,
 }
 
 fn progress(len: u64, what: &str) -> ProgressBar {
@@ -141,6 +171,7 @@ pub fn run(cmd: SimCommand, json: bool) -> Result<()> {
         SimCommand::Run(args) => sim_run(args, json),
         SimCommand::Snapshot(args) => snapshot(args, json),
         SimCommand::Table(args) => table(args, json),
+        SimCommand::Camera(args) => camera(args, json),
         SimCommand::Scenarios => scenarios(json),
     }
 }
@@ -196,6 +227,70 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print_summary(&summary);
+    }
+    Ok(())
+}
+
+/// Parses WIDTHxHEIGHT.
+fn parse_size(text: &str) -> Result<(usize, usize)> {
+    let (w, h) = text
+        .split_once('x')
+        .with_context(|| format!("--size must look like 512x260, got `{text}`"))?;
+    let (w, h): (usize, usize) = (
+        w.trim()
+            .parse()
+            .with_context(|| format!("--size: bad width `{w}`"))?,
+        h.trim()
+            .parse()
+            .with_context(|| format!("--size: bad height `{h}`"))?,
+    );
+    if !(16..=4096).contains(&w) || !(16..=4096).contains(&h) {
+        bail!("--size: sides must lie in 16..4096 px, got {w}x{h}");
+    }
+    Ok((w, h))
+}
+
+fn camera(args: CameraArgs, json: bool) -> Result<()> {
+    use wayguard_sim::render::{Renderer, shade::Appearance};
+    let scenario = args.scenario.load()?;
+    let mut env = Env::new(scenario)?;
+    let episode_seed = derive_seed(args.seed, 0, args.episode);
+    let mut obs = env.reset(episode_seed)?;
+    let params = env.world().context("world after reset")?.ego_params;
+    let mut policy = wayguard_sim::policy::HeuristicPolicy::new(params);
+    use wayguard_sim::policy::EgoPolicy;
+    for _ in 0..args.steps {
+        let step = env.step(policy.act(&obs, env.town()));
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    let mut cfg = env.config().camera.clone();
+    if let Some(size) = &args.size {
+        (cfg.width, cfg.height) = parse_size(size)?;
+    }
+    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
+    let world = env.world().context("world after reset")?;
+    let frame = renderer.render(world, &cfg, &Appearance::draw(episode_seed));
+    let png = frame.preview_png().map_err(anyhow::Error::msg)?;
+    std::fs::write(&args.out, png)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    if json {
+        let out = serde_json::json!({
+            "out": args.out, "width": cfg.width, "height": cfg.height, "time_s": world.time,
+            "intrinsics": frame.intrinsics, "pose": frame.pose, "visible": frame.visible,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "wrote {} ({}x{}, {} visible instances, t = {:.1} s)",
+            args.out.display(),
+            cfg.width,
+            cfg.height,
+            frame.visible.len(),
+            world.time
+        );
     }
     Ok(())
 }
@@ -419,30 +514,51 @@ pub fn bench(args: BenchSimArgs, json: bool) -> Result<()> {
         || bar.inc(1),
     )?;
     bar.finish_and_clear();
-    if json {
-        println!("{}", serde_json::to_string_pretty(&b)?);
+    let sizes = [(256, 130), (512, 260)];
+    let cameras = if args.camera {
+        let bar = progress((args.repeats * sizes.len()) as u64, "bench camera");
+        if json {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let c = bench_camera(
+            &scenario,
+            &sizes,
+            args.repeats,
+            args.frames,
+            args.seed,
+            || bar.inc(1),
+        )?;
+        bar.finish_and_clear();
+        c
     } else {
+        Vec::new()
+    };
+    if json {
+        let out = serde_json::json!({ "sim": b, "camera": cameras });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "scenario {}  ({} vehicles, {} walkers; {} ticks per decision; {} repeats of {} decisions)",
+        b.scenario, b.vehicles, b.walkers, b.ticks_per_decision, b.repeats, b.decisions_per_repeat
+    );
+    let row = |name: &str, s: &wayguard_eval::stats::Spread| {
         println!(
-            "scenario {}  ({} vehicles, {} walkers; {} ticks per decision; {} repeats of {} decisions)",
-            b.scenario,
-            b.vehicles,
-            b.walkers,
-            b.ticks_per_decision,
-            b.repeats,
-            b.decisions_per_repeat
+            "  {name:<34} min {:>9.1}  median {:>9.1}  max {:>9.1}",
+            s.min, s.median, s.max
         );
-        let row = |name: &str, s: &wayguard_eval::stats::Spread| {
-            println!(
-                "  {name:<34} min {:>9.0}  median {:>9.0}  max {:>9.0}",
-                s.min, s.median, s.max
-            );
-        };
-        row("world ticks/s, 1 thread", &b.steps_per_s_single);
+    };
+    row("world ticks/s, 1 thread", &b.steps_per_s_single);
+    row(
+        &format!("world ticks/s, {} threads (VecEnv)", b.threads),
+        &b.steps_per_s_vec,
+    );
+    row("decisions/s, 1 thread", &b.decisions_per_s_single);
+    for c in &cameras {
         row(
-            &format!("world ticks/s, {} threads (VecEnv)", b.threads),
-            &b.steps_per_s_vec,
+            &format!("camera {}x{} frames/s, 1 thread", c.width, c.height),
+            &c.frames_per_s,
         );
-        row("decisions/s, 1 thread", &b.decisions_per_s_single);
     }
     Ok(())
 }

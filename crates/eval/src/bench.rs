@@ -96,3 +96,63 @@ pub fn bench_sim(
         decisions_per_s_single: spread(&single_decisions),
     })
 }
+
+/// Camera frames per second at one resolution, one thread.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraBench {
+    pub width: usize,
+    pub height: usize,
+    pub frames_per_repeat: usize,
+    pub frames_per_s: Spread,
+}
+
+/// Renders `frames` frames (every output: RGB, labels, instances, depth, visible instances)
+/// of an episode of `scenario` per repeat and size, stepping the world one decision between
+/// frames (the stepping is not timed).
+pub fn bench_camera(
+    scenario: &Scenario,
+    sizes: &[(usize, usize)],
+    repeats: usize,
+    frames: usize,
+    seed: u64,
+    on_repeat: impl Fn(),
+) -> Result<Vec<CameraBench>, SimError> {
+    use wayguard_sim::render::{Renderer, shade::Appearance};
+    let mut out = Vec::new();
+    for &(width, height) in sizes {
+        let mut rates = Vec::new();
+        for r in 0..repeats {
+            let mut env = Env::new(scenario.clone())?;
+            let episode_seed = wayguard_sim::derive_seed(seed, r as u64, 0);
+            env.reset(episode_seed)?;
+            let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
+            let appearance = Appearance::draw(episode_seed);
+            let cfg = wayguard_sim::scenario::CameraConfig {
+                width,
+                height,
+                ..env.config().camera.clone()
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ r as u64);
+            let mut busy = 0.0;
+            for _ in 0..frames {
+                let start = Instant::now();
+                let frame = renderer.render(env.world().expect("reset"), &cfg, &appearance);
+                busy += start.elapsed().as_secs_f64();
+                std::hint::black_box(frame);
+                let step = env.step(random_actions(&mut rng));
+                if step.terminated || step.truncated {
+                    env.reset(wayguard_sim::derive_seed(seed, r as u64, 1))?;
+                }
+            }
+            rates.push(frames as f64 / busy);
+            on_repeat();
+        }
+        out.push(CameraBench {
+            width,
+            height,
+            frames_per_repeat: frames,
+            frames_per_s: spread(&rates),
+        });
+    }
+    Ok(out)
+}

@@ -273,7 +273,8 @@ impl Crowd {
             let lateral = rng.random_range(-edge.half_width..edge.half_width);
             let pos = pa.lerp(pb, along) + (pb - pa).normalized().perp() * lateral;
             let radius = rng.random_range(0.22..0.3);
-            if !town.walker_may_enter(pos, || None) || pos.distance(keep_clear.0) < keep_clear.1 + 1.0
+            if !town.walker_may_enter(pos, || None)
+                || pos.distance(keep_clear.0) < keep_clear.1 + 1.0
             {
                 continue;
             }

@@ -32,7 +32,12 @@ impl Obb {
     /// The box with its axes evaluated, for many queries against one box.
     pub fn frame(&self) -> ObbFrame {
         let (x, y) = self.axes();
-        ObbFrame { center: self.center, half: self.half, x, y }
+        ObbFrame {
+            center: self.center,
+            half: self.half,
+            x,
+            y,
+        }
     }
 
     pub fn corners(&self) -> [Vec2; 4] {

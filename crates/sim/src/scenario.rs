@@ -128,6 +128,7 @@ pub struct SimConfig {
     pub traffic: TrafficConfig,
     pub crowd: CrowdConfig,
     pub ego: EgoConfig,
+    pub camera: CameraConfig,
     pub episode: EpisodeConfig,
     pub reward: RewardConfig,
     pub safety: SafetyConfig,
@@ -192,6 +193,17 @@ pub struct EgoConfig {
     pub walk_speed_mps: f64,
     pub turn_deg: f64,
     pub turn_speed_fraction: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub height_m: f64,
+    pub hfov_deg: f64,
+    pub pitch_deg: f64,
+    pub bob_m: f64,
+    pub width: usize,
+    pub height: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -507,8 +519,9 @@ impl SimConfig {
             || "at least one vehicle type needs a positive weight".into(),
         )?;
         let c = &self.crowd;
-        check(c.walkers <= 2000, "crowd.walkers", || {
-            format!("must be <= 2000, got {}", c.walkers)
+        // Instance ids are label * 1000 + k with k < 1000 per class.
+        check(c.walkers <= 999, "crowd.walkers", || {
+            format!("must be <= 999, got {}", c.walkers)
         })?;
         probability(c.signal_compliance, "crowd.signal_compliance")?;
         check(
@@ -550,6 +563,35 @@ impl SimConfig {
             (0.0..=1.0).contains(&e.turn_speed_fraction),
             "ego.turn_speed_fraction",
             || format!("must lie in [0, 1], got {}", e.turn_speed_fraction),
+        )?;
+        let cam = &self.camera;
+        check(
+            (0.5..=2.5).contains(&cam.height_m),
+            "camera.height_m",
+            || format!("must lie in [0.5, 2.5] m, got {}", cam.height_m),
+        )?;
+        check(
+            cam.hfov_deg > 10.0 && cam.hfov_deg < 170.0,
+            "camera.hfov_deg",
+            || format!("must lie in (10, 170) degrees, got {}", cam.hfov_deg),
+        )?;
+        check(
+            (-60.0..=30.0).contains(&cam.pitch_deg),
+            "camera.pitch_deg",
+            || format!("must lie in [-60, 30] degrees, got {}", cam.pitch_deg),
+        )?;
+        check((0.0..=0.2).contains(&cam.bob_m), "camera.bob_m", || {
+            format!("must lie in [0, 0.2] m, got {}", cam.bob_m)
+        })?;
+        check(
+            (16..=4096).contains(&cam.width) && (16..=4096).contains(&cam.height),
+            "camera.width / camera.height",
+            || {
+                format!(
+                    "image sides must lie in [16, 4096] px, got {}x{}",
+                    cam.width, cam.height
+                )
+            },
         )?;
         let ep = &self.episode;
         check(

@@ -540,7 +540,8 @@ impl Town {
     pub fn walker_may_enter(&self, p: Vec2, allowed: impl Fn() -> Option<usize>) -> bool {
         self.walker_map.get(p).is_some_and(|c| {
             c & 1 == 0
-                && (c & CROSSING_BIT == 0 || allowed().is_some_and(|k| self.crossings[k].area.contains(p)))
+                && (c & CROSSING_BIT == 0
+                    || allowed().is_some_and(|k| self.crossings[k].area.contains(p)))
         })
     }
 

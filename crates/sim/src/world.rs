@@ -70,6 +70,8 @@ pub struct World {
     pub crowd: Crowd,
     pub ego: Pose,
     pub ego_vel: Vec2,
+    /// Distance the ego has walked since the world began (drives the camera's walking bob).
+    pub ego_odometer: f64,
     pub ego_params: EgoParams,
     pub time: f64,
     pub monitor: SafetyMonitor,
@@ -118,6 +120,7 @@ impl World {
             crowd,
             ego,
             ego_vel: Vec2::ZERO,
+            ego_odometer: 0.0,
             ego_params,
             time: 0.0,
             rng,
@@ -234,6 +237,7 @@ impl World {
             self.ego_vel = wanted_vel;
         }
         report.moved_m = self.ego.pos.distance(start.pos);
+        self.ego_odometer += report.moved_m;
         self.time += dt;
         let ground = town.ground_at(self.ego.pos);
         report.on_road = ground.is_road();
