@@ -1,6 +1,7 @@
 //! The `wayguard` command-line tool: parses arguments, calls the library crates, prints
 //! human-readable text (or JSON with `--json`). It holds no logic of its own.
 
+mod dataset_cmd;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};
@@ -34,6 +35,9 @@ enum Command {
     /// The pedestrian-world simulator: run episodes, draw the map, list scenarios.
     #[command(subcommand)]
     Sim(sim_cmd::SimCommand),
+    /// Cityscapes-layout datasets from the head camera: generate, check.
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCommand),
     /// Benchmarks (speed, not correctness).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -60,6 +64,7 @@ fn main() {
         .init();
     let result = match cli.command {
         Command::Sim(cmd) => sim_cmd::run(cmd, cli.json),
+        Command::Dataset(cmd) => dataset_cmd::run(cmd, cli.json),
         Command::Bench(BenchCommand::Sim(args)) => sim_cmd::bench(args, cli.json),
     };
     if let Err(e) = result {

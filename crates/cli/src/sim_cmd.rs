@@ -232,7 +232,7 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
 }
 
 /// Parses WIDTHxHEIGHT.
-fn parse_size(text: &str) -> Result<(usize, usize)> {
+pub fn parse_size(text: &str) -> Result<(usize, usize)> {
     let (w, h) = text
         .split_once('x')
         .with_context(|| format!("--size must look like 512x260, got `{text}`"))?;

@@ -9,6 +9,7 @@
 //! comes from a seeded ChaCha generator passed down explicitly.
 
 pub mod crowd;
+pub mod dataset;
 pub mod ego;
 pub mod episode;
 pub mod geom;

@@ -40,6 +40,35 @@ pub struct VisibleInstance {
     pub bbox: [u32; 4],
 }
 
+/// What a traffic light shows, as the dataset records it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SignalShown {
+    Stop,
+    Wait,
+    Go,
+}
+
+impl SignalShown {
+    fn of(lamp: LampState) -> Self {
+        match lamp {
+            LampState::Green => SignalShown::Go,
+            LampState::Yellow => SignalShown::Wait,
+            LampState::Red | LampState::Off => SignalShown::Stop,
+        }
+    }
+}
+
+/// A traffic light in view: what its vehicle and pedestrian heads show, and where its
+/// traffic-light pixels are.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct VisibleLight {
+    pub vehicle: SignalShown,
+    pub pedestrian: SignalShown,
+    pub pixels: u32,
+    pub bbox: [u32; 4],
+}
+
 /// Everything one render produces. Images are row-major, top row first.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Frame {
@@ -54,6 +83,7 @@ pub struct Frame {
     /// Depth along the optical axis, metres (infinite for sky).
     pub depth: Vec<f32>,
     pub visible: Vec<VisibleInstance>,
+    pub lights: Vec<VisibleLight>,
 }
 
 impl Frame {
@@ -319,8 +349,9 @@ impl Renderer {
 
     /// Meshes of everything that moves or changes: vehicles, parked vehicles, walkers and the
     /// traffic lights' lamps, within drawing range.
-    fn dynamic_mesh(&self, world: &World, eye: Vec2) -> Mesh {
+    fn dynamic_mesh(&self, world: &World, eye: Vec2) -> (Mesh, Vec<LightDraw>) {
         let mut mesh = Mesh::default();
+        let mut lights = Vec::new();
         let near = |p: Vec2| p.distance(eye) < DRAW_RANGE_M;
         for v in world.traffic.vehicles.iter().filter(|v| near(v.pos)) {
             let k = vehicle_instance(v.id);
@@ -396,6 +427,7 @@ impl Renderer {
                     }
                 }
             };
+            let first = mesh.triangles.len() as u32;
             things::traffic_light(
                 &mut mesh,
                 pos,
@@ -404,8 +436,13 @@ impl Renderer {
                 Some(vehicle),
                 Some((across, ped)),
             );
+            lights.push(LightDraw {
+                triangles: first..mesh.triangles.len() as u32,
+                vehicle,
+                pedestrian: ped,
+            });
         }
-        mesh
+        (mesh, lights)
     }
 
     /// Renders the ego's view of `world` with the episode's `appearance`.
@@ -417,7 +454,16 @@ impl Renderer {
         for (i, t) in self.scene.visible_triangles(&cam) {
             buf.triangle(&cam, t, Hit::Triangle { mesh: 0, index: i });
         }
-        let dynamic = self.dynamic_mesh(world, cam.pose.position.xy());
+        let (dynamic, light_draws) = self.dynamic_mesh(world, cam.pose.position.xy());
+        let mut lights: Vec<VisibleLight> = light_draws
+            .iter()
+            .map(|d| VisibleLight {
+                vehicle: SignalShown::of(d.vehicle),
+                pedestrian: SignalShown::of(d.pedestrian),
+                pixels: 0,
+                bbox: [u32::MAX, u32::MAX, 0, 0],
+            })
+            .collect();
         for (i, t) in dynamic.triangles.iter().enumerate() {
             buf.triangle(
                 &cam,
@@ -457,6 +503,22 @@ impl Renderer {
                         let s = &m.surfaces[t.surface as usize];
                         let p = cam.pose.position + ray * depth;
                         let value = labels::instance_value(s.label, s.instance) as u16;
+                        if mesh == 1
+                            && s.label == id::TRAFFIC_LIGHT
+                            && let Some(n) = light_draws
+                                .iter()
+                                .position(|d| d.triangles.contains(&index))
+                        {
+                            let l = &mut lights[n];
+                            let (x, y) = (i as u32, j as u32);
+                            l.pixels += 1;
+                            l.bbox = [
+                                l.bbox[0].min(x),
+                                l.bbox[1].min(y),
+                                l.bbox[2].max(x),
+                                l.bbox[3].max(y),
+                            ];
+                        }
                         (s.label, value, appearance.surface(s, t, p, ray, depth))
                     }
                 };
@@ -467,6 +529,7 @@ impl Renderer {
             }
         }
         let visible = visible_instances(&instances, w);
+        lights.retain(|l| l.pixels > 0);
         Frame {
             intrinsics: cam.intrinsics,
             pose: cam.pose,
@@ -475,8 +538,16 @@ impl Renderer {
             instances,
             depth: buf.depth,
             visible,
+            lights,
         }
     }
+}
+
+/// The triangles of one traffic light in the dynamic mesh and the states it shows.
+struct LightDraw {
+    triangles: std::ops::Range<u32>,
+    vehicle: LampState,
+    pedestrian: LampState,
 }
 
 pub fn ground_label(g: Ground) -> u8 {

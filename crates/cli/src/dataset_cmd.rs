@@ -1,0 +1,145 @@
+//! `wayguard dataset ...`: Cityscapes-layout datasets from the head camera.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+use wayguard_sim::Scenario;
+use wayguard_sim::dataset::{GenSpec, check, generate};
+
+#[derive(Subcommand)]
+pub enum DatasetCommand {
+    /// Write camera frames with Cityscapes ground truth (leftImg8bit/ and gtFine/).
+    Gen(GenArgs),
+    /// Validate a Cityscapes-layout folder (wayguard's or the real Cityscapes) and print
+    /// per-class pixel statistics.
+    Check(CheckArgs),
+}
+
+#[derive(Args)]
+pub struct GenArgs {
+    /// Scenario preset.
+    #[arg(long, default_value = "mixed")]
+    scenario: String,
+    /// TOML file merged over the preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Frames to write.
+    #[arg(long, default_value_t = 100)]
+    frames: usize,
+    /// Image size WIDTHxHEIGHT.
+    #[arg(long, default_value = "512x260")]
+    size: String,
+    /// Decisions between frames of one episode.
+    #[arg(long, default_value_t = 8)]
+    every: usize,
+    /// Most frames per episode (sequence).
+    #[arg(long, default_value_t = 10)]
+    per_sequence: usize,
+    /// Every n-th sequence goes to the val split (0: none).
+    #[arg(long, default_value_t = 5)]
+    val_every: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (created).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+pub struct CheckArgs {
+    /// The dataset's root (holding leftImg8bit/ and gtFine/).
+    dir: PathBuf,
+}
+
+pub fn run(cmd: DatasetCommand, json: bool) -> Result<()> {
+    match cmd {
+        DatasetCommand::Gen(a) => gen_cmd(a, json),
+        DatasetCommand::Check(a) => check_cmd(a, json),
+    }
+}
+
+fn gen_cmd(a: GenArgs, json: bool) -> Result<()> {
+    let scenario = Scenario::load(&a.scenario, a.config.as_deref())?;
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    if a.frames == 0 || a.every == 0 || a.per_sequence == 0 {
+        bail!("--frames, --every and --per-sequence must be at least 1");
+    }
+    let spec = GenSpec {
+        scenario,
+        frames: a.frames,
+        width,
+        height,
+        every: a.every,
+        per_sequence: a.per_sequence,
+        val_every: a.val_every,
+        seed: a.seed,
+    };
+    let bar = indicatif::ProgressBar::new(a.frames as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "dataset gen [{bar:30}] {pos}/{len} frames ({per_sec}, {eta} left)",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let started = std::time::Instant::now();
+    let report = generate(&spec, &a.out, || bar.inc(1)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    bar.finish_and_clear();
+    let secs = started.elapsed().as_secs_f64();
+    if json {
+        let out = serde_json::json!({ "out": a.out, "report": report, "seconds": secs, "frames_per_s": report.frames as f64 / secs });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "wrote {} frames ({} train, {} val) from {} sequences to {} in {:.1} s ({:.1} frames/s)",
+            report.frames,
+            report.train,
+            report.val,
+            report.sequences,
+            a.out.display(),
+            secs,
+            report.frames as f64 / secs
+        );
+    }
+    Ok(())
+}
+
+fn check_cmd(a: CheckArgs, json: bool) -> Result<()> {
+    let report = check(&a.dir).with_context(|| format!("cannot check {}", a.dir.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{}: {} frames, {} problems",
+            a.dir.display(),
+            report.frames,
+            report.problems.len()
+        );
+        for p in &report.problems {
+            println!("  problem: {p}");
+        }
+        let total: u64 = report.pixels_per_label.iter().sum();
+        println!(
+            "  {:<22} {:>14} {:>8}",
+            "class (label id)", "pixels", "share"
+        );
+        for (id, &n) in report.pixels_per_label.iter().enumerate() {
+            if n > 0 {
+                let name = wayguard_sim::labels::label(id as u8).map_or("(invalid)", |l| l.name);
+                println!(
+                    "  {:<22} {:>14} {:>7.2} %",
+                    format!("{name} ({id})"),
+                    n,
+                    100.0 * n as f64 / total.max(1) as f64
+                );
+            }
+        }
+    }
+    if !report.problems.is_empty() {
+        bail!("{} problems in {}", report.problems.len(), a.dir.display());
+    }
+    Ok(())
+}
