@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 use wayguard_sim::Scenario;
-use wayguard_sim::dataset::{GenSpec, check, generate};
+use wayguard_sim::dataset::{GenSpec, check, contact_sheet, generate, write_rgb};
 
 #[derive(Subcommand)]
 pub enum DatasetCommand {
@@ -13,6 +13,27 @@ pub enum DatasetCommand {
     /// Validate a Cityscapes-layout folder (wayguard's or the real Cityscapes) and print
     /// per-class pixel statistics.
     Check(CheckArgs),
+    /// A contact sheet: frames with their colour-coded labels and instance outlines side by
+    /// side (PNG).
+    Show(ShowArgs),
+}
+
+#[derive(Args)]
+pub struct ShowArgs {
+    /// The dataset's root.
+    dir: PathBuf,
+    /// Output PNG.
+    #[arg(long, default_value = "sheet.png")]
+    out: PathBuf,
+    /// Frames on the sheet (the first ones in sorted order).
+    #[arg(long, default_value_t = 12)]
+    frames: usize,
+    /// Frames per row.
+    #[arg(long, default_value_t = 2)]
+    columns: usize,
+    /// Widest tile in pixels (frames are scaled down to it).
+    #[arg(long, default_value_t = 384)]
+    tile_width: usize,
 }
 
 #[derive(Args)]
@@ -55,6 +76,7 @@ pub fn run(cmd: DatasetCommand, json: bool) -> Result<()> {
     match cmd {
         DatasetCommand::Gen(a) => gen_cmd(a, json),
         DatasetCommand::Check(a) => check_cmd(a, json),
+        DatasetCommand::Show(a) => show_cmd(a, json),
     }
 }
 
@@ -140,6 +162,24 @@ fn check_cmd(a: CheckArgs, json: bool) -> Result<()> {
     }
     if !report.problems.is_empty() {
         bail!("{} problems in {}", report.problems.len(), a.dir.display());
+    }
+    Ok(())
+}
+
+fn show_cmd(a: ShowArgs, json: bool) -> Result<()> {
+    if a.frames == 0 || a.columns == 0 || a.tile_width < 16 {
+        bail!("--frames and --columns must be at least 1, --tile-width at least 16");
+    }
+    let (w, h, rgb) = contact_sheet(&a.dir, a.frames, a.columns, a.tile_width)
+        .with_context(|| format!("cannot show {}", a.dir.display()))?;
+    write_rgb(&a.out, w, h, &rgb)?;
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({ "out": a.out, "width": w, "height": h })
+        );
+    } else {
+        println!("wrote {} ({w}x{h})", a.out.display());
     }
     Ok(())
 }

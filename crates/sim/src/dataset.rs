@@ -593,6 +593,79 @@ pub fn generate(
     Ok(report)
 }
 
+/// A contact sheet of up to `max_frames` frames of a dataset: for each frame the image and,
+/// beside it, its colour-coded labels with instance outlines (white where the instance id
+/// changes between neighbouring thing pixels). Frames are scaled by nearest neighbour to at
+/// most `tile_width` pixels wide; `columns` frames a row. Returns (width, height, RGB).
+pub fn contact_sheet(
+    root: &Path,
+    max_frames: usize,
+    columns: usize,
+    tile_width: usize,
+) -> Result<(usize, usize, Vec<u8>), DatasetError> {
+    let names: Vec<FrameName> = list_frames(root)?.into_iter().take(max_frames).collect();
+    if names.is_empty() {
+        return Err(DatasetError::Format {
+            path: root.display().to_string(),
+            message: "no frames to show".into(),
+        });
+    }
+    let samples = names
+        .iter()
+        .map(|n| load(root, n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let scale = |s: &Sample| {
+        (
+            s.width.min(tile_width),
+            (s.height * s.width.min(tile_width)).div_ceil(s.width),
+        )
+    };
+    let (tw, th) = samples
+        .iter()
+        .map(scale)
+        .fold((0, 0), |a, b| (a.0.max(b.0), a.1.max(b.1)));
+    const GAP: usize = 4;
+    let columns = columns.max(1);
+    let rows = samples.len().div_ceil(columns);
+    let (w, h) = (columns * (2 * tw + 3 * GAP), rows * (th + GAP) + GAP);
+    let mut out = vec![255u8; 3 * w * h];
+    for (n, s) in samples.iter().enumerate() {
+        let (ox, oy) = (
+            (n % columns) * (2 * tw + 3 * GAP) + GAP,
+            (n / columns) * (th + GAP) + GAP,
+        );
+        let (sw, sh) = scale(s);
+        for y in 0..sh {
+            for x in 0..sw {
+                let (sx, sy) = (x * s.width / sw, y * s.height / sh);
+                let k = sy * s.width + sx;
+                let v = s.instances[k];
+                let edge = v >= 1000
+                    && [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)]
+                        .iter()
+                        .any(|&(dx, dy)| {
+                            let (nx, ny) = (sx as i64 + dx, sy as i64 + dy);
+                            nx >= 0
+                                && ny >= 0
+                                && (nx as usize) < s.width
+                                && (ny as usize) < s.height
+                                && s.instances[ny as usize * s.width + nx as usize] != v
+                        });
+                let label = if edge {
+                    [255, 255, 255]
+                } else {
+                    labels::label(s.labels[k]).map_or([0, 0, 0], |l| l.color)
+                };
+                let left = 3 * ((oy + y) * w + ox + x);
+                out[left..left + 3].copy_from_slice(&s.rgb[3 * k..3 * k + 3]);
+                let right = left + 3 * (tw + GAP);
+                out[right..right + 3].copy_from_slice(&label);
+            }
+        }
+    }
+    Ok((w, h, out))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -652,6 +725,21 @@ mod tests {
         assert!(checked.problems.is_empty(), "{:?}", checked.problems);
         assert_eq!(checked.frames, 4);
         assert_eq!(checked.pixels_per_label.iter().sum::<u64>(), 4 * 96 * 48);
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn contact_sheet_shows_image_and_labels_side_by_side() {
+        let root = temp("sheet");
+        generate(&spec(3), &root, || {}).unwrap();
+        let (w, h, rgb) = contact_sheet(&root, 3, 2, 64).unwrap();
+        // Two frames a row, each 64 px image + 64 px labels + gaps; two rows of 32 px tiles.
+        assert_eq!((w, h), (2 * (2 * 64 + 12), 2 * (32 + 4) + 4));
+        assert_eq!(rgb.len(), 3 * w * h);
+        let first = load(&root, &list_frames(&root).unwrap()[0]).unwrap();
+        let c = labels::label(first.labels[0]).unwrap().color;
+        let right = 3 * (4 * w + 4 + 64 + 4);
+        assert!(rgb[right..right + 3] == c || rgb[right..right + 3] == [255, 255, 255]);
         let _ = std::fs::remove_dir_all(&root);
     }
 

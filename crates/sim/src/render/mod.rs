@@ -9,6 +9,7 @@ pub mod camera;
 pub mod mesh;
 pub mod raster;
 pub mod shade;
+pub mod shadow;
 pub mod things;
 
 use crate::labels::{self, id};
