@@ -10,6 +10,9 @@ use wayguard_sim::dataset::{GenSpec, check, contact_sheet, generate, write_rgb};
 pub enum DatasetCommand {
     /// Write camera frames with Cityscapes ground truth (leftImg8bit/ and gtFine/).
     Gen(GenArgs),
+    /// Write sequences of dynamic-object masks (past + future frames, one per decision) for
+    /// the forecaster, as safetensors files with an index.json.
+    GenSeq(GenSeqArgs),
     /// Validate a Cityscapes-layout folder (wayguard's or the real Cityscapes) and print
     /// per-class pixel statistics.
     Check(CheckArgs),
@@ -67,6 +70,36 @@ pub struct GenArgs {
 }
 
 #[derive(Args)]
+pub struct GenSeqArgs {
+    /// Scenario preset.
+    #[arg(long, default_value = "mixed")]
+    scenario: String,
+    /// TOML file merged over the preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Sequences to write.
+    #[arg(long, default_value_t = 100)]
+    sequences: usize,
+    /// Past frames per sequence (the forecaster's input).
+    #[arg(long, default_value_t = 16)]
+    past: usize,
+    /// Future frames per sequence (the forecaster's target).
+    #[arg(long, default_value_t = 12)]
+    future: usize,
+    /// Mask size WIDTHxHEIGHT.
+    #[arg(long, default_value = "128x64")]
+    size: String,
+    /// Also store the Cityscapes label map of every frame.
+    #[arg(long)]
+    semantic: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (created).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
 pub struct CheckArgs {
     /// The dataset's root (holding leftImg8bit/ and gtFine/).
     dir: PathBuf,
@@ -75,6 +108,7 @@ pub struct CheckArgs {
 pub fn run(cmd: DatasetCommand, json: bool) -> Result<()> {
     match cmd {
         DatasetCommand::Gen(a) => gen_cmd(a, json),
+        DatasetCommand::GenSeq(a) => gen_seq_cmd(a, json),
         DatasetCommand::Check(a) => check_cmd(a, json),
         DatasetCommand::Show(a) => show_cmd(a, json),
     }
@@ -180,6 +214,60 @@ fn show_cmd(a: ShowArgs, json: bool) -> Result<()> {
         );
     } else {
         println!("wrote {} ({w}x{h})", a.out.display());
+    }
+    Ok(())
+}
+
+fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
+    use wayguard_sim::sequences::{SeqSpec, generate as generate_sequences};
+    let scenario = Scenario::load(&a.scenario, a.config.as_deref())?;
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    if a.sequences == 0 || a.past == 0 || a.future == 0 {
+        bail!("--sequences, --past and --future must be at least 1");
+    }
+    let spec = SeqSpec {
+        scenario,
+        sequences: a.sequences,
+        past: a.past,
+        future: a.future,
+        width,
+        height,
+        semantic: a.semantic,
+        seed: a.seed,
+    };
+    let bar = indicatif::ProgressBar::new(a.sequences as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "dataset gen-seq [{bar:30}] {pos}/{len} sequences ({per_sec}, {eta} left)",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let started = std::time::Instant::now();
+    let index =
+        generate_sequences(&spec, &a.out, || bar.inc(1)).map_err(|e| anyhow::anyhow!("{e}"))?;
+    bar.finish_and_clear();
+    let secs = started.elapsed().as_secs_f64();
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({ "out": a.out, "sequences": index.files.len(), "skipped": index.skipped, "seconds": secs })
+        );
+    } else {
+        println!(
+            "wrote {} sequences of {}+{} frames at {}x{} to {} in {:.1} s ({} short episodes skipped)",
+            index.files.len(),
+            a.past,
+            a.future,
+            width,
+            height,
+            a.out.display(),
+            secs,
+            index.skipped
+        );
     }
     Ok(())
 }

@@ -20,6 +20,7 @@ pub mod render;
 pub mod route;
 pub mod safety;
 pub mod scenario;
+pub mod sequences;
 pub mod signals;
 pub mod topdown;
 pub mod town;
