@@ -510,7 +510,7 @@ pub struct GenReport {
 pub fn generate(
     spec: &GenSpec,
     root: &Path,
-    on_frame: impl Fn(),
+    on_frame: impl Fn() + Sync,
 ) -> Result<GenReport, Box<dyn std::error::Error + Send + Sync>> {
     use crate::policy::{EgoPolicy, HeuristicPolicy};
     use crate::render::{Renderer, shade::Appearance};
@@ -545,38 +545,15 @@ pub fn generate(
             "train"
         };
         let city = format!("{:?}s{}", config.town, config.town_seed).to_lowercase();
-        let mut taken = 0;
+        // Step the episode and keep a copy of the world at every frame to take, then render
+        // and write those frames in parallel: each depends only on its own copy.
+        let wanted = spec.per_sequence.min(spec.frames - report.frames);
+        let mut shots: Vec<(u32, crate::world::World)> = Vec::with_capacity(wanted);
         let mut decision = 0usize;
         loop {
             if decision.is_multiple_of(spec.every) {
-                let world = env.world().expect("reset");
-                let frame = renderer.render(world, &cam, &appearance);
-                let name = FrameName {
-                    split: split.into(),
-                    city: city.clone(),
-                    seq,
-                    frame: decision as u32,
-                };
-                let sidecar = Sidecar {
-                    format: SIDECAR_FORMAT.into(),
-                    scenario: config.name.clone(),
-                    episode_seed,
-                    time_s: world.time,
-                    intrinsics: frame.intrinsics,
-                    pose: frame.pose,
-                    visible: frame.visible.clone(),
-                    traffic_lights: frame.lights.clone(),
-                };
-                write_frame(root, &name, &frame, &sidecar)?;
-                report.frames += 1;
-                if split == "val" {
-                    report.val += 1
-                } else {
-                    report.train += 1
-                }
-                taken += 1;
-                on_frame();
-                if taken >= spec.per_sequence || report.frames >= spec.frames {
+                shots.push((decision as u32, env.world().expect("reset").clone()));
+                if shots.len() >= wanted {
                     break;
                 }
             }
@@ -586,6 +563,30 @@ pub fn generate(
             if step.terminated || step.truncated {
                 break;
             }
+        }
+        use rayon::prelude::*;
+        shots.par_iter().try_for_each(|(decision, world)| {
+            let frame = renderer.render(world, &cam, &appearance);
+            let name = FrameName { split: split.into(), city: city.clone(), seq, frame: *decision };
+            let sidecar = Sidecar {
+                format: SIDECAR_FORMAT.into(),
+                scenario: config.name.clone(),
+                episode_seed,
+                time_s: world.time,
+                intrinsics: frame.intrinsics,
+                pose: frame.pose,
+                visible: frame.visible.clone(),
+                traffic_lights: frame.lights.clone(),
+            };
+            write_frame(root, &name, &frame, &sidecar)?;
+            on_frame();
+            Ok::<(), DatasetError>(())
+        })?;
+        report.frames += shots.len();
+        if split == "val" {
+            report.val += shots.len();
+        } else {
+            report.train += shots.len();
         }
         report.sequences += 1;
         seq += 1;
