@@ -567,7 +567,12 @@ pub fn generate(
         use rayon::prelude::*;
         shots.par_iter().try_for_each(|(decision, world)| {
             let frame = renderer.render(world, &cam, &appearance);
-            let name = FrameName { split: split.into(), city: city.clone(), seq, frame: *decision };
+            let name = FrameName {
+                split: split.into(),
+                city: city.clone(),
+                seq,
+                frame: *decision,
+            };
             let sidecar = Sidecar {
                 format: SIDECAR_FORMAT.into(),
                 scenario: config.name.clone(),

@@ -322,10 +322,7 @@ mod tests {
                 }
             }
         }
-        assert!(
-            s.masks.contains(&1),
-            "a crowded sidewalk shows people"
-        );
+        assert!(s.masks.contains(&1), "a crowded sidewalk shows people");
         let _ = std::fs::remove_dir_all(&root);
     }
 }

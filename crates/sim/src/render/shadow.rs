@@ -412,7 +412,12 @@ mod tests {
             material: Material::plain([0.5; 3]),
         });
         // A 20 m tower 5 m beyond the map's +x edge, the sun low in the east.
-        mesh.cuboid(Vec3::new(25.0, 0.0, 10.0), Vec3::new(2.0, 2.0, 10.0), 0.0, s);
+        mesh.cuboid(
+            Vec3::new(25.0, 0.0, 10.0),
+            Vec3::new(2.0, 2.0, 10.0),
+            0.0,
+            s,
+        );
         let mut map = ShadowMap::new(sun_at(20.0, 0.0), Vec2::ZERO, 20.0, 256).unwrap();
         assert!(map.caster_bounds(20.0).contains(Vec2::new(25.0, 0.0)));
         map.add_triangles(&mesh.triangles);
