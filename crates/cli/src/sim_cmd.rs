@@ -29,16 +29,33 @@ pub enum SimCommand {
     Scenarios,
 }
 
+/// One episode of a `sim run`: its seeds derive from both numbers, as in eval::rollout.
+#[derive(Args)]
+pub struct EpisodeArgs {
+    /// Base seed, as for `sim run`.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Which episode of `sim run --seed <seed>` to take.
+    #[arg(long, default_value_t = 0)]
+    episode: u64,
+}
+
+impl EpisodeArgs {
+    fn env_seed(&self) -> u64 {
+        derive_seed(self.seed, 0, self.episode)
+    }
+
+    fn policy_seed(&self) -> u64 {
+        derive_seed(self.seed, 1, self.episode)
+    }
+}
+
 #[derive(Args)]
 pub struct CameraArgs {
     #[command(flatten)]
     scenario: ScenarioArgs,
-    /// Base seed, as for `sim run`.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Which episode of `sim run --seed <seed>` to show.
-    #[arg(long, default_value_t = 0)]
-    episode: u64,
+    #[command(flatten)]
+    at: EpisodeArgs,
     /// Decisions of the heuristic planner before the frame is taken.
     #[arg(long, default_value_t = 20)]
     steps: usize,
@@ -108,12 +125,8 @@ pub struct RunArgs {
 pub struct SnapshotArgs {
     #[command(flatten)]
     scenario: ScenarioArgs,
-    /// Base seed, as for `sim run`.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Which episode of `sim run --seed <seed>` to draw (its seeds derive from both).
-    #[arg(long, default_value_t = 0)]
-    episode: u64,
+    #[command(flatten)]
+    at: EpisodeArgs,
     /// Output PNG.
     #[arg(long, default_value = "map.png")]
     out: PathBuf,
@@ -254,7 +267,7 @@ fn camera(args: CameraArgs, json: bool) -> Result<()> {
     use wayguard_sim::render::{Renderer, shade::Appearance};
     let scenario = args.scenario.load()?;
     let mut env = Env::new(scenario)?;
-    let episode_seed = derive_seed(args.seed, 0, args.episode);
+    let episode_seed = args.at.env_seed();
     let mut obs = env.reset(episode_seed)?;
     let params = env.world().context("world after reset")?.ego_params;
     let mut policy = wayguard_sim::policy::HeuristicPolicy::new(params);
@@ -418,14 +431,9 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
     }
     let mut env = Env::new(scenario.clone())?;
     // The same seeds as episode `--episode` of `sim run --seed <seed>` (see eval::rollout).
-    let mut obs = env.reset(derive_seed(args.seed, 0, args.episode))?;
+    let mut obs = env.reset(args.at.env_seed())?;
     let params = env.world().context("world after reset")?.ego_params;
-    let mut policy = baseline(
-        &args.policy,
-        params,
-        derive_seed(args.seed, 1, args.episode),
-    )
-    .with_context(|| {
+    let mut policy = baseline(&args.policy, params, args.at.policy_seed()).with_context(|| {
         format!(
             "unknown policy `{}`; known policies: {}",
             args.policy,
@@ -450,8 +458,8 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
     let title = format!(
         "{}  seed {} episode {}  t = {:.1} s  policy {}{}",
         env.config().name,
-        args.seed,
-        args.episode,
+        args.at.seed,
+        args.at.episode,
         world.time,
         args.policy,
         outcome.map(|o| format!("  ({o:?})")).unwrap_or_default()
@@ -468,8 +476,8 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
         let summary = serde_json::json!({
             "out": args.out,
             "scenario": env.config().name,
-            "seed": args.seed,
-            "episode": args.episode,
+            "seed": args.at.seed,
+            "episode": args.at.episode,
             "time_s": world.time,
             "outcome": outcome,
             "stats": env.stats(),
@@ -480,8 +488,8 @@ fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
             "wrote {} ({}, seed {} episode {}, {:.1} s simulated{})",
             args.out.display(),
             env.config().name,
-            args.seed,
-            args.episode,
+            args.at.seed,
+            args.at.episode,
             world.time,
             match outcome {
                 Some(Outcome::Success) => ", goal reached".to_owned(),
