@@ -334,6 +334,8 @@ pub struct Sidecar {
     pub pose: crate::render::camera::CameraPose,
     pub visible: Vec<crate::render::VisibleInstance>,
     pub traffic_lights: Vec<crate::render::VisibleLight>,
+    /// The episode's time of day, weather and camera response.
+    pub conditions: crate::render::shade::Conditions,
 }
 
 pub const SIDECAR_FORMAT: &str = "wayguard-frame-1";
@@ -582,6 +584,7 @@ pub fn generate(
                 pose: frame.pose,
                 visible: frame.visible.clone(),
                 traffic_lights: frame.lights.clone(),
+                conditions: appearance.conditions,
             };
             write_frame(root, &name, &frame, &sidecar)?;
             on_frame();

@@ -145,6 +145,8 @@ pub struct StaticScene {
     pub paint: Raster<u8>,
     /// Traffic-light poles: position, the crossing they belong to, head yaw.
     lights: Vec<(Vec2, usize, f64)>,
+    /// `mesh.surfaces` with the street lights' lamps lit, for night.
+    night_surfaces: Vec<mesh::Surface>,
 }
 
 fn base_z(town: &Town, p: Vec2) -> f64 {
@@ -159,6 +161,7 @@ impl StaticScene {
     pub fn new(town: &Town) -> Self {
         let mut mesh = Mesh::default();
         let mut lights = Vec::new();
+        let mut night = Vec::new();
         for o in &town.obstacles {
             let center = match o.shape {
                 Shape::Disc { center, .. } => center,
@@ -170,7 +173,18 @@ impl StaticScene {
                 }
                 continue;
             }
+            let first = mesh.surfaces.len();
             things::obstacle(&mut mesh, o, base_z(town, center));
+            if o.kind == ObstacleKind::StreetLight {
+                // The same surfaces in the same order, with the lamp lit.
+                let mut lit = Mesh::default();
+                things::street_light(&mut lit, center, o.height, base_z(town, center), true);
+                night.extend((first..).zip(lit.surfaces));
+            }
+        }
+        let mut night_surfaces = mesh.surfaces.clone();
+        for (k, s) in night {
+            night_surfaces[k] = s;
         }
         let b = town.bounds;
         let width = (b.size().x / CULL_CELL_M).ceil() as usize + 1;
@@ -190,6 +204,7 @@ impl StaticScene {
             height,
             paint: paint_raster(town),
             lights,
+            night_surfaces,
         }
     }
 
@@ -322,12 +337,23 @@ const LANE_HALF: f64 = crate::town::LANE_WIDTH / 2.0;
 pub struct Renderer {
     pub town: Arc<Town>,
     pub scene: StaticScene,
+    /// The static scene's sun shadow maps, cached by sun and map centre.
+    shadows: shadow::ShadowCache,
+    /// The lamps of the town's street lights.
+    street_lamps: Vec<shade::PointLight>,
 }
 
 impl Renderer {
     pub fn new(town: Arc<Town>) -> Self {
         let scene = StaticScene::new(&town);
-        Self { town, scene }
+        let shadows = shadow::ShadowCache::new(&scene);
+        let street_lamps = shade::street_lamps(&town);
+        Self {
+            town,
+            scene,
+            shadows,
+            street_lamps,
+        }
     }
 
     /// The ego's head camera in `world`.
@@ -350,7 +376,7 @@ impl Renderer {
 
     /// Meshes of everything that moves or changes: vehicles, parked vehicles, walkers and the
     /// traffic lights' lamps, within drawing range.
-    fn dynamic_mesh(&self, world: &World, eye: Vec2) -> (Mesh, Vec<LightDraw>) {
+    fn dynamic_mesh(&self, world: &World, eye: Vec2, lamps_on: bool) -> (Mesh, Vec<LightDraw>) {
         let mut mesh = Mesh::default();
         let mut lights = Vec::new();
         let near = |p: Vec2| p.distance(eye) < DRAW_RANGE_M;
@@ -362,7 +388,7 @@ impl Renderer {
             )
             .then_some(k);
             things::vehicle(
-                &mut mesh, v.kind, v.pos, v.heading, v.style, k, rider, v.s, false,
+                &mut mesh, v.kind, v.pos, v.heading, v.style, k, rider, v.s, lamps_on,
             );
         }
         for (i, p) in world
@@ -455,7 +481,8 @@ impl Renderer {
         for (i, t) in self.scene.visible_triangles(&cam) {
             buf.triangle(&cam, t, Hit::Triangle { mesh: 0, index: i });
         }
-        let (dynamic, light_draws) = self.dynamic_mesh(world, cam.pose.position.xy());
+        let lamps_on = appearance.lamps_on();
+        let (dynamic, light_draws) = self.dynamic_mesh(world, cam.pose.position.xy(), lamps_on);
         let mut lights: Vec<VisibleLight> = light_draws
             .iter()
             .map(|d| VisibleLight {
@@ -475,7 +502,34 @@ impl Renderer {
                 },
             );
         }
+        // Sun shadows from the static scene (cached) and everything that moves.
+        let shadow = if appearance.casts_shadows() {
+            self.shadows
+                .frame_map(&self.scene, appearance.sun, &cam, &dynamic.triangles)
+        } else {
+            None
+        };
+        // At night: street lights and the headlights of vehicles in range.
+        let mut point_lights = Vec::new();
+        if lamps_on {
+            point_lights.extend_from_slice(&self.street_lamps);
+            let eye = cam.pose.position.xy();
+            for v in &world.traffic.vehicles {
+                if v.pos.distance(eye) < DRAW_RANGE_M {
+                    shade::vehicle_lamps(&mut point_lights, v.kind, v.pos, v.heading);
+                }
+            }
+        }
+        let shader = appearance.shader(shadow.as_ref(), &point_lights, &cam, world.time.to_bits());
         let meshes = [&self.scene.mesh, &dynamic];
+        let surfaces = [
+            if lamps_on {
+                &self.scene.night_surfaces
+            } else {
+                &self.scene.mesh.surfaces
+            },
+            &dynamic.surfaces,
+        ];
         let mut labels_img = vec![0u8; w * h];
         let mut instances = vec![0u16; w * h];
         let mut rgb = vec![0u8; 3 * w * h];
@@ -485,7 +539,7 @@ impl Renderer {
                 let depth = buf.depth[k] as f64;
                 let ray = cam.ray(i as f64 + 0.5, j as f64 + 0.5);
                 let (label, instance, color) = match buf.hit[k] {
-                    Hit::Sky => (id::SKY, id::SKY as u16, appearance.sky(ray)),
+                    Hit::Sky => (id::SKY, id::SKY as u16, shader.sky(ray)),
                     Hit::Ground(g) | Hit::Curb(g) => {
                         let p = cam.pose.position + ray * depth;
                         let curb = matches!(buf.hit[k], Hit::Curb(_));
@@ -495,13 +549,13 @@ impl Renderer {
                         (
                             label,
                             label as u16,
-                            appearance.ground(g, curb, painted, p, ray, depth),
+                            shader.ground(g, curb, painted, p, ray, depth),
                         )
                     }
                     Hit::Triangle { mesh, index } => {
                         let m = meshes[mesh as usize];
                         let t = &m.triangles[index as usize];
-                        let s = &m.surfaces[t.surface as usize];
+                        let s = &surfaces[mesh as usize][t.surface as usize];
                         let p = cam.pose.position + ray * depth;
                         let value = labels::instance_value(s.label, s.instance) as u16;
                         if mesh == 1
@@ -520,12 +574,12 @@ impl Renderer {
                                 l.bbox[3].max(y),
                             ];
                         }
-                        (s.label, value, appearance.surface(s, t, p, ray, depth))
+                        (s.label, value, shader.surface(s, t, p, ray, depth))
                     }
                 };
                 labels_img[k] = label;
                 instances[k] = instance;
-                let c = appearance.finish(color, i, j);
+                let c = shader.finish(color, i, j);
                 rgb[3 * k..3 * k + 3].copy_from_slice(&c);
             }
         }

@@ -134,13 +134,32 @@ impl ShadowMap {
         )
     }
 
-    /// Rasterises one triangle as a shadow caster (either side casts).
+    /// Rasterises one triangle as a shadow caster if it faces the sun (counter-clockwise seen
+    /// from the sun; meshes are closed or capped towards the sky, and the highest crossing of
+    /// a sun ray with a closed surface is where it enters, on a face towards the sun, so
+    /// the faces turned away would only be overdrawn).
     pub fn add_triangle(&mut self, t: &Triangle) {
+        self.rasterise(t, false);
+    }
+
+    /// [`Self::add_triangle`] for an open surface: casts whichever side faces the sun.
+    pub fn add_two_sided(&mut self, t: &Triangle) {
+        self.rasterise(t, true);
+    }
+
+    fn rasterise(&mut self, t: &Triangle, two_sided: bool) {
         let n = self.n as f64;
         let s = t.v.map(|p| {
             let (x, y) = self.to_map(p);
             (x, y, p.z)
         });
+        let (ax, ay) = (s[1].0 - s[0].0, s[1].1 - s[0].1);
+        let (bx, by) = (s[2].0 - s[0].0, s[2].1 - s[0].1);
+        let area = ax * by - ay * bx;
+        // Projected counter-clockwise: the triangle faces the sun.
+        if area < 1e-9 && !(two_sided && area < -1e-9) {
+            return; // Turned away from the sun, or edge-on to it.
+        }
         let min_x = s[0].0.min(s[1].0).min(s[2].0);
         let max_x = s[0].0.max(s[1].0).max(s[2].0);
         let min_y = s[0].1.min(s[1].1).min(s[2].1);
@@ -156,52 +175,53 @@ impl ShadowMap {
         if i0 > i1 || j0 > j1 {
             return;
         }
-        let (ax, ay) = (s[1].0 - s[0].0, s[1].1 - s[0].1);
-        let (bx, by) = (s[2].0 - s[0].0, s[2].1 - s[0].1);
-        let area = ax * by - ay * bx;
-        if area.abs() < 1e-9 {
-            return; // Edge-on to the sun: its neighbours cast its shadow.
-        }
         // Height plane z = z0 + gx (x - x0) + gy (y - y0).
         let (az, bz) = (s[1].2 - s[0].2, s[2].2 - s[0].2);
         let inv = 1.0 / area;
         let gx = (az * by - bz * ay) * inv;
         let gy = (ax * bz - bx * az) * inv;
-        // Edges as a x + b y + c >= 0 inside, whatever the winding.
+        // Edges as a x + b y + c >= 0 inside, whatever the winding. An edge with a != 0
+        // bounds each row's span: x >= m y + q (a > 0) or x <= m y + q (a < 0); one with
+        // a = 0 bounds the rows.
         let sign = if area > 0.0 { 1.0 } else { -1.0 };
-        let edges = [(0, 1), (1, 2), (2, 0)].map(|(p, q)| {
+        let mut lower = [(0.0, f64::NEG_INFINITY); 3];
+        let mut upper = [(0.0, f64::INFINITY); 3];
+        let (mut y_lo, mut y_hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (k, (p, q)) in [(0, 1), (1, 2), (2, 0)].into_iter().enumerate() {
             let (p, q) = (s[p], s[q]);
             let a = -(q.1 - p.1) * sign;
             let b = (q.0 - p.0) * sign;
-            (a, b, -(a * p.0 + b * p.1))
-        });
+            let c = -(a * p.0 + b * p.1);
+            if a > 0.0 {
+                lower[k] = (-b / a, -c / a);
+            } else if a < 0.0 {
+                upper[k] = (-b / a, -c / a);
+            } else if b > 0.0 {
+                y_lo = -c / b;
+            } else if b < 0.0 {
+                y_hi = -c / b;
+            }
+        }
+        let j0 = j0.max(ceil_i(y_lo - 0.5).max(j0));
+        let j1 = j1.min(floor_i(y_hi - 0.5).min(j1));
         // Highest z the triangle reaches: interpolation at texel centres just outside an
         // edge's exact crossing cannot extrapolate beyond it.
         let z_max = s[0].2.max(s[1].2).max(s[2].2) as f32;
         let n = self.n;
+        let at = |(m, q): (f64, f64), y: f64| m * y + q;
         for j in j0..=j1 {
             let y = j as f64 + 0.5;
-            let (mut lo, mut hi) = (min_x - 0.5, max_x + 0.5);
-            for &(a, b, c) in &edges {
-                let r = -(b * y + c);
-                if a > 0.0 {
-                    lo = lo.max(r / a);
-                } else if a < 0.0 {
-                    hi = hi.min(r / a);
-                } else if r > 0.0 {
-                    lo = hi + 1.0;
-                }
-            }
-            let ia = ceil_i(lo - 0.5).max(i0);
-            let ib = floor_i(hi - 0.5).min(i1);
+            let lo = at(lower[0], y).max(at(lower[1], y)).max(at(lower[2], y));
+            let hi = at(upper[0], y).min(at(upper[1], y)).min(at(upper[2], y));
+            let ia = ceil_i(lo.max(min_x) - 0.5).max(i0);
+            let ib = floor_i(hi.min(max_x) - 0.5).min(i1);
             if ia > ib {
                 continue;
             }
             let row = &mut self.top[j as usize * n..(j as usize + 1) * n];
             let z_row = s[0].2 + gy * (y - s[0].1) + gx * (0.5 - s[0].0);
-            for i in ia..=ib {
-                let z = ((z_row + gx * i as f64) as f32).min(z_max);
-                let cell = &mut row[i as usize];
+            for (i, cell) in row[ia as usize..=ib as usize].iter_mut().enumerate() {
+                let z = ((z_row + gx * (ia + i as i64) as f64) as f32).min(z_max);
                 if z > *cell {
                     *cell = z;
                 }
@@ -216,16 +236,17 @@ impl ShadowMap {
     }
 
     /// Adds the static scene's triangles that may shadow the map: those in the culling cells
-    /// that meet [`Self::caster_bounds`] for [`MAX_CASTER_HEIGHT_M`] (a caster taller than
-    /// that, with its base outside, only loses the tip of its shadow).
-    pub fn add_scene(&mut self, scene: &StaticScene) {
-        let r = self.caster_bounds(MAX_CASTER_HEIGHT_M);
+    /// that meet [`Self::caster_bounds`] for the scene's tallest point, widened by how far a
+    /// triangle reaches from the centroid that buckets it.
+    fn add_scene(&mut self, scene: &StaticScene, extent: &SceneExtent) {
+        let r = self.caster_bounds(extent.max_z);
         let cell = super::CULL_CELL_M;
         let clamp = |v: f64, len: usize| (v.max(0.0) as usize).min(len - 1);
-        let x0 = clamp((r.min.x - scene.origin.x) / cell, scene.width);
-        let x1 = clamp((r.max.x - scene.origin.x) / cell, scene.width);
-        let y0 = clamp((r.min.y - scene.origin.y) / cell, scene.height);
-        let y1 = clamp((r.max.y - scene.origin.y) / cell, scene.height);
+        let grow = extent.reach;
+        let x0 = clamp((r.min.x - grow - scene.origin.x) / cell, scene.width);
+        let x1 = clamp((r.max.x + grow - scene.origin.x) / cell, scene.width);
+        let y0 = clamp((r.min.y - grow - scene.origin.y) / cell, scene.height);
+        let y1 = clamp((r.max.y + grow - scene.origin.y) / cell, scene.height);
         for y in y0..=y1 {
             for x in x0..=x1 {
                 for &i in &scene.cells[y * scene.width + x] {
@@ -250,9 +271,13 @@ impl ShadowMap {
         }
         // Slope-scaled bias: how fast the receiver's height changes across a texel of the
         // map (0 on the ground, tan(elevation) on a wall facing the sun).
-        let horizontal = (normal.x * normal.x + normal.y * normal.y).sqrt();
-        let gradient = (horizontal * self.sun.z / facing.max(0.05)).min(20.0);
-        let limit = (p.z + BIAS_M + SLOPE_BIAS * self.texel * gradient) as f32;
+        let limit = if normal.z >= 0.9999 {
+            p.z + BIAS_M
+        } else {
+            let horizontal = (normal.x * normal.x + normal.y * normal.y).sqrt();
+            let gradient = (horizontal * self.sun.z / facing.max(0.05)).min(20.0);
+            p.z + BIAS_M + SLOPE_BIAS * self.texel * gradient
+        } as f32;
         // Bilinear weights between the four texel centres around (x, y).
         let (fx, fy) = (x - 0.5, y - 0.5);
         let (ix, iy) = (floor_i(fx), floor_i(fy));
@@ -272,6 +297,102 @@ impl ShadowMap {
         } else {
             pcf
         }
+    }
+}
+
+/// How tall the static scene is and how far its triangles reach from their centroids.
+#[derive(Clone, Copy, Debug)]
+struct SceneExtent {
+    max_z: f64,
+    reach: f64,
+}
+
+impl SceneExtent {
+    fn of(scene: &StaticScene) -> Self {
+        let (mut max_z, mut reach) = (0.0f64, 0.0f64);
+        for t in &scene.mesh.triangles {
+            let c = (t.v[0] + t.v[1] + t.v[2]) * (1.0 / 3.0);
+            for v in t.v {
+                max_z = max_z.max(v.z);
+                reach = reach.max(v.xy().distance(c.xy()));
+            }
+        }
+        Self { max_z, reach }
+    }
+}
+
+/// Grid on which cached static maps are centred, metres.
+const SNAP_M: f64 = 8.0;
+/// Static maps kept (1 MB each): threads rendering different places or episodes with
+/// different suns may share a renderer.
+const CACHE_ENTRIES: usize = 8;
+
+type CacheKey = (i64, i64, [u64; 3]);
+
+/// The static scene's shadow maps, cached by sun and by centre (snapped to an 8 m grid), so
+/// that a frame copies one and only rasterises what moves. What a frame gets depends only
+/// on the scene, the sun, the camera and the moving triangles, never on what was cached
+/// before, so frames stay bit-identical whatever order they are rendered in.
+#[derive(Debug)]
+pub struct ShadowCache {
+    extent: SceneExtent,
+    maps: std::sync::Mutex<Vec<(CacheKey, std::sync::Arc<ShadowMap>)>>,
+}
+
+impl ShadowCache {
+    pub fn new(scene: &StaticScene) -> Self {
+        Self {
+            extent: SceneExtent::of(scene),
+            maps: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    /// The shadow map for a frame seen by `cam` under `sun`: the static scene's casters and
+    /// `dynamic` (the frame's moving things). `None` when the sun is too low to cast.
+    pub fn frame_map<'a>(
+        &self,
+        scene: &StaticScene,
+        sun: Vec3,
+        cam: &Camera,
+        dynamic: impl IntoIterator<Item = &'a Triangle>,
+    ) -> Option<ShadowMap> {
+        if !sun_casts_shadows(sun) {
+            return None;
+        }
+        let want = ShadowMap::center_for(cam, DEFAULT_HALF_EXTENT_M);
+        let (gx, gy) = (
+            floor_i(want.x / SNAP_M + 0.5),
+            floor_i(want.y / SNAP_M + 0.5),
+        );
+        let key = (gx, gy, [sun.x.to_bits(), sun.y.to_bits(), sun.z.to_bits()]);
+        let cached = {
+            let mut maps = self.maps.lock().unwrap_or_else(|e| e.into_inner());
+            let hit = maps.iter().position(|(k, _)| *k == key);
+            hit.map(|i| {
+                let entry = maps.remove(i);
+                let map = std::sync::Arc::clone(&entry.1);
+                maps.insert(0, entry);
+                map
+            })
+        };
+        let base = match cached {
+            Some(m) => m,
+            None => {
+                let center = Vec2::new(gx as f64 * SNAP_M, gy as f64 * SNAP_M);
+                let mut m = ShadowMap::new(sun, center, DEFAULT_HALF_EXTENT_M, DEFAULT_RESOLUTION)?;
+                m.add_scene(scene, &self.extent);
+                let m = std::sync::Arc::new(m);
+                let mut maps = self.maps.lock().unwrap_or_else(|e| e.into_inner());
+                if !maps.iter().any(|(k, _)| *k == key) {
+                    maps.insert(0, (key, std::sync::Arc::clone(&m)));
+                    maps.truncate(CACHE_ENTRIES);
+                }
+                m
+            }
+        };
+        let mut map = (*base).clone();
+        map.add_triangles(dynamic);
+        Some(map)
     }
 }
 
@@ -423,5 +544,65 @@ mod tests {
         map.add_triangles(&mesh.triangles);
         assert_eq!(map.light(Vec3::new(0.0, 0.0, 0.0), UP), 0.0);
         assert_eq!(map.light(Vec3::new(0.0, 5.0, 0.0), UP), 1.0);
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use crate::episode::Env;
+    use crate::math::{cos, sin};
+    use crate::render::Renderer;
+    use crate::render::camera::{CameraPose, Intrinsics};
+    use crate::scenario::Scenario;
+    use std::sync::Arc;
+    use std::time::Instant;
+
+    /// Build cost of the static scene's maps in a real town, walking a camera along the
+    /// ego's heading (run with `--ignored --nocapture`); cached and fresh maps agree.
+    #[test]
+    #[ignore]
+    fn build_cost() {
+        let sc = Scenario::load("signalized-crossing", None).unwrap();
+        let mut env = Env::new(sc).unwrap();
+        env.reset(3).unwrap();
+        let renderer = Renderer::new(Arc::clone(env.town()));
+        let cache = ShadowCache::new(&renderer.scene);
+        let ego = env.world().unwrap().ego;
+        println!(
+            "static triangles {}, extent {:?}",
+            renderer.scene.mesh.triangles.len(),
+            cache.extent
+        );
+        for el in [60.0f64, 30.0, 10.0, 6.0] {
+            let (e, a) = (el.to_radians(), 0.7f64);
+            let sun = Vec3::new(cos(e) * cos(a), cos(e) * sin(a), sin(e));
+            let (mut cached, mut fresh) = (0.0, 0.0);
+            let frames = 100;
+            for k in 0..frames {
+                let pose = CameraPose {
+                    position: Vec3::from_xy(
+                        ego.pos + Vec2::from_angle(ego.heading) * (0.5 * k as f64),
+                        1.6,
+                    ),
+                    yaw: ego.heading + 0.01 * k as f64,
+                    pitch: -0.1,
+                };
+                let cam = Camera::new(pose, Intrinsics::from_fov(256, 130, 1.5));
+                let start = Instant::now();
+                let map = cache.frame_map(&renderer.scene, sun, &cam, std::iter::empty());
+                cached += start.elapsed().as_secs_f64();
+                let start = Instant::now();
+                let other = ShadowCache::new(&renderer.scene);
+                let again = other.frame_map(&renderer.scene, sun, &cam, std::iter::empty());
+                fresh += start.elapsed().as_secs_f64();
+                assert_eq!(map.unwrap().top, again.unwrap().top);
+            }
+            println!(
+                "elevation {el}: {:.3} ms a frame cached, {:.3} ms fresh",
+                1e3 * cached / frames as f64,
+                1e3 * fresh / frames as f64,
+            );
+        }
     }
 }
