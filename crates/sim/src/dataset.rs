@@ -515,24 +515,15 @@ pub fn generate(
     on_frame: impl Fn() + Sync,
 ) -> Result<GenReport, Box<dyn std::error::Error + Send + Sync>> {
     use crate::policy::{EgoPolicy, HeuristicPolicy};
-    use crate::render::{Renderer, shade::Appearance};
+    use crate::render::shade::Appearance;
     let mut env = crate::Env::new(spec.scenario.clone())?;
-    let mut renderers: Vec<(usize, Renderer)> = Vec::new();
+    let mut renderers = crate::render::RendererCache::default();
     let mut report = GenReport::default();
     let mut seq = 0u32;
     while report.frames < spec.frames {
         let episode_seed = crate::derive_seed(spec.seed, 0, seq as u64);
         let mut obs = env.reset(episode_seed)?;
-        let town = std::sync::Arc::clone(env.town());
-        let key = std::sync::Arc::as_ptr(&town) as usize;
-        if !renderers.iter().any(|(k, _)| *k == key) {
-            renderers.push((key, Renderer::new(std::sync::Arc::clone(&town))));
-        }
-        let renderer = &renderers
-            .iter()
-            .find(|(k, _)| *k == key)
-            .expect("just added")
-            .1;
+        let renderer = renderers.get(env.town());
         let appearance = Appearance::draw(episode_seed);
         let config = env.config().clone();
         let cam = crate::scenario::CameraConfig {

@@ -105,7 +105,7 @@ type Error = Box<dyn std::error::Error + Send + Sync>;
 /// whole sequence are skipped (and counted).
 pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<SeqIndex, Error> {
     use crate::policy::{EgoPolicy, HeuristicPolicy};
-    use crate::render::{Renderer, shade::Appearance};
+    use crate::render::shade::Appearance;
     std::fs::create_dir_all(root).map_err(|e| format!("{}: {e}", root.display()))?;
     let t_total = spec.past + spec.future;
     let mut env = crate::Env::new(spec.scenario.clone())?;
@@ -119,18 +119,13 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
         dt_s: decision_s,
         ..Default::default()
     };
-    let mut renderers: Vec<(usize, Renderer)> = Vec::new();
+    let mut renderers = crate::render::RendererCache::default();
     let mut attempt = 0u64;
     while index.files.len() < spec.sequences {
         let episode_seed = crate::derive_seed(spec.seed, 2, attempt);
         attempt += 1;
         let mut obs = env.reset(episode_seed)?;
-        let town = std::sync::Arc::clone(env.town());
-        let key = std::sync::Arc::as_ptr(&town) as usize;
-        if !renderers.iter().any(|(k, _)| *k == key) {
-            renderers.push((key, Renderer::new(std::sync::Arc::clone(&town))));
-        }
-        let renderer = &renderers.iter().find(|(k, _)| *k == key).expect("added").1;
+        let renderer = renderers.get(env.town());
         let appearance = Appearance::draw(episode_seed);
         let cam = crate::scenario::CameraConfig {
             width: spec.width,

@@ -333,6 +333,35 @@ fn paint_raster(town: &Town) -> Raster<u8> {
 
 const LANE_HALF: f64 = crate::town::LANE_WIDTH / 2.0;
 
+/// One renderer per town, built the first time a town is asked for (a `mixed` scenario
+/// switches towns between episodes; building a town's static scene is not free).
+#[derive(Default)]
+pub struct RendererCache {
+    renderers: Vec<Renderer>,
+}
+
+impl RendererCache {
+    pub fn get(&mut self, town: &Arc<Town>) -> &Renderer {
+        let i = match self
+            .renderers
+            .iter()
+            .position(|r| Arc::ptr_eq(&r.town, town))
+        {
+            Some(i) => i,
+            None => {
+                self.renderers.push(Renderer::new(Arc::clone(town)));
+                self.renderers.len() - 1
+            }
+        };
+        &self.renderers[i]
+    }
+}
+
+/// Grows an inclusive pixel box to contain (x, y).
+fn grow_bbox(b: &mut [u32; 4], x: u32, y: u32) {
+    *b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+}
+
 /// Renders frames of one town.
 pub struct Renderer {
     pub town: Arc<Town>,
@@ -567,12 +596,7 @@ impl Renderer {
                             let l = &mut lights[n];
                             let (x, y) = (i as u32, j as u32);
                             l.pixels += 1;
-                            l.bbox = [
-                                l.bbox[0].min(x),
-                                l.bbox[1].min(y),
-                                l.bbox[2].max(x),
-                                l.bbox[3].max(y),
-                            ];
+                            grow_bbox(&mut l.bbox, x, y);
                         }
                         (s.label, value, shader.surface(s, t, p, ray, depth))
                     }
@@ -631,12 +655,7 @@ pub fn visible_instances(instances: &[u16], width: usize) -> Vec<VisibleInstance
             bbox: [x, y, x, y],
         });
         e.pixels += 1;
-        e.bbox = [
-            e.bbox[0].min(x),
-            e.bbox[1].min(y),
-            e.bbox[2].max(x),
-            e.bbox[3].max(y),
-        ];
+        grow_bbox(&mut e.bbox, x, y);
     }
     found.into_values().collect()
 }
