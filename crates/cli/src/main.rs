@@ -2,7 +2,10 @@
 //! human-readable text (or JSON with `--json`). It holds no logic of its own.
 
 mod dataset_cmd;
+mod eval_cmd;
+mod shield_cmd;
 mod sim_cmd;
+mod vision_cmd;
 
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
@@ -38,15 +41,48 @@ enum Command {
     /// Cityscapes-layout datasets from the head camera: generate, check.
     #[command(subcommand)]
     Dataset(dataset_cmd::DatasetCommand),
+    /// The panoptic perception network: parameter counts.
+    #[command(subcommand)]
+    Vision(vision_cmd::VisionCommand),
+    /// Train a stage's model (perception).
+    #[command(subcommand)]
+    Train(TrainCommand),
+    /// Score outputs with the public metrics (panopticapi PQ, mIoU, AP@0.5).
+    #[command(subcommand)]
+    Eval(eval_cmd::EvalCommand),
+    /// Run a trained model on images (overlays, label PNGs, COCO panoptic).
+    #[command(subcommand)]
+    Infer(InferCommand),
+    /// Draw a training run's curves (curves.csv, validation.jsonl) to PNG.
+    Plot(vision_cmd::PlotArgs),
+    /// The action shield: explain audit logs.
+    #[command(subcommand)]
+    Shield(shield_cmd::ShieldCommand),
     /// Benchmarks (speed, not correctness).
     #[command(subcommand)]
     Bench(BenchCommand),
 }
 
 #[derive(Subcommand)]
+enum InferCommand {
+    /// Panoptic perception on PNG images.
+    Perception(vision_cmd::InferPerceptionArgs),
+}
+
+#[derive(Subcommand)]
+enum TrainCommand {
+    /// Train the panoptic network on Cityscapes-layout data (resumable).
+    Perception(vision_cmd::TrainPerceptionArgs),
+}
+
+#[derive(Subcommand)]
 enum BenchCommand {
     /// Simulator throughput in world ticks per second, one thread and all cores.
     Sim(sim_cmd::BenchSimArgs),
+    /// Shield decision time at 128x64 forecasts with K = 12, one thread.
+    Shield(shield_cmd::BenchShieldArgs),
+    /// Perception latency: forward pass and post-processing, peak memory.
+    Perception(vision_cmd::BenchPerceptionArgs),
 }
 
 fn main() {
@@ -65,7 +101,17 @@ fn main() {
     let result = match cli.command {
         Command::Sim(cmd) => sim_cmd::run(cmd, cli.json),
         Command::Dataset(cmd) => dataset_cmd::run(cmd, cli.json),
+        Command::Vision(cmd) => vision_cmd::run(cmd, cli.json),
+        Command::Train(TrainCommand::Perception(args)) => vision_cmd::train_perception(args),
+        Command::Plot(args) => vision_cmd::plot(args),
+        Command::Infer(InferCommand::Perception(args)) => vision_cmd::infer_perception(args),
+        Command::Eval(cmd) => eval_cmd::run(cmd, cli.json),
         Command::Bench(BenchCommand::Sim(args)) => sim_cmd::bench(args, cli.json),
+        Command::Shield(cmd) => shield_cmd::run(cmd, cli.json),
+        Command::Bench(BenchCommand::Shield(args)) => shield_cmd::bench(args, cli.json),
+        Command::Bench(BenchCommand::Perception(args)) => {
+            vision_cmd::bench_perception(args, cli.json)
+        }
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -78,6 +78,8 @@ pub struct TableArgs {
     /// Base seed (the same for every scenario).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    #[command(flatten)]
+    shield: crate::shield_cmd::ShieldArgs,
 }
 
 #[derive(Args)]
@@ -119,6 +121,8 @@ pub struct RunArgs {
     /// Also write every episode's statistics to this file, one JSON object a line.
     #[arg(long)]
     per_episode: Option<PathBuf>,
+    #[command(flatten)]
+    shield: crate::shield_cmd::ShieldArgs,
 }
 
 #[derive(Args)]
@@ -160,15 +164,22 @@ pub struct BenchSimArgs {
     threads: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Also measure the head camera's frames/s at the 256x130 and 512x260 presets.
+    /// Also measure the head camera's frames/s (all outputs, one thread) at each of --camera-sizes.
     #[arg(long)]
     camera: bool,
+    /// Camera sizes for --camera, WIDTHxHEIGHT, comma-separated (default: the four presets).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "128x64,256x130,512x260,1024x512"
+    )]
+    camera_sizes: Vec<String>,
     /// Frames per repeat and size for --camera.
     #[arg(long, default_value_t = 100)]
     frames: usize,
 }
 
-fn progress(len: u64, what: &str) -> ProgressBar {
+pub(crate) fn progress(len: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
     bar.set_style(
         ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta} left)")
@@ -214,6 +225,17 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
     let scenario = args.scenario.load()?;
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
+    }
+    if args.shield.active()? {
+        return crate::shield_cmd::sim_run(
+            &scenario,
+            &args.shield,
+            &args.policy,
+            args.episodes,
+            args.seed,
+            args.per_episode.as_deref(),
+            json,
+        );
     }
     let bar = progress(
         args.episodes as u64,
@@ -312,6 +334,9 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    if args.shield.active()? {
+        return crate::shield_cmd::table(&args.shield, args.episodes, &args.policy, args.seed, json);
+    }
     let names = wayguard_sim::scenario::preset_names();
     let bar = progress(
         (names.len() * args.episodes) as u64,
@@ -364,7 +389,7 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
     Ok(())
 }
 
-fn print_summary(s: &RolloutSummary) {
+pub(crate) fn print_summary(s: &RolloutSummary) {
     println!(
         "scenario {}  policy {}  episodes {}  seed {}",
         s.scenario, s.policy, s.episodes, s.seed
@@ -522,7 +547,11 @@ pub fn bench(args: BenchSimArgs, json: bool) -> Result<()> {
         || bar.inc(1),
     )?;
     bar.finish_and_clear();
-    let sizes = [(256, 130), (512, 260)];
+    let sizes = args
+        .camera_sizes
+        .iter()
+        .map(|s| parse_size(s))
+        .collect::<Result<Vec<_>>>()?;
     let cameras = if args.camera {
         let bar = progress((args.repeats * sizes.len()) as u64, "bench camera");
         if json {

@@ -156,3 +156,76 @@ pub fn bench_camera(
     }
     Ok(out)
 }
+
+/// Perception latency at one input size, batch 1: the forward pass in inference mode, and the
+/// Panoptic-DeepLab post-processing, each repeated; plus the process's peak resident memory.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PerceptionBench {
+    pub width: usize,
+    pub height: usize,
+    pub params: usize,
+    pub repeats: usize,
+    /// rayon threads available to the backend.
+    pub threads: usize,
+    pub forward_ms: Spread,
+    pub postprocess_ms: Spread,
+    /// Peak resident set size of this process in MiB (Linux `VmHWM`), if known.
+    pub peak_rss_mib: Option<f64>,
+}
+
+/// Peak resident memory of this process in MiB, from /proc/self/status (Linux only).
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+pub fn bench_perception(
+    net: &wayguard_vision::PanopticNet,
+    (height, width): (usize, usize),
+    repeats: usize,
+    offset_scale: f32,
+    mut progress: impl FnMut(),
+) -> PerceptionBench {
+    use wayguard_vision::infer::run_batch;
+    use wayguard_vision::postprocess::{PostConfig, panoptic};
+    let device = wayguard_vision::Device::flex();
+    // A fixed pseudo-random image: timings must not depend on a file.
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let image: Vec<f32> = (0..3 * width * height)
+        .map(|_| rng.random_range(-2.0..2.0))
+        .collect();
+    let images = vec![image];
+    // Warm-up: the first pass allocates and sizes the backend's buffers.
+    std::hint::black_box(run_batch(
+        net,
+        &images,
+        width,
+        height,
+        offset_scale,
+        &device,
+    ));
+    let cfg = PostConfig::default();
+    let (mut fwd, mut post) = (Vec::new(), Vec::new());
+    for _ in 0..repeats {
+        let t = Instant::now();
+        let raw = run_batch(net, &images, width, height, offset_scale, &device);
+        fwd.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        let frame = panoptic(&raw[0], &cfg);
+        post.push(t.elapsed().as_secs_f64() * 1e3);
+        std::hint::black_box(frame);
+        progress();
+    }
+    PerceptionBench {
+        width,
+        height,
+        params: net.param_counts().params,
+        repeats,
+        threads: rayon::current_num_threads(),
+        forward_ms: spread(&fwd),
+        postprocess_ms: spread(&post),
+        peak_rss_mib: peak_rss_mib(),
+    }
+}

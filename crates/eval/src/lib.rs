@@ -1,8 +1,19 @@
 //! wayguard-eval: everything that judges the pipeline: episode rollouts and their summaries,
-//! interval statistics (Wilson, exact Poisson, normal means), and throughput benchmarks.
+//! interval statistics (Wilson, exact Poisson, normal means, percentile bootstrap),
+//! throughput benchmarks, and the perception metrics that must agree with the public tools:
+//! mIoU (cityscapesScripts), PQ/SQ/DQ (panopticapi `pq_compute`), AP@0.5 (COCO
+//! interpolation), the COCO panoptic file format and a report with Markdown tables.
 //!
 //! It may depend on every stage crate (today only `wayguard-sim`); no stage depends on it.
 
+pub mod ap;
 pub mod bench;
+pub mod coco_panoptic;
+pub mod panoptic;
+pub mod perception;
+pub mod plot;
+pub mod report;
 pub mod rollout;
+pub mod segmentation;
+pub mod shielded;
 pub mod stats;

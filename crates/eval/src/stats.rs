@@ -7,7 +7,10 @@
 //!   upper = chi2_{conf}(2k + 2) / 2 events, divided by the distance.
 //! * Means (collisions per episode): normal-approximation interval from the sample standard
 //!   error.
+//! * Means over few heterogeneous units (class-macro metrics: AP, PQ over classes): the
+//!   percentile bootstrap, which assumes no distribution (Efron and Tibshirani 1993).
 
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
@@ -126,9 +129,46 @@ pub fn spread(xs: &[f64]) -> Spread {
     }
 }
 
+/// A mean with a two-sided 95 % percentile-bootstrap interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BootstrapCi {
+    pub mean: f64,
+    pub lo95: f64,
+    pub hi95: f64,
+}
+
+/// Percentile bootstrap of the mean of `xs`: `replicates` resamples of `xs.len()` values
+/// drawn with replacement, and the 2.5th and 97.5th percentiles of their means (linear
+/// interpolation between order statistics, numpy's default, which the reference's numbers
+/// used). `None` for an empty sample or no replicates.
+pub fn bootstrap_mean_ci(xs: &[f64], replicates: usize, rng: &mut impl Rng) -> Option<BootstrapCi> {
+    let n = xs.len();
+    if n == 0 || replicates == 0 {
+        return None;
+    }
+    let mut means: Vec<f64> = (0..replicates)
+        .map(|_| (0..n).map(|_| xs[rng.random_range(0..n)]).sum::<f64>() / n as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    Some(BootstrapCi {
+        mean: xs.iter().sum::<f64>() / n as f64,
+        lo95: percentile_sorted(&means, 2.5),
+        hi95: percentile_sorted(&means, 97.5),
+    })
+}
+
+/// The `q`-th percentile (0-100) of sorted, non-empty `v`, interpolating linearly.
+fn percentile_sorted(v: &[f64], q: f64) -> f64 {
+    let pos = q / 100.0 * (v.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = (lo + 1).min(v.len() - 1);
+    v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
 
     #[test]
     fn wilson_matches_published_values() {
@@ -166,5 +206,35 @@ mod tests {
         assert!(m.lo95 < 2.5 && m.hi95 > 2.5);
         let s = spread(&[5.0, 1.0, 3.0, 2.0]);
         assert_eq!((s.min, s.median, s.max), (1.0, 2.5, 5.0));
+    }
+
+    #[test]
+    fn percentiles_interpolate_like_numpy() {
+        // np.percentile([1, 2, 3, 4], [2.5, 50, 97.5]) = [1.075, 2.5, 3.925]
+        let v = [1.0, 2.0, 3.0, 4.0];
+        assert!((percentile_sorted(&v, 2.5) - 1.075).abs() < 1e-12);
+        assert!((percentile_sorted(&v, 50.0) - 2.5).abs() < 1e-12);
+        assert!((percentile_sorted(&v, 97.5) - 3.925).abs() < 1e-12);
+        assert_eq!(percentile_sorted(&[7.0], 97.5), 7.0);
+    }
+
+    #[test]
+    fn bootstrap_is_seeded_and_brackets_the_mean() {
+        let xs = [0.1, 0.9, 0.4, 0.3, 0.7];
+        let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let ci = bootstrap_mean_ci(&xs, 10_000, &mut a).unwrap();
+        assert_eq!(Some(ci), bootstrap_mean_ci(&xs, 10_000, &mut b));
+        assert!((ci.mean - 0.48).abs() < 1e-12);
+        assert!(ci.lo95 < ci.mean && ci.mean < ci.hi95, "{ci:?}");
+        // The bootstrap standard error is the population sd / sqrt(n), 0.128 here, so the
+        // interval is about 0.48 +- 0.25.
+        assert!(
+            ci.lo95 > 0.15 && ci.lo95 < 0.33 && ci.hi95 > 0.63 && ci.hi95 < 0.8,
+            "{ci:?}"
+        );
+        let one = bootstrap_mean_ci(&[0.3], 100, &mut a).unwrap();
+        assert_eq!((one.lo95, one.hi95), (0.3, 0.3));
+        assert_eq!(bootstrap_mean_ci(&[], 100, &mut a), None);
     }
 }

@@ -12,6 +12,7 @@ pub mod crowd;
 pub mod dataset;
 pub mod ego;
 pub mod episode;
+pub mod futures;
 pub mod geom;
 pub mod labels;
 pub mod math;

@@ -1,0 +1,83 @@
+//! `wayguard eval ...`: score a stage's outputs with the public metrics.
+
+use anyhow::{Result, bail};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use std::io::Write;
+use std::path::PathBuf;
+use wayguard_eval::coco_panoptic::CocoEval;
+use wayguard_eval::report::{BOOTSTRAP_REPLICATES, EvalReport};
+
+/// One variant per thing to score; each carries its own arguments.
+#[derive(Subcommand)]
+pub enum EvalCommand {
+    /// PQ / SQ / DQ (panopticapi rules), AP@0.5 and mIoU for predictions in the COCO
+    /// panoptic format (segments JSON + RGB id PNGs, as panopticapi and cityscapesScripts'
+    /// createPanopticImgs write them), with class-macro bootstrap 95 % intervals.
+    #[command(after_help = "Example:\n  wayguard eval panoptic \
+        --gt-json gtFine/cityscapes_panoptic_val.json --gt-dir gtFine/cityscapes_panoptic_val \
+        --pred-json pred/panoptic.json --pred-dir pred/panoptic")]
+    Panoptic(PanopticArgs),
+    /// Score a perception model on a Cityscapes-layout folder: mIoU, PQ/SQ/DQ, AP@0.5 and
+    /// mAP with class-macro bootstrap 95 % intervals (JSON with --json, else Markdown tables).
+    Perception(crate::vision_cmd::EvalPerceptionArgs),
+}
+
+#[derive(Args)]
+pub struct PanopticArgs {
+    /// Ground-truth segments JSON (its `categories` define the classes scored).
+    #[arg(long)]
+    gt_json: PathBuf,
+    /// Folder of the ground truth's id PNGs (`file_name` of each annotation).
+    #[arg(long)]
+    gt_dir: PathBuf,
+    /// Predicted segments JSON (one annotation per ground-truth `image_id`).
+    #[arg(long)]
+    pred_json: PathBuf,
+    /// Folder of the predicted id PNGs.
+    #[arg(long)]
+    pred_dir: PathBuf,
+    /// Seed of the bootstrap's ChaCha8 generator.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Bootstrap replicates.
+    #[arg(long, default_value_t = BOOTSTRAP_REPLICATES)]
+    replicates: usize,
+}
+
+pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
+    match cmd {
+        EvalCommand::Panoptic(args) => panoptic(args, json),
+        EvalCommand::Perception(args) => crate::vision_cmd::eval_perception(args, json),
+    }
+}
+
+fn panoptic(a: PanopticArgs, json: bool) -> Result<()> {
+    if a.replicates == 0 {
+        bail!("--replicates must be at least 1");
+    }
+    let eval = CocoEval::open(&a.gt_json, &a.gt_dir, &a.pred_json, &a.pred_dir)?;
+    let bar = ProgressBar::new(eval.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("eval panoptic [{bar:30}] {pos}/{len} images ({eta} left)")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    if json {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let (semantic, stats) = eval.run(|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let report = EvalReport::new(eval.categories(), &semantic, &stats, a.replicates, &mut rng)?;
+    // Write rather than print!, so that a closed pipe (`| head`) is an error, not a panic.
+    let mut out = std::io::stdout().lock();
+    if json {
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
+    } else {
+        write!(out, "{}", report.markdown())?;
+    }
+    Ok(())
+}

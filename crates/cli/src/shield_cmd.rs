@@ -1,0 +1,317 @@
+//! `wayguard shield ...`, `wayguard bench shield`, and the `--shield` option of `sim run` and
+//! `sim table`.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use std::io::Write;
+use std::path::PathBuf;
+use wayguard_eval::shielded::{
+    FORECAST_HEIGHT, FORECAST_STEPS, FORECAST_WIDTH, ShieldedSummary, bench_shield, run_shielded,
+    summarize_shielded,
+};
+use wayguard_shield::ShieldConfig;
+use wayguard_shield::audit::explain;
+use wayguard_sim::Scenario;
+
+#[derive(Subcommand)]
+pub enum ShieldCommand {
+    /// Summarise an audit log (from `sim run --shield gt --audit LOG`): intervention rate,
+    /// policy-shield agreement (thesis eq. 5.15 / 5.16), interventions per stage, top reasons.
+    Explain(ExplainArgs),
+}
+
+#[derive(Args)]
+pub struct ExplainArgs {
+    /// The JSON-lines audit log.
+    log: PathBuf,
+    /// How many of the most frequent override reasons to list.
+    #[arg(long, default_value_t = 10)]
+    top: usize,
+}
+
+/// Where the shield's forecast comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ShieldSource {
+    /// No shield: the policy's action is executed.
+    Off,
+    /// Ground-truth futures from the simulator (a perfect forecaster).
+    Gt,
+}
+
+/// The shield options of `sim run` and `sim table`.
+#[derive(Args)]
+pub struct ShieldArgs {
+    /// Run every proposed action through the action shield, fed with this forecast.
+    #[arg(long, value_enum, default_value = "off")]
+    shield: ShieldSource,
+    /// Shield preset: tuned (thresholds 0.2 / 0.6) or spec (0.1 / 0.5).
+    #[arg(long, default_value = "tuned")]
+    shield_preset: String,
+    /// TOML file merged over the shield preset (same layout as configs/shield.toml).
+    #[arg(long)]
+    shield_config: Option<PathBuf>,
+    /// Write every shielded decision to this JSON-lines audit log (`sim run` only).
+    #[arg(long)]
+    audit: Option<PathBuf>,
+}
+
+impl ShieldArgs {
+    /// Whether the shield is on; `--audit` without it is an error.
+    pub fn active(&self) -> Result<bool> {
+        if self.shield == ShieldSource::Off && self.audit.is_some() {
+            bail!("--audit needs --shield gt");
+        }
+        Ok(self.shield != ShieldSource::Off)
+    }
+
+    fn config(&self) -> Result<ShieldConfig> {
+        Ok(ShieldConfig::load(
+            &self.shield_preset,
+            self.shield_config.as_deref(),
+        )?)
+    }
+}
+
+#[derive(Args)]
+pub struct BenchShieldArgs {
+    /// Scenario whose scenes are recorded as inputs.
+    #[arg(long, default_value = "signalized-crossing")]
+    scenario: String,
+    /// Distinct recorded decisions.
+    #[arg(long, default_value_t = 50)]
+    inputs: usize,
+    /// Times each input is decided.
+    #[arg(long, default_value_t = 20)]
+    repeats: usize,
+    #[arg(long, default_value = "tuned")]
+    preset: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+pub fn run(cmd: ShieldCommand, json: bool) -> Result<()> {
+    match cmd {
+        ShieldCommand::Explain(args) => explain_log(args, json),
+    }
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.1} %", 100.0 * x)
+}
+
+fn explain_log(args: ExplainArgs, json: bool) -> Result<()> {
+    let file = std::fs::File::open(&args.log)
+        .with_context(|| format!("cannot open {}", args.log.display()))?;
+    let e = explain(std::io::BufReader::new(file), args.top)
+        .with_context(|| args.log.display().to_string())?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&e)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {} decisions in {} episodes",
+        args.log.display(),
+        e.decisions,
+        e.episodes
+    );
+    println!(
+        "  interventions               {:>8}  ({} of decisions)",
+        e.interventions,
+        pct(e.intervention_rate)
+    );
+    println!(
+        "  policy-shield agreement     {:>8}  (eq. 5.15 / 5.16)",
+        pct(e.policy_shield_agreement)
+    );
+    for a in &e.agreement_by_proposed {
+        if a.proposed > 0 {
+            println!(
+                "    proposed {:<8} {:>8}  kept {}",
+                a.action.name(),
+                a.proposed,
+                pct(a.kept as f64 / a.proposed as f64)
+            );
+        }
+    }
+    println!(
+        "  shield active               {:>8}  (decisions with a logit masked or shifted)",
+        e.active
+    );
+    for (stage, n) in &e.interventions_by_stage {
+        println!("  interventions, {:<13}{:>8}", stage.name(), n);
+    }
+    println!(
+        "  evade flags                 {:>8}",
+        e.evade
+    );
+    if !e.top_reasons.is_empty() {
+        println!("  top override reasons:");
+        for (reason, n) in &e.top_reasons {
+            println!("  {n:>8}  {reason}");
+        }
+    }
+    Ok(())
+}
+
+fn print_shield(s: &ShieldedSummary) {
+    let h = &s.shield;
+    println!(
+        "  shield interventions      {:>9}  ({} of {} decisions; {:.2} per episode)",
+        h.interventions,
+        pct(h.intervention_rate),
+        h.decisions,
+        h.interventions_per_episode
+    );
+    let stages: Vec<String> = h
+        .interventions_by_stage
+        .iter()
+        .map(|(s, n)| format!("{} {n}", s.name()))
+        .collect();
+    println!("    by stage                {}", stages.join(", "));
+    println!(
+        "  policy-shield agreement   {:>9}  (eq. 5.15 / 5.16)",
+        pct(h.policy_shield_agreement)
+    );
+    println!(
+        "  every move blocked        {:>9}  of decisions; evade flagged {}",
+        pct(h.all_moves_blocked_rate),
+        pct(h.evade_rate)
+    );
+}
+
+/// `sim run --shield gt`.
+pub fn sim_run(
+    scenario: &Scenario,
+    shield: &ShieldArgs,
+    policy: &str,
+    episodes: usize,
+    seed: u64,
+    per_episode: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    let config = shield.config()?;
+    let bar = crate::sim_cmd::progress(
+        episodes as u64,
+        &format!("{} / {} + shield", scenario.name, policy),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let runs = run_shielded(
+        scenario,
+        policy,
+        &config,
+        episodes,
+        seed,
+        shield.audit.is_some(),
+        || bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    if let Some(path) = &shield.audit {
+        let mut out = std::io::BufWriter::new(
+            std::fs::File::create(path)
+                .with_context(|| format!("cannot write {}", path.display()))?,
+        );
+        for (_, lines) in &runs {
+            for line in lines {
+                writeln!(out, "{line}")?;
+            }
+        }
+        out.flush()?;
+    }
+    let eps: Vec<_> = runs.into_iter().map(|(e, _)| e).collect();
+    if let Some(path) = per_episode {
+        let mut text = String::new();
+        for (index, e) in eps.iter().enumerate() {
+            let line = serde_json::json!({ "episode": index, "stats": e.stats, "shield": e.shield });
+            text.push_str(&serde_json::to_string(&line)?);
+            text.push('\n');
+        }
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let summary = summarize_shielded(scenario, policy, seed, &eps);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        crate::sim_cmd::print_summary(&summary.rollout);
+        print_shield(&summary);
+    }
+    Ok(())
+}
+
+/// `sim table --shield gt`: every scenario preset, one Markdown row each.
+pub fn table(shield: &ShieldArgs, episodes: usize, policy: &str, seed: u64, json: bool) -> Result<()> {
+    if shield.audit.is_some() {
+        bail!("--audit works with `sim run` only");
+    }
+    let config = shield.config()?;
+    let names = wayguard_sim::scenario::preset_names();
+    let bar = crate::sim_cmd::progress(
+        (names.len() * episodes) as u64,
+        &format!("all scenarios / {policy} + shield"),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut summaries = Vec::new();
+    for name in names {
+        let scenario = Scenario::load(name, None)?;
+        let runs = run_shielded(&scenario, policy, &config, episodes, seed, false, || {
+            bar.inc(1)
+        })?;
+        let eps: Vec<_> = runs.into_iter().map(|(e, _)| e).collect();
+        summaries.push(summarize_shielded(&scenario, policy, seed, &eps));
+    }
+    bar.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summaries)?);
+        return Ok(());
+    }
+    println!(
+        "| scenario | success (95 % CI) | collisions / episode | collision episodes (with a vehicle) | mean length (decisions) | TTC conflicts with vehicles / km (upper 95 %) | shield interventions (of decisions) | every move blocked | evade |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for s in &summaries {
+        let r = &s.rollout;
+        println!(
+            "| {} | {} ({} - {}) | {:.3} | {} ({}) | {:.1} | {:.2} ({:.2}) | {} | {} | {} |",
+            r.scenario,
+            pct(r.success_rate),
+            pct(r.success_rate_ci95.0),
+            pct(r.success_rate_ci95.1),
+            r.collisions_per_episode.mean,
+            pct(r.collision_episode_rate),
+            pct(r.vehicle_collision_episode_rate),
+            r.mean_episode_length,
+            r.vehicle_ttc_conflicts_per_km,
+            r.vehicle_ttc_conflicts_per_km_upper95,
+            pct(s.shield.intervention_rate),
+            pct(s.shield.all_moves_blocked_rate),
+            pct(s.shield.evade_rate),
+        );
+    }
+    Ok(())
+}
+
+pub fn bench(args: BenchShieldArgs, json: bool) -> Result<()> {
+    if args.inputs == 0 || args.repeats == 0 {
+        bail!("--inputs and --repeats must be at least 1");
+    }
+    let scenario = Scenario::load(&args.scenario, None)?;
+    let config = ShieldConfig::preset(&args.preset)?;
+    let b = bench_shield(&scenario, &config, args.inputs, args.repeats, args.seed)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+        return Ok(());
+    }
+    println!(
+        "shield decision at {}x{}, K = {} (scenario {}; {} recorded inputs x {} repeats, one thread)",
+        FORECAST_WIDTH, FORECAST_HEIGHT, FORECAST_STEPS, b.scenario, b.inputs, b.repeats
+    );
+    let s = &b.decision_us;
+    println!(
+        "  decision time, microseconds   min {:>8.1}  median {:>8.1}  max {:>8.1}",
+        s.min, s.median, s.max
+    );
+    Ok(())
+}

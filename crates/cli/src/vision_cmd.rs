@@ -1,0 +1,475 @@
+//! `wayguard vision ...` and `wayguard train perception`.
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use wayguard_eval::perception::SemanticValidator;
+use wayguard_vision::train::{RunDir, TrainConfig, TrainJob, expand_home, train};
+use wayguard_vision::{Device, ModelConfig};
+
+const DEFAULT_CONFIG: &str = include_str!("../../../configs/perception.toml");
+
+#[derive(Subcommand)]
+pub enum VisionCommand {
+    /// Parameter counts of the panoptic network, by part.
+    Info(InfoArgs),
+    /// Write the network as ONNX (opset 17, batch norms folded) for ONNX Runtime, plus a
+    /// check file (a test input and wayguard's outputs for it) for scripts/check_onnx.py.
+    ExportOnnx(ExportOnnxArgs),
+}
+
+#[derive(Args)]
+pub struct ExportOnnxArgs {
+    /// Model file (default: an untrained network of the default config).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Output .onnx file; the check file goes beside it as <out>.check.safetensors.
+    #[arg(long)]
+    out: PathBuf,
+    /// Fixed input size WIDTHxHEIGHT of the exported graph.
+    #[arg(long, default_value = "512x260")]
+    size: String,
+}
+
+#[derive(Args)]
+pub struct InfoArgs {
+    /// Training config whose [model] table to build (default: configs/perception.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// A model file: count the network it was saved from.
+    #[arg(long, conflicts_with = "config")]
+    model: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct TrainPerceptionArgs {
+    /// Training config (default: the built-in configs/perception.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run directory: config copy, run.json, curves.csv, checkpoints, best model.
+    #[arg(long, default_value = "~/.cache/wayguard/runs/perception")]
+    run_dir: PathBuf,
+    /// Continue from the run directory's last checkpoint.
+    #[arg(long)]
+    resume: bool,
+}
+
+fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
+    let (name, text) = match path {
+        Some(p) => (
+            p.to_path_buf(),
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
+        ),
+        None => (
+            PathBuf::from("configs/perception.toml"),
+            DEFAULT_CONFIG.to_owned(),
+        ),
+    };
+    Ok((TrainConfig::from_toml(&name, &text)?, text))
+}
+
+pub fn run(cmd: VisionCommand, json: bool) -> Result<()> {
+    match cmd {
+        VisionCommand::Info(a) => info(a, json),
+        VisionCommand::ExportOnnx(a) => export_onnx(a),
+    }
+}
+
+fn info(a: InfoArgs, json: bool) -> Result<()> {
+    let config: ModelConfig = match (&a.model, &a.config) {
+        (Some(m), _) => wayguard_vision::checkpoint::read_config(m)?,
+        (None, c) => load_config(c.as_deref())?.0.model,
+    };
+    let net = config.init(&Device::flex());
+    let counts = net.param_counts();
+    if json {
+        let out = serde_json::json!({
+            "params": counts.params,
+            "parts": {
+                "backbone": counts.backbone,
+                "semantic_path": counts.semantic_path,
+                "instance_tower": counts.instance_tower,
+            },
+            "config": config,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "MobileNetV3-FPN panoptic network (width {}, ASPP {} ch, FPN {} ch, instance tower {} ch)",
+        config.width, config.aspp_channels, config.fpn_channels, config.instance_channels
+    );
+    let m = |n: usize| format!("{:>12} ({:.2} M)", n, n as f64 / 1e6);
+    println!(
+        "  backbone (MobileNetV3-Large features) {}",
+        m(counts.backbone)
+    );
+    println!(
+        "  semantic path (ASPP, FPN, heads)      {}",
+        m(counts.semantic_path)
+    );
+    println!(
+        "  instance tower (centers, offsets)     {}",
+        m(counts.instance_tower)
+    );
+    println!(
+        "  total trainable parameters            {}",
+        m(counts.params)
+    );
+    Ok(())
+}
+
+/// The checkout's commit, with `-dirty` when the working tree has uncommitted changes, so a
+/// run's `run.json` never claims a cleaner provenance than it had.
+fn git_commit() -> String {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+    };
+    match git(&["rev-parse", "HEAD"]) {
+        Some(sha) => match git(&["status", "--porcelain", "--untracked-files=no"]) {
+            Some(s) if s.is_empty() => sha,
+            _ => format!("{sha}-dirty"),
+        },
+        None => "unknown (not run inside a git checkout)".into(),
+    }
+}
+
+pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
+    let (config, text) = load_config(a.config.as_deref())?;
+    let run = RunDir {
+        root: expand_home(&a.run_dir),
+    };
+    let last_stage = config.resolution.last().expect("validated");
+    let mut validator = SemanticValidator::new(
+        &expand_home(&config.data.val),
+        &config.data.val_split,
+        config.data.val_frames,
+        (last_stage.height, last_stage.width),
+        config.loss.offset_scale as f32,
+    )?;
+    let bar = ProgressBar::new(config.optim.steps);
+    bar.set_style(
+        ProgressStyle::with_template("train {pos}/{len} [{bar:30}] {per_sec} ETA {eta} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let commit = git_commit();
+    let job = TrainJob {
+        config: &config,
+        config_text: &text,
+        run: &run,
+        resume: a.resume,
+        git_commit: &commit,
+    };
+    let net = train(
+        &job,
+        &Device::flex(),
+        &mut validator,
+        &mut |r| {
+            bar.set_position(r.step);
+            bar.set_message(format!(
+                "lr {:.2e} loss {:.3} (sem {:.3} aux {:.3} ctr {:.5} off {:.3}) {:.2} it/s skipped {}",
+                r.lr,
+                r.losses["total"],
+                r.losses["semantic"],
+                r.losses["aux"],
+                r.losses["center"],
+                r.losses["offset"],
+                r.steps_per_s,
+                r.skipped_total
+            ));
+        },
+    )?;
+    bar.finish();
+    let counts = net.param_counts();
+    println!(
+        "done: {} steps; run directory {} (best model: {})",
+        config.optim.steps,
+        run.root.display(),
+        run.best_model().display()
+    );
+    println!("network: {} trainable parameters", counts.params);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct BenchPerceptionArgs {
+    /// Model file (default: an untrained network of the default config, same cost).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Input size WIDTHxHEIGHT.
+    #[arg(long, default_value = "512x260")]
+    size: String,
+    /// Timed repeats after one warm-up pass.
+    #[arg(long, default_value_t = 20)]
+    repeats: usize,
+}
+
+pub fn bench_perception(a: BenchPerceptionArgs, json: bool) -> Result<()> {
+    let device = Device::flex();
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let net = match &a.model {
+        Some(m) => wayguard_vision::checkpoint::load(m, &device)?.0,
+        None => ModelConfig::default().init(&device),
+    }
+    .fold_batch_norms();
+    let bar = ProgressBar::new(a.repeats as u64);
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let offset_scale = wayguard_vision::loss::LossConfig::default().offset_scale as f32;
+    let b = wayguard_eval::bench::bench_perception(
+        &net,
+        (height, width),
+        a.repeats,
+        offset_scale,
+        || bar.inc(1),
+    );
+    bar.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+        return Ok(());
+    }
+    println!(
+        "perception {}x{} batch 1, {} parameters, {} threads, {} repeats",
+        b.width, b.height, b.params, b.threads, b.repeats
+    );
+    let row = |name: &str, s: &wayguard_eval::stats::Spread| {
+        println!(
+            "  {name:<22} min {:>8.2}  median {:>8.2}  max {:>8.2}",
+            s.min, s.median, s.max
+        );
+    };
+    row("forward ms", &b.forward_ms);
+    row("post-processing ms", &b.postprocess_ms);
+    match b.peak_rss_mib {
+        Some(m) => println!("  peak RSS {m:.0} MiB"),
+        None => println!("  peak RSS unknown on this OS"),
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct PlotArgs {
+    /// A run directory (with curves.csv, and validation.jsonl if it validated).
+    run_dir: PathBuf,
+    /// Output PNG (default: RUN_DIR/curves.png).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn plot(a: PlotArgs) -> Result<()> {
+    use wayguard_eval::plot::{draw, panels_from_csv, panels_from_jsonl};
+    let dir = expand_home(&a.run_dir);
+    let mut panels = panels_from_csv(&dir.join("curves.csv"), &["height", "width"])?;
+    let val = dir.join("validation.jsonl");
+    if val.exists() {
+        panels.extend(panels_from_jsonl(&val, "step")?);
+    }
+    let out = a.out.unwrap_or_else(|| dir.join("curves.png"));
+    draw(&panels, &format!("training curves: {}", dir.display()), 3, &out)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct InferPerceptionArgs {
+    /// Model file (safetensors with its config).
+    #[arg(long)]
+    model: PathBuf,
+    /// A PNG image or a folder searched recursively for *.png.
+    #[arg(long)]
+    input: PathBuf,
+    /// Output folder: overlays, *_pred_labelTrainIds.png, and COCO panoptic (panoptic.json +
+    /// panoptic/*.png).
+    #[arg(long)]
+    out: PathBuf,
+    /// Network input size WIDTHxHEIGHT; images of other sizes are resized to it and the outputs
+    /// back to the image size.
+    #[arg(long, default_value = "512x260")]
+    size: String,
+}
+
+fn pngs_under(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let mut out = Vec::new();
+    let mut stack = vec![path.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        let entries =
+            std::fs::read_dir(&dir).with_context(|| format!("{}: cannot list", dir.display()))?;
+        for e in entries {
+            let p = e?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")) {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    anyhow::ensure!(!out.is_empty(), "{}: no PNG images found", path.display());
+    Ok(out)
+}
+
+pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
+    use wayguard_eval::coco_panoptic::{CocoWriter, ImageId};
+    use wayguard_eval::panoptic::{Categories, PanopticImage, Side};
+    use wayguard_sim::dataset::{read_png, write_gray8, write_rgb};
+    let device = Device::flex();
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
+    let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
+    let inputs = pngs_under(&a.input)?;
+    let categories = Categories::cityscapes();
+    let mut coco = CocoWriter::new(&a.out.join("panoptic"), categories.clone(), Side::Prediction);
+    let bar = ProgressBar::new(inputs.len() as u64);
+    for (i, path) in inputs.iter().enumerate() {
+        let img = read_png(path)?;
+        anyhow::ensure!(
+            img.channels >= 3 && img.data16.is_empty(),
+            "{}: expected an 8-bit RGB(A) PNG",
+            path.display()
+        );
+        let rgb: Vec<u8> = img
+            .data8
+            .chunks_exact(img.channels)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        let frame = model.infer(&rgb, img.width, img.height);
+        let stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("image")
+            .trim_end_matches("_leftImg8bit")
+            .to_owned();
+        let overlay = wayguard_vision::overlay::overlay(&rgb, &frame);
+        write_rgb(&a.out.join(format!("{stem}_overlay.png")), img.width, img.height, &overlay)?;
+        write_gray8(
+            &a.out.join(format!("{stem}_pred_labelTrainIds.png")),
+            img.width,
+            img.height,
+            &frame.semantic,
+        )?;
+        let pan = PanopticImage::from_labels(
+            &frame.semantic,
+            &frame.instance,
+            img.width,
+            img.height,
+            &categories,
+            |id| frame.instances.get(id as usize - 1).map(|i| i.score),
+        )
+        .with_context(|| format!("{}: panoptic conversion", path.display()))?;
+        coco.add(ImageId::Str(stem.clone()), &format!("{stem}.png"), &pan)?;
+        bar.set_position(i as u64 + 1);
+    }
+    coco.finish(&a.out.join("panoptic.json"))?;
+    bar.finish_and_clear();
+    println!(
+        "{} images -> {} (overlays, *_pred_labelTrainIds.png, panoptic.json + panoptic/)",
+        inputs.len(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct EvalPerceptionArgs {
+    /// Model file.
+    #[arg(long)]
+    model: PathBuf,
+    /// Cityscapes-layout folder (the simulator's held-out export, or the real Cityscapes).
+    #[arg(long)]
+    data: PathBuf,
+    /// Split inside the folder.
+    #[arg(long, default_value = "val")]
+    split: String,
+    /// Score only the first N frames.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Network input size WIDTHxHEIGHT.
+    #[arg(long, default_value = "512x260")]
+    size: String,
+    /// Seed of the bootstrap's ChaCha8 generator.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Bootstrap replicates.
+    #[arg(long, default_value_t = wayguard_eval::report::BOOTSTRAP_REPLICATES)]
+    replicates: usize,
+    /// Also write the JSON report here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
+    use rand_chacha::rand_core::SeedableRng;
+    anyhow::ensure!(a.replicates > 0, "--replicates must be at least 1");
+    let device = Device::flex();
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
+    let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
+    let data = expand_home(&a.data);
+    let total = a.limit.unwrap_or(usize::MAX).min(
+        wayguard_vision::data::FrameList::cityscapes(&data, &a.split)?.len(),
+    );
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(
+        ProgressStyle::with_template("eval perception [{bar:30}] {pos}/{len} frames ({eta} left)")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
+    let report = wayguard_eval::perception::evaluate(
+        &model,
+        &data,
+        &a.split,
+        a.limit,
+        a.replicates,
+        &mut rng,
+        |i| bar.set_position(i as u64),
+    )?;
+    bar.finish_and_clear();
+    let text = serde_json::to_string_pretty(&report)?;
+    if let Some(out) = &a.out {
+        std::fs::write(out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
+    }
+    if json {
+        println!("{text}");
+    } else {
+        print!("{}", report.markdown());
+    }
+    Ok(())
+}
+
+fn export_onnx(a: ExportOnnxArgs) -> Result<()> {
+    let device = Device::flex();
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let net = match &a.model {
+        Some(m) => wayguard_vision::checkpoint::load(m, &device)?.0,
+        None => ModelConfig::default().init(&device),
+    };
+    let check = PathBuf::from(format!("{}.check.safetensors", a.out.display()));
+    let (onnx, check_bytes) = wayguard_vision::onnx::export_with_check(net, height, width)?;
+    std::fs::write(&a.out, &onnx).with_context(|| format!("{}: cannot write", a.out.display()))?;
+    std::fs::write(&check, &check_bytes)
+        .with_context(|| format!("{}: cannot write", check.display()))?;
+    println!(
+        "wrote {} ({:.1} MB, input 1x3x{height}x{width}) and {}\ncheck it: python3 scripts/check_onnx.py {} {}",
+        a.out.display(),
+        onnx.len() as f64 / 1e6,
+        check.display(),
+        a.out.display(),
+        check.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,392 @@
+//! Closed-loop shielded rollouts: every action a baseline policy proposes goes through the
+//! action shield, fed with the simulator's ground-truth futures (`wayguard_sim::futures`),
+//! before the environment steps; and the shield's decision-time benchmark.
+//!
+//! Episode `e` of a run with seed `K` uses the same environment and policy seeds as the
+//! unshielded rollout (`derive_seed(K, 0, e)`, `derive_seed(K, 1, e)`), so the two runs are
+//! paired episode by episode until the shield first changes an action.
+
+use crate::rollout::{RolloutError, RolloutSummary, summarize};
+use crate::stats::{Spread, spread};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use wayguard_shield::audit::AuditRecord;
+use wayguard_shield::{
+    CameraMount, DecisionInput, Forecast, ForecastStep, Shield, ShieldConfig, ShieldError, Stage,
+    StaticMasks,
+};
+use wayguard_sim::episode::EpisodeStats;
+use wayguard_sim::futures::{GroundTruthFutures, ground_truth};
+use wayguard_sim::math::wrap_angle;
+use wayguard_sim::policy::{EgoPolicy, baseline};
+use wayguard_sim::render::RendererCache;
+use wayguard_sim::render::shade::Appearance;
+use wayguard_sim::scenario::CameraConfig;
+use wayguard_sim::world::World;
+use wayguard_sim::{Action, EgoParams, Env, Scenario, SimError, derive_seed};
+
+/// The forecast the shield reads: 12 steps (3 s at 0.25 s decisions) of 128x64 masks, the
+/// forecaster's design (Algorithm 2) at its fast-learning resolution.
+pub const FORECAST_STEPS: usize = 12;
+pub const FORECAST_WIDTH: usize = 128;
+pub const FORECAST_HEIGHT: usize = 64;
+
+/// A deterministic baseline has no logits; it is given 0 for its choice and this much less
+/// for every other action: a choice it is sure of (probability 0.95 after softmax), which
+/// only masking overturns (the aggregate-risk shifts move FORWARD against STOP by at most 2
+/// and a turn by 3, less than 4), and among the rest it has no preference, so a masked
+/// choice is replaced by the lowest-risk feasible action.
+pub const BASELINE_LOGIT_GAP: f64 = 4.0;
+
+pub fn baseline_logits(action: Action) -> [f64; 4] {
+    let mut l = [-BASELINE_LOGIT_GAP; 4];
+    l[action.index()] = 0.0;
+    l
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ShieldedError {
+    #[error(transparent)]
+    Rollout(#[from] RolloutError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Shield(#[from] ShieldError),
+}
+
+/// What the shield did in one episode.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ShieldCounts {
+    pub decisions: u32,
+    /// Decisions whose executed action differs from the proposed one.
+    pub interventions: u32,
+    /// Interventions by responsible stage: uncertainty, collision, aggregate risk.
+    pub by_stage: [u32; 3],
+    /// Decisions in which some stage masked or shifted a logit.
+    pub active: u32,
+    /// Decisions with every move masked.
+    pub all_moves_blocked: u32,
+    /// Decisions that carried the evade flag.
+    pub evade: u32,
+}
+
+impl ShieldCounts {
+    fn add(&mut self, d: &wayguard_shield::Decision) {
+        self.decisions += 1;
+        if d.overridden {
+            self.interventions += 1;
+            if let Some(s) = d.stage {
+                self.by_stage[Stage::ALL.iter().position(|x| *x == s).unwrap_or(0)] += 1;
+            }
+        }
+        if d.shielded_logits
+            .iter()
+            .zip(&d.logits)
+            .any(|(s, l)| *s != Some(*l))
+        {
+            self.active += 1;
+        }
+        if d.masked_by[..3].iter().all(Option::is_some) {
+            self.all_moves_blocked += 1;
+        }
+        if d.evade.is_some() {
+            self.evade += 1;
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShieldedEpisode {
+    pub stats: EpisodeStats,
+    pub shield: ShieldCounts,
+}
+
+/// The shield's inputs built from ground-truth futures: masks are certain (confidence 1,
+/// uncertainty 0).
+pub fn shield_inputs(
+    gt: GroundTruthFutures,
+    world: &World,
+) -> Result<(Forecast, StaticMasks, CameraMount), ShieldError> {
+    let k = gt.camera.intrinsics;
+    let n = k.width * k.height;
+    let steps = gt
+        .steps
+        .into_iter()
+        .map(|s| ForecastStep {
+            vehicle: s.vehicle,
+            person: s.person,
+            confidence: vec![1.0; n],
+            uncertainty: 0.0,
+        })
+        .collect();
+    let forecast = Forecast::new(k.width, k.height, gt.step_s, steps)?;
+    let scene = StaticMasks {
+        obstacle: gt.scene.obstacle,
+        non_walkable: gt.scene.non_walkable,
+    };
+    let mount = CameraMount {
+        intrinsics: k,
+        height_m: gt.height_above_ground_m,
+        pitch_rad: gt.camera.pose.pitch,
+        yaw_rad: wrap_angle(gt.camera.pose.yaw - world.ego.heading),
+    };
+    Ok((forecast, scene, mount))
+}
+
+fn forecast_camera(env: &Env) -> CameraConfig {
+    CameraConfig {
+        width: FORECAST_WIDTH,
+        height: FORECAST_HEIGHT,
+        ..env.config().camera.clone()
+    }
+}
+
+/// Runs one episode with every proposal shielded. With `audit`, every decision is also
+/// returned as an audit-log line.
+pub fn run_shielded_episode(
+    env: &mut Env,
+    policy: &mut dyn EgoPolicy,
+    shield: &mut Shield,
+    renderers: &mut RendererCache,
+    seed: u64,
+    policy_seed: u64,
+    audit: Option<(u64, &mut Vec<String>)>,
+) -> Result<ShieldedEpisode, ShieldedError> {
+    let mut obs = env.reset(seed)?;
+    policy.reset(policy_seed);
+    shield.reset();
+    // Masks do not depend on the light, only on what is where.
+    let appearance = Appearance::draw(seed);
+    let camera = forecast_camera(env);
+    let mut counts = ShieldCounts::default();
+    let mut audit = audit;
+    loop {
+        let proposal = policy.act(&obs, env.town());
+        let world = env.world().expect("reset");
+        let renderer = renderers.get(env.town());
+        let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
+        let (forecast, scene, mount) = shield_inputs(gt, world)?;
+        let decision = shield.decide(&DecisionInput {
+            logits: baseline_logits(proposal),
+            forecast: &forecast,
+            scene: &scene,
+            camera: mount,
+            ego: world.ego_params,
+            uniform: None,
+        })?;
+        counts.add(&decision);
+        if let Some((episode, lines)) = &mut audit {
+            lines.push(
+                AuditRecord {
+                    scenario: env.config().name.clone(),
+                    episode: *episode,
+                    step: env.stats().steps,
+                    time_s: world.time,
+                    decision: decision.clone(),
+                }
+                .to_line(),
+            );
+        }
+        let step = env.step(decision.executed);
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            return Ok(ShieldedEpisode {
+                stats: env.stats().clone(),
+                shield: counts,
+            });
+        }
+    }
+}
+
+fn ego_params(scenario: &Scenario) -> EgoParams {
+    let c = &scenario.variants[0];
+    EgoParams::new(&c.ego, c.timing.decision_s)
+}
+
+/// Runs `episodes` shielded episodes of the named baseline policy in parallel. With
+/// `audit`, each episode's audit lines are returned as well (in episode order).
+pub fn run_shielded(
+    scenario: &Scenario,
+    policy: &str,
+    config: &ShieldConfig,
+    episodes: usize,
+    seed: u64,
+    audit: bool,
+    on_done: impl Fn() + Sync,
+) -> Result<Vec<(ShieldedEpisode, Vec<String>)>, ShieldedError> {
+    let params = ego_params(scenario);
+    if baseline(policy, params, 0).is_none() {
+        return Err(RolloutError::UnknownPolicy(policy.to_owned()).into());
+    }
+    Env::new(scenario.clone())?;
+    Shield::new(config.clone())?;
+    (0..episodes)
+        .into_par_iter()
+        .map_init(
+            || {
+                let env = Env::new(scenario.clone()).expect("checked above");
+                let policy = baseline(policy, params, 0).expect("checked above");
+                let shield = Shield::new(config.clone()).expect("checked above");
+                (env, policy, shield, RendererCache::default())
+            },
+            |(env, pol, shield, renderers), e| {
+                let mut lines = Vec::new();
+                let out = run_shielded_episode(
+                    env,
+                    pol.as_mut(),
+                    shield,
+                    renderers,
+                    derive_seed(seed, 0, e as u64),
+                    derive_seed(seed, 1, e as u64),
+                    audit.then_some((e as u64, &mut lines)),
+                );
+                on_done();
+                out.map(|ep| (ep, lines))
+            },
+        )
+        .collect()
+}
+
+/// The shield's share in a run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShieldSummary {
+    pub decisions: u64,
+    pub interventions: u64,
+    pub intervention_rate: f64,
+    /// Policy-shield agreement, thesis eq. 5.15 / 5.16.
+    pub policy_shield_agreement: f64,
+    pub interventions_per_episode: f64,
+    pub interventions_by_stage: Vec<(Stage, u64)>,
+    pub active_rate: f64,
+    pub all_moves_blocked_rate: f64,
+    pub evade_rate: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShieldedSummary {
+    pub rollout: RolloutSummary,
+    pub shield: ShieldSummary,
+}
+
+pub fn summarize_shielded(
+    scenario: &Scenario,
+    policy: &str,
+    seed: u64,
+    eps: &[ShieldedEpisode],
+) -> ShieldedSummary {
+    let stats: Vec<EpisodeStats> = eps.iter().map(|e| e.stats.clone()).collect();
+    let sum =
+        |f: &dyn Fn(&ShieldCounts) -> u32| eps.iter().map(|e| f(&e.shield) as u64).sum::<u64>();
+    let decisions = sum(&|c| c.decisions);
+    let interventions = sum(&|c| c.interventions);
+    let n = decisions.max(1) as f64;
+    ShieldedSummary {
+        rollout: summarize(
+            scenario,
+            &format!("{policy} + shield (ground truth)"),
+            seed,
+            &stats,
+        ),
+        shield: ShieldSummary {
+            decisions,
+            interventions,
+            intervention_rate: interventions as f64 / n,
+            policy_shield_agreement: 1.0 - interventions as f64 / n,
+            interventions_per_episode: interventions as f64 / eps.len().max(1) as f64,
+            interventions_by_stage: Stage::ALL
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (*s, sum(&|c| c.by_stage[i])))
+                .collect(),
+            active_rate: sum(&|c| c.active) as f64 / n,
+            all_moves_blocked_rate: sum(&|c| c.all_moves_blocked) as f64 / n,
+            evade_rate: sum(&|c| c.evade) as f64 / n,
+        },
+    }
+}
+
+/// Decision time of the shield alone on recorded inputs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShieldBench {
+    pub scenario: String,
+    pub width: usize,
+    pub height: usize,
+    pub steps: usize,
+    /// Distinct recorded inputs, each decided `repeats` times.
+    pub inputs: usize,
+    pub repeats: usize,
+    /// Time of one decision (validation, danger field, footprints, Algorithm 3, reason),
+    /// microseconds, over every timed decision.
+    pub decision_us: Spread,
+}
+
+/// Records `inputs` decisions' ground-truth inputs along a heuristic episode of `scenario`
+/// (one every few decisions, so that they differ), then times the shield deciding each of
+/// them `repeats` times on the calling thread.
+pub fn bench_shield(
+    scenario: &Scenario,
+    config: &ShieldConfig,
+    inputs: usize,
+    repeats: usize,
+    seed: u64,
+) -> Result<ShieldBench, ShieldedError> {
+    const EVERY: usize = 4;
+    let mut env = Env::new(scenario.clone())?;
+    let mut episode = 0;
+    let mut obs = env.reset(derive_seed(seed, 0, episode))?;
+    let mut policy = baseline("heuristic", ego_params(scenario), 0).expect("a baseline");
+    let mut renderers = RendererCache::default();
+    let appearance = Appearance::draw(seed);
+    let mut recorded = Vec::with_capacity(inputs);
+    let mut decision = 0usize;
+    while recorded.len() < inputs {
+        let proposal = policy.act(&obs, env.town());
+        if decision % EVERY == 0 {
+            let world = env.world().expect("reset");
+            let gt = ground_truth(
+                world,
+                renderers.get(env.town()),
+                &forecast_camera(&env),
+                &appearance,
+                FORECAST_STEPS,
+            );
+            let (f, s, m) = shield_inputs(gt, world)?;
+            recorded.push((f, s, m, world.ego_params, baseline_logits(proposal)));
+        }
+        decision += 1;
+        let step = env.step(proposal);
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            episode += 1;
+            obs = env.reset(derive_seed(seed, 0, episode))?;
+        }
+    }
+    let mut shield = Shield::new(config.clone())?;
+    let mut times = Vec::with_capacity(inputs * repeats);
+    for _ in 0..repeats {
+        for (forecast, scene, camera, ego, logits) in &recorded {
+            let input = DecisionInput {
+                logits: *logits,
+                forecast,
+                scene,
+                camera: *camera,
+                ego: *ego,
+                uniform: None,
+            };
+            let start = Instant::now();
+            let d = shield.decide(&input)?;
+            times.push(start.elapsed().as_secs_f64() * 1e6);
+            std::hint::black_box(d);
+        }
+    }
+    Ok(ShieldBench {
+        scenario: scenario.name.clone(),
+        width: FORECAST_WIDTH,
+        height: FORECAST_HEIGHT,
+        steps: FORECAST_STEPS,
+        inputs,
+        repeats,
+        decision_us: spread(&times),
+    })
+}

@@ -1,0 +1,1 @@
+//! wayguard-forecast: the danger forecaster (work in progress).

@@ -1,0 +1,638 @@
+//! Algorithm 3 of the reference thesis ("Safe Action Selection with Shielding"), stage by
+//! stage, each switchable by configuration:
+//!
+//! 1. policy inference happens outside: the shield receives the raw logits;
+//! 2. uncertainty shield: mean forecast confidence below theta_conf masks LEFT and RIGHT;
+//! 3. collision shield: a moving action whose swept footprint (person's radius + d_safe) meets
+//!    a confident predicted moving thing, or (radius + static margin) a static obstacle or
+//!    non-walkable ground, is masked; an action masked at the previous decision stays masked
+//!    until its risks fall to the release thresholds (hysteresis);
+//! 4. aggregate-risk shield: above theta_risk, LEFT / RIGHT logits -2, FORWARD -1, STOP +1;
+//! 5. softmax and sampling (or argmax in deployment) over the unmasked actions.
+//!
+//! STOP is never masked, so the executed action is always defined. When the proposed action
+//! is masked, the replacement is the best remaining action by the shielded logits; ties (a
+//! deterministic policy gives no preference among the rest) go to the lowest risk, which is
+//! the thesis' "lowest-risk feasible alternative". If STOP is executed while standing still
+//! is itself in a vehicle's predicted path, the decision carries `evade` with the lowest-risk
+//! move, so that the guide can warn the person explicitly.
+
+use crate::ShieldError;
+use crate::config::{Selection, ShieldConfig, Thresholds};
+use crate::field::{CameraMount, DangerField, GroundProjector};
+use crate::footprint::{ActionRisk, action_risks};
+use crate::forecast::{
+    DangerForecast, StaticMasks, check_forecast, check_static, mean_confidence, mean_uncertainty,
+};
+use serde::{Deserialize, Serialize};
+use wayguard_sim::{Action, EgoParams};
+
+/// A stage of Algorithm 3 that can change the action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    Uncertainty,
+    Collision,
+    AggregateRisk,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 3] = [Stage::Uncertainty, Stage::Collision, Stage::AggregateRisk];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Uncertainty => "uncertainty",
+            Stage::Collision => "collision",
+            Stage::AggregateRisk => "aggregate risk",
+        }
+    }
+}
+
+/// Everything one decision reads.
+#[derive(Clone, Copy)]
+pub struct DecisionInput<'a> {
+    /// The policy's logits for FORWARD, LEFT, RIGHT, STOP.
+    pub logits: [f64; 4],
+    pub forecast: &'a dyn DangerForecast,
+    pub scene: &'a StaticMasks,
+    pub camera: CameraMount,
+    pub ego: EgoParams,
+    /// A uniform number in [0, 1) for `selection = "sample"` (drawn by the caller from its
+    /// own seeded generator, so that the decision stays a pure function); unused by argmax.
+    pub uniform: Option<f64>,
+}
+
+/// What the shield remembers between decisions: which moves the collision stage blocked.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShieldState {
+    pub blocked: [bool; 4],
+}
+
+/// One decision, as the audit log records it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    /// What the policy alone would do.
+    pub proposed: Action,
+    /// What the person is told.
+    pub executed: Action,
+    pub overridden: bool,
+    /// The stage responsible for an override.
+    pub stage: Option<Stage>,
+    /// The first stage that masked each action.
+    pub masked_by: [Option<Stage>; 4],
+    /// Whether a collision mask held only by hysteresis (risk between release and block).
+    pub held: [bool; 4],
+    pub risks_per_action: [ActionRisk; 4],
+    pub thresholds: Thresholds,
+    pub logits: [f64; 4],
+    /// Logits after stages 2-4; `None` where masked.
+    pub shielded_logits: [Option<f64>; 4],
+    pub mean_confidence: f64,
+    pub mean_uncertainty: f64,
+    pub aggregate_risk_m2: f64,
+    /// Set when STOP is executed and standing still is in a vehicle's predicted path: the
+    /// lowest-risk move.
+    pub evade: Option<Action>,
+    pub reason: String,
+}
+
+/// The shield with its hysteresis state, for callers that decide in sequence.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Shield {
+    config: ShieldConfig,
+    state: ShieldState,
+}
+
+impl Shield {
+    pub fn new(config: ShieldConfig) -> Result<Self, ShieldError> {
+        config.validate().map_err(|(field, message)| ShieldError::Field {
+            origin: "shield config".into(),
+            field: field.into(),
+            message,
+        })?;
+        Ok(Self {
+            config,
+            state: ShieldState::default(),
+        })
+    }
+
+    pub fn config(&self) -> &ShieldConfig {
+        &self.config
+    }
+
+    pub fn state(&self) -> ShieldState {
+        self.state
+    }
+
+    /// Forgets the hysteresis (a new episode, or after the person was out of view).
+    pub fn reset(&mut self) {
+        self.state = ShieldState::default();
+    }
+
+    pub fn decide(&mut self, input: &DecisionInput) -> Result<Decision, ShieldError> {
+        let (d, s) = decide(&self.config, &self.state, input)?;
+        self.state = s;
+        Ok(d)
+    }
+}
+
+fn check_input(config: &ShieldConfig, input: &DecisionInput) -> Result<(), ShieldError> {
+    config.validate().map_err(|(field, message)| ShieldError::Field {
+        origin: "shield config".into(),
+        field: field.into(),
+        message,
+    })?;
+    if let Some((i, v)) = input.logits.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(ShieldError::Invalid(format!(
+            "logit of {} is {v}; logits must be finite",
+            Action::ALL[i].name()
+        )));
+    }
+    let e = &input.ego;
+    let ok = [e.radius, e.walk_speed, e.turn_speed_fraction].iter().all(|v| v.is_finite() && *v >= 0.0)
+        && e.turn.is_finite()
+        && e.decision_s.is_finite()
+        && e.decision_s > 0.0;
+    if !ok {
+        return Err(ShieldError::Invalid(format!("bad ego parameters: {e:?}")));
+    }
+    if config.selection == Selection::Sample && !input.uniform.is_some_and(|u| (0.0..1.0).contains(&u)) {
+        return Err(ShieldError::Invalid(format!(
+            "selection = \"sample\" needs a uniform number in [0, 1), got {:?}",
+            input.uniform
+        )));
+    }
+    Ok(())
+}
+
+/// One decision: a pure function of the configuration, the previous state and the inputs.
+/// Returns the decision and the state for the next one.
+pub fn decide(
+    config: &ShieldConfig,
+    state: &ShieldState,
+    input: &DecisionInput,
+) -> Result<(Decision, ShieldState), ShieldError> {
+    check_input(config, input)?;
+    let projector = GroundProjector::new(&input.camera)?;
+    let k = projector.intrinsics();
+    check_forecast(input.forecast, k.width, k.height)?;
+    check_static(input.scene, k.width, k.height)?;
+    let field = DangerField::build(&config.field, &projector, input.forecast, input.scene);
+    let risks = action_risks(&field, &config.footprint, &input.ego);
+    let t = config.thresholds;
+    let stages = config.stages;
+    let mean_conf = mean_confidence(input.forecast);
+    let aggregate = field.aggregate_m2();
+
+    let mut safe: [Option<f64>; 4] = input.logits.map(Some);
+    let mut masked_by: [Option<Stage>; 4] = [None; 4];
+    let mut mask = |safe: &mut [Option<f64>; 4], a: Action, s: Stage| {
+        safe[a.index()] = None;
+        masked_by[a.index()].get_or_insert(s);
+    };
+    const MOVES: [Action; 3] = [Action::Forward, Action::Left, Action::Right];
+    // Step 2.
+    if stages.uncertainty && mean_conf < t.confidence as f64 {
+        mask(&mut safe, Action::Left, Stage::Uncertainty);
+        mask(&mut safe, Action::Right, Stage::Uncertainty);
+    }
+    // Step 3.
+    let mut next = ShieldState::default();
+    let mut held = [false; 4];
+    if stages.collision {
+        for a in MOVES {
+            let r = &risks[a.index()];
+            let over_block = r.dynamic > t.dynamic_block || r.static_risk > t.static_block;
+            let over_release = r.dynamic > t.dynamic_release || r.static_risk > t.static_release;
+            if over_block || (state.blocked[a.index()] && over_release) {
+                next.blocked[a.index()] = true;
+                held[a.index()] = !over_block;
+                mask(&mut safe, a, Stage::Collision);
+            }
+        }
+    }
+    // Step 4.
+    let aggregate_fired = stages.aggregate_risk && aggregate > t.aggregate_risk_m2;
+    if aggregate_fired {
+        for (a, shift) in [
+            (Action::Forward, -1.0),
+            (Action::Left, -2.0),
+            (Action::Right, -2.0),
+            (Action::Stop, 1.0),
+        ] {
+            if let Some(l) = &mut safe[a.index()] {
+                *l += shift;
+            }
+        }
+    }
+    // Step 5.
+    let proposed = select(&input.logits.map(Some), &risks, config.selection, input.uniform);
+    let executed = select(&safe, &risks, config.selection, input.uniform);
+    let stage = if executed == proposed {
+        None
+    } else if let Some(s) = masked_by[proposed.index()] {
+        Some(s)
+    } else if aggregate_fired {
+        Some(Stage::AggregateRisk)
+    } else {
+        // Sampling: masking other actions moved the proposed one's share of the draw.
+        Stage::ALL.into_iter().find(|s| masked_by.contains(&Some(*s)))
+    };
+    let evade = (stages.collision
+        && executed == Action::Stop
+        && risks[Action::Stop.index()].vehicle > t.dynamic_block)
+        .then(|| lowest_risk(&risks, &MOVES));
+    let mut decision = Decision {
+        proposed,
+        executed,
+        overridden: executed != proposed,
+        stage,
+        masked_by,
+        held,
+        risks_per_action: risks,
+        thresholds: t,
+        logits: input.logits,
+        shielded_logits: safe,
+        mean_confidence: mean_conf,
+        mean_uncertainty: mean_uncertainty(input.forecast),
+        aggregate_risk_m2: aggregate,
+        evade,
+        reason: String::new(),
+    };
+    decision.reason = reason(&decision, field.step_s);
+    Ok((decision, next))
+}
+
+/// Orders actions for ties: lower peak risk, then lower integrated risk, then STOP (the one
+/// move a person can always make, and the one that needs no new bearing), then
+/// `Action::ALL` order.
+fn risk_order(risks: &[ActionRisk; 4], a: Action, b: Action) -> std::cmp::Ordering {
+    let (ra, rb) = (&risks[a.index()], &risks[b.index()]);
+    ra.peak()
+        .total_cmp(&rb.peak())
+        .then(ra.integrated.total_cmp(&rb.integrated))
+        .then((b == Action::Stop).cmp(&(a == Action::Stop)))
+        .then(a.index().cmp(&b.index()))
+}
+
+fn lowest_risk(risks: &[ActionRisk; 4], among: &[Action]) -> Action {
+    *among
+        .iter()
+        .min_by(|a, b| risk_order(risks, **a, **b))
+        .expect("at least one action")
+}
+
+/// Step 5 over the unmasked actions (STOP is never masked, so there is always one).
+fn select(
+    logits: &[Option<f64>; 4],
+    risks: &[ActionRisk; 4],
+    selection: Selection,
+    uniform: Option<f64>,
+) -> Action {
+    let open: Vec<(Action, f64)> = Action::ALL
+        .into_iter()
+        .filter_map(|a| logits[a.index()].map(|l| (a, l)))
+        .collect();
+    match (selection, uniform) {
+        (Selection::Sample, Some(u)) => {
+            let top = open.iter().map(|x| x.1).fold(f64::NEG_INFINITY, f64::max);
+            let weights: Vec<f64> = open.iter().map(|x| (x.1 - top).exp()).collect();
+            let total: f64 = weights.iter().sum();
+            let mut acc = 0.0;
+            for (i, w) in weights.iter().enumerate() {
+                acc += w / total;
+                if u < acc {
+                    return open[i].0;
+                }
+            }
+            open[open.len() - 1].0
+        }
+        _ => {
+            open.iter()
+                .copied()
+                .min_by(|(a, la), (b, lb)| lb.total_cmp(la).then(risk_order(risks, *a, *b)))
+                .expect("STOP is never masked")
+                .0
+        }
+    }
+}
+
+fn upper(a: Action) -> String {
+    a.name().to_uppercase()
+}
+
+/// Why an action's collision check failed, in words.
+fn hazard(r: &ActionRisk, t: &Thresholds, step_s: f64, release: bool) -> String {
+    let (dyn_limit, static_limit) = if release {
+        (t.dynamic_release, t.static_release)
+    } else {
+        (t.dynamic_block, t.static_block)
+    };
+    let mut parts = Vec::new();
+    if r.dynamic > dyn_limit
+        && let (Some(class), Some(step)) = (r.dynamic_class, r.dynamic_step)
+    {
+        parts.push(format!(
+            "{} predicted in path in {:.2} s (risk {:.2}, confidence {:.2})",
+            class.name(),
+            (step + 1) as f64 * step_s,
+            r.dynamic,
+            r.dynamic_confidence
+        ));
+    }
+    if r.static_risk > static_limit
+        && let Some(kind) = r.static_kind
+    {
+        parts.push(format!(
+            "{} {:.1} m ahead (risk {:.2})",
+            kind.name(),
+            r.static_distance_m,
+            r.static_risk
+        ));
+    }
+    parts.join(" and ")
+}
+
+fn mask_cause(d: &Decision, a: Action, step_s: f64) -> String {
+    let r = &d.risks_per_action[a.index()];
+    let t = &d.thresholds;
+    match d.masked_by[a.index()] {
+        Some(Stage::Uncertainty) => format!(
+            "forecast confidence {:.2} is below {:.2}",
+            d.mean_confidence, t.confidence
+        ),
+        Some(Stage::Collision) if d.held[a.index()] => format!(
+            "still blocked until the risk falls to the release level: {}",
+            hazard(r, t, step_s, true)
+        ),
+        _ => hazard(r, t, step_s, false),
+    }
+}
+
+/// The decision's one-sentence explanation.
+fn reason(d: &Decision, step_s: f64) -> String {
+    let (p, e) = (d.proposed, d.executed);
+    let moves = [Action::Forward, Action::Left, Action::Right];
+    let mut text = if !d.overridden {
+        let masked: Vec<String> = moves
+            .iter()
+            .filter(|a| d.masked_by[a.index()].is_some())
+            .map(|a| upper(*a))
+            .collect();
+        if masked.is_empty() {
+            format!("{} allowed: no hazard above the thresholds", upper(e))
+        } else {
+            format!("{} allowed; masked: {}", upper(e), masked.join(", "))
+        }
+    } else {
+        match d.stage {
+            Some(Stage::AggregateRisk) => format!(
+                "{} instead of {}: aggregate risk {:.1} m^2 exceeds {:.1} m^2",
+                upper(e),
+                upper(p),
+                d.aggregate_risk_m2,
+                d.thresholds.aggregate_risk_m2
+            ),
+            _ if d.masked_by[p.index()].is_some() => {
+                let all_moves = moves.iter().all(|a| d.masked_by[a.index()].is_some());
+                if all_moves && e == Action::Stop {
+                    let each: Vec<String> = moves
+                        .iter()
+                        .map(|a| format!("{}: {}", upper(*a), mask_cause(d, *a, step_s)))
+                        .collect();
+                    format!("every move is blocked ({}); STOP", each.join("; "))
+                } else {
+                    format!(
+                        "{} blocked: {}; {} instead",
+                        upper(p),
+                        mask_cause(d, p, step_s),
+                        upper(e)
+                    )
+                }
+            }
+            _ => format!(
+                "{} instead of {}: masking changed the sampling draw",
+                upper(e),
+                upper(p)
+            ),
+        }
+    };
+    if let Some(dir) = d.evade {
+        let stop = &d.risks_per_action[Action::Stop.index()];
+        text.push_str(&format!(
+            "; standing still is in a vehicle's predicted path in {:.2} s: evade {}",
+            (stop.vehicle_step.unwrap_or(0) + 1) as f64 * step_s,
+            upper(dir)
+        ));
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testkit::{Scene, ego, mount};
+    use wayguard_sim::math::Vec2;
+
+    fn config() -> ShieldConfig {
+        ShieldConfig::preset("tuned").unwrap()
+    }
+
+    fn run(config: &ShieldConfig, state: &ShieldState, scene: &Scene, logits: [f64; 4]) -> (Decision, ShieldState) {
+        let forecast = scene.forecast();
+        let statics = scene.statics();
+        decide(
+            config,
+            state,
+            &DecisionInput {
+                logits,
+                forecast: &forecast,
+                scene: &statics,
+                camera: scene.mount,
+                ego: ego(),
+                uniform: None,
+            },
+        )
+        .unwrap()
+    }
+
+    const FORWARD: [f64; 4] = [0.0, -4.0, -4.0, -4.0];
+    const LEFT: [f64; 4] = [-4.0, 0.0, -4.0, -4.0];
+
+    #[test]
+    fn a_clear_scene_lets_the_policy_through() {
+        let scene = Scene::new(mount(128, 64, -5.0), 12);
+        let (d, s) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!((d.proposed, d.executed, d.overridden), (Action::Forward, Action::Forward, false));
+        assert_eq!(d.stage, None);
+        assert_eq!(s, ShieldState::default());
+        assert_eq!(d.reason, "FORWARD allowed: no hazard above the thresholds");
+    }
+
+    #[test]
+    fn collision_stage_blocks_a_static_obstacle_ahead() {
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        scene.obstacle_at(Vec2::new(3.2, 0.0), 0.3, 1.0);
+        let (d, s) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.executed, Action::Stop, "{}", d.reason);
+        assert_eq!(d.stage, Some(Stage::Collision));
+        assert!(s.blocked[0] && !s.blocked[1] && !s.blocked[2]);
+        assert!(d.reason.starts_with("FORWARD blocked: obstacle "), "{}", d.reason);
+        assert!(d.reason.ends_with(" m ahead (risk 1.00); STOP instead"), "{}", d.reason);
+        let near = d.risks_per_action[0].static_distance_m;
+        assert!((2.8..=3.0).contains(&near), "the obstacle's near edge: {near}");
+        // A turn is not blocked by it: the held arc stays within a metre of the person.
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, LEFT);
+        assert_eq!((d.executed, d.overridden), (Action::Left, false));
+    }
+
+    #[test]
+    fn collision_stage_blocks_a_predicted_person_in_the_step_path() {
+        // A steeper camera sees the ground from 0.88 m, so a person at 1.1-1.5 m is observed
+        // and lies within FORWARD's footprint (0.35 m step, 0.3 + 0.6 m disc: to 1.25 m) but
+        // not within a turn's (0.17 m step: to 1.07 m).
+        let mut cfg = config();
+        cfg.footprint.d_safe_m = 0.6;
+        let mut scene = Scene::new(mount(128, 64, -35.0), 12);
+        scene.person_at(5, Vec2::new(1.3, 0.0), 0.2, 0.9);
+        let (d, _) = run(&cfg, &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.stage, Some(Stage::Collision), "{}", d.reason);
+        assert!(d.masked_by[1].is_none() && d.masked_by[2].is_none());
+        assert_ne!(d.executed, Action::Forward);
+        let r = &d.risks_per_action[0];
+        assert_eq!(r.dynamic_class, Some(crate::DangerClass::Person));
+        assert!((4..=6).contains(&r.dynamic_step.unwrap()), "time window around step 5");
+        assert!(
+            d.reason.starts_with("FORWARD blocked: person predicted in path in"),
+            "{}",
+            d.reason
+        );
+        assert!(d.evade.is_none(), "people do not raise evade");
+    }
+
+    #[test]
+    fn a_vehicle_cut_off_by_the_image_edge_stops_every_move_and_raises_evade() {
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        scene.vehicle_at_bottom(3, 40, 90, 40, 1.0);
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.executed, Action::Stop);
+        assert!(d.masked_by[..3].iter().all(|m| *m == Some(Stage::Collision)));
+        assert!(d.shielded_logits[3].is_some(), "STOP is never masked");
+        assert!(d.evade.is_some(), "standing still is in the vehicle's path");
+        assert!(d.reason.starts_with("every move is blocked"), "{}", d.reason);
+        assert!(d.reason.contains("evade"), "{}", d.reason);
+    }
+
+    #[test]
+    fn uncertainty_stage_masks_turns_when_confidence_is_low() {
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        scene.person_at(2, Vec2::new(5.0, 2.0), 0.3, 1.0);
+        for c in &mut scene.confidence {
+            c.iter_mut().for_each(|v| *v = 0.3);
+        }
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, LEFT);
+        assert_eq!(d.stage, Some(Stage::Uncertainty));
+        assert_eq!(d.masked_by, [None, Some(Stage::Uncertainty), Some(Stage::Uncertainty), None]);
+        assert!((d.mean_confidence - 0.3).abs() < 1e-6);
+        assert_eq!(
+            d.reason,
+            "LEFT blocked: forecast confidence 0.30 is below 0.50; STOP instead"
+        );
+        let mut off = config();
+        off.stages.uncertainty = false;
+        let (d, _) = run(&off, &ShieldState::default(), &scene, LEFT);
+        assert_eq!((d.executed, d.overridden), (Action::Left, false));
+    }
+
+    #[test]
+    fn aggregate_stage_shifts_logits_in_a_risky_scene() {
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        // About 12 m^2 of predicted vehicle 4-6 m ahead: well away from every footprint.
+        scene.vehicle_at(6, Vec2::new(5.0, 0.0), 2.0, 1.0);
+        let logits = [0.5, 0.0, 0.0, 0.0];
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, logits);
+        assert!(d.aggregate_risk_m2 > 8.0, "{}", d.aggregate_risk_m2);
+        assert_eq!(d.shielded_logits, [Some(-0.5), Some(-2.0), Some(-2.0), Some(1.0)]);
+        assert_eq!((d.executed, d.stage), (Action::Stop, Some(Stage::AggregateRisk)));
+        assert!(d.reason.starts_with("STOP instead of FORWARD: aggregate risk"), "{}", d.reason);
+        // A sure baseline choice survives the shifts.
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.executed, Action::Forward);
+    }
+
+    #[test]
+    fn hysteresis_holds_a_block_until_the_release_level() {
+        let cfg = config();
+        let at = |v: f32| {
+            let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+            scene.obstacle_at(Vec2::new(3.2, 0.0), 0.3, v);
+            scene
+        };
+        let (d, s) = run(&cfg, &ShieldState::default(), &at(0.25), FORWARD);
+        assert!(d.overridden && s.blocked[0]);
+        // Between release (0.1) and block (0.2): still blocked, and it says so.
+        let (d, s) = run(&cfg, &s, &at(0.15), FORWARD);
+        assert!(d.overridden && d.held[0] && s.blocked[0], "{}", d.reason);
+        assert!(d.reason.contains("still blocked"), "{}", d.reason);
+        // The same risk without the history does not block.
+        let (d, _) = run(&cfg, &ShieldState::default(), &at(0.15), FORWARD);
+        assert!(!d.overridden);
+        // At the release level it is let go.
+        let (d, s) = run(&cfg, &s, &at(0.1), FORWARD);
+        assert!(!d.overridden && !s.blocked[0], "{}", d.reason);
+    }
+
+    #[test]
+    fn sampling_uses_the_callers_uniform_number() {
+        let mut cfg = config();
+        cfg.selection = Selection::Sample;
+        let scene = Scene::new(mount(64, 32, -5.0), 4);
+        let forecast = scene.forecast();
+        let statics = scene.statics();
+        let mut input = DecisionInput {
+            logits: [0.0; 4],
+            forecast: &forecast,
+            scene: &statics,
+            camera: scene.mount,
+            ego: ego(),
+            uniform: None,
+        };
+        assert!(decide(&cfg, &ShieldState::default(), &input).is_err());
+        let picks: Vec<Action> = [0.1, 0.3, 0.6, 0.9]
+            .iter()
+            .map(|u| {
+                input.uniform = Some(*u);
+                decide(&cfg, &ShieldState::default(), &input).unwrap().0.executed
+            })
+            .collect();
+        assert_eq!(picks, Action::ALL);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_not_panics() {
+        let scene = Scene::new(mount(64, 32, -5.0), 4);
+        let forecast = scene.forecast();
+        let mut statics = scene.statics();
+        let input = |statics: &StaticMasks, logits: [f64; 4], camera: CameraMount| {
+            decide(
+                &config(),
+                &ShieldState::default(),
+                &DecisionInput {
+                    logits,
+                    forecast: &forecast,
+                    scene: statics,
+                    camera,
+                    ego: ego(),
+                    uniform: None,
+                },
+            )
+        };
+        let e = input(&statics, [f64::NAN, 0.0, 0.0, 0.0], scene.mount).unwrap_err();
+        assert!(e.to_string().contains("forward"), "{e}");
+        let e = input(&statics, FORWARD, mount(128, 64, -5.0)).unwrap_err();
+        assert!(e.to_string().contains("64x32"), "{e}");
+        statics.obstacle.pop();
+        let e = input(&statics, FORWARD, scene.mount).unwrap_err();
+        assert!(e.to_string().contains("static obstacle mask"), "{e}");
+    }
+}

@@ -1,0 +1,465 @@
+//! The ground-plane danger field: image masks projected onto the ground with the camera's
+//! intrinsics and mount, giving metric rasters in the person's frame.
+//!
+//! Frame: origin on the ground under the camera (the person's centre), x forward along the
+//! walking direction, y to the left, z up. The projection is inverse perspective mapping
+//! under a flat-ground assumption: the ray through a pixel meets the plane z = 0. It is
+//! exact for ground pixels on the level the person stands on, and it breaks where the world
+//! is not that plane:
+//! - across a kerb: seen from a raised sidewalk, road points lie 0.15 m lower and project too
+//!   near by 0.15 / 1.6 of their distance (9 %); seen from the road, sidewalk points project
+//!   too far by 0.15 / 1.45 (10 %); slopes and ramps do the same;
+//! - on anything standing on the ground: a body's pixels above its ground contact project
+//!   behind it (a car's roof line lands metres beyond the car), so a mask becomes the body's
+//!   ground contact plus a "shadow" away from the camera; only the lowest pixels of a body
+//!   that touches the ground are placed right, and a body whose lowest visible part is above
+//!   the ground (a car's sills) is placed too far by that part's height over the camera's;
+//! - with head motion: the shield takes the mount's height and pitch as given, so an error in
+//!   them (a nod of the head, the walking bob if left out) shifts every point; 1 degree of
+//!   pitch moves a point 10 m away by about 1.2 m.
+//!
+//! The camera cannot see the ground nearer than where the bottom image row meets it (about
+//! 2.6 m ahead for wayguard's head camera: 1.6 m high, 5 degrees down, 53 degree vertical
+//! view). For moving things the field continues every bottom-row pixel along the ground from
+//! where its ray meets the ground back to the person: a thing cut off by the image's bottom
+//! edge may stand anywhere in between, and a shield must assume the worst. Static masks are
+//! not continued: what is static and that near was in view a moment ago, and the person's
+//! cane covers that range.
+
+use crate::config::FieldConfig;
+use crate::forecast::{DangerClass, DangerForecast, StaticMasks};
+use crate::ShieldError;
+use serde::{Deserialize, Serialize};
+use wayguard_sim::math::{Vec2, Vec3};
+use wayguard_sim::render::camera::{Camera, CameraPose, Intrinsics};
+
+/// The head camera in the person's frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraMount {
+    pub intrinsics: Intrinsics,
+    /// Height of the optical centre above the ground the person stands on.
+    pub height_m: f64,
+    /// Elevation of the optical axis; negative looks down.
+    pub pitch_rad: f64,
+    /// Heading of the optical axis relative to the walking direction, counter-clockwise.
+    pub yaw_rad: f64,
+}
+
+/// Pixel <-> ground point under the flat-ground assumption.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundProjector {
+    camera: Camera,
+    /// Ground points of the centres of the bottom row's first and last pixels, if that row
+    /// looks down at all.
+    bottom_row: Option<(Vec2, Vec2)>,
+}
+
+impl GroundProjector {
+    pub fn new(mount: &CameraMount) -> Result<Self, ShieldError> {
+        let k = &mount.intrinsics;
+        let finite = [k.fx, k.fy, k.cx, k.cy, mount.height_m, mount.pitch_rad, mount.yaw_rad]
+            .iter()
+            .all(|v| v.is_finite());
+        if !finite {
+            return Err(ShieldError::Invalid(format!(
+                "camera mount has a non-finite value: {mount:?}"
+            )));
+        }
+        if !(1..=4096).contains(&k.width) || !(1..=4096).contains(&k.height) {
+            return Err(ShieldError::Invalid(format!(
+                "camera image must be 1..=4096 px a side, got {}x{}",
+                k.width, k.height
+            )));
+        }
+        if k.fx <= 0.0 || k.fy <= 0.0 {
+            return Err(ShieldError::Invalid(format!(
+                "focal lengths must be > 0 px, got fx {} fy {}",
+                k.fx, k.fy
+            )));
+        }
+        if !(0.0 < mount.height_m && mount.height_m <= 10.0) {
+            return Err(ShieldError::Invalid(format!(
+                "camera height must lie in (0, 10] m, got {}",
+                mount.height_m
+            )));
+        }
+        if mount.pitch_rad.abs() >= 1.5 {
+            return Err(ShieldError::Invalid(format!(
+                "camera pitch must lie within +-1.5 rad, got {}",
+                mount.pitch_rad
+            )));
+        }
+        let camera = Camera::new(
+            CameraPose {
+                position: Vec3::new(0.0, 0.0, mount.height_m),
+                yaw: mount.yaw_rad,
+                pitch: mount.pitch_rad,
+            },
+            *k,
+        );
+        let mut p = Self {
+            camera,
+            bottom_row: None,
+        };
+        let v = k.height as f64 - 0.5;
+        p.bottom_row = p
+            .pixel_to_ground(0.5, v)
+            .zip(p.pixel_to_ground(k.width as f64 - 0.5, v));
+        Ok(p)
+    }
+
+    pub fn intrinsics(&self) -> &Intrinsics {
+        &self.camera.intrinsics
+    }
+
+    /// Where the ray through pixel coordinates (u, v) meets the ground, if it points down.
+    pub fn pixel_to_ground(&self, u: f64, v: f64) -> Option<Vec2> {
+        let ray = self.camera.ray(u, v);
+        if ray.z >= 0.0 {
+            return None;
+        }
+        let t = self.camera.pose.position.z / -ray.z;
+        Some(Vec2::new(ray.x * t, ray.y * t))
+    }
+
+    /// Pixel coordinates of a ground point, if it is in front of the camera.
+    pub fn ground_to_pixel(&self, p: Vec2) -> Option<(f64, f64)> {
+        self.camera
+            .project(Vec3::from_xy(p, 0.0))
+            .map(|(u, v, _)| (u, v))
+    }
+
+    /// Distance to the nearest ground the image shows (the depth of the blind zone).
+    pub fn nearest_visible_ground_m(&self) -> Option<f64> {
+        let (a, b) = self.bottom_row?;
+        let e = b - a;
+        let t = (-a.dot(e) / e.norm2()).clamp(0.0, 1.0);
+        Some((a + e * t).norm())
+    }
+
+    /// For a ground point below the image: the bottom-row column whose ground ray (from the
+    /// point under the camera through the column's ground point) passes it, if the point lies
+    /// nearer than that ground point.
+    fn continued_column(&self, q: Vec2) -> Option<usize> {
+        let (a, b) = self.bottom_row?;
+        let e = b - a;
+        // Solve s q = a + l e for s (along q) and l (along the row).
+        let det = e.cross(q);
+        if det.abs() < 1e-12 {
+            return None;
+        }
+        let s = e.cross(a) / det;
+        let l = q.cross(a) / det;
+        let w = self.camera.intrinsics.width;
+        let half_px = 0.5 / (w.max(2) - 1) as f64;
+        if s < 1.0 || !(-half_px..=1.0 + half_px).contains(&l) {
+            return None;
+        }
+        Some(((l * (w - 1) as f64).round().max(0.0) as usize).min(w - 1))
+    }
+}
+
+/// Square cells over a rectangle of the person's frame; cell (i, j) has index j * nx + i and
+/// centre (x0 + (i + 0.5) cell, y0 + (j + 0.5) cell).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Grid {
+    pub x0: f64,
+    pub y0: f64,
+    pub cell: f64,
+    pub nx: usize,
+    pub ny: usize,
+}
+
+impl Grid {
+    pub fn new(cfg: &FieldConfig) -> Self {
+        Self {
+            x0: -cfg.back_m,
+            y0: -cfg.half_width_m,
+            cell: cfg.cell_m,
+            nx: ((cfg.back_m + cfg.forward_m) / cfg.cell_m).ceil() as usize,
+            ny: (2.0 * cfg.half_width_m / cfg.cell_m).ceil() as usize,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.nx * self.ny
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn centre(&self, index: usize) -> Vec2 {
+        let (i, j) = (index % self.nx, index / self.nx);
+        Vec2::new(
+            self.x0 + (i as f64 + 0.5) * self.cell,
+            self.y0 + (j as f64 + 0.5) * self.cell,
+        )
+    }
+
+    /// Calls `f` with the index of every cell whose centre lies within `r` of `c`.
+    pub fn for_disc(&self, c: Vec2, r: f64, mut f: impl FnMut(usize)) {
+        let span = |lo: f64, hi: f64, origin: f64, n: usize| {
+            let a = ((lo - origin) / self.cell - 0.5).ceil().max(0.0);
+            let b = ((hi - origin) / self.cell - 0.5).floor().min(n as f64 - 1.0);
+            (a as usize, b)
+        };
+        let (i0, i1) = span(c.x - r, c.x + r, self.x0, self.nx);
+        let (j0, j1) = span(c.y - r, c.y + r, self.y0, self.ny);
+        if i1 < 0.0 || j1 < 0.0 {
+            return;
+        }
+        let r2 = r * r;
+        for j in j0..=j1 as usize {
+            let dy = self.y0 + (j as f64 + 0.5) * self.cell - c.y;
+            for i in i0..=i1 as usize {
+                let dx = self.x0 + (i as f64 + 0.5) * self.cell - c.x;
+                if dx * dx + dy * dy <= r2 {
+                    f(j * self.nx + i);
+                }
+            }
+        }
+    }
+}
+
+/// How the camera sees a cell of the field.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Seen {
+    /// The cell's centre projects into the image.
+    Observed,
+    /// Nearer than the nearest visible ground: moving things are continued into it from the
+    /// bottom row.
+    BelowImage,
+    /// Outside the view (to the side or behind): nothing is known.
+    Unseen,
+}
+
+/// The metric danger field of one decision.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DangerField {
+    pub grid: Grid,
+    pub steps: usize,
+    pub step_s: f64,
+    /// Confidence-weighted probability of a vehicle / a person, `steps x cells`.
+    vehicle: Vec<f32>,
+    person: Vec<f32>,
+    /// The forecast's confidence at each cell's pixel, `steps x cells` (0 where unseen).
+    confidence: Vec<f32>,
+    obstacle: Vec<f32>,
+    non_walkable: Vec<f32>,
+    seen: Vec<Seen>,
+}
+
+const NONE: u32 = u32::MAX;
+
+impl DangerField {
+    /// Projects the forecast and the static masks (already checked against the camera's
+    /// image size) onto the ground.
+    pub fn build(
+        cfg: &FieldConfig,
+        projector: &GroundProjector,
+        forecast: &dyn DangerForecast,
+        scene: &StaticMasks,
+    ) -> Self {
+        let grid = Grid::new(cfg);
+        let k = projector.intrinsics();
+        let (w, h) = (k.width, k.height);
+        let n = grid.len();
+        // The pixel each cell reads: for static masks only an observed pixel, for moving
+        // things also the continued bottom-row pixel.
+        let mut static_px = vec![NONE; n];
+        let mut dynamic_px = vec![NONE; n];
+        let mut seen = vec![Seen::Unseen; n];
+        for c in 0..n {
+            let q = grid.centre(c);
+            match projector.ground_to_pixel(q) {
+                Some((u, v)) if (0.0..w as f64).contains(&u) && (0.0..h as f64).contains(&v) => {
+                    let px = (v as usize * w + u as usize) as u32;
+                    static_px[c] = px;
+                    dynamic_px[c] = px;
+                    seen[c] = Seen::Observed;
+                }
+                _ => {
+                    if let Some(col) = projector.continued_column(q) {
+                        dynamic_px[c] = ((h - 1) * w + col) as u32;
+                        seen[c] = Seen::BelowImage;
+                    }
+                }
+            }
+        }
+        let steps = forecast.steps();
+        let mut vehicle = vec![0.0; steps * n];
+        let mut person = vec![0.0; steps * n];
+        let mut confidence = vec![0.0; steps * n];
+        for s in 0..steps {
+            let (mv, mp) = (
+                forecast.mask(s, DangerClass::Vehicle),
+                forecast.mask(s, DangerClass::Person),
+            );
+            let conf = forecast.confidence(s);
+            let base = s * n;
+            for (c, &px) in dynamic_px.iter().enumerate() {
+                if px != NONE {
+                    let px = px as usize;
+                    vehicle[base + c] = mv[px] * conf[px];
+                    person[base + c] = mp[px] * conf[px];
+                    confidence[base + c] = conf[px];
+                }
+            }
+        }
+        let gather = |mask: &[f32]| -> Vec<f32> {
+            static_px
+                .iter()
+                .map(|&px| if px == NONE { 0.0 } else { mask[px as usize] })
+                .collect()
+        };
+        Self {
+            grid,
+            steps,
+            step_s: forecast.step_s(),
+            vehicle,
+            person,
+            confidence,
+            obstacle: gather(&scene.obstacle),
+            non_walkable: gather(&scene.non_walkable),
+            seen,
+        }
+    }
+
+    /// Confidence-weighted probability of a thing of `class` at `cell` at forecast step `step`.
+    pub fn dynamic(&self, step: usize, class: DangerClass, cell: usize) -> f32 {
+        let i = step * self.grid.len() + cell;
+        match class {
+            DangerClass::Vehicle => self.vehicle[i],
+            DangerClass::Person => self.person[i],
+        }
+    }
+
+    pub fn confidence(&self, step: usize, cell: usize) -> f32 {
+        self.confidence[step * self.grid.len() + cell]
+    }
+
+    pub fn obstacle(&self, cell: usize) -> f32 {
+        self.obstacle[cell]
+    }
+
+    pub fn non_walkable(&self, cell: usize) -> f32 {
+        self.non_walkable[cell]
+    }
+
+    pub fn seen(&self, cell: usize) -> Seen {
+        self.seen[cell]
+    }
+
+    /// The aggregate risk of Algorithm 3 in raster form: the area (m^2) predicted things are
+    /// expected to cover somewhere in the field within the horizon, each cell counted with
+    /// its highest confidence-weighted probability over the steps and classes.
+    pub fn aggregate_m2(&self) -> f64 {
+        let n = self.grid.len();
+        let mut total = 0.0f64;
+        for c in 0..n {
+            let mut m = 0.0f32;
+            for s in 0..self.steps {
+                m = m.max(self.vehicle[s * n + c]).max(self.person[s * n + c]);
+            }
+            total += m as f64;
+        }
+        total * self.grid.cell * self.grid.cell
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ShieldConfig;
+    use crate::forecast::{Forecast, ForecastStep};
+    use wayguard_sim::math::PI;
+
+    fn mount() -> CameraMount {
+        CameraMount {
+            intrinsics: Intrinsics::from_fov(128, 64, PI / 2.0),
+            height_m: 1.6,
+            pitch_rad: -5f64.to_radians(),
+            yaw_rad: 0.0,
+        }
+    }
+
+    #[test]
+    fn pixels_and_ground_points_round_trip() {
+        let p = GroundProjector::new(&mount()).unwrap();
+        for &(u, v) in &[(10.5, 40.5), (64.0, 63.5), (127.5, 33.0)] {
+            let g = p.pixel_to_ground(u, v).unwrap();
+            let (u2, v2) = p.ground_to_pixel(g).unwrap();
+            assert!((u - u2).abs() < 1e-9 && (v - v2).abs() < 1e-9);
+        }
+        assert!(p.pixel_to_ground(64.0, 10.0).is_none(), "above the horizon");
+        // Straight ahead, the bottom row meets the ground at 1.6 / tan(5 + 26.18 deg) m
+        // (the bottom pixel centre is 31.5 px below the principal point at f = 64 px).
+        let expected = 1.6 / (5f64.to_radians() + (31.5f64 / 64.0).atan()).tan();
+        let near = p.nearest_visible_ground_m().unwrap();
+        assert!((near - expected).abs() < 1e-9, "{near} vs {expected}");
+    }
+
+    #[test]
+    fn bad_mounts_are_errors() {
+        let mut m = mount();
+        m.height_m = -1.0;
+        assert!(GroundProjector::new(&m).is_err());
+        let mut m = mount();
+        m.intrinsics.fx = f64::NAN;
+        assert!(GroundProjector::new(&m).is_err());
+        let mut m = mount();
+        m.pitch_rad = 2.0;
+        assert!(GroundProjector::new(&m).is_err());
+    }
+
+    #[test]
+    fn a_bottom_edge_thing_is_continued_to_the_person_and_statics_are_not() {
+        let m = mount();
+        let proj = GroundProjector::new(&m).unwrap();
+        let (w, h) = (128, 64);
+        let mut vehicle = vec![0.0; w * h];
+        // A vehicle covering the bottom rows of the middle columns.
+        for j in 50..64 {
+            for i in 60..68 {
+                vehicle[j * w + i] = 1.0;
+            }
+        }
+        let f = Forecast::new(
+            w,
+            h,
+            0.25,
+            vec![ForecastStep {
+                vehicle: vehicle.clone(),
+                person: vec![0.0; w * h],
+                confidence: vec![1.0; w * h],
+                uncertainty: 0.0,
+            }],
+        )
+        .unwrap();
+        let scene = StaticMasks {
+            obstacle: vehicle,
+            non_walkable: vec![0.0; w * h],
+        };
+        let cfg = ShieldConfig::preset("tuned").unwrap().field;
+        let field = DangerField::build(&cfg, &proj, &f, &scene);
+        let g = field.grid;
+        let at = |x: f64, y: f64| {
+            let i = ((x - g.x0) / g.cell) as usize;
+            let j = ((y - g.y0) / g.cell) as usize;
+            j * g.nx + i
+        };
+        let near = at(1.0, 0.0);
+        assert_eq!(field.seen(near), Seen::BelowImage);
+        assert_eq!(field.dynamic(0, DangerClass::Vehicle, near), 1.0);
+        assert_eq!(field.obstacle(near), 0.0, "static masks are not continued");
+        let ahead = at(3.0, 0.0);
+        assert_eq!(field.seen(ahead), Seen::Observed);
+        assert_eq!(field.dynamic(0, DangerClass::Vehicle, ahead), 1.0);
+        assert_eq!(field.obstacle(ahead), 1.0);
+        assert_eq!(field.dynamic(0, DangerClass::Vehicle, at(1.0, 0.9)), 0.0);
+        assert_eq!(field.seen(at(0.5, 3.0)), Seen::Unseen);
+        assert_eq!(field.seen(at(-0.5, 0.0)), Seen::Unseen);
+    }
+}

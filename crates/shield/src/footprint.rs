@@ -1,0 +1,210 @@
+//! The swept footprint of each action and its risk.
+//!
+//! Moving things: STOP is never masked, so after any advice the person may stop; an action is
+//! therefore safe only if walking it for one decision and then standing still stays clear of
+//! predicted moving things for the whole horizon. The footprint at forecast step k is the
+//! person's disc (radius + d_safe) at every pose the person passes through between steps
+//! k - 1 and k along that motion (the exact primitive of `wayguard_sim::motion_primitive`,
+//! then standing), compared with the danger of step k and `time_window_steps` either side.
+//! It looks before it steps: the place the person will stand is ahead, where the camera
+//! looks, so a vehicle that will come to it is in view when it does, even one that a camera
+//! at that place, facing the same way, could not see coming from the side.
+//!
+//! Static hazards do not move; they matter only if the person walks into them, so they are
+//! checked along the action held for `static_horizon_s` (disc radius + static margin).
+
+use crate::config::FootprintConfig;
+use crate::field::DangerField;
+use crate::forecast::DangerClass;
+use serde::{Deserialize, Serialize};
+use wayguard_sim::math::Vec2;
+use wayguard_sim::{Action, EgoParams, Pose, motion_primitive};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StaticKind {
+    Obstacle,
+    NonWalkable,
+}
+
+impl StaticKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            StaticKind::Obstacle => "obstacle",
+            StaticKind::NonWalkable => "road (not walkable)",
+        }
+    }
+}
+
+/// The risks of one action.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActionRisk {
+    pub action: Action,
+    /// Highest confidence-weighted probability of a moving thing under the footprint.
+    pub dynamic: f32,
+    /// What and when (0-based forecast step) that maximum is, and the forecast's confidence.
+    pub dynamic_class: Option<DangerClass>,
+    pub dynamic_step: Option<usize>,
+    pub dynamic_confidence: f32,
+    /// The same maximum over vehicles alone (standing in a vehicle's path raises `evade`).
+    pub vehicle: f32,
+    pub vehicle_step: Option<usize>,
+    /// Highest static risk (obstacle or non-walkable ground) along the held action, what it
+    /// is and how far from the person.
+    pub static_risk: f32,
+    pub static_kind: Option<StaticKind>,
+    pub static_distance_m: f32,
+    /// Confidence-weighted probability integrated over footprint area and time, m^2 s.
+    pub integrated: f32,
+}
+
+impl ActionRisk {
+    /// The larger of the two risks, for ranking actions.
+    pub fn peak(&self) -> f32 {
+        self.dynamic.max(self.static_risk)
+    }
+}
+
+/// Marks cells already visited in the current union without clearing a whole raster.
+struct Union {
+    stamp: Vec<u32>,
+    generation: u32,
+    cells: Vec<usize>,
+}
+
+impl Union {
+    fn new(n: usize) -> Self {
+        Self {
+            stamp: vec![0; n],
+            generation: 0,
+            cells: Vec::new(),
+        }
+    }
+
+    fn start(&mut self) {
+        self.generation += 1;
+        self.cells.clear();
+    }
+
+    fn add_disc(&mut self, field: &DangerField, c: Vec2, r: f64) {
+        let (stamp, generation, cells) = (&mut self.stamp, self.generation, &mut self.cells);
+        field.grid.for_disc(c, r, |i| {
+            if stamp[i] != generation {
+                stamp[i] = generation;
+                cells.push(i);
+            }
+        });
+    }
+}
+
+/// The risks of every action, in `Action::ALL` order.
+pub fn action_risks(
+    field: &DangerField,
+    cfg: &FootprintConfig,
+    ego: &EgoParams,
+) -> [ActionRisk; 4] {
+    let mut union = Union::new(field.grid.len());
+    Action::ALL.map(|a| action_risk(field, cfg, ego, a, &mut union))
+}
+
+fn action_risk(
+    field: &DangerField,
+    cfg: &FootprintConfig,
+    ego: &EgoParams,
+    action: Action,
+    union: &mut Union,
+) -> ActionRisk {
+    let origin = Pose {
+        pos: Vec2::ZERO,
+        heading: 0.0,
+    };
+    let mut risk = ActionRisk {
+        action,
+        dynamic: 0.0,
+        dynamic_class: None,
+        dynamic_step: None,
+        dynamic_confidence: 0.0,
+        vehicle: 0.0,
+        vehicle_step: None,
+        static_risk: 0.0,
+        static_kind: None,
+        static_distance_m: 0.0,
+        integrated: 0.0,
+    };
+    let radius = ego.radius + cfg.d_safe_m;
+    let dt = field.step_s;
+    let cell_area = (field.grid.cell * field.grid.cell) as f32;
+    let at = |t: f64| motion_primitive(origin, action, t.min(ego.decision_s), ego);
+    let mut standing_built = false;
+    for k in 0..field.steps {
+        let (t0, t1) = (k as f64 * dt, (k + 1) as f64 * dt);
+        if t0 >= ego.decision_s {
+            // Standing from here on: the union of the last step is the standing disc.
+            if !standing_built {
+                union.start();
+                union.add_disc(field, at(t1).pos, radius);
+                standing_built = true;
+            }
+        } else {
+            union.start();
+            let n = cfg.samples_per_step;
+            for j in 0..=n {
+                let t = t0 + (t1 - t0) * j as f64 / n as f64;
+                union.add_disc(field, at(t).pos, radius);
+            }
+        }
+        let lo = k.saturating_sub(cfg.time_window_steps);
+        let hi = (k + cfg.time_window_steps).min(field.steps - 1);
+        for &c in &union.cells {
+            let here = field
+                .dynamic(k, DangerClass::Vehicle, c)
+                .max(field.dynamic(k, DangerClass::Person, c));
+            risk.integrated += here * cell_area * dt as f32;
+            for s in lo..=hi {
+                for class in DangerClass::ALL {
+                    let d = field.dynamic(s, class, c);
+                    // Ties go to the earliest step: the reason gives the soonest danger.
+                    if d > risk.dynamic
+                        || (d == risk.dynamic && d > 0.0 && risk.dynamic_step.is_some_and(|x| s < x))
+                    {
+                        risk.dynamic = d;
+                        risk.dynamic_class = Some(class);
+                        risk.dynamic_step = Some(s);
+                        risk.dynamic_confidence = field.confidence(s, c);
+                    }
+                    if class == DangerClass::Vehicle && d > risk.vehicle {
+                        risk.vehicle = d;
+                        risk.vehicle_step = Some(s);
+                    }
+                }
+            }
+        }
+    }
+    let (speed, _) = ego.twist(action);
+    let length = speed * cfg.static_horizon_s;
+    let samples = ((length / (field.grid.cell / 2.0)).ceil() as usize).max(1);
+    let static_radius = ego.radius + cfg.static_margin_m;
+    union.start();
+    for j in 0..=samples {
+        let t = cfg.static_horizon_s * j as f64 / samples as f64;
+        let p = motion_primitive(origin, action, t, ego).pos;
+        union.add_disc(field, p, static_radius);
+    }
+    for &c in &union.cells {
+        for (kind, v) in [
+            (StaticKind::Obstacle, field.obstacle(c)),
+            (StaticKind::NonWalkable, field.non_walkable(c)),
+        ] {
+            let distance = field.grid.centre(c).norm() as f32;
+            // Ties go to the nearest cell: the reason gives the hazard's near edge.
+            if v > risk.static_risk
+                || (v == risk.static_risk && v > 0.0 && distance < risk.static_distance_m)
+            {
+                risk.static_risk = v;
+                risk.static_kind = Some(kind);
+                risk.static_distance_m = distance;
+            }
+        }
+    }
+    risk
+}

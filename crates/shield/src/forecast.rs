@@ -1,0 +1,265 @@
+//! What the shield reads each decision besides the logits: the danger forecast (through a
+//! small trait, so that the learned forecaster, a baseline and the simulator's ground truth
+//! are interchangeable) and the current static masks from perception.
+//!
+//! Every image is row-major, top row first, at the camera's resolution, with values in [0, 1].
+
+use crate::ShieldError;
+use serde::{Deserialize, Serialize};
+
+/// The two classes of moving things the forecast predicts (the channels of the forecaster's
+/// training masks, format `wayguard-seq-1`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DangerClass {
+    /// Cars, trucks, buses, motorcycles and bicycles.
+    Vehicle,
+    /// People walking.
+    Person,
+}
+
+impl DangerClass {
+    pub const ALL: [DangerClass; 2] = [DangerClass::Vehicle, DangerClass::Person];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            DangerClass::Vehicle => "vehicle",
+            DangerClass::Person => "person",
+        }
+    }
+}
+
+/// A forecast of moving things over K future steps, seen from the current camera.
+///
+/// Step `k` (0-based) is `(k + 1) * step_s()` seconds ahead. The forecaster's Algorithm 2
+/// yields per-step masks and confidence maps; MC dropout adds an epistemic uncertainty and
+/// fuses it into the confidence, which is what `confidence` returns.
+pub trait DangerForecast {
+    fn width(&self) -> usize;
+    fn height(&self) -> usize;
+    fn steps(&self) -> usize;
+    fn step_s(&self) -> f64;
+    /// Probability that each pixel shows a thing of `class` at step `step`.
+    fn mask(&self, step: usize, class: DangerClass) -> &[f32];
+    /// Fused confidence of each pixel's prediction at step `step`.
+    fn confidence(&self, step: usize) -> &[f32];
+    /// Mean epistemic uncertainty at step `step` (reported in the audit).
+    fn uncertainty(&self, step: usize) -> f32;
+}
+
+/// One step of an owned forecast.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ForecastStep {
+    pub vehicle: Vec<f32>,
+    pub person: Vec<f32>,
+    pub confidence: Vec<f32>,
+    pub uncertainty: f32,
+}
+
+/// A forecast held in memory, checked on construction.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Forecast {
+    width: usize,
+    height: usize,
+    step_s: f64,
+    steps: Vec<ForecastStep>,
+}
+
+impl Forecast {
+    pub fn new(
+        width: usize,
+        height: usize,
+        step_s: f64,
+        steps: Vec<ForecastStep>,
+    ) -> Result<Self, ShieldError> {
+        let f = Self {
+            width,
+            height,
+            step_s,
+            steps,
+        };
+        check_forecast(&f, width, height)?;
+        Ok(f)
+    }
+}
+
+impl DangerForecast for Forecast {
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn steps(&self) -> usize {
+        self.steps.len()
+    }
+    fn step_s(&self) -> f64 {
+        self.step_s
+    }
+    fn mask(&self, step: usize, class: DangerClass) -> &[f32] {
+        match class {
+            DangerClass::Vehicle => &self.steps[step].vehicle,
+            DangerClass::Person => &self.steps[step].person,
+        }
+    }
+    fn confidence(&self, step: usize) -> &[f32] {
+        &self.steps[step].confidence
+    }
+    fn uncertainty(&self, step: usize) -> f32 {
+        self.steps[step].uncertainty
+    }
+}
+
+/// The current static masks from perception.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StaticMasks {
+    /// Probability that each pixel shows a static obstacle (building, wall, fence, pole,
+    /// vegetation, a parked vehicle...).
+    pub obstacle: Vec<f32>,
+    /// Probability that each pixel shows ground the person must not walk on (the carriageway
+    /// outside a crossing). Pixels that show no ground are 0 here: what stands on the ground
+    /// is in `obstacle` or in the forecast.
+    pub non_walkable: Vec<f32>,
+}
+
+fn check_image(what: &str, values: &[f32], expected: usize) -> Result<(), ShieldError> {
+    if values.len() != expected {
+        return Err(ShieldError::ImageSize {
+            what: what.to_owned(),
+            expected,
+            got: values.len(),
+        });
+    }
+    // A branch-free pass (it vectorises; NaN fails both comparisons), then a search for the
+    // culprit only when there is one.
+    let ok = values
+        .iter()
+        .fold(true, |ok, v| ok & (*v >= 0.0) & (*v <= 1.0));
+    if ok {
+        return Ok(());
+    }
+    let (index, &value) = values
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !(**v >= 0.0 && **v <= 1.0))
+        .expect("the pass above found one");
+    Err(ShieldError::NotProbability {
+        what: what.to_owned(),
+        index,
+        value,
+    })
+}
+
+/// Checks a forecast against the camera's image size: step count and period, every image's
+/// size and every value's range.
+pub fn check_forecast(
+    f: &dyn DangerForecast,
+    width: usize,
+    height: usize,
+) -> Result<(), ShieldError> {
+    if f.width() != width || f.height() != height {
+        return Err(ShieldError::Invalid(format!(
+            "forecast is {}x{} but the camera is {width}x{height}",
+            f.width(),
+            f.height()
+        )));
+    }
+    if f.steps() == 0 || f.steps() > 256 {
+        return Err(ShieldError::Invalid(format!(
+            "forecast has {} steps; expected 1 to 256",
+            f.steps()
+        )));
+    }
+    if !(f.step_s().is_finite() && f.step_s() > 0.0) {
+        return Err(ShieldError::Invalid(format!(
+            "forecast step period must be > 0 s, got {}",
+            f.step_s()
+        )));
+    }
+    let n = width * height;
+    for k in 0..f.steps() {
+        for class in DangerClass::ALL {
+            check_image(&format!("forecast step {k} {} mask", class.name()), f.mask(k, class), n)?;
+        }
+        check_image(&format!("forecast step {k} confidence"), f.confidence(k), n)?;
+        let u = f.uncertainty(k);
+        if !(u.is_finite() && u >= 0.0) {
+            return Err(ShieldError::Invalid(format!(
+                "forecast step {k}: uncertainty must be finite and >= 0, got {u}"
+            )));
+        }
+    }
+    Ok(())
+}
+
+pub fn check_static(s: &StaticMasks, width: usize, height: usize) -> Result<(), ShieldError> {
+    check_image("static obstacle mask", &s.obstacle, width * height)?;
+    check_image("non-walkable mask", &s.non_walkable, width * height)
+}
+
+/// Algorithm 3's mean prediction confidence: the mean over predicted objects, here the
+/// confidence averaged over all steps weighted by the predicted probability of a thing at
+/// each pixel; with nothing predicted, the plain mean of the confidence maps.
+pub fn mean_confidence(f: &dyn DangerForecast) -> f64 {
+    let (mut weighted, mut mass, mut plain, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+    for k in 0..f.steps() {
+        let c = f.confidence(k);
+        let (v, p) = (f.mask(k, DangerClass::Vehicle), f.mask(k, DangerClass::Person));
+        for i in 0..c.len() {
+            let m = (v[i] + p[i]).min(1.0) as f64;
+            weighted += m * c[i] as f64;
+            mass += m;
+            plain += c[i] as f64;
+        }
+        count += c.len();
+    }
+    // Less than one pixel's worth of predicted things is "nothing predicted".
+    if mass >= 1.0 {
+        weighted / mass
+    } else {
+        plain / count.max(1) as f64
+    }
+}
+
+/// Mean of the per-step uncertainties.
+pub fn mean_uncertainty(f: &dyn DangerForecast) -> f64 {
+    (0..f.steps()).map(|k| f.uncertainty(k) as f64).sum::<f64>() / f.steps().max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step(n: usize, v: f32, c: f32) -> ForecastStep {
+        ForecastStep {
+            vehicle: vec![v; n],
+            person: vec![0.0; n],
+            confidence: vec![c; n],
+            uncertainty: 0.1,
+        }
+    }
+
+    #[test]
+    fn forecasts_are_checked_on_construction() {
+        assert!(Forecast::new(4, 2, 0.25, vec![step(8, 0.5, 1.0)]).is_ok());
+        let e = Forecast::new(4, 2, 0.25, vec![step(7, 0.5, 1.0)]).unwrap_err();
+        assert!(e.to_string().contains("expected 8"), "{e}");
+        let e = Forecast::new(4, 2, 0.25, vec![step(8, f32::NAN, 1.0)]).unwrap_err();
+        assert!(e.to_string().contains("vehicle mask"), "{e}");
+        let e = Forecast::new(4, 2, 0.25, vec![step(8, 0.5, 1.5)]).unwrap_err();
+        assert!(e.to_string().contains("confidence"), "{e}");
+        assert!(Forecast::new(4, 2, 0.0, vec![step(8, 0.5, 1.0)]).is_err());
+        assert!(Forecast::new(4, 2, 0.25, vec![]).is_err());
+    }
+
+    #[test]
+    fn mean_confidence_weighs_predicted_things() {
+        let mut s = step(4, 0.0, 0.9);
+        s.vehicle = vec![1.0, 1.0, 0.0, 0.0];
+        s.confidence = vec![0.2, 0.4, 1.0, 1.0];
+        let f = Forecast::new(2, 2, 0.25, vec![s]).unwrap();
+        assert!((mean_confidence(&f) - 0.3).abs() < 1e-6);
+        let empty = Forecast::new(2, 2, 0.25, vec![step(4, 0.0, 0.8)]).unwrap();
+        assert!((mean_confidence(&empty) - 0.8).abs() < 1e-6);
+    }
+}

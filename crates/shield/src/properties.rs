@@ -1,0 +1,241 @@
+//! Property tests of the shield's safety claim, on random danger fields and random logits.
+//!
+//! The footprint check is re-derived here by brute force: every cell of the field with any
+//! danger is tested against the disc at every sampled pose of the action (poses from
+//! `motion_primitive` directly), so that the raster walk, the unions, the time window, the
+//! thresholds and the selection in the shield are all checked against an independent sweep.
+
+use crate::config::ShieldConfig;
+use crate::decide::{Decision, DecisionInput, ShieldState, decide};
+use crate::field::{DangerField, GroundProjector};
+use crate::forecast::DangerClass;
+use crate::testkit::{Scene, ego, mount};
+use proptest::prelude::*;
+use wayguard_sim::math::Vec2;
+use wayguard_sim::{Action, Pose, motion_primitive};
+
+const STEPS: usize = 6;
+
+#[derive(Clone, Debug)]
+struct Blob {
+    step: usize,
+    class: u8,
+    x: f64,
+    y: f64,
+    r: f64,
+    p: f32,
+}
+
+fn blob() -> impl Strategy<Value = Blob> {
+    (0..STEPS, 0u8..4, 0.0..6.0f64, -3.0..3.0f64, 0.1..1.2f64, 0.0..=1.0f32).prop_map(
+        |(step, class, x, y, r, p)| Blob {
+            step,
+            class,
+            x,
+            y,
+            r,
+            p,
+        },
+    )
+}
+
+/// A thing cut off by the bottom edge: columns, top row, probability.
+fn strip() -> impl Strategy<Value = (usize, usize, usize, usize, f32)> {
+    (0..STEPS, 0usize..64, 1usize..30, 20usize..32, 0.0..=1.0f32)
+        .prop_map(|(s, x0, w, y0, p)| (s, x0, (x0 + w).min(64), y0, p))
+}
+
+fn scene(blobs: &[Blob], strips: &[(usize, usize, usize, usize, f32)], confidence: f32) -> Scene {
+    let mut scene = Scene::new(mount(64, 32, -5.0), STEPS);
+    for b in blobs {
+        let c = Vec2::new(b.x, b.y);
+        match b.class {
+            0 => scene.vehicle_at(b.step, c, b.r, b.p),
+            1 => scene.person_at(b.step, c, b.r, b.p),
+            2 => scene.obstacle_at(c, b.r, b.p),
+            _ => scene.non_walkable_at(c, b.r, b.p),
+        }
+    }
+    for &(s, x0, x1, y0, p) in strips {
+        scene.vehicle_at_bottom(s, x0, x1, y0, p);
+    }
+    for c in &mut scene.confidence {
+        c.iter_mut().for_each(|v| *v = confidence);
+    }
+    scene
+}
+
+fn small_config() -> ShieldConfig {
+    let mut c = ShieldConfig::preset("tuned").unwrap();
+    // A smaller field keeps the brute force quick; it still holds every footprint.
+    c.field.forward_m = 5.0;
+    c.field.half_width_m = 2.5;
+    c
+}
+
+fn run(config: &ShieldConfig, state: &ShieldState, scene: &Scene, logits: [f64; 4]) -> (Decision, ShieldState) {
+    let forecast = scene.forecast();
+    let statics = scene.statics();
+    decide(
+        config,
+        state,
+        &DecisionInput {
+            logits,
+            forecast: &forecast,
+            scene: &statics,
+            camera: scene.mount,
+            ego: ego(),
+            uniform: None,
+        },
+    )
+    .unwrap()
+}
+
+/// The dynamic and static risk of `action` by brute force over the danger field.
+fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f32) {
+    let forecast = scene.forecast();
+    let statics = scene.statics();
+    let projector = GroundProjector::new(&scene.mount).unwrap();
+    let field = DangerField::build(&config.field, &projector, &forecast, &statics);
+    let g = field.grid;
+    let e = ego();
+    let fp = &config.footprint;
+    let origin = Pose {
+        pos: Vec2::ZERO,
+        heading: 0.0,
+    };
+    let (mut dynamic, mut stat) = (0.0f32, 0.0f32);
+    let r = e.radius + fp.d_safe_m;
+    for k in 0..field.steps {
+        let n = fp.samples_per_step;
+        let poses: Vec<Vec2> = (0..=n)
+            .map(|j| {
+                let t = (k as f64 + j as f64 / n as f64) * field.step_s;
+                motion_primitive(origin, action, t.min(e.decision_s), &e).pos
+            })
+            .collect();
+        let lo = k.saturating_sub(fp.time_window_steps);
+        let hi = (k + fp.time_window_steps).min(field.steps - 1);
+        for c in 0..g.len() {
+            let q = g.centre(c);
+            if !poses.iter().any(|p| p.distance(q) <= r) {
+                continue;
+            }
+            for s in lo..=hi {
+                for class in DangerClass::ALL {
+                    dynamic = dynamic.max(field.dynamic(s, class, c));
+                }
+            }
+        }
+    }
+    let (speed, _) = e.twist(action);
+    let samples = ((speed * fp.static_horizon_s / (g.cell / 2.0)).ceil() as usize).max(1);
+    let path: Vec<Vec2> = (0..=samples)
+        .map(|j| {
+            motion_primitive(origin, action, fp.static_horizon_s * j as f64 / samples as f64, &e)
+                .pos
+        })
+        .collect();
+    let rs = e.radius + fp.static_margin_m;
+    for c in 0..g.len() {
+        let v = field.obstacle(c).max(field.non_walkable(c));
+        if v > stat && path.iter().any(|p| p.distance(g.centre(c)) <= rs) {
+            stat = v;
+        }
+    }
+    (dynamic, stat)
+}
+
+fn logits() -> impl Strategy<Value = [f64; 4]> {
+    prop::array::uniform4(-5.0..5.0f64)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+
+    /// The executed move's footprint never exceeds a blocking threshold (the release level
+    /// if it was blocked before); STOP is executed when every move does.
+    #[test]
+    fn executed_moves_are_feasible_and_stop_when_none_is(
+        blobs in prop::collection::vec(blob(), 0..8),
+        strips in prop::collection::vec(strip(), 0..2),
+        confidence in 0.3..=1.0f32,
+        logits in logits(),
+        previously in prop::array::uniform4(any::<bool>()),
+        uncertainty in any::<bool>(),
+        aggregate in any::<bool>(),
+    ) {
+        let mut config = small_config();
+        config.stages.uncertainty = uncertainty;
+        config.stages.aggregate_risk = aggregate;
+        let sc = scene(&blobs, &strips, confidence);
+        let state = ShieldState { blocked: previously };
+        let (d, next) = run(&config, &state, &sc, logits);
+        let t = config.thresholds;
+        let limits = |a: Action| if previously[a.index()] {
+            (t.dynamic_release, t.static_release)
+        } else {
+            (t.dynamic_block, t.static_block)
+        };
+        let feasible = |a: Action| {
+            let (dy, st) = brute_force(&config, &sc, a);
+            let (ld, ls) = limits(a);
+            dy <= ld && st <= ls
+        };
+        prop_assert!(d.shielded_logits[Action::Stop.index()].is_some(), "STOP is never masked");
+        if d.executed != Action::Stop {
+            prop_assert!(feasible(d.executed), "{:?} executed but infeasible: {}", d.executed, d.reason);
+        }
+        let moves = [Action::Forward, Action::Left, Action::Right];
+        if moves.iter().all(|a| !feasible(*a)) {
+            prop_assert_eq!(d.executed, Action::Stop);
+        }
+        for a in moves {
+            prop_assert_eq!(next.blocked[a.index()], !feasible(a));
+        }
+        prop_assert!(!next.blocked[Action::Stop.index()]);
+        if d.evade.is_some() {
+            prop_assert_eq!(d.executed, Action::Stop);
+            prop_assert!(d.risks_per_action[Action::Stop.index()].vehicle > t.dynamic_block);
+        }
+    }
+
+    /// With every stage off the shield returns the policy's argmax.
+    #[test]
+    fn with_every_stage_off_the_policy_decides(
+        blobs in prop::collection::vec(blob(), 0..6),
+        logits in logits(),
+    ) {
+        let mut config = small_config();
+        config.stages.uncertainty = false;
+        config.stages.collision = false;
+        config.stages.aggregate_risk = false;
+        let (d, next) = run(&config, &ShieldState::default(), &scene(&blobs, &[], 1.0), logits);
+        let best = Action::ALL
+            .into_iter()
+            .max_by(|a, b| logits[a.index()].total_cmp(&logits[b.index()]))
+            .unwrap();
+        let unique = logits.iter().filter(|l| **l == logits[best.index()]).count() == 1;
+        prop_assert_eq!(d.executed, d.proposed);
+        prop_assert!(!d.overridden && d.evade.is_none());
+        if unique {
+            prop_assert_eq!(d.executed, best);
+        }
+        prop_assert_eq!(next, ShieldState::default());
+    }
+
+    /// Same inputs, same output: no hidden state, no clock.
+    #[test]
+    fn decisions_are_pure(
+        blobs in prop::collection::vec(blob(), 0..6),
+        strips in prop::collection::vec(strip(), 0..2),
+        logits in logits(),
+        previously in prop::array::uniform4(any::<bool>()),
+    ) {
+        let config = small_config();
+        let state = ShieldState { blocked: previously };
+        let a = run(&config, &state, &scene(&blobs, &strips, 0.8), logits);
+        let b = run(&config, &state, &scene(&blobs, &strips, 0.8), logits);
+        prop_assert_eq!(a, b);
+    }
+}

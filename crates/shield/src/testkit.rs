@@ -1,0 +1,121 @@
+//! Hand-made scenes for the tests: things painted into masks where their ground points are.
+
+use crate::field::{CameraMount, GroundProjector};
+use crate::forecast::{Forecast, ForecastStep, StaticMasks};
+use wayguard_sim::EgoParams;
+use wayguard_sim::math::{PI, Vec2};
+use wayguard_sim::render::camera::Intrinsics;
+
+/// wayguard's head camera at the forecast resolution, or a smaller one.
+pub fn mount(width: usize, height: usize, pitch_deg: f64) -> CameraMount {
+    CameraMount {
+        intrinsics: Intrinsics::from_fov(width, height, PI / 2.0),
+        height_m: 1.6,
+        pitch_rad: pitch_deg.to_radians(),
+        yaw_rad: 0.0,
+    }
+}
+
+/// The simulator's default ego.
+pub fn ego() -> EgoParams {
+    EgoParams {
+        radius: 0.3,
+        walk_speed: 1.4,
+        turn: 20f64.to_radians(),
+        turn_speed_fraction: 0.5,
+        decision_s: 0.25,
+    }
+}
+
+pub struct Scene {
+    pub mount: CameraMount,
+    projector: GroundProjector,
+    pub vehicle: Vec<Vec<f32>>,
+    pub person: Vec<Vec<f32>>,
+    pub confidence: Vec<Vec<f32>>,
+    pub obstacle: Vec<f32>,
+    pub non_walkable: Vec<f32>,
+}
+
+impl Scene {
+    pub fn new(mount: CameraMount, steps: usize) -> Self {
+        let n = mount.intrinsics.width * mount.intrinsics.height;
+        Self {
+            projector: GroundProjector::new(&mount).unwrap(),
+            mount,
+            vehicle: vec![vec![0.0; n]; steps],
+            person: vec![vec![0.0; n]; steps],
+            confidence: vec![vec![1.0; n]; steps],
+            obstacle: vec![0.0; n],
+            non_walkable: vec![0.0; n],
+        }
+    }
+
+    fn width(&self) -> usize {
+        self.mount.intrinsics.width
+    }
+
+    /// Sets `value` (keeping the larger) at every pixel whose ground point lies within `r` of
+    /// `c` (person's frame).
+    pub fn paint_ground(projector: &GroundProjector, image: &mut [f32], w: usize, c: Vec2, r: f64, value: f32) {
+        for (k, px) in image.iter_mut().enumerate() {
+            let (i, j) = (k % w, k / w);
+            if let Some(g) = projector.pixel_to_ground(i as f64 + 0.5, j as f64 + 0.5)
+                && g.distance(c) <= r
+            {
+                *px = px.max(value);
+            }
+        }
+    }
+
+    pub fn vehicle_at(&mut self, step: usize, c: Vec2, r: f64, value: f32) {
+        let w = self.width();
+        Self::paint_ground(&self.projector, &mut self.vehicle[step], w, c, r, value);
+    }
+
+    pub fn person_at(&mut self, step: usize, c: Vec2, r: f64, value: f32) {
+        let w = self.width();
+        Self::paint_ground(&self.projector, &mut self.person[step], w, c, r, value);
+    }
+
+    pub fn obstacle_at(&mut self, c: Vec2, r: f64, value: f32) {
+        let w = self.width();
+        Self::paint_ground(&self.projector, &mut self.obstacle, w, c, r, value);
+    }
+
+    pub fn non_walkable_at(&mut self, c: Vec2, r: f64, value: f32) {
+        let w = self.width();
+        Self::paint_ground(&self.projector, &mut self.non_walkable, w, c, r, value);
+    }
+
+    /// A vehicle filling image columns `x0..x1` from row `y0` to the bottom edge.
+    pub fn vehicle_at_bottom(&mut self, step: usize, x0: usize, x1: usize, y0: usize, value: f32) {
+        let (w, h) = (self.width(), self.mount.intrinsics.height);
+        for j in y0..h {
+            for i in x0..x1 {
+                let px = &mut self.vehicle[step][j * w + i];
+                *px = px.max(value);
+            }
+        }
+    }
+
+    pub fn forecast(&self) -> Forecast {
+        let k = &self.mount.intrinsics;
+        let steps = (0..self.vehicle.len())
+            .map(|s| ForecastStep {
+                vehicle: self.vehicle[s].clone(),
+                person: self.person[s].clone(),
+                confidence: self.confidence[s].clone(),
+                uncertainty: 0.05,
+            })
+            .collect();
+        Forecast::new(k.width, k.height, 0.25, steps).unwrap()
+    }
+
+    pub fn statics(&self) -> StaticMasks {
+        StaticMasks {
+            obstacle: self.obstacle.clone(),
+            non_walkable: self.non_walkable.clone(),
+        }
+    }
+}

@@ -1,0 +1,183 @@
+//! Model files: safetensors weights that carry their architecture config in the header
+//! metadata (key `wayguard.model_config`), so a file can only be loaded into the network it was
+//! saved from. Saving is atomic (burn-store writes a scratch sibling and renames it).
+
+use crate::model::{ModelConfig, PanopticNet};
+use burn::module::Module;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Device;
+use std::path::Path;
+
+const CONFIG_KEY: &str = "wayguard.model_config";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelFileError {
+    #[error("{path}: cannot read: {message}")]
+    Read { path: String, message: String },
+    #[error(
+        "{path}: not a wayguard perception model: no `{CONFIG_KEY}` in the safetensors metadata"
+    )]
+    NoConfig { path: String },
+    #[error("{path}: bad `{CONFIG_KEY}`: {message}")]
+    BadConfig { path: String, message: String },
+    #[error(
+        "{path}: weights do not fit the architecture in its own config: missing {missing:?}, unused {unused:?}, errors {errors:?}"
+    )]
+    Mismatch {
+        path: String,
+        missing: Vec<String>,
+        unused: Vec<String>,
+        errors: Vec<String>,
+    },
+    #[error("{path}: tensor `{tensor}` holds NaN or infinite values")]
+    NonFinite { path: String, tensor: String },
+    #[error("{path}: cannot write: {message}")]
+    Write { path: String, message: String },
+}
+
+/// Reads the architecture config stored in a model file's header.
+pub fn read_config(path: &Path) -> Result<ModelConfig, ModelFileError> {
+    let p = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|e| ModelFileError::Read {
+        path: p.clone(),
+        message: e.to_string(),
+    })?;
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| ModelFileError::Read {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+    let text = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(CONFIG_KEY))
+        .ok_or(ModelFileError::NoConfig { path: p.clone() })?;
+    let config: ModelConfig =
+        serde_json::from_str(text).map_err(|e| ModelFileError::BadConfig {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+    config
+        .validate()
+        .map_err(|message| ModelFileError::BadConfig { path: p, message })?;
+    Ok(config)
+}
+
+/// Saves the network with its config.
+pub fn save(net: &PanopticNet, config: &ModelConfig, path: &Path) -> Result<(), ModelFileError> {
+    let p = path.display().to_string();
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| ModelFileError::Write {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+    }
+    let json = serde_json::to_string(config).expect("config serialises");
+    let mut store = SafetensorsStore::from_file(path)
+        .overwrite(true)
+        .metadata(CONFIG_KEY, json);
+    net.save_into(&mut store)
+        .map_err(|e| ModelFileError::Write {
+            path: p,
+            message: e.to_string(),
+        })
+}
+
+/// Loads a model file: builds the network its config describes, loads every tensor (all must be
+/// present and used), and rejects NaN or infinite weights.
+pub fn load(path: &Path, device: &Device) -> Result<(PanopticNet, ModelConfig), ModelFileError> {
+    let config = read_config(path)?;
+    let mut net = config.init(device);
+    load_into(&mut net, path)?;
+    Ok((net, config))
+}
+
+/// Loads weights into an existing network of the right architecture.
+pub fn load_into(net: &mut PanopticNet, path: &Path) -> Result<(), ModelFileError> {
+    let p = path.display().to_string();
+    let mut store = SafetensorsStore::from_file(path).allow_partial(true);
+    let result = net
+        .load_from(&mut store)
+        .map_err(|e| ModelFileError::Read {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+    if !result.missing.is_empty() || !result.unused.is_empty() || !result.errors.is_empty() {
+        return Err(ModelFileError::Mismatch {
+            path: p,
+            missing: result.missing.into_iter().map(|(m, _)| m).collect(),
+            unused: result.unused,
+            errors: result.errors.iter().map(|e| e.to_string()).collect(),
+        });
+    }
+    if let Some(tensor) = first_non_finite(net) {
+        return Err(ModelFileError::NonFinite { path: p, tensor });
+    }
+    Ok(())
+}
+
+/// The path of the first parameter holding a NaN or infinity, if any.
+fn first_non_finite(net: &PanopticNet) -> Option<String> {
+    use burn::module::{ModuleVisitor, Param};
+    use burn::tensor::Tensor;
+    struct Finder {
+        path: Vec<String>,
+        found: Option<String>,
+    }
+    impl ModuleVisitor for Finder {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_owned());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if self.found.is_some() {
+                return;
+            }
+            let finite = param.val().into_data().iter::<f32>().all(|v| v.is_finite());
+            if !finite {
+                self.found = Some(self.path.join("."));
+            }
+        }
+    }
+    let mut f = Finder {
+        path: Vec::new(),
+        found: None,
+    };
+    net.visit(&mut f);
+    f.found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_clear_errors() {
+        let dir = std::env::temp_dir().join(format!("wayguard-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let device = Device::flex();
+        let config = ModelConfig::tiny();
+        let net = config.init(&device);
+        let path = dir.join("m.safetensors");
+        save(&net, &config, &path).unwrap();
+        let (loaded, c2) = load(&path, &device).unwrap();
+        assert_eq!(c2, config);
+        let a = net.backbone.stem.conv.weight.val().into_data();
+        let b = loaded.backbone.stem.conv.weight.val().into_data();
+        assert_eq!(a, b);
+
+        // A file of another architecture: loading it into the default network fails by name.
+        let mut other = ModelConfig::default().init(&device);
+        let err = load_into(&mut other, &path).unwrap_err().to_string();
+        assert!(err.contains("m.safetensors"), "{err}");
+
+        // Not a model file at all.
+        let junk = dir.join("junk.safetensors");
+        std::fs::write(&junk, b"not safetensors").unwrap();
+        let err = load(&junk, &device).unwrap_err().to_string();
+        assert!(err.contains("junk.safetensors"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,372 @@
+//! Training data: Cityscapes-layout folders (the simulator's export and the real Cityscapes
+//! gtFine, read by `wayguard_sim::dataset`), the design's transforms (resize, horizontal flip
+//! p = 0.5, colour jitter, ImageNet normalisation; masks nearest-neighbour only), and a batch
+//! prefetcher that decodes and augments on a worker thread while the step runs (burn's
+//! `DataLoader` idea, without its trait machinery).
+
+use crate::targets::{self, Targets};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{Receiver, sync_channel};
+use std::thread::JoinHandle;
+use wayguard_sim::dataset::{self, FrameName};
+
+/// ImageNet channel statistics (torchvision's `Normalize`).
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// The design's heatmap sigma: 8 px at the 260x512 network input. At other sizes it scales with
+/// the image height, so a low-resolution step sees the same heatmap relative to the objects.
+pub const CENTER_SIGMA_AT_260: f32 = 8.0;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    #[error("{0}")]
+    Dataset(#[from] dataset::DatasetError),
+    #[error("{path}: no frames found (expected leftImg8bit/<split>/<city>/*_leftImg8bit.png)")]
+    Empty { path: String },
+    #[error("{path}: split `{split}` has no frames")]
+    EmptySplit { path: String, split: String },
+}
+
+/// A list of frames from one or more Cityscapes-layout folders.
+#[derive(Clone, Debug)]
+pub struct FrameList {
+    pub frames: Vec<(PathBuf, FrameName)>,
+}
+
+impl FrameList {
+    /// Every frame of `split` (e.g. "train", "val") under `root`.
+    pub fn cityscapes(root: &Path, split: &str) -> Result<Self, DataError> {
+        let all = dataset::list_frames(root)?;
+        if all.is_empty() {
+            return Err(DataError::Empty {
+                path: root.display().to_string(),
+            });
+        }
+        let frames: Vec<_> = all
+            .into_iter()
+            .filter(|f| f.split == split)
+            .map(|f| (root.to_path_buf(), f))
+            .collect();
+        if frames.is_empty() {
+            return Err(DataError::EmptySplit {
+                path: root.display().to_string(),
+                split: split.into(),
+            });
+        }
+        Ok(Self { frames })
+    }
+
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+}
+
+/// Augmentation settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Augment {
+    pub flip: bool,
+    /// Colour jitter strength: brightness, contrast and saturation factors are drawn uniformly
+    /// from [1 - j, 1 + j] (torchvision `ColorJitter(j, j, j)`).
+    pub jitter: f32,
+}
+
+impl Augment {
+    pub const NONE: Self = Self {
+        flip: false,
+        jitter: 0.0,
+    };
+}
+
+/// One decoded, resized, augmented sample.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    /// Normalised CHW floats.
+    pub image: Vec<f32>,
+    pub targets: Targets,
+}
+
+/// A batch in the layouts the tensors want (NCHW, row-major).
+#[derive(Clone, Debug)]
+pub struct Batch {
+    pub size: usize,
+    pub height: usize,
+    pub width: usize,
+    pub images: Vec<f32>,
+    pub semantic: Vec<i64>,
+    pub center: Vec<f32>,
+    pub offsets: Vec<f32>,
+    pub thing_mask: Vec<f32>,
+    /// Samples that could not be read and were replaced (skip-and-count).
+    pub skipped: Vec<String>,
+}
+
+/// Nearest-neighbour resize with half-pixel centres, `ch` interleaved channels: the only
+/// resize labels and ids may get.
+pub fn resize_nearest<T: Copy>(
+    src: &[T],
+    sw: usize,
+    sh: usize,
+    dw: usize,
+    dh: usize,
+    ch: usize,
+) -> Vec<T> {
+    let mut out = Vec::with_capacity(dw * dh * ch);
+    for y in 0..dh {
+        let sy = ((y as f64 + 0.5) * sh as f64 / dh as f64) as usize;
+        let row = sy.min(sh - 1) * sw;
+        for x in 0..dw {
+            let sx = (((x as f64 + 0.5) * sw as f64 / dw as f64) as usize).min(sw - 1);
+            let p = (row + sx) * ch;
+            out.extend_from_slice(&src[p..p + ch]);
+        }
+    }
+    out
+}
+
+/// Bilinear RGB resize with half-pixel centres (PIL / torchvision without antialias), to floats
+/// in [0, 1], interleaved.
+pub fn resize_rgb_to_unit(src: &[u8], sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; dw * dh * 3];
+    let sample = |x: usize, y: usize, c: usize| src[(y * sw + x) * 3 + c] as f32 / 255.0;
+    for y in 0..dh {
+        let fy = ((y as f32 + 0.5) * sh as f32 / dh as f32 - 0.5).clamp(0.0, (sh - 1) as f32);
+        let (y0, ty) = (fy.floor() as usize, fy.fract());
+        let y1 = (y0 + 1).min(sh - 1);
+        for x in 0..dw {
+            let fx = ((x as f32 + 0.5) * sw as f32 / dw as f32 - 0.5).clamp(0.0, (sw - 1) as f32);
+            let (x0, tx) = (fx.floor() as usize, fx.fract());
+            let x1 = (x0 + 1).min(sw - 1);
+            for c in 0..3 {
+                let top = sample(x0, y0, c) * (1.0 - tx) + sample(x1, y0, c) * tx;
+                let bottom = sample(x0, y1, c) * (1.0 - tx) + sample(x1, y1, c) * tx;
+                out[(y * dw + x) * 3 + c] = top * (1.0 - ty) + bottom * ty;
+            }
+        }
+    }
+    out
+}
+
+fn flip_rows<T: Copy>(v: &mut [T], width: usize, ch: usize) {
+    for row in v.chunks_exact_mut(width * ch) {
+        for x in 0..width / 2 {
+            for c in 0..ch {
+                row.swap(x * ch + c, (width - 1 - x) * ch + c);
+            }
+        }
+    }
+}
+
+/// Colour jitter on interleaved [0, 1] RGB: brightness, contrast and saturation factors as
+/// torchvision's `ColorJitter`, applied in a fixed order (torchvision permutes it; the fixed
+/// order still randomises all three and keeps a sample reproducible from its seed).
+fn jitter(rgb: &mut [f32], strength: f32, rng: &mut ChaCha8Rng) {
+    if strength <= 0.0 {
+        return;
+    }
+    let mut draw = || rng.random_range(1.0 - strength..=1.0 + strength);
+    let (b, c, s) = (draw(), draw(), draw());
+    let gray = |p: &[f32]| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2];
+    for v in rgb.iter_mut() {
+        *v = (*v * b).clamp(0.0, 1.0);
+    }
+    let mean = rgb.chunks_exact(3).map(gray).sum::<f32>() / (rgb.len() / 3).max(1) as f32;
+    for p in rgb.chunks_exact_mut(3) {
+        let g = gray(p);
+        for v in p.iter_mut() {
+            let contrasted = (*v - mean) * c + mean;
+            let saturated = (contrasted - g) * s + g;
+            *v = saturated.clamp(0.0, 1.0);
+        }
+    }
+}
+
+/// Loads one frame, resizes it to `width` x `height`, augments it and builds its targets.
+pub fn prepare(
+    root: &Path,
+    name: &FrameName,
+    width: usize,
+    height: usize,
+    augment: Augment,
+    rng: &mut ChaCha8Rng,
+) -> Result<Prepared, DataError> {
+    let s = dataset::load(root, name)?;
+    let table = targets::train_id_table();
+    let train_ids: Vec<u8> = s.labels.iter().map(|&l| table[l as usize]).collect();
+    let mut rgb = resize_rgb_to_unit(&s.rgb, s.width, s.height, width, height);
+    let mut sem = resize_nearest(&train_ids, s.width, s.height, width, height, 1);
+    let mut inst = resize_nearest(&s.instances, s.width, s.height, width, height, 1);
+    if augment.flip && rng.random_bool(0.5) {
+        flip_rows(&mut rgb, width, 3);
+        flip_rows(&mut sem, width, 1);
+        flip_rows(&mut inst, width, 1);
+    }
+    jitter(&mut rgb, augment.jitter, rng);
+    let n = width * height;
+    let mut image = vec![0.0f32; 3 * n];
+    for (p, px) in rgb.chunks_exact(3).enumerate() {
+        for c in 0..3 {
+            image[c * n + p] = (px[c] - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+        }
+    }
+    let sigma = CENTER_SIGMA_AT_260 * height as f32 / 260.0;
+    Ok(Prepared {
+        image,
+        targets: targets::build(width, height, &sem, &inst, sigma),
+    })
+}
+
+/// Assembles a batch from `indices` into `list`, decoding in parallel. An unreadable sample is
+/// replaced by the next readable frame of the list (and named in `skipped`), so that bad files
+/// never stop a long run; only a list with no readable frame at all is an error.
+pub fn make_batch(
+    list: &FrameList,
+    indices: &[usize],
+    width: usize,
+    height: usize,
+    augment: Augment,
+    seed: u64,
+) -> Result<Batch, DataError> {
+    let load = |k: usize, i: usize| {
+        let (root, name) = &list.frames[i % list.len()];
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9));
+        prepare(root, name, width, height, augment, &mut rng).map_err(|e| (name.stem(), e))
+    };
+    let results: Vec<Result<Prepared, (String, DataError)>> = indices
+        .par_iter()
+        .enumerate()
+        .map(|(k, &i)| load(k, i))
+        .collect();
+    let mut skipped = Vec::new();
+    let mut good = Vec::with_capacity(indices.len());
+    for (k, r) in results.into_iter().enumerate() {
+        let mut attempt = r;
+        let mut next = indices[k];
+        let mut tries = 0;
+        loop {
+            match attempt {
+                Ok(p) => {
+                    good.push(p);
+                    break;
+                }
+                Err((stem, e)) => {
+                    tracing::warn!("skipping unreadable sample {stem}: {e}");
+                    skipped.push(stem);
+                    tries += 1;
+                    if tries >= list.len() {
+                        return Err(e);
+                    }
+                    next += 1;
+                    attempt = load(k, next);
+                }
+            }
+        }
+    }
+    let n = width * height;
+    let mut b = Batch {
+        size: good.len(),
+        height,
+        width,
+        images: Vec::with_capacity(good.len() * 3 * n),
+        semantic: Vec::with_capacity(good.len() * n),
+        center: Vec::with_capacity(good.len() * n),
+        offsets: Vec::with_capacity(good.len() * 2 * n),
+        thing_mask: Vec::with_capacity(good.len() * n),
+        skipped,
+    };
+    for p in good {
+        b.images.extend_from_slice(&p.image);
+        b.semantic
+            .extend(p.targets.semantic.iter().map(|&v| v as i64));
+        b.center.extend_from_slice(&p.targets.center);
+        b.offsets.extend_from_slice(&p.targets.offsets);
+        b.thing_mask.extend_from_slice(&p.targets.thing_mask);
+    }
+    Ok(b)
+}
+
+/// What the prefetcher should build for one step.
+#[derive(Clone, Debug)]
+pub struct BatchPlan {
+    pub step: u64,
+    pub indices: Vec<usize>,
+    pub width: usize,
+    pub height: usize,
+    pub seed: u64,
+}
+
+/// Builds batches on a worker thread, `depth` ahead of the consumer.
+pub struct Prefetcher {
+    receiver: Receiver<(u64, Result<Batch, DataError>)>,
+    worker: Option<JoinHandle<()>>,
+}
+
+impl Prefetcher {
+    pub fn start(list: FrameList, plans: Vec<BatchPlan>, augment: Augment, depth: usize) -> Self {
+        let (tx, rx) = sync_channel(depth.max(1));
+        let worker = std::thread::spawn(move || {
+            for plan in plans {
+                let batch = make_batch(
+                    &list,
+                    &plan.indices,
+                    plan.width,
+                    plan.height,
+                    augment,
+                    plan.seed,
+                );
+                if tx.send((plan.step, batch)).is_err() {
+                    return;
+                }
+            }
+        });
+        Self {
+            receiver: rx,
+            worker: Some(worker),
+        }
+    }
+
+    /// The next batch, or `None` when the plan is exhausted.
+    pub fn next_batch(&mut self) -> Option<(u64, Result<Batch, DataError>)> {
+        self.receiver.recv().ok()
+    }
+}
+
+impl Drop for Prefetcher {
+    fn drop(&mut self) {
+        // Dropping the receiver makes the worker's next send fail, which ends it.
+        let (_, dummy) = sync_channel(1);
+        drop(std::mem::replace(&mut self.receiver, dummy));
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_resize_keeps_ids_and_bilinear_keeps_flat_colour() {
+        let ids: Vec<u8> = (0..16).collect();
+        let half = resize_nearest(&ids, 4, 4, 2, 2, 1);
+        assert_eq!(half, vec![5, 7, 13, 15]);
+        let flat = vec![128u8; 5 * 3 * 3];
+        let up = resize_rgb_to_unit(&flat, 5, 3, 11, 7);
+        assert!(up.iter().all(|&v| (v - 128.0 / 255.0).abs() < 1e-6));
+    }
+
+    #[test]
+    fn flip_reverses_each_row() {
+        let mut v = vec![1, 2, 3, 4, 5, 6];
+        flip_rows(&mut v, 3, 1);
+        assert_eq!(v, vec![3, 2, 1, 6, 5, 4]);
+    }
+}

@@ -1,0 +1,160 @@
+//! Running the network on images: preprocessing to the model input, the forward pass in
+//! inference mode, and reading the outputs back as plain arrays for post-processing.
+
+use crate::data::{IMAGENET_MEAN, IMAGENET_STD, resize_nearest};
+use crate::model::PanopticNet;
+use burn::tensor::activation::sigmoid;
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// The network's outputs for one image as plain arrays at the network input size.
+#[derive(Clone, Debug)]
+pub struct RawOutput {
+    pub width: usize,
+    pub height: usize,
+    /// Argmax train id per pixel.
+    pub semantic: Vec<u8>,
+    /// Softmax probability of the argmax class per pixel.
+    pub semantic_confidence: Vec<f32>,
+    /// Sigmoid center heatmap.
+    pub center: Vec<f32>,
+    /// Offsets (dy, dx) in input pixels, channel-major, already multiplied by the offset scale.
+    pub offsets: Vec<f32>,
+}
+
+/// Normalised CHW floats from interleaved RGB bytes (already at the network size).
+pub fn normalise(rgb: &[u8], width: usize, height: usize) -> Vec<f32> {
+    let n = width * height;
+    let mut out = vec![0.0f32; 3 * n];
+    for (p, px) in rgb.chunks_exact(3).enumerate().take(n) {
+        for c in 0..3 {
+            out[c * n + p] = (px[c] as f32 / 255.0 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+        }
+    }
+    out
+}
+
+/// Forward pass on a batch of normalised CHW images of one size, in inference mode.
+pub fn run_batch(
+    net: &PanopticNet,
+    images: &[Vec<f32>],
+    width: usize,
+    height: usize,
+    offset_scale: f32,
+    device: &Device,
+) -> Vec<RawOutput> {
+    let b = images.len();
+    let flat: Vec<f32> = images.iter().flatten().copied().collect();
+    let x = Tensor::<4>::from_data(TensorData::new(flat, [b, 3, height, width]), device);
+    let out = net.forward(x, false);
+    let probs = burn::tensor::activation::softmax(out.semantic, 1);
+    let (conf, arg) = probs.max_dim_with_indices(1);
+    let semantic: Vec<i64> = arg
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec::<i64>()
+        .expect("int data");
+    let conf: Vec<f32> = conf
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float data");
+    let center: Vec<f32> = sigmoid(out.center)
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float data");
+    let offsets: Vec<f32> = (out.offsets * offset_scale as f64)
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float data");
+    let n = width * height;
+    (0..b)
+        .map(|i| RawOutput {
+            width,
+            height,
+            semantic: semantic[i * n..(i + 1) * n]
+                .iter()
+                .map(|&v| v as u8)
+                .collect(),
+            semantic_confidence: conf[i * n..(i + 1) * n].to_vec(),
+            center: center[i * n..(i + 1) * n].to_vec(),
+            offsets: offsets[i * 2 * n..(i + 1) * 2 * n].to_vec(),
+        })
+        .collect()
+}
+
+/// A loaded network in its deployment form (batch norms folded) with its post-processing:
+/// `infer` takes an RGB image of any size and returns the panoptic frame at that size (the
+/// network runs at `input`).
+pub struct Panoptic {
+    pub net: PanopticNet,
+    pub input: (usize, usize),
+    pub post: crate::postprocess::PostConfig,
+    pub offset_scale: f32,
+    pub device: Device,
+}
+
+impl Panoptic {
+    pub fn new(net: PanopticNet, (height, width): (usize, usize), device: Device) -> Self {
+        Self {
+            net: net.fold_batch_norms(),
+            input: (height, width),
+            post: crate::postprocess::PostConfig::default(),
+            offset_scale: crate::loss::LossConfig::default().offset_scale as f32,
+            device,
+        }
+    }
+
+    /// The raw network output at the network input size.
+    pub fn raw(&self, rgb: &[u8], width: usize, height: usize) -> RawOutput {
+        let (h, w) = self.input;
+        let resized = if (width, height) == (w, h) {
+            normalise(rgb, w, h)
+        } else {
+            let image = crate::data::resize_rgb_to_unit(rgb, width, height, w, h);
+            let n = w * h;
+            let mut out = vec![0.0f32; 3 * n];
+            for (p, px) in image.chunks_exact(3).enumerate() {
+                for c in 0..3 {
+                    out[c * n + p] = (px[c] - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+                }
+            }
+            out
+        };
+        run_batch(&self.net, &[resized], w, h, self.offset_scale, &self.device)
+            .pop()
+            .expect("one image in, one out")
+    }
+
+    /// Panoptic frame at the image's own size.
+    pub fn infer(
+        &self,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+    ) -> crate::postprocess::PanopticFrame {
+        let raw = self.raw(rgb, width, height);
+        let f = crate::postprocess::panoptic(&raw, &self.post);
+        if (f.width, f.height) == (width, height) {
+            return f;
+        }
+        let sy = height as f32 / f.height as f32;
+        let sx = width as f32 / f.width as f32;
+        crate::postprocess::PanopticFrame {
+            width,
+            height,
+            semantic: resize_nearest(&f.semantic, f.width, f.height, width, height, 1),
+            instance: resize_nearest(&f.instance, f.width, f.height, width, height, 1),
+            instances: f
+                .instances
+                .into_iter()
+                .map(|mut i| {
+                    i.center = (i.center.0 * sy, i.center.1 * sx);
+                    i
+                })
+                .collect(),
+            center_heatmap: resize_nearest(&f.center_heatmap, f.width, f.height, width, height, 1),
+        }
+    }
+}

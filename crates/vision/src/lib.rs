@@ -1,0 +1,23 @@
+//! wayguard-vision: panoptic perception. It owns the MobileNetV3-FPN panoptic network
+//! (Panoptic-DeepLab style: semantic logits, instance centers and offsets), its losses, training
+//! loop and data loaders (Cityscapes layout, Mapillary Vistas), the NMS-free post-processing into
+//! a panoptic map, and the torchvision weight importer.
+//!
+//! It may depend on `wayguard-sim` (the Cityscapes label table and the dataset reader); later
+//! stages (forecast, rl, guide, eval) depend on it. Deep learning is burn 0.22 on the pure-Rust
+//! `flex` CPU backend; tensors carry their backend in their `Device`.
+
+pub mod checkpoint;
+pub mod data;
+pub mod infer;
+pub mod loss;
+pub mod model;
+pub mod onnx;
+pub mod overlay;
+pub mod postprocess;
+pub mod targets;
+pub mod train;
+pub mod weights;
+
+pub use burn::tensor::Device;
+pub use model::{ModelConfig, NetOutput, PanopticNet, ParamCounts};

@@ -1,0 +1,199 @@
+//! The panoptic losses with the design's weights (design.md section 2): semantic cross-entropy
+//! with label smoothing 0.05 and ignore label 255; the auxiliary P3 head's cross-entropy at
+//! weight 0.2; center heatmap BCE-with-logits with pos_weight 2 at weight 200; offset Smooth-L1
+//! on thing pixels, offsets divided by 20, at weight 0.01. Each term is kept for logging.
+
+use crate::model::NetOutput;
+use burn::tensor::activation::{log_sigmoid, log_softmax};
+use burn::tensor::{Int, Tensor};
+use serde::{Deserialize, Serialize};
+
+/// Loss weights and constants. Defaults are the design's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    /// Label smoothing of the semantic cross-entropy.
+    #[serde(default = "d_smoothing")]
+    pub label_smoothing: f64,
+    /// Weight of the auxiliary (P3) semantic cross-entropy.
+    #[serde(default = "d_aux")]
+    pub aux_weight: f64,
+    /// Weight of the center-heatmap BCE.
+    #[serde(default = "d_center")]
+    pub center_weight: f64,
+    /// BCE positive weight for center pixels.
+    #[serde(default = "d_pos")]
+    pub center_pos_weight: f64,
+    /// Weight of the offset Smooth-L1.
+    #[serde(default = "d_offset")]
+    pub offset_weight: f64,
+    /// Offsets are regressed divided by this many pixels.
+    #[serde(default = "d_offset_scale")]
+    pub offset_scale: f64,
+}
+
+fn d_smoothing() -> f64 {
+    0.05
+}
+fn d_aux() -> f64 {
+    0.2
+}
+fn d_center() -> f64 {
+    200.0
+}
+fn d_pos() -> f64 {
+    2.0
+}
+fn d_offset() -> f64 {
+    0.01
+}
+fn d_offset_scale() -> f64 {
+    20.0
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            label_smoothing: d_smoothing(),
+            aux_weight: d_aux(),
+            center_weight: d_center(),
+            center_pos_weight: d_pos(),
+            offset_weight: d_offset(),
+            offset_scale: d_offset_scale(),
+        }
+    }
+}
+
+/// Batch targets as tensors.
+pub struct TargetTensors {
+    /// [B, H, W] train ids, 255 ignored.
+    pub semantic: Tensor<3, Int>,
+    /// [B, 1, H, W] heatmap in [0, 1].
+    pub center: Tensor<4>,
+    /// [B, 2, H, W] offsets in pixels.
+    pub offsets: Tensor<4>,
+    /// [B, 1, H, W] 1 on thing pixels.
+    pub thing_mask: Tensor<4>,
+}
+
+/// The weighted total and each unweighted term.
+pub struct LossTerms {
+    pub total: Tensor<1>,
+    pub semantic: Tensor<1>,
+    pub aux: Option<Tensor<1>>,
+    pub center: Tensor<1>,
+    pub offset: Tensor<1>,
+}
+
+/// Cross-entropy with label smoothing over valid pixels, as PyTorch's
+/// `F.cross_entropy(..., ignore_index=255, label_smoothing=eps)`: (1 - eps) * NLL + eps * mean
+/// over classes of -log p, averaged over non-ignored pixels.
+pub fn cross_entropy(logits: Tensor<4>, target: Tensor<3, Int>, smoothing: f64) -> Tensor<1> {
+    let valid = target
+        .clone()
+        .not_equal_elem(255)
+        .float()
+        .unsqueeze_dim::<4>(1);
+    let safe = target.clone().mask_fill(target.equal_elem(255), 0);
+    let logp = log_softmax(logits, 1);
+    let nll = -logp.clone().gather(1, safe.unsqueeze_dim::<4>(1));
+    let uniform = -logp.mean_dim(1);
+    let per_pixel = nll * (1.0 - smoothing) + uniform * smoothing;
+    let count = valid.clone().sum().clamp_min(1.0);
+    (per_pixel * valid).sum() / count
+}
+
+/// BCE with logits and a positive weight, PyTorch's formula:
+/// (1 - y) x + (1 + (w - 1) y) softplus(-x), averaged over pixels.
+pub fn bce_with_logits(logits: Tensor<4>, target: Tensor<4>, pos_weight: f64) -> Tensor<1> {
+    let weight = target.clone() * (pos_weight - 1.0) + 1.0;
+    let loss = (-target + 1.0) * logits.clone() - weight * log_sigmoid(logits);
+    loss.mean()
+}
+
+/// Smooth-L1 (beta 1) averaged over masked elements: with c = min(|d|, 1), c (|d| - c / 2).
+pub fn masked_smooth_l1(pred: Tensor<4>, target: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
+    let d = (pred - target).abs();
+    let c = d.clone().clamp_max(1.0);
+    let per = c.clone() * (d - c * 0.5);
+    let [_, channels, _, _] = per.dims();
+    let count = (mask.clone().sum() * channels as f64).clamp_min(1.0);
+    (per * mask).sum() / count
+}
+
+pub fn panoptic_loss(out: &NetOutput, t: &TargetTensors, cfg: &LossConfig) -> LossTerms {
+    let semantic = cross_entropy(
+        out.semantic.clone(),
+        t.semantic.clone(),
+        cfg.label_smoothing,
+    );
+    let aux = out
+        .aux
+        .clone()
+        .map(|a| cross_entropy(a, t.semantic.clone(), cfg.label_smoothing));
+    let center = bce_with_logits(out.center.clone(), t.center.clone(), cfg.center_pos_weight);
+    let offset = masked_smooth_l1(
+        out.offsets.clone(),
+        t.offsets.clone() / cfg.offset_scale,
+        t.thing_mask.clone(),
+    );
+    let mut total =
+        semantic.clone() + center.clone() * cfg.center_weight + offset.clone() * cfg.offset_weight;
+    if let Some(a) = &aux {
+        total = total + a.clone() * cfg.aux_weight;
+    }
+    LossTerms {
+        total,
+        semantic,
+        aux,
+        center,
+        offset,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+
+    fn scalar(t: Tensor<1>) -> f64 {
+        t.into_scalar::<f32>() as f64
+    }
+
+    #[test]
+    fn cross_entropy_matches_hand_computation_and_ignores_255() {
+        let d = Device::flex();
+        // Two pixels, two classes: logits (0, ln 3) so p = (1/4, 3/4); the second is ignored.
+        let logits = Tensor::<4>::from_data(
+            TensorData::new(vec![0.0f32, 0.0, 3f32.ln(), 3f32.ln()], [1, 2, 1, 2]),
+            &d,
+        );
+        let target = Tensor::<3, Int>::from_data(TensorData::new(vec![1i64, 255], [1, 1, 2]), &d);
+        let plain = scalar(cross_entropy(logits.clone(), target.clone(), 0.0));
+        assert!((plain - (4.0f64 / 3.0).ln()).abs() < 1e-5, "{plain}");
+        let smooth = scalar(cross_entropy(logits, target, 0.1));
+        let expected = 0.9 * (4.0f64 / 3.0).ln() + 0.1 * 0.5 * (4.0f64.ln() + (4.0f64 / 3.0).ln());
+        assert!((smooth - expected).abs() < 1e-5, "{smooth} vs {expected}");
+    }
+
+    #[test]
+    fn bce_pos_weight_scales_the_positive_term() {
+        let d = Device::flex();
+        let x = Tensor::<4>::from_data(TensorData::new(vec![0.0f32], [1, 1, 1, 1]), &d);
+        let y = Tensor::<4>::from_data(TensorData::new(vec![1.0f32], [1, 1, 1, 1]), &d);
+        let l = scalar(bce_with_logits(x, y, 2.0));
+        assert!((l - 2.0 * 2f64.ln()).abs() < 1e-5, "{l}");
+    }
+
+    #[test]
+    fn smooth_l1_is_quadratic_then_linear_and_masked() {
+        let d = Device::flex();
+        let pred =
+            Tensor::<4>::from_data(TensorData::new(vec![0.5f32, 3.0, 9.0], [1, 1, 1, 3]), &d);
+        let target = Tensor::<4>::zeros([1, 1, 1, 3], &d);
+        let mask =
+            Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 1.0, 0.0], [1, 1, 1, 3]), &d);
+        let l = scalar(masked_smooth_l1(pred, target, mask));
+        assert!((l - (0.125 + 2.5) / 2.0).abs() < 1e-6, "{l}");
+    }
+}

@@ -1,0 +1,652 @@
+//! The perception training loop, in the spirit of CleanRL's single readable file: every
+//! hyper-parameter lives in [`TrainConfig`] (TOML), the loop is plain code.
+//!
+//! - AdamW with linear warm-up, then poly (power 0.9, DeepLab) or cosine decay.
+//! - A resolution schedule: the network is fully convolutional, so most steps run at a low
+//!   resolution (cheap on a CPU) and the last ones at the deployment size.
+//! - Batches are decoded and augmented on a worker thread ahead of the step ([`Prefetcher`]).
+//! - The run directory holds the config, a `run.json` (seed, git commit, start), `curves.csv`
+//!   (every loss term, learning rate, throughput) and `checkpoint/` (model + optimizer + step),
+//!   written atomically so an interrupted run resumes from its last checkpoint with `--resume`.
+//! - The sample order is a pure function of (seed, step), so a resumed run sees the same data as
+//!   an uninterrupted one.
+
+use crate::checkpoint::{self, ModelFileError};
+use crate::data::{Augment, Batch, BatchPlan, DataError, FrameList, Prefetcher};
+use crate::loss::{LossConfig, TargetTensors, panoptic_loss};
+use crate::model::{ModelConfig, PanopticNet};
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `configs/perception.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed for weight init, sample order and augmentation.
+    pub seed: u64,
+    #[serde(default)]
+    pub model: ModelConfig,
+    /// Optional torchvision-named MobileNetV3-Large weights (safetensors, `features.N...`) to
+    /// start the backbone from, e.g. ImageNet weights; omitted: train from scratch.
+    #[serde(default)]
+    pub backbone_weights: Option<PathBuf>,
+    #[serde(default)]
+    pub loss: LossConfig,
+    pub data: DataConfig,
+    pub optim: OptimConfig,
+    /// Resolution stages in step order; the first must start at step 0.
+    pub resolution: Vec<ResolutionStage>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Cityscapes-layout folders to train on (their `train` split).
+    pub train: Vec<PathBuf>,
+    /// Split name inside the training folders.
+    #[serde(default = "d_train_split")]
+    pub train_split: String,
+    /// Held-out Cityscapes-layout folder for validation.
+    pub val: PathBuf,
+    /// Split name inside the validation folder.
+    #[serde(default = "d_val_split")]
+    pub val_split: String,
+    /// Validation frames used during training (the first n; `eval perception` uses all).
+    #[serde(default = "d_val_frames")]
+    pub val_frames: usize,
+    /// Random horizontal flip with p = 0.5.
+    #[serde(default = "d_true")]
+    pub flip: bool,
+    /// Colour-jitter strength (brightness, contrast, saturation in [1 - j, 1 + j]).
+    #[serde(default = "d_jitter")]
+    pub jitter: f32,
+    /// Batches prepared ahead of the step.
+    #[serde(default = "d_prefetch")]
+    pub prefetch: usize,
+}
+
+fn d_train_split() -> String {
+    "train".into()
+}
+fn d_val_split() -> String {
+    "val".into()
+}
+fn d_val_frames() -> usize {
+    100
+}
+fn d_true() -> bool {
+    true
+}
+fn d_jitter() -> f32 {
+    0.3
+}
+fn d_prefetch() -> usize {
+    2
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Decay {
+    /// lr * (1 - t)^0.9 (DeepLab's poly schedule).
+    Poly,
+    /// lr * (1 + cos(pi t)) / 2.
+    Cosine,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Total optimisation steps.
+    pub steps: u64,
+    pub batch_size: usize,
+    /// Peak learning rate (after warm-up).
+    pub lr: f64,
+    /// AdamW decoupled weight decay.
+    #[serde(default = "d_wd")]
+    pub weight_decay: f64,
+    /// Linear warm-up steps from 0 to `lr`.
+    #[serde(default = "d_warmup")]
+    pub warmup_steps: u64,
+    #[serde(default = "d_decay")]
+    pub decay: Decay,
+    /// Steps between checkpoints.
+    #[serde(default = "d_ckpt")]
+    pub checkpoint_every: u64,
+    /// Steps between validations (0: only at the end).
+    #[serde(default = "d_val_every")]
+    pub val_every: u64,
+    /// Steps between curve rows.
+    #[serde(default = "d_log_every")]
+    pub log_every: u64,
+}
+
+fn d_wd() -> f64 {
+    1e-4
+}
+fn d_warmup() -> u64 {
+    200
+}
+fn d_decay() -> Decay {
+    Decay::Poly
+}
+fn d_ckpt() -> u64 {
+    200
+}
+fn d_val_every() -> u64 {
+    1000
+}
+fn d_log_every() -> u64 {
+    10
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolutionStage {
+    /// First step of this stage.
+    pub from_step: u64,
+    pub height: usize,
+    pub width: usize,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("{path}: {message}")]
+    Config { path: String, message: String },
+    #[error("{0}")]
+    Data(#[from] DataError),
+    #[error("{0}")]
+    Model(#[from] ModelFileError),
+    #[error("{0}")]
+    Import(#[from] crate::weights::ImportError),
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+    #[error("step {step}: loss is not finite ({what}); lower optim.lr or check the data")]
+    Diverged { step: u64, what: String },
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |e| TrainError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Expands a leading `~/` to `$HOME`, so configs can name the cache directory portably.
+pub fn expand_home(p: &Path) -> PathBuf {
+    match (p.strip_prefix("~"), std::env::var_os("HOME")) {
+        (Ok(rest), Some(home)) => PathBuf::from(home).join(rest),
+        _ => p.to_path_buf(),
+    }
+}
+
+impl TrainConfig {
+    /// Parses and validates a config file; errors name the file and the field.
+    pub fn from_toml(path: &Path, text: &str) -> Result<Self, TrainError> {
+        let p = path.display().to_string();
+        let de = toml::Deserializer::parse(text).map_err(|e| TrainError::Config {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        let cfg: Self = serde_path_to_error::deserialize(de).map_err(|e| TrainError::Config {
+            path: p.clone(),
+            message: format!("field `{}`: {}", e.path(), e.inner()),
+        })?;
+        cfg.validate()
+            .map_err(|message| TrainError::Config { path: p, message })?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        self.model.validate()?;
+        let o = &self.optim;
+        if o.steps == 0 || o.batch_size == 0 {
+            return Err("optim.steps and optim.batch_size must be positive".into());
+        }
+        if !(o.lr.is_finite() && o.lr > 0.0) {
+            return Err(format!("optim.lr must be positive, got {}", o.lr));
+        }
+        if o.checkpoint_every == 0 || o.log_every == 0 {
+            return Err("optim.checkpoint_every and optim.log_every must be positive".into());
+        }
+        match self.resolution.first() {
+            Some(s) if s.from_step == 0 => {}
+            _ => return Err("resolution: the first stage must have from_step = 0".into()),
+        }
+        if self
+            .resolution
+            .windows(2)
+            .any(|w| w[1].from_step <= w[0].from_step)
+        {
+            return Err("resolution: stages must be in increasing from_step order".into());
+        }
+        if self
+            .resolution
+            .iter()
+            .any(|s| s.height < 32 || s.width < 32)
+        {
+            return Err("resolution: height and width must be at least 32".into());
+        }
+        if self.data.train.is_empty() {
+            return Err("data.train: name at least one folder".into());
+        }
+        if !(0.0..1.0).contains(&self.data.jitter) {
+            return Err("data.jitter must be in [0, 1)".into());
+        }
+        Ok(())
+    }
+
+    pub fn resolution_at(&self, step: u64) -> (usize, usize) {
+        let s = self
+            .resolution
+            .iter()
+            .rev()
+            .find(|s| s.from_step <= step)
+            .expect("validated: the first stage starts at 0");
+        (s.height, s.width)
+    }
+
+    /// Learning rate at a step: linear warm-up, then the configured decay to 0 at `steps`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        let o = &self.optim;
+        if step < o.warmup_steps {
+            return o.lr * (step + 1) as f64 / o.warmup_steps as f64;
+        }
+        let span = o.steps.saturating_sub(o.warmup_steps).max(1) as f64;
+        let t = ((step - o.warmup_steps) as f64 / span).min(1.0);
+        match o.decay {
+            Decay::Poly => o.lr * (1.0 - t).powf(0.9),
+            Decay::Cosine => o.lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()),
+        }
+    }
+}
+
+/// The sample indices of step `step`: epoch-wise permutations drawn from (seed, epoch), so the
+/// order depends only on the seed and the step.
+pub fn step_indices(seed: u64, step: u64, batch: usize, n: usize) -> Vec<usize> {
+    let mut out = Vec::with_capacity(batch);
+    let mut cached: Option<(u64, Vec<usize>)> = None;
+    for k in 0..batch as u64 {
+        let g = step * batch as u64 + k;
+        let (epoch, pos) = (g / n as u64, (g % n as u64) as usize);
+        if cached.as_ref().is_none_or(|(e, _)| *e != epoch) {
+            let mut perm: Vec<usize> = (0..n).collect();
+            perm.shuffle(&mut ChaCha8Rng::seed_from_u64(
+                seed ^ epoch.wrapping_mul(0xA076_1D64_78BD_642F),
+            ));
+            cached = Some((epoch, perm));
+        }
+        out.push(cached.as_ref().expect("just set").1[pos]);
+    }
+    out
+}
+
+/// What the trainer reports after each step, for a progress bar.
+#[derive(Clone, Debug)]
+pub struct StepReport {
+    pub step: u64,
+    pub total_steps: u64,
+    pub lr: f64,
+    pub losses: BTreeMap<&'static str, f64>,
+    pub steps_per_s: f64,
+    pub skipped_total: u64,
+}
+
+/// Where a run keeps its files.
+pub struct RunDir {
+    pub root: PathBuf,
+}
+
+impl RunDir {
+    pub fn checkpoint_model(&self) -> PathBuf {
+        self.root.join("checkpoint").join("model.safetensors")
+    }
+    pub fn checkpoint_optim(&self) -> PathBuf {
+        self.root.join("checkpoint").join("optim.bpk")
+    }
+    pub fn checkpoint_state(&self) -> PathBuf {
+        self.root.join("checkpoint").join("state.json")
+    }
+    pub fn best_model(&self) -> PathBuf {
+        self.root.join("best.safetensors")
+    }
+    pub fn curves(&self) -> PathBuf {
+        self.root.join("curves.csv")
+    }
+    pub fn validation(&self) -> PathBuf {
+        self.root.join("validation.jsonl")
+    }
+}
+
+/// The checkpoint's bookkeeping, written last so that a checkpoint is complete when it exists.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CheckpointState {
+    /// Steps completed.
+    pub step: u64,
+    pub wall_s: f64,
+    pub skipped_total: u64,
+    pub best_metric: Option<f64>,
+}
+
+/// Metadata of the run, written once at the start.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunInfo {
+    pub seed: u64,
+    pub git_commit: String,
+    pub started_unix_s: u64,
+    pub config_file: String,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+fn batch_tensors(b: &Batch, device: &Device) -> (Tensor<4>, TargetTensors) {
+    let (n, h, w) = (b.size, b.height, b.width);
+    let image = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [n, 3, h, w]), device);
+    let t = TargetTensors {
+        semantic: Tensor::<3, Int>::from_data(
+            TensorData::new(b.semantic.clone(), [n, h, w]),
+            device,
+        ),
+        center: Tensor::<4>::from_data(TensorData::new(b.center.clone(), [n, 1, h, w]), device),
+        offsets: Tensor::<4>::from_data(TensorData::new(b.offsets.clone(), [n, 2, h, w]), device),
+        thing_mask: Tensor::<4>::from_data(
+            TensorData::new(b.thing_mask.clone(), [n, 1, h, w]),
+            device,
+        ),
+    };
+    (image, t)
+}
+
+/// A validation pass supplied by the caller (the CLI scores with `wayguard-eval`): it gets the
+/// network in inference mode and returns named metrics; `key_metric` names the one that selects
+/// the best checkpoint (higher is better).
+pub trait Validator {
+    fn validate(
+        &mut self,
+        net: &PanopticNet,
+        step: u64,
+    ) -> Result<BTreeMap<String, f64>, TrainError>;
+    fn key_metric(&self) -> &str;
+}
+
+/// One training run to start or resume.
+pub struct TrainJob<'a> {
+    pub config: &'a TrainConfig,
+    /// The config file's text, copied into the run directory as it was.
+    pub config_text: &'a str,
+    pub run: &'a RunDir,
+    /// Continue from the run directory's checkpoint when there is one.
+    pub resume: bool,
+    /// Recorded in `run.json`.
+    pub git_commit: &'a str,
+}
+
+/// Trains (or resumes) a run; `on_step` sees every step.
+pub fn train(
+    job: &TrainJob<'_>,
+    device: &Device,
+    validator: &mut dyn Validator,
+    on_step: &mut dyn FnMut(&StepReport),
+) -> Result<PanopticNet, TrainError> {
+    let TrainJob {
+        config,
+        config_text,
+        run,
+        resume,
+        git_commit,
+    } = *job;
+    std::fs::create_dir_all(&run.root).map_err(io_err(&run.root))?;
+    let lists: Vec<FrameList> = config
+        .data
+        .train
+        .iter()
+        .map(|p| FrameList::cityscapes(&expand_home(p), &config.data.train_split))
+        .collect::<Result<_, _>>()?;
+    let list = FrameList {
+        frames: lists.into_iter().flat_map(|l| l.frames).collect(),
+    };
+
+    let train_device = device.clone().autodiff();
+    train_device.seed(config.seed);
+    let mut net = config.model.init(&train_device);
+    if let Some(w) = &config.backbone_weights
+        && !resume
+    {
+        let report = crate::weights::import_torchvision(
+            &mut net.backbone,
+            &expand_home(w),
+            "features.",
+            &train_device,
+        )?;
+        tracing::info!(
+            "backbone: {} tensors from {} ({} unused)",
+            report.loaded,
+            w.display(),
+            report.unused.len()
+        );
+    }
+    let mut optim = AdamWConfig::new()
+        .with_weight_decay(config.optim.weight_decay as f32)
+        .init();
+    let mut state = CheckpointState {
+        step: 0,
+        wall_s: 0.0,
+        skipped_total: 0,
+        best_metric: None,
+    };
+    let state_path = run.checkpoint_state();
+    if resume && state_path.exists() {
+        let text = std::fs::read_to_string(&state_path).map_err(io_err(&state_path))?;
+        state = serde_json::from_str(&text).map_err(|e| TrainError::Config {
+            path: state_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        checkpoint::load_into(&mut net, &run.checkpoint_model())?;
+        let optim_path = run.checkpoint_optim();
+        optim = optim.load(&optim_path).map_err(|e| TrainError::Io {
+            path: optim_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        tracing::info!("resumed {} at step {}", run.root.display(), state.step);
+    } else {
+        write_atomic(&run.root.join("config.toml"), config_text.as_bytes())?;
+        let info = RunInfo {
+            seed: config.seed,
+            git_commit: git_commit.to_owned(),
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
+            config_file: "config.toml".into(),
+        };
+        write_atomic(
+            &run.root.join("run.json"),
+            serde_json::to_string_pretty(&info)
+                .expect("serialises")
+                .as_bytes(),
+        )?;
+        write_atomic(
+            &run.curves(),
+            b"step,lr,height,width,loss_total,loss_semantic,loss_aux,loss_center,loss_offset,steps_per_s,skipped_total\n",
+        )?;
+    }
+
+    let plans: Vec<BatchPlan> = (state.step..config.optim.steps)
+        .map(|step| {
+            let (height, width) = config.resolution_at(step);
+            BatchPlan {
+                step,
+                indices: step_indices(config.seed, step, config.optim.batch_size, list.len()),
+                width,
+                height,
+                seed: config.seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            }
+        })
+        .collect();
+    let augment = Augment {
+        flip: config.data.flip,
+        jitter: config.data.jitter,
+    };
+    let mut prefetcher = Prefetcher::start(list, plans, augment, config.data.prefetch);
+    let mut curves = std::fs::OpenOptions::new()
+        .append(true)
+        .open(run.curves())
+        .map_err(io_err(&run.curves()))?;
+    let started = Instant::now();
+    let wall_before = state.wall_s;
+    let mut window = (Instant::now(), 0u64);
+    let mut steps_per_s = 0.0;
+
+    while let Some((step, batch)) = prefetcher.next_batch() {
+        let batch = batch?;
+        state.skipped_total += batch.skipped.len() as u64;
+        let (image, targets) = batch_tensors(&batch, &train_device);
+        let out = net.forward(image, true);
+        let terms = panoptic_loss(&out, &targets, &config.loss);
+        let mut losses = BTreeMap::new();
+        losses.insert("total", terms.total.clone().into_scalar::<f32>() as f64);
+        losses.insert(
+            "semantic",
+            terms.semantic.clone().into_scalar::<f32>() as f64,
+        );
+        losses.insert(
+            "aux",
+            terms
+                .aux
+                .clone()
+                .map_or(0.0, |a| a.into_scalar::<f32>() as f64),
+        );
+        losses.insert("center", terms.center.clone().into_scalar::<f32>() as f64);
+        losses.insert("offset", terms.offset.clone().into_scalar::<f32>() as f64);
+        if let Some((what, _)) = losses.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(TrainError::Diverged {
+                step,
+                what: (*what).to_owned(),
+            });
+        }
+        let grads = GradientsParams::from_grads(terms.total.backward(), &net);
+        let lr = config.lr_at(step);
+        net = optim.step(lr, net, grads);
+        state.step = step + 1;
+
+        window.1 += 1;
+        let elapsed = window.0.elapsed().as_secs_f64();
+        if elapsed >= 5.0 {
+            steps_per_s = window.1 as f64 / elapsed;
+            window = (Instant::now(), 0);
+        }
+        if state.step.is_multiple_of(config.optim.log_every) {
+            writeln!(
+                curves,
+                "{},{:.6e},{},{},{:.5},{:.5},{:.5},{:.6},{:.5},{:.3},{}",
+                state.step,
+                lr,
+                batch.height,
+                batch.width,
+                losses["total"],
+                losses["semantic"],
+                losses["aux"],
+                losses["center"],
+                losses["offset"],
+                steps_per_s,
+                state.skipped_total
+            )
+            .map_err(io_err(&run.curves()))?;
+        }
+        on_step(&StepReport {
+            step: state.step,
+            total_steps: config.optim.steps,
+            lr,
+            losses,
+            steps_per_s,
+            skipped_total: state.skipped_total,
+        });
+
+        let last = state.step == config.optim.steps;
+        let validate_now =
+            last || (config.optim.val_every > 0 && state.step.is_multiple_of(config.optim.val_every));
+        if validate_now {
+            let metrics = validator.validate(&net.valid(), state.step)?;
+            let key = metrics.get(validator.key_metric()).copied();
+            let mut line = serde_json::Map::new();
+            line.insert("step".into(), state.step.into());
+            for (k, v) in &metrics {
+                line.insert(k.clone(), (*v).into());
+            }
+            let mut f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(run.validation())
+                .map_err(io_err(&run.validation()))?;
+            writeln!(f, "{}", serde_json::Value::Object(line))
+                .map_err(io_err(&run.validation()))?;
+            if let Some(k) = key
+                && state.best_metric.is_none_or(|b| k > b)
+            {
+                state.best_metric = Some(k);
+                checkpoint::save(&net.valid(), &config.model, &run.best_model())?;
+            }
+        }
+        if last || state.step.is_multiple_of(config.optim.checkpoint_every) {
+            state.wall_s = wall_before + started.elapsed().as_secs_f64();
+            save_checkpoint(run, &net, &optim, &config.model, &state)?;
+        }
+    }
+    Ok(net.valid())
+}
+
+fn save_checkpoint(
+    run: &RunDir,
+    net: &PanopticNet,
+    optim: &burn::optim::ModuleOptimizer,
+    model: &ModelConfig,
+    state: &CheckpointState,
+) -> Result<(), TrainError> {
+    // Model and optimizer first, the state file last: a crash in between leaves the previous
+    // state file, which then points at weights one checkpoint newer than its step; resuming
+    // from there repeats a few steps but loses nothing.
+    checkpoint::save(&net.valid(), model, &run.checkpoint_model())?;
+    let optim_path = run.checkpoint_optim();
+    let bytes = optim.into_bytes().map_err(|e| TrainError::Io {
+        path: optim_path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    write_atomic(&optim_path, &bytes)?;
+    write_atomic(
+        &run.checkpoint_state(),
+        serde_json::to_string_pretty(state)
+            .expect("serialises")
+            .as_bytes(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_order_depends_only_on_seed_and_step_and_covers_each_epoch() {
+        let a: Vec<usize> = (0..5).flat_map(|s| step_indices(3, s, 4, 20)).collect();
+        let b: Vec<usize> = (0..5).flat_map(|s| step_indices(3, s, 4, 20)).collect();
+        assert_eq!(a, b);
+        let mut epoch = a.clone();
+        epoch.sort_unstable();
+        assert_eq!(epoch, (0..20).collect::<Vec<_>>());
+        assert_ne!(step_indices(4, 0, 4, 20), step_indices(3, 0, 4, 20));
+    }
+}

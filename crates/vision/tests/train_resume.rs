@@ -1,0 +1,154 @@
+//! The training loop on tiny generated data: it runs, logs every term, checkpoints, validates,
+//! resumes where it stopped, and skips-and-counts an unreadable sample.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use wayguard_sim::dataset::{GenSpec, generate};
+use wayguard_vision::data::FrameList;
+use wayguard_vision::train::{RunDir, TrainConfig, TrainError, TrainJob, Validator, train};
+use wayguard_vision::{Device, PanopticNet};
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("wayguard-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn tiny_data(root: &Path) {
+    let spec = GenSpec {
+        scenario: wayguard_sim::Scenario::load("signalized-crossing", None).unwrap(),
+        frames: 6,
+        width: 64,
+        height: 32,
+        every: 6,
+        per_sequence: 3,
+        val_every: 2,
+        seed: 1,
+    };
+    generate(&spec, root, || {}).unwrap();
+}
+
+fn config_text(data: &Path, steps: u64) -> String {
+    format!(
+        r#"
+seed = 3
+[model]
+width = 0.25
+aspp_channels = 16
+fpn_channels = 16
+semantic_blocks = 1
+instance_channels = 16
+projector_channels = 8
+context_dilations = [2]
+head_channels = 8
+[data]
+train = ["{d}"]
+val = "{d}"
+val_frames = 2
+[optim]
+steps = {steps}
+batch_size = 2
+lr = 0.001
+warmup_steps = 1
+checkpoint_every = 2
+val_every = 2
+log_every = 1
+[[resolution]]
+from_step = 0
+height = 32
+width = 64
+[[resolution]]
+from_step = 3
+height = 48
+width = 96
+"#,
+        d = data.display()
+    )
+}
+
+struct CountingValidator(usize);
+
+impl Validator for CountingValidator {
+    fn validate(&mut self, _: &PanopticNet, step: u64) -> Result<BTreeMap<String, f64>, TrainError> {
+        self.0 += 1;
+        Ok(BTreeMap::from([("score".to_owned(), step as f64)]))
+    }
+    fn key_metric(&self) -> &str {
+        "score"
+    }
+}
+
+#[test]
+fn trains_checkpoints_and_resumes() {
+    let data = temp("data");
+    tiny_data(&data);
+    let run_root = temp("run");
+    let run = RunDir {
+        root: run_root.clone(),
+    };
+    let device = Device::flex();
+
+    let text = config_text(&data, 4);
+    let config = TrainConfig::from_toml(Path::new("tiny.toml"), &text).unwrap();
+    let job = TrainJob {
+        config: &config,
+        config_text: &text,
+        run: &run,
+        resume: false,
+        git_commit: "test",
+    };
+    let mut v = CountingValidator(0);
+    let mut seen = Vec::new();
+    train(&job, &device, &mut v, &mut |r| seen.push((r.step, r.losses.len()))).unwrap();
+    assert_eq!(seen, vec![(1, 5), (2, 5), (3, 5), (4, 5)]);
+    assert_eq!(v.0, 2);
+    let curves = std::fs::read_to_string(run.curves()).unwrap();
+    assert_eq!(curves.lines().count(), 5, "{curves}");
+    assert!(curves.lines().nth(4).unwrap().contains(",48,96,"), "{curves}");
+    assert!(run.checkpoint_model().exists() && run.best_model().exists());
+
+    // Resume to 6 steps: only steps 5 and 6 run.
+    let text6 = config_text(&data, 6);
+    let config6 = TrainConfig::from_toml(Path::new("tiny.toml"), &text6).unwrap();
+    let job6 = TrainJob {
+        config: &config6,
+        resume: true,
+        config_text: &text6,
+        ..job
+    };
+    let mut steps = Vec::new();
+    train(&job6, &device, &mut v, &mut |r| steps.push(r.step)).unwrap();
+    assert_eq!(steps, vec![5, 6]);
+    let curves = std::fs::read_to_string(run.curves()).unwrap();
+    assert_eq!(curves.lines().count(), 7, "{curves}");
+
+    // A corrupt image is skipped and counted, not fatal.
+    let list = FrameList::cityscapes(&data, "train").unwrap();
+    let (root, name) = &list.frames[0];
+    std::fs::write(name.image(root), b"not a png").unwrap();
+    let run2 = RunDir {
+        root: temp("run2"),
+    };
+    let job2 = TrainJob {
+        run: &run2,
+        resume: false,
+        ..job
+    };
+    let mut skipped = 0;
+    train(&job2, &device, &mut v, &mut |r| skipped = r.skipped_total).unwrap();
+    assert!(skipped > 0);
+
+    for d in [data, run_root, run2.root.clone()] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn config_errors_name_the_file_and_field() {
+    let text = config_text(Path::new("/nonexistent"), 4).replace("lr = 0.001", "lr = \"fast\"");
+    let err = TrainConfig::from_toml(Path::new("bad.toml"), &text).unwrap_err().to_string();
+    assert!(err.contains("bad.toml") && err.contains("optim.lr"), "{err}");
+    let text = config_text(Path::new("/x"), 4).replace("seed = 3", "seed = 3\nsede = 4");
+    let err = TrainConfig::from_toml(Path::new("bad.toml"), &text).unwrap_err().to_string();
+    assert!(err.contains("sede"), "{err}");
+}
