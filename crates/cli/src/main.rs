@@ -73,6 +73,8 @@ enum InferCommand {
 enum TrainCommand {
     /// Train the panoptic network on Cityscapes-layout data (resumable).
     Perception(vision_cmd::TrainPerceptionArgs),
+    /// Train the traffic-light state classifier on the simulator's sidecar states.
+    Signals(vision_cmd::TrainSignalsArgs),
 }
 
 #[derive(Subcommand)]
@@ -103,6 +105,7 @@ fn main() {
         Command::Dataset(cmd) => dataset_cmd::run(cmd, cli.json),
         Command::Vision(cmd) => vision_cmd::run(cmd, cli.json),
         Command::Train(TrainCommand::Perception(args)) => vision_cmd::train_perception(args),
+        Command::Train(TrainCommand::Signals(args)) => vision_cmd::train_signals(args, cli.json),
         Command::Plot(args) => vision_cmd::plot(args),
         Command::Infer(InferCommand::Perception(args)) => vision_cmd::infer_perception(args),
         Command::Eval(cmd) => eval_cmd::run(cmd, cli.json),

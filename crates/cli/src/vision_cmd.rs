@@ -217,15 +217,14 @@ pub fn bench_perception(a: BenchPerceptionArgs, json: bool) -> Result<()> {
     let net = match &a.model {
         Some(m) => wayguard_vision::checkpoint::load(m, &device)?.0,
         None => ModelConfig::default().init(&device),
-    }
-    .fold_batch_norms();
+    };
     let bar = ProgressBar::new(a.repeats as u64);
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let offset_scale = wayguard_vision::loss::LossConfig::default().offset_scale as f32;
     let b = wayguard_eval::bench::bench_perception(
-        &net,
+        net,
         (height, width),
         a.repeats,
         offset_scale,
@@ -294,6 +293,10 @@ pub struct InferPerceptionArgs {
     /// back to the image size.
     #[arg(long, default_value = "512x260")]
     size: String,
+    /// Traffic-light state classifier (`wayguard train signals`): adds lights.jsonl and state
+    /// boxes in the overlays.
+    #[arg(long)]
+    signals: Option<PathBuf>,
 }
 
 fn pngs_under(path: &Path) -> Result<Vec<PathBuf>> {
@@ -326,8 +329,14 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
     let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
-    let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
+    let mut model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
+    if let Some(path) = &a.signals {
+        let signals = wayguard_vision::signal::load(path, &device)?;
+        model.signals = Some((signals, wayguard_vision::signal::Thresholds::default()));
+    }
     let inputs = pngs_under(&a.input)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create", a.out.display()))?;
+    let mut lights = Vec::new();
     let categories = Categories::cityscapes();
     let mut coco = CocoWriter::new(&a.out.join("panoptic"), categories.clone(), Side::Prediction);
     let bar = ProgressBar::new(inputs.len() as u64);
@@ -368,7 +377,15 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
         )
         .with_context(|| format!("{}: panoptic conversion", path.display()))?;
         coco.add(ImageId::Str(stem.clone()), &format!("{stem}.png"), &pan)?;
+        if model.signals.is_some() {
+            lights.push(serde_json::json!({ "image": stem, "lights": frame.lights }).to_string());
+        }
         bar.set_position(i as u64 + 1);
+    }
+    if model.signals.is_some() {
+        let path = a.out.join("lights.jsonl");
+        std::fs::write(&path, lights.join("\n") + "\n")
+            .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     coco.finish(&a.out.join("panoptic.json"))?;
     bar.finish_and_clear();
@@ -471,5 +488,100 @@ fn export_onnx(a: ExportOnnxArgs) -> Result<()> {
         a.out.display(),
         check.display()
     );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct TrainSignalsArgs {
+    /// Training folder (simulator export with wayguard.json sidecars).
+    #[arg(long, default_value = "~/.cache/wayguard/data/sim-train")]
+    data: PathBuf,
+    #[arg(long, default_value = "train")]
+    split: String,
+    /// Held-out folder scored after training.
+    #[arg(long, default_value = "~/.cache/wayguard/data/sim-val")]
+    val: PathBuf,
+    #[arg(long, default_value = "val")]
+    val_split: String,
+    /// Use only the first N frames of the training split.
+    #[arg(long)]
+    limit: Option<usize>,
+    #[arg(long, default_value_t = 3000)]
+    steps: usize,
+    #[arg(long, default_value_t = 64)]
+    batch_size: usize,
+    #[arg(long, default_value_t = 0.003)]
+    lr: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output model file; the held-out scores go beside it as <out>.json.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn train_signals(a: TrainSignalsArgs, json: bool) -> Result<()> {
+    use wayguard_vision::signal::{Thresholds, predict, samples, save, score, train};
+    let device = Device::flex();
+    let train_set = samples(&expand_home(&a.data), &a.split, a.limit)?;
+    let val_set = samples(&expand_home(&a.val), &a.val_split, None)?;
+    let bar = ProgressBar::new(a.steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("train signals {pos}/{len} [{bar:30}] {per_sec} ETA {eta} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let started = std::time::Instant::now();
+    let net = train(&train_set, a.steps, a.batch_size, a.lr, a.seed, &device, |s, loss| {
+        bar.set_position(s as u64);
+        bar.set_message(format!("loss {loss:.4}"));
+    });
+    bar.finish_and_clear();
+    let probs = predict(&net, &val_set.crops, &device);
+    let t = Thresholds::default();
+    let ped: Vec<[f32; 3]> = probs.iter().map(|p| p.0).collect();
+    let veh: Vec<[f32; 3]> = probs.iter().map(|p| p.1).collect();
+    let report = serde_json::json!({
+        "model": "traffic-light state crop classifier (wayguard_vision::signal)",
+        "git_commit": git_commit(),
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "train_data": format!("{} (split {}, first {} frames)", a.data.display(), a.split,
+            a.limit.map_or("all".to_owned(), |n| n.to_string())),
+        "val_data": format!("{} (split {})", a.val.display(), a.val_split),
+        "train_crops": train_set.len(),
+        "val_crops": val_set.len(),
+        "steps": a.steps,
+        "batch_size": a.batch_size,
+        "lr": a.lr,
+        "seed": a.seed,
+        "wall_s": started.elapsed().as_secs_f64(),
+        "thresholds": t,
+        "pedestrian": score(&ped, &val_set.pedestrian, &t),
+        "vehicle": score(&veh, &val_set.vehicle, &t),
+    });
+    save(&net, &a.out)?;
+    let report_path = PathBuf::from(format!("{}.json", a.out.display()));
+    std::fs::write(&report_path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("{}: cannot write", report_path.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{} training crops, {} held-out crops; wrote {} and {}",
+            train_set.len(),
+            val_set.len(),
+            a.out.display(),
+            report_path.display()
+        );
+        for head in ["pedestrian", "vehicle"] {
+            let h = &report[head];
+            println!(
+                "  {head:<10} argmax accuracy {:.3}  answered {:.3}  accuracy when answered {:.3}  false go {:.4}",
+                h["argmax_accuracy"].as_f64().unwrap_or(0.0),
+                h["answered"].as_f64().unwrap_or(0.0),
+                h["answered_accuracy"].as_f64().unwrap_or(0.0),
+                h["false_go"].as_f64().unwrap_or(0.0)
+            );
+        }
+    }
     Ok(())
 }

@@ -181,8 +181,9 @@ pub fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
+/// Times the deployment path: `net` (as trained) has its batch norms folded first.
 pub fn bench_perception(
-    net: &wayguard_vision::PanopticNet,
+    net: wayguard_vision::PanopticNet,
     (height, width): (usize, usize),
     repeats: usize,
     offset_scale: f32,
@@ -191,6 +192,8 @@ pub fn bench_perception(
     use wayguard_vision::infer::run_batch;
     use wayguard_vision::postprocess::{PostConfig, panoptic};
     let device = wayguard_vision::Device::flex();
+    let params = net.param_counts().params;
+    let net = &net.fold_batch_norms();
     // A fixed pseudo-random image: timings must not depend on a file.
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let image: Vec<f32> = (0..3 * width * height)
@@ -221,7 +224,7 @@ pub fn bench_perception(
     PerceptionBench {
         width,
         height,
-        params: net.param_counts().params,
+        params,
         repeats,
         threads: rayon::current_num_threads(),
         forward_ms: spread(&fwd),

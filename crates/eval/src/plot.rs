@@ -153,21 +153,108 @@ fn fmt_tick(v: f64) -> String {
 }
 
 fn draw_panel(pm: &mut Pixmap, panel: &Panel, ox: f32, oy: f32) {
+    let line = [(panel.points.as_slice(), LINE_COLOURS[0])];
+    draw_lines(pm, &panel.title, panel.log_y, None, &line, None, ox, oy);
+}
+
+/// One named line of a [`SeriesPanel`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A panel of several named lines with a legend (method comparisons, reliability diagrams).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeriesPanel {
+    pub title: String,
+    pub series: Vec<Series>,
+    pub log_y: bool,
+    /// Fixed y range (e.g. 0..1 for probabilities); `None`: fitted to the data.
+    pub y_range: Option<(f64, f64)>,
+}
+
+/// Colours of successive lines (the first is the single-series colour).
+const LINE_COLOURS: [(u8, u8, u8); 6] = [
+    (30, 90, 200),
+    (150, 150, 150),
+    (220, 80, 40),
+    (40, 160, 70),
+    (150, 60, 170),
+    (200, 160, 0),
+];
+
+/// Draws panels of several lines each in a grid of `columns` and writes a PNG.
+pub fn draw_series(
+    panels: &[SeriesPanel],
+    title: &str,
+    columns: usize,
+    out: &Path,
+) -> Result<(), PlotError> {
+    let columns = columns.max(1);
+    let rows = panels.len().div_ceil(columns).max(1);
+    let top = 28;
+    let mut pm = Pixmap::new(PANEL_W * columns as u32, top + PANEL_H * rows as u32)
+        .expect("non-zero size");
+    pm.fill(Color::WHITE);
+    blit_text(&mut pm, 8.0, 8.0, title, 2, colour(20, 20, 20));
+    for (i, panel) in panels.iter().enumerate() {
+        let ox = (i % columns) as f32 * PANEL_W as f32;
+        let oy = top as f32 + (i / columns) as f32 * PANEL_H as f32;
+        let lines: Vec<(&[(f64, f64)], (u8, u8, u8))> = panel
+            .series
+            .iter()
+            .enumerate()
+            .map(|(k, s)| (s.points.as_slice(), LINE_COLOURS[k % LINE_COLOURS.len()]))
+            .collect();
+        let names: Vec<&str> = panel.series.iter().map(|s| s.name.as_str()).collect();
+        draw_lines(
+            &mut pm,
+            &panel.title,
+            panel.log_y,
+            panel.y_range,
+            &lines,
+            Some(&names),
+            ox,
+            oy,
+        );
+    }
+    pm.save_png(out).map_err(|e| PlotError::Write {
+        path: out.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn draw_lines(
+    pm: &mut Pixmap,
+    title: &str,
+    log_y: bool,
+    y_range: Option<(f64, f64)>,
+    lines: &[(&[(f64, f64)], (u8, u8, u8))],
+    legend: Option<&[&str]>,
+    ox: f32,
+    oy: f32,
+) {
     let ink = colour(30, 30, 30);
     let (pw, ph) = (PANEL_W as f32 - MARGIN - 12.0, PANEL_H as f32 - MARGIN - 24.0);
     let (x0, y0) = (ox + MARGIN, oy + 20.0);
-    let label = if panel.log_y {
-        format!("{} (log10)", panel.title)
+    let label = if log_y {
+        format!("{title} (log10)")
     } else {
-        panel.title.clone()
+        title.to_owned()
     };
     blit_text(pm, x0, oy + 4.0, &label, 1, ink);
-    let tf = |y: f64| if panel.log_y { y.max(1e-12).log10() } else { y };
-    let pts: Vec<(f64, f64)> = panel
-        .points
+    let tf = |y: f64| if log_y { y.max(1e-12).log10() } else { y };
+    let sets: Vec<Vec<(f64, f64)>> = lines
         .iter()
-        .filter(|(x, y)| x.is_finite() && y.is_finite())
-        .map(|&(x, y)| (x, tf(y)))
+        .map(|(points, _)| {
+            points
+                .iter()
+                .filter(|(x, y)| x.is_finite() && y.is_finite())
+                .map(|&(x, y)| (x, tf(y)))
+                .collect()
+        })
         .collect();
     let mut frame = PathBuilder::new();
     frame.move_to(x0, y0);
@@ -182,16 +269,19 @@ fn draw_panel(pm: &mut Pixmap, panel: &Panel, ox: f32, oy: f32) {
     if let Some(path) = frame.finish() {
         pm.stroke_path(&path, &paint, &thin, Transform::identity(), None);
     }
-    if pts.is_empty() {
+    if sets.iter().all(|s| s.is_empty()) {
         blit_text(pm, x0 + 10.0, y0 + ph / 2.0, "no data", 1, ink);
         return;
     }
     let (mut xmin, mut xmax, mut ymin, mut ymax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in &pts {
+    for &(x, y) in sets.iter().flatten() {
         xmin = xmin.min(x);
         xmax = xmax.max(x);
         ymin = ymin.min(y);
         ymax = ymax.max(y);
+    }
+    if let Some((lo, hi)) = y_range {
+        (ymin, ymax) = (tf(lo), tf(hi));
     }
     if xmax <= xmin {
         xmax = xmin + 1.0;
@@ -201,24 +291,35 @@ fn draw_panel(pm: &mut Pixmap, panel: &Panel, ox: f32, oy: f32) {
     }
     let sx = |x: f64| x0 + ((x - xmin) / (xmax - xmin)) as f32 * pw;
     let sy = |y: f64| y0 + ph - ((y - ymin) / (ymax - ymin)) as f32 * ph;
-    let mut line = PathBuilder::new();
-    line.move_to(sx(pts[0].0), sy(pts[0].1));
-    for &(x, y) in &pts[1..] {
-        line.line_to(sx(x), sy(y));
-    }
-    if pts.len() == 1 {
-        line.line_to(sx(pts[0].0) + 1.0, sy(pts[0].1));
-    }
-    paint.set_color_rgba8(30, 90, 200, 255);
     let s = Stroke {
         width: 1.5,
         line_cap: LineCap::Round,
         ..Stroke::default()
     };
-    if let Some(path) = line.finish() {
-        pm.stroke_path(&path, &paint, &s, Transform::identity(), None);
+    for (pts, &(_, (r, g, b))) in sets.iter().zip(lines) {
+        let Some(first) = pts.first() else {
+            continue;
+        };
+        let mut line = PathBuilder::new();
+        line.move_to(sx(first.0), sy(first.1));
+        for &(x, y) in &pts[1..] {
+            line.line_to(sx(x), sy(y));
+        }
+        if pts.len() == 1 {
+            line.line_to(sx(first.0) + 1.0, sy(first.1));
+        }
+        paint.set_color_rgba8(r, g, b, 255);
+        if let Some(path) = line.finish() {
+            pm.stroke_path(&path, &paint, &s, Transform::identity(), None);
+        }
     }
-    let untf = |y: f64| if panel.log_y { 10f64.powf(y) } else { y };
+    if let Some(names) = legend {
+        for (k, (name, &(_, (r, g, b)))) in names.iter().zip(lines).enumerate() {
+            let y = y0 + 4.0 + 11.0 * k as f32;
+            blit_text(pm, x0 + pw - text_width(name, 1) as f32 - 4.0, y, name, 1, colour(r, g, b));
+        }
+    }
+    let untf = |y: f64| if log_y { 10f64.powf(y) } else { y };
     let top_label = fmt_tick(untf(ymax));
     let bottom_label = fmt_tick(untf(ymin));
     blit_text(pm, ox + 2.0, y0, &top_label, 1, ink);
@@ -248,6 +349,25 @@ mod tests {
         std::fs::write(&csv, "step,lr\n10,abc\n").unwrap();
         let err = panels_from_csv(&csv, &[]).unwrap_err().to_string();
         assert!(err.contains("line 2"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn several_series_draw_with_a_legend() {
+        let dir = std::env::temp_dir().join(format!("wayguard-plot-series-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = dir.join("series.png");
+        let panel = SeriesPanel {
+            title: "iou".into(),
+            series: vec![
+                Series { name: "a".into(), points: vec![(1.0, 0.5), (2.0, 0.4)] },
+                Series { name: "b".into(), points: vec![(1.0, 0.3), (2.0, f64::NAN)] },
+            ],
+            log_y: false,
+            y_range: Some((0.0, 1.0)),
+        };
+        draw_series(&[panel], "test", 1, &out).unwrap();
+        assert!(std::fs::metadata(&out).unwrap().len() > 100);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

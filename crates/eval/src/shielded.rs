@@ -24,7 +24,7 @@ use wayguard_sim::render::RendererCache;
 use wayguard_sim::render::shade::Appearance;
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::world::World;
-use wayguard_sim::{Action, EgoParams, Env, Scenario, SimError, derive_seed};
+use wayguard_sim::{Action, EgoParams, Env, Pose, Scenario, SimError, derive_seed};
 
 /// The forecast the shield reads: 12 steps (3 s at 0.25 s decisions) of 128x64 masks, the
 /// forecaster's design (Algorithm 2) at its fast-learning resolution.
@@ -123,6 +123,7 @@ pub fn shield_inputs(
     let forecast = Forecast::new(k.width, k.height, gt.step_s, steps)?;
     let scene = StaticMasks {
         obstacle: gt.scene.obstacle,
+        walkable: gt.scene.walkable,
         non_walkable: gt.scene.non_walkable,
     };
     let mount = CameraMount {
@@ -161,12 +162,20 @@ pub fn run_shielded_episode(
     let camera = forecast_camera(env);
     let mut counts = ShieldCounts::default();
     let mut audit = audit;
+    // Odometry: the device knows how the person moved since the last decision (the
+    // simulator's ego may have been stopped by a contact or turned on the spot).
+    let mut previous: Option<Pose> = None;
     loop {
         let proposal = policy.act(&obs, env.town());
         let world = env.world().expect("reset");
         let renderer = renderers.get(env.town());
         let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
         let (forecast, scene, mount) = shield_inputs(gt, world)?;
+        let motion = previous.map(|p| Pose {
+            pos: (world.ego.pos - p.pos).in_frame(p.heading),
+            heading: wrap_angle(world.ego.heading - p.heading),
+        });
+        previous = Some(world.ego);
         let decision = shield.decide(&DecisionInput {
             logits: baseline_logits(proposal),
             forecast: &forecast,
@@ -174,6 +183,7 @@ pub fn run_shielded_episode(
             camera: mount,
             ego: world.ego_params,
             uniform: None,
+            motion,
         })?;
         counts.add(&decision);
         if let Some((episode, lines)) = &mut audit {
@@ -183,6 +193,7 @@ pub fn run_shielded_episode(
                     episode: *episode,
                     step: env.stats().steps,
                     time_s: world.time,
+                    ego: world.ego,
                     decision: decision.clone(),
                 }
                 .to_line(),
@@ -373,6 +384,7 @@ pub fn bench_shield(
                 camera: *camera,
                 ego: *ego,
                 uniform: None,
+            motion: None,
             };
             let start = Instant::now();
             let d = shield.decide(&input)?;

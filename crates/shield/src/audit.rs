@@ -14,7 +14,7 @@ use crate::decide::{Decision, Stage};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::BufRead;
-use wayguard_sim::Action;
+use wayguard_sim::{Action, Pose};
 
 /// One line of the audit log.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -23,6 +23,8 @@ pub struct AuditRecord {
     pub episode: u64,
     pub step: u32,
     pub time_s: f64,
+    /// Where the person stood and faced (world frame), for replaying the scene.
+    pub ego: Pose,
     pub decision: Decision,
 }
 

@@ -57,7 +57,6 @@ pub struct Thresholds {
 pub struct FootprintConfig {
     pub d_safe_m: f64,
     pub static_margin_m: f64,
-    pub static_horizon_s: f64,
     pub time_window_steps: usize,
     pub samples_per_step: usize,
 }
@@ -156,7 +155,6 @@ impl ShieldConfig {
         let f = &self.footprint;
         non_negative(f.d_safe_m, "footprint.d_safe_m")?;
         non_negative(f.static_margin_m, "footprint.static_margin_m")?;
-        non_negative(f.static_horizon_s, "footprint.static_horizon_s")?;
         check(
             (1..=64).contains(&f.samples_per_step),
             "footprint.samples_per_step",

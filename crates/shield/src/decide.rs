@@ -4,9 +4,12 @@
 //! 1. policy inference happens outside: the shield receives the raw logits;
 //! 2. uncertainty shield: mean forecast confidence below theta_conf masks LEFT and RIGHT;
 //! 3. collision shield: a moving action whose swept footprint (person's radius + d_safe) meets
-//!    a confident predicted moving thing, or (radius + static margin) a static obstacle or
-//!    non-walkable ground, is masked; an action masked at the previous decision stays masked
-//!    until its risks fall to the release thresholds (hysteresis);
+//!    a confident predicted moving thing is masked, and so is FORWARD if its step meets a
+//!    static obstacle or non-walkable ground (radius + static margin); turns are not masked
+//!    for static hazards: they move the person 0.17 m at most, a person next to a wall turns
+//!    on the spot (as the simulator's ego does), and masking them could leave a person facing
+//!    a kerb no way out but standing still. An action masked at the previous decision stays
+//!    masked until its risks fall to the release thresholds (hysteresis);
 //! 4. aggregate-risk shield: above theta_risk, LEFT / RIGHT logits -2, FORWARD -1, STOP +1;
 //! 5. softmax and sampling (or argmax in deployment) over the unmasked actions.
 //!
@@ -19,13 +22,14 @@
 
 use crate::ShieldError;
 use crate::config::{Selection, ShieldConfig, Thresholds};
-use crate::field::{CameraMount, DangerField, GroundProjector};
-use crate::footprint::{ActionRisk, action_risks};
+use crate::field::{CameraMount, DangerField, GroundProjector, StaticMemory};
+use crate::footprint::{ActionRisk, action_risks, is_stranded};
 use crate::forecast::{
     DangerForecast, StaticMasks, check_forecast, check_static, mean_confidence, mean_uncertainty,
 };
 use serde::{Deserialize, Serialize};
-use wayguard_sim::{Action, EgoParams};
+use wayguard_sim::math::Vec2;
+use wayguard_sim::{Action, EgoParams, Pose, motion_primitive};
 
 /// A stage of Algorithm 3 that can change the action.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -60,12 +64,19 @@ pub struct DecisionInput<'a> {
     /// A uniform number in [0, 1) for `selection = "sample"` (drawn by the caller from its
     /// own seeded generator, so that the decision stays a pure function); unused by argmax.
     pub uniform: Option<f64>,
+    /// The person's pose now in the frame of the previous decision, from odometry if the
+    /// device has it; without it the shield assumes the previous advice was followed exactly
+    /// (its motion primitive over one decision).
+    pub motion: Option<Pose>,
 }
 
-/// What the shield remembers between decisions: which moves the collision stage blocked.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// What the shield remembers between decisions: which moves the collision stage blocked
+/// (hysteresis), the advice it gave, and the static hazards it has seen.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct ShieldState {
     pub blocked: [bool; 4],
+    pub last_executed: Option<Action>,
+    pub memory: Option<StaticMemory>,
 }
 
 /// One decision, as the audit log records it.
@@ -90,6 +101,8 @@ pub struct Decision {
     pub mean_confidence: f64,
     pub mean_uncertainty: f64,
     pub aggregate_risk_m2: f64,
+    /// The person stands on non-walkable ground, which then does not block (to let them off).
+    pub stranded: bool,
     /// Set when STOP is executed and standing still is in a vehicle's predicted path: the
     /// lowest-risk move.
     pub evade: Option<Action>,
@@ -120,8 +133,8 @@ impl Shield {
         &self.config
     }
 
-    pub fn state(&self) -> ShieldState {
-        self.state
+    pub fn state(&self) -> &ShieldState {
+        &self.state
     }
 
     /// Forgets the hysteresis (a new episode, or after the person was out of view).
@@ -177,8 +190,24 @@ pub fn decide(
     let k = projector.intrinsics();
     check_forecast(input.forecast, k.width, k.height)?;
     check_static(input.scene, k.width, k.height)?;
-    let field = DangerField::build(&config.field, &projector, input.forecast, input.scene);
-    let risks = action_risks(&field, &config.footprint, &input.ego);
+    let identity = Pose {
+        pos: Vec2::ZERO,
+        heading: 0.0,
+    };
+    let motion = input.motion.unwrap_or_else(|| match state.last_executed {
+        Some(a) => motion_primitive(identity, a, input.ego.decision_s, &input.ego),
+        None => identity,
+    });
+    let remembered = state.memory.as_ref().map(|m| m.moved(motion));
+    let field = DangerField::build(
+        &config.field,
+        &projector,
+        input.forecast,
+        input.scene,
+        remembered.as_ref(),
+    );
+    let stranded = is_stranded(&field, input.ego.radius);
+    let risks = action_risks(&field, &config.footprint, &input.ego, stranded);
     let t = config.thresholds;
     let stages = config.stages;
     let mean_conf = mean_confidence(input.forecast);
@@ -197,13 +226,21 @@ pub fn decide(
         mask(&mut safe, Action::Right, Stage::Uncertainty);
     }
     // Step 3.
-    let mut next = ShieldState::default();
+    let mut next = ShieldState {
+        memory: Some(field.static_memory().clone()),
+        ..ShieldState::default()
+    };
     let mut held = [false; 4];
     if stages.collision {
         for a in MOVES {
             let r = &risks[a.index()];
-            let over_block = r.dynamic > t.dynamic_block || r.static_risk > t.static_block;
-            let over_release = r.dynamic > t.dynamic_release || r.static_risk > t.static_release;
+            let static_risk = if a == Action::Forward {
+                r.static_risk
+            } else {
+                0.0
+            };
+            let over_block = r.dynamic > t.dynamic_block || static_risk > t.static_block;
+            let over_release = r.dynamic > t.dynamic_release || static_risk > t.static_release;
             if over_block || (state.blocked[a.index()] && over_release) {
                 next.blocked[a.index()] = true;
                 held[a.index()] = !over_block;
@@ -238,6 +275,7 @@ pub fn decide(
         // Sampling: masking other actions moved the proposed one's share of the draw.
         Stage::ALL.into_iter().find(|s| masked_by.contains(&Some(*s)))
     };
+    next.last_executed = Some(executed);
     let evade = (stages.collision
         && executed == Action::Stop
         && risks[Action::Stop.index()].vehicle > t.dynamic_block)
@@ -256,6 +294,7 @@ pub fn decide(
         mean_confidence: mean_conf,
         mean_uncertainty: mean_uncertainty(input.forecast),
         aggregate_risk_m2: aggregate,
+        stranded,
         evade,
         reason: String::new(),
     };
@@ -451,6 +490,7 @@ mod tests {
                 camera: scene.mount,
                 ego: ego(),
                 uniform: None,
+                motion: None,
             },
         )
         .unwrap()
@@ -465,43 +505,56 @@ mod tests {
         let (d, s) = run(&config(), &ShieldState::default(), &scene, FORWARD);
         assert_eq!((d.proposed, d.executed, d.overridden), (Action::Forward, Action::Forward, false));
         assert_eq!(d.stage, None);
-        assert_eq!(s, ShieldState::default());
+        assert_eq!(s.blocked, [false; 4]);
+        assert_eq!(s.last_executed, Some(Action::Forward));
         assert_eq!(d.reason, "FORWARD allowed: no hazard above the thresholds");
     }
 
     #[test]
-    fn collision_stage_blocks_a_static_obstacle_ahead() {
-        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
-        scene.obstacle_at(Vec2::new(3.2, 0.0), 0.3, 1.0);
-        let (d, s) = run(&config(), &ShieldState::default(), &scene, FORWARD);
-        assert_eq!(d.executed, Action::Stop, "{}", d.reason);
-        assert_eq!(d.stage, Some(Stage::Collision));
-        assert!(s.blocked[0] && !s.blocked[1] && !s.blocked[2]);
-        assert!(d.reason.starts_with("FORWARD blocked: obstacle "), "{}", d.reason);
-        assert!(d.reason.ends_with(" m ahead (risk 1.00); STOP instead"), "{}", d.reason);
-        let near = d.risks_per_action[0].static_distance_m;
-        assert!((2.8..=3.0).contains(&near), "the obstacle's near edge: {near}");
-        // A turn is not blocked by it: the held arc stays within a metre of the person.
-        let (d, _) = run(&config(), &ShieldState::default(), &scene, LEFT);
+    fn collision_stage_blocks_the_step_into_a_remembered_obstacle() {
+        // Walk towards an obstacle whose near edge starts 2.9 m ahead: the camera loses it
+        // below 2.6 m, the memory keeps it, and the step that would reach it is blocked.
+        let cfg = config();
+        let mut state = ShieldState::default();
+        let mut walked = 0;
+        let blocked = loop {
+            let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+            scene.obstacle_at(Vec2::new(3.2 - 0.35 * walked as f64, 0.0), 0.3, 1.0);
+            let (d, s) = run(&cfg, &state, &scene, FORWARD);
+            if d.executed != Action::Forward {
+                break d;
+            }
+            state = s;
+            walked += 1;
+            assert!(walked < 10, "never blocked");
+        };
+        // The near edge is 2.9 - 0.35 walked and the step reaches 0.35 + 0.3 + 0.05 m, so
+        // walking 7 steps would touch it; the memory holds the edge to a cell and a pixel
+        // (about 0.2 m), which may stop the person one step earlier.
+        assert!((6..=7).contains(&walked), "{walked}: {}", blocked.reason);
+        assert_eq!((blocked.executed, blocked.stage), (Action::Stop, Some(Stage::Collision)));
+        assert!(blocked.reason.starts_with("FORWARD blocked: obstacle 0."), "{}", blocked.reason);
+        let near = blocked.risks_per_action[0].static_distance_m;
+        assert!((0.3..=0.7).contains(&near), "{near}");
+        // A turn is not blocked by it (a person turns on the spot next to an obstacle).
+        let (d, _) = run(&cfg, &state, &Scene::new(mount(128, 64, -5.0), 12), LEFT);
         assert_eq!((d.executed, d.overridden), (Action::Left, false));
     }
 
     #[test]
     fn collision_stage_blocks_a_predicted_person_in_the_step_path() {
-        // A steeper camera sees the ground from 0.88 m, so a person at 1.1-1.5 m is observed
-        // and lies within FORWARD's footprint (0.35 m step, 0.3 + 0.6 m disc: to 1.25 m) but
-        // not within a turn's (0.17 m step: to 1.07 m).
-        let mut cfg = config();
-        cfg.footprint.d_safe_m = 0.6;
-        let mut scene = Scene::new(mount(128, 64, -35.0), 12);
-        scene.person_at(5, Vec2::new(1.3, 0.0), 0.2, 0.9);
+        // A person 2.8 m ahead at step 7 (2 s) is where FORWARD, kept up, takes the person
+        // then (1.4 m/s); no turn comes near.
+        let cfg = config();
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        scene.person_at(7, Vec2::new(2.8, 0.0), 0.3, 0.9);
         let (d, _) = run(&cfg, &ShieldState::default(), &scene, FORWARD);
         assert_eq!(d.stage, Some(Stage::Collision), "{}", d.reason);
         assert!(d.masked_by[1].is_none() && d.masked_by[2].is_none());
         assert_ne!(d.executed, Action::Forward);
         let r = &d.risks_per_action[0];
         assert_eq!(r.dynamic_class, Some(crate::DangerClass::Person));
-        assert!((4..=6).contains(&r.dynamic_step.unwrap()), "time window around step 5");
+        assert!((6..=8).contains(&r.dynamic_step.unwrap()), "time window around step 7");
         assert!(
             d.reason.starts_with("FORWARD blocked: person predicted in path in"),
             "{}",
@@ -547,8 +600,8 @@ mod tests {
     #[test]
     fn aggregate_stage_shifts_logits_in_a_risky_scene() {
         let mut scene = Scene::new(mount(128, 64, -5.0), 12);
-        // About 12 m^2 of predicted vehicle 4-6 m ahead: well away from every footprint.
-        scene.vehicle_at(6, Vec2::new(5.0, 0.0), 2.0, 1.0);
+        // About 9 m^2 of predicted vehicle 3-6 m ahead in 0.5 s: away from every footprint.
+        scene.vehicle_at(1, Vec2::new(5.0, 0.0), 2.0, 1.0);
         let logits = [0.5, 0.0, 0.0, 0.0];
         let (d, _) = run(&config(), &ShieldState::default(), &scene, logits);
         assert!(d.aggregate_risk_m2 > 8.0, "{}", d.aggregate_risk_m2);
@@ -562,10 +615,12 @@ mod tests {
 
     #[test]
     fn hysteresis_holds_a_block_until_the_release_level() {
+        // A camera looking steeply down sees the ground from 0.39 m: an obstacle 0.55 m
+        // ahead is in view and in FORWARD's step.
         let cfg = config();
         let at = |v: f32| {
-            let mut scene = Scene::new(mount(128, 64, -5.0), 12);
-            scene.obstacle_at(Vec2::new(3.2, 0.0), 0.3, v);
+            let mut scene = Scene::new(mount(128, 64, -50.0), 12);
+            scene.obstacle_at(Vec2::new(0.75, 0.0), 0.2, v);
             scene
         };
         let (d, s) = run(&cfg, &ShieldState::default(), &at(0.25), FORWARD);
@@ -596,6 +651,7 @@ mod tests {
             camera: scene.mount,
             ego: ego(),
             uniform: None,
+            motion: None,
         };
         assert!(decide(&cfg, &ShieldState::default(), &input).is_err());
         let picks: Vec<Action> = [0.1, 0.3, 0.6, 0.9]
@@ -624,6 +680,7 @@ mod tests {
                     camera,
                     ego: ego(),
                     uniform: None,
+                motion: None,
                 },
             )
         };

@@ -20,17 +20,25 @@
 //!
 //! The camera cannot see the ground nearer than where the bottom image row meets it (about
 //! 2.6 m ahead for wayguard's head camera: 1.6 m high, 5 degrees down, 53 degree vertical
-//! view). For moving things the field continues every bottom-row pixel along the ground from
-//! where its ray meets the ground back to the person: a thing cut off by the image's bottom
-//! edge may stand anywhere in between, and a shield must assume the worst. Static masks are
-//! not continued: what is static and that near was in view a moment ago, and the person's
-//! cane covers that range.
+//! view). For vehicles the field continues every bottom-row pixel along the ground from where
+//! its ray meets the ground back to the person: a vehicle cut off by the image's bottom edge
+//! may stand anywhere in between, and a shield must assume the worst. People are not
+//! continued: every ray of such a fan passes the person, so a continued thing blocks every
+//! move whatever its bearing; done for people it froze the classical planner on the sidewalk
+//! (success 88 % -> 5 % in 20 episodes of `signalized-crossing`), while people walk at a few
+//! km/h and give way to a person with a cane (the simulator's walkers never enter the
+//! person's disc). Static hazards do not move, so what the camera saw of them is remembered
+//! ([`StaticMemory`]) and carried along with the person's motion: the ground under and just
+//! ahead of the person was in view a moment earlier. Static obstacles are placed only where
+//! they meet visible ground (see [`DangerField::build`]); placed by plain projection, their
+//! upper parts would leave phantom obstacles behind them that the person later walks into.
 
 use crate::config::FieldConfig;
 use crate::forecast::{DangerClass, DangerForecast, StaticMasks};
 use crate::ShieldError;
 use serde::{Deserialize, Serialize};
-use wayguard_sim::math::{Vec2, Vec3};
+use wayguard_sim::Pose;
+use wayguard_sim::math::{Vec2, Vec3, cos, sin};
 use wayguard_sim::render::camera::{Camera, CameraPose, Intrinsics};
 
 /// The head camera in the person's frame.
@@ -189,6 +197,14 @@ impl Grid {
         self.len() == 0
     }
 
+    /// The cell containing `p`, if any.
+    pub fn cell_at(&self, p: Vec2) -> Option<usize> {
+        let i = ((p.x - self.x0) / self.cell).floor();
+        let j = ((p.y - self.y0) / self.cell).floor();
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
+            .then(|| j as usize * self.nx + i as usize)
+    }
+
     pub fn centre(&self, index: usize) -> Vec2 {
         let (i, j) = (index % self.nx, index / self.nx);
         Vec2::new(
@@ -228,11 +244,44 @@ impl Grid {
 pub enum Seen {
     /// The cell's centre projects into the image.
     Observed,
-    /// Nearer than the nearest visible ground: moving things are continued into it from the
+    /// Nearer than the nearest visible ground: vehicles are continued into it from the
     /// bottom row.
     BelowImage,
-    /// Outside the view (to the side or behind): nothing is known.
+    /// Outside the view (to the side or behind): only remembered static hazards are known.
     Unseen,
+}
+
+/// The static part of past fields: every static hazard the camera saw, as points in the
+/// person's current frame, moved with the person (dead reckoning). Points keep their exact
+/// positions (no resampling, so no drift from the raster); a point is dropped when the camera
+/// sees its cell again (what is seen now wins) or when it leaves the field.
+#[derive(Clone, PartialEq, Default)]
+pub struct StaticMemory {
+    /// Position, obstacle probability, non-walkable probability.
+    pub points: Vec<(Vec2, f32, f32)>,
+}
+
+impl std::fmt::Debug for StaticMemory {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "StaticMemory {{ {} points }}", self.points.len())
+    }
+}
+
+impl StaticMemory {
+    /// The memory seen from the person's new pose, `motion` being that pose in the old frame.
+    pub fn moved(&self, motion: Pose) -> StaticMemory {
+        let (c, s) = (cos(motion.heading), sin(motion.heading));
+        StaticMemory {
+            points: self
+                .points
+                .iter()
+                .map(|&(p, o, n)| {
+                    let d = p - motion.pos;
+                    (Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y), o, n)
+                })
+                .collect(),
+        }
+    }
 }
 
 /// The metric danger field of one decision.
@@ -249,40 +298,44 @@ pub struct DangerField {
     obstacle: Vec<f32>,
     non_walkable: Vec<f32>,
     seen: Vec<Seen>,
+    /// The static hazards to remember for the next decision.
+    memory: StaticMemory,
 }
 
 const NONE: u32 = u32::MAX;
 
 impl DangerField {
     /// Projects the forecast and the static masks (already checked against the camera's
-    /// image size) onto the ground.
+    /// image size) onto the ground; static cells the camera does not see now take the
+    /// `remembered` hazards (already moved to the current frame) that lie in them.
     pub fn build(
         cfg: &FieldConfig,
         projector: &GroundProjector,
         forecast: &dyn DangerForecast,
         scene: &StaticMasks,
+        remembered: Option<&StaticMemory>,
     ) -> Self {
         let grid = Grid::new(cfg);
         let k = projector.intrinsics();
         let (w, h) = (k.width, k.height);
         let n = grid.len();
-        // The pixel each cell reads: for static masks only an observed pixel, for moving
-        // things also the continued bottom-row pixel.
-        let mut static_px = vec![NONE; n];
-        let mut dynamic_px = vec![NONE; n];
+        // The pixel each cell reads: an observed pixel, and for vehicles also the continued
+        // bottom-row pixel.
+        let mut observed_px = vec![NONE; n];
+        let mut vehicle_px = vec![NONE; n];
         let mut seen = vec![Seen::Unseen; n];
         for c in 0..n {
             let q = grid.centre(c);
             match projector.ground_to_pixel(q) {
                 Some((u, v)) if (0.0..w as f64).contains(&u) && (0.0..h as f64).contains(&v) => {
                     let px = (v as usize * w + u as usize) as u32;
-                    static_px[c] = px;
-                    dynamic_px[c] = px;
+                    observed_px[c] = px;
+                    vehicle_px[c] = px;
                     seen[c] = Seen::Observed;
                 }
                 _ => {
                     if let Some(col) = projector.continued_column(q) {
-                        dynamic_px[c] = ((h - 1) * w + col) as u32;
+                        vehicle_px[c] = ((h - 1) * w + col) as u32;
                         seen[c] = Seen::BelowImage;
                     }
                 }
@@ -299,21 +352,65 @@ impl DangerField {
             );
             let conf = forecast.confidence(s);
             let base = s * n;
-            for (c, &px) in dynamic_px.iter().enumerate() {
-                if px != NONE {
-                    let px = px as usize;
+            for c in 0..n {
+                if vehicle_px[c] != NONE {
+                    let px = vehicle_px[c] as usize;
                     vehicle[base + c] = mv[px] * conf[px];
-                    person[base + c] = mp[px] * conf[px];
                     confidence[base + c] = conf[px];
+                }
+                if observed_px[c] != NONE {
+                    let px = observed_px[c] as usize;
+                    person[base + c] = mp[px] * conf[px];
                 }
             }
         }
-        let gather = |mask: &[f32]| -> Vec<f32> {
-            static_px
-                .iter()
-                .map(|&px| if px == NONE { 0.0 } else { mask[px as usize] })
-                .collect()
-        };
+        let ground_p = |px: usize| (scene.walkable[px] + scene.non_walkable[px]).min(1.0);
+        let ground = |px: usize| ground_p(px) >= 0.5;
+        let mut obstacle = vec![0.0f32; n];
+        let mut non_walkable = vec![0.0f32; n];
+        let mut has_base = vec![false; n];
+        let mut memory = StaticMemory::default();
+        // Obstacles stand where they meet the ground: the lowest obstacle pixel of a column
+        // above visible ground (the base of a stixel, after Badino, Franke and Pfeiffer's
+        // "The Stixel World", 2009), with the probability that the pixel is an obstacle and
+        // the one below it ground. Its upper pixels would land behind it on the ground.
+        for v in 0..h - 1 {
+            for u in 0..w {
+                let (px, below) = (v * w + u, (v + 1) * w + u);
+                let base = scene.obstacle[px] * ground_p(below);
+                if base > 0.0
+                    && let Some(p) = projector.pixel_to_ground(u as f64 + 0.5, (v + 1) as f64)
+                    && let Some(c) = grid.cell_at(p)
+                {
+                    obstacle[c] = obstacle[c].max(base);
+                    has_base[c] = true;
+                    memory.points.push((p, base, 0.0));
+                }
+            }
+        }
+        for c in 0..n {
+            if observed_px[c] != NONE {
+                let v = scene.non_walkable[observed_px[c] as usize];
+                non_walkable[c] = v;
+                if v > 0.0 {
+                    memory.points.push((grid.centre(c), 0.0, v));
+                }
+            }
+        }
+        // What the camera saw before and cannot see now: cells out of view, or hidden behind
+        // something. Ground seen now clears them, and a base seen now replaces them.
+        for &(p, o, nw) in remembered.map_or(&[][..], |m| &m.points[..]) {
+            if let Some(c) = grid.cell_at(p) {
+                let px = observed_px[c];
+                if px == NONE || !(ground(px as usize) || has_base[c]) {
+                    obstacle[c] = obstacle[c].max(o);
+                    if px == NONE {
+                        non_walkable[c] = non_walkable[c].max(nw);
+                    }
+                    memory.points.push((p, o, nw));
+                }
+            }
+        }
         Self {
             grid,
             steps,
@@ -321,8 +418,9 @@ impl DangerField {
             vehicle,
             person,
             confidence,
-            obstacle: gather(&scene.obstacle),
-            non_walkable: gather(&scene.non_walkable),
+            obstacle,
+            non_walkable,
+            memory,
             seen,
         }
     }
@@ -350,6 +448,11 @@ impl DangerField {
 
     pub fn seen(&self, cell: usize) -> Seen {
         self.seen[cell]
+    }
+
+    /// The static hazards to remember for the next decision.
+    pub fn static_memory(&self) -> &StaticMemory {
+        &self.memory
     }
 
     /// The aggregate risk of Algorithm 3 in raster form: the area (m^2) predicted things are
@@ -415,17 +518,24 @@ mod tests {
     }
 
     #[test]
-    fn a_bottom_edge_thing_is_continued_to_the_person_and_statics_are_not() {
+    fn a_bottom_edge_vehicle_is_continued_to_the_person_and_obstacles_stand_on_their_base() {
         let m = mount();
         let proj = GroundProjector::new(&m).unwrap();
         let (w, h) = (128, 64);
-        let mut vehicle = vec![0.0; w * h];
-        // A vehicle covering the bottom rows of the middle columns.
-        for j in 50..64 {
-            for i in 60..68 {
-                vehicle[j * w + i] = 1.0;
+        let block = |rows: std::ops::Range<usize>| {
+            let mut img = vec![0.0f32; w * h];
+            for j in rows {
+                for i in 60..68 {
+                    img[j * w + i] = 1.0;
+                }
             }
-        }
+            img
+        };
+        // A vehicle covering the bottom rows of the middle columns, and an obstacle standing
+        // on the ground above it in the image (rows 40-51; its base, the bottom edge of row
+        // 51, meets the ground 1.6 / tan(5 deg + atan(20 / 64)) = 3.89 m ahead).
+        let vehicle = block(50..64);
+        let obstacle = block(40..52);
         let f = Forecast::new(
             w,
             h,
@@ -439,27 +549,56 @@ mod tests {
         )
         .unwrap();
         let scene = StaticMasks {
-            obstacle: vehicle,
+            walkable: obstacle.iter().map(|o| 1.0 - o).collect(),
+            obstacle,
             non_walkable: vec![0.0; w * h],
         };
         let cfg = ShieldConfig::preset("tuned").unwrap().field;
-        let field = DangerField::build(&cfg, &proj, &f, &scene);
+        let field = DangerField::build(&cfg, &proj, &f, &scene, None);
         let g = field.grid;
-        let at = |x: f64, y: f64| {
-            let i = ((x - g.x0) / g.cell) as usize;
-            let j = ((y - g.y0) / g.cell) as usize;
-            j * g.nx + i
-        };
+        let at = |x: f64, y: f64| g.cell_at(Vec2::new(x, y)).unwrap();
         let near = at(1.0, 0.0);
         assert_eq!(field.seen(near), Seen::BelowImage);
         assert_eq!(field.dynamic(0, DangerClass::Vehicle, near), 1.0);
-        assert_eq!(field.obstacle(near), 0.0, "static masks are not continued");
         let ahead = at(3.0, 0.0);
         assert_eq!(field.seen(ahead), Seen::Observed);
         assert_eq!(field.dynamic(0, DangerClass::Vehicle, ahead), 1.0);
-        assert_eq!(field.obstacle(ahead), 1.0);
         assert_eq!(field.dynamic(0, DangerClass::Vehicle, at(1.0, 0.9)), 0.0);
         assert_eq!(field.seen(at(0.5, 3.0)), Seen::Unseen);
         assert_eq!(field.seen(at(-0.5, 0.0)), Seen::Unseen);
+        assert_eq!(field.obstacle(at(3.89, 0.0)), 1.0, "the base");
+        assert_eq!(field.obstacle(ahead), 0.0, "ground in front of it");
+        assert_eq!(field.obstacle(at(4.5, 0.0)), 0.0, "its upper pixels are not obstacles");
+        // Walk 1 m forward and turn a quarter left: the base seen 3.89 m ahead is remembered
+        // 2.89 m to the right, where the camera no longer looks.
+        let memory = field.static_memory().moved(Pose {
+            pos: Vec2::new(1.0, 0.0),
+            heading: std::f64::consts::FRAC_PI_2,
+        });
+        let ground = StaticMasks {
+            obstacle: vec![0.0; w * h],
+            walkable: vec![1.0; w * h],
+            non_walkable: vec![0.0; w * h],
+        };
+        let later = DangerField::build(&cfg, &proj, &f, &ground, Some(&memory));
+        assert_eq!(later.seen(at(0.0, -2.89)), Seen::Unseen);
+        assert_eq!(later.obstacle(at(0.0, -2.89)), 1.0);
+        assert_eq!(later.static_memory().points.len(), memory.points.len());
+        // Turned back to face it, with the ground in view: what is seen now wins.
+        let back = later.static_memory().moved(Pose {
+            pos: Vec2::ZERO,
+            heading: -std::f64::consts::FRAC_PI_2,
+        });
+        let again = DangerField::build(&cfg, &proj, &f, &ground, Some(&back));
+        assert_eq!(again.obstacle(at(2.89, 0.0)), 0.0);
+        assert!(again.static_memory().points.is_empty());
+        // Standing still in front of it, the memory does not grow.
+        let mut still = field.static_memory().clone();
+        for _ in 0..5 {
+            still = DangerField::build(&cfg, &proj, &f, &scene, Some(&still))
+                .static_memory()
+                .clone();
+        }
+        assert_eq!(still.points.len(), field.static_memory().points.len());
     }
 }

@@ -2,16 +2,22 @@
 //!
 //! Moving things: STOP is never masked, so after any advice the person may stop; an action is
 //! therefore safe only if walking it for one decision and then standing still stays clear of
-//! predicted moving things for the whole horizon. The footprint at forecast step k is the
-//! person's disc (radius + d_safe) at every pose the person passes through between steps
-//! k - 1 and k along that motion (the exact primitive of `wayguard_sim::motion_primitive`,
-//! then standing), compared with the danger of step k and `time_window_steps` either side.
-//! It looks before it steps: the place the person will stand is ahead, where the camera
-//! looks, so a vehicle that will come to it is in view when it does, even one that a camera
-//! at that place, facing the same way, could not see coming from the side.
+//! predicted moving things for the whole horizon (the fallback sweep). It must also not walk
+//! into them if the person keeps it up (the held sweep), which is where a person ahead in the
+//! walking line shows: the camera sees people only from about 2.6 m on. At forecast step k
+//! each sweep's footprint is the person's disc (radius + d_safe) at every pose passed through
+//! between steps k - 1 and k (the exact primitive of `wayguard_sim::motion_primitive`),
+//! compared with the danger of step k and `time_window_steps` either side. The fallback sweep
+//! looks before it steps: the place the person will stand is ahead, where the camera looks,
+//! so a vehicle that will come to it is in view when it does, even one that a camera at that
+//! place, facing the same way, could not see coming from the side.
 //!
-//! Static hazards do not move; they matter only if the person walks into them, so they are
-//! checked along the action held for `static_horizon_s` (disc radius + static margin).
+//! Static hazards do not move; they matter only if the person walks into them, and the next
+//! decision can always stop or turn, so they are checked on the ground the one-decision move
+//! newly covers (disc radius + static margin, less the disc the person stands on), in the
+//! static field with its memory of what the camera saw before. A person already on
+//! non-walkable ground (stranded on the road) must be able to walk off it, so non-walkable
+//! ground then counts for nothing, as in the classical planner of `wayguard_sim::policy`.
 
 use crate::config::FootprintConfig;
 use crate::field::DangerField;
@@ -54,7 +60,8 @@ pub struct ActionRisk {
     pub static_risk: f32,
     pub static_kind: Option<StaticKind>,
     pub static_distance_m: f32,
-    /// Confidence-weighted probability integrated over footprint area and time, m^2 s.
+    /// Confidence-weighted probability integrated over the fallback footprint's area and
+    /// time, m^2 s.
     pub integrated: f32,
 }
 
@@ -97,14 +104,28 @@ impl Union {
     }
 }
 
-/// The risks of every action, in `Action::ALL` order.
+/// Whether the person stands on non-walkable ground: more than half of the cells under their
+/// disc are more likely non-walkable than not.
+pub fn is_stranded(field: &DangerField, radius: f64) -> bool {
+    let (mut on, mut all) = (0usize, 0usize);
+    field.grid.for_disc(Vec2::ZERO, radius, |c| {
+        all += 1;
+        if field.non_walkable(c) > 0.5 {
+            on += 1;
+        }
+    });
+    2 * on > all
+}
+
+/// The risks of every action, in `Action::ALL` order; `stranded` from [`is_stranded`].
 pub fn action_risks(
     field: &DangerField,
     cfg: &FootprintConfig,
     ego: &EgoParams,
+    stranded: bool,
 ) -> [ActionRisk; 4] {
     let mut union = Union::new(field.grid.len());
-    Action::ALL.map(|a| action_risk(field, cfg, ego, a, &mut union))
+    Action::ALL.map(|a| action_risk(field, cfg, ego, a, stranded, &mut union))
 }
 
 fn action_risk(
@@ -112,6 +133,7 @@ fn action_risk(
     cfg: &FootprintConfig,
     ego: &EgoParams,
     action: Action,
+    stranded: bool,
     union: &mut Union,
 ) -> ActionRisk {
     let origin = Pose {
@@ -134,68 +156,83 @@ fn action_risk(
     let radius = ego.radius + cfg.d_safe_m;
     let dt = field.step_s;
     let cell_area = (field.grid.cell * field.grid.cell) as f32;
-    let at = |t: f64| motion_primitive(origin, action, t.min(ego.decision_s), ego);
-    let mut standing_built = false;
-    for k in 0..field.steps {
-        let (t0, t1) = (k as f64 * dt, (k + 1) as f64 * dt);
-        if t0 >= ego.decision_s {
-            // Standing from here on: the union of the last step is the standing disc.
-            if !standing_built {
+    let held = |t: f64| motion_primitive(origin, action, t, ego);
+    let fallback = |t: f64| held(t.min(ego.decision_s));
+    // STOP held is STOP.
+    let sweeps: &[&dyn Fn(f64) -> Pose] = if action == Action::Stop {
+        &[&fallback]
+    } else {
+        &[&fallback, &held]
+    };
+    for (sweep, at) in sweeps.iter().enumerate() {
+        let mut standing_built = false;
+        for k in 0..field.steps {
+            let (t0, t1) = (k as f64 * dt, (k + 1) as f64 * dt);
+            if sweep == 0 && t0 >= ego.decision_s {
+                // Standing from here on: every later step has the same disc.
+                if !standing_built {
+                    union.start();
+                    union.add_disc(field, at(t1).pos, radius);
+                    standing_built = true;
+                }
+            } else {
                 union.start();
-                union.add_disc(field, at(t1).pos, radius);
-                standing_built = true;
+                let n = cfg.samples_per_step;
+                for j in 0..=n {
+                    let t = t0 + (t1 - t0) * j as f64 / n as f64;
+                    union.add_disc(field, at(t).pos, radius);
+                }
             }
-        } else {
-            union.start();
-            let n = cfg.samples_per_step;
-            for j in 0..=n {
-                let t = t0 + (t1 - t0) * j as f64 / n as f64;
-                union.add_disc(field, at(t).pos, radius);
-            }
-        }
-        let lo = k.saturating_sub(cfg.time_window_steps);
-        let hi = (k + cfg.time_window_steps).min(field.steps - 1);
-        for &c in &union.cells {
-            let here = field
-                .dynamic(k, DangerClass::Vehicle, c)
-                .max(field.dynamic(k, DangerClass::Person, c));
-            risk.integrated += here * cell_area * dt as f32;
-            for s in lo..=hi {
-                for class in DangerClass::ALL {
-                    let d = field.dynamic(s, class, c);
-                    // Ties go to the earliest step: the reason gives the soonest danger.
-                    if d > risk.dynamic
-                        || (d == risk.dynamic && d > 0.0 && risk.dynamic_step.is_some_and(|x| s < x))
-                    {
-                        risk.dynamic = d;
-                        risk.dynamic_class = Some(class);
-                        risk.dynamic_step = Some(s);
-                        risk.dynamic_confidence = field.confidence(s, c);
-                    }
-                    if class == DangerClass::Vehicle && d > risk.vehicle {
-                        risk.vehicle = d;
-                        risk.vehicle_step = Some(s);
+            let lo = k.saturating_sub(cfg.time_window_steps);
+            let hi = (k + cfg.time_window_steps).min(field.steps - 1);
+            for &c in &union.cells {
+                if sweep == 0 {
+                    let here = field
+                        .dynamic(k, DangerClass::Vehicle, c)
+                        .max(field.dynamic(k, DangerClass::Person, c));
+                    risk.integrated += here * cell_area * dt as f32;
+                }
+                for s in lo..=hi {
+                    for class in DangerClass::ALL {
+                        let d = field.dynamic(s, class, c);
+                        // Ties go to the earliest step: the reason gives the soonest danger.
+                        if d > risk.dynamic
+                            || (d == risk.dynamic
+                                && d > 0.0
+                                && risk.dynamic_step.is_some_and(|x| s < x))
+                        {
+                            risk.dynamic = d;
+                            risk.dynamic_class = Some(class);
+                            risk.dynamic_step = Some(s);
+                            risk.dynamic_confidence = field.confidence(s, c);
+                        }
+                        if class == DangerClass::Vehicle && d > risk.vehicle {
+                            risk.vehicle = d;
+                            risk.vehicle_step = Some(s);
+                        }
                     }
                 }
             }
         }
     }
-    let (speed, _) = ego.twist(action);
-    let length = speed * cfg.static_horizon_s;
-    let samples = ((length / (field.grid.cell / 2.0)).ceil() as usize).max(1);
     let static_radius = ego.radius + cfg.static_margin_m;
     union.start();
-    for j in 0..=samples {
-        let t = cfg.static_horizon_s * j as f64 / samples as f64;
-        let p = motion_primitive(origin, action, t, ego).pos;
-        union.add_disc(field, p, static_radius);
+    let n = cfg.samples_per_step;
+    for j in 0..=n {
+        let t = ego.decision_s * j as f64 / n as f64;
+        union.add_disc(field, motion_primitive(origin, action, t, ego).pos, static_radius);
     }
     for &c in &union.cells {
+        let q = field.grid.centre(c);
+        if q.norm() <= ego.radius {
+            continue;
+        }
+        let non_walkable = if stranded { 0.0 } else { field.non_walkable(c) };
         for (kind, v) in [
             (StaticKind::Obstacle, field.obstacle(c)),
-            (StaticKind::NonWalkable, field.non_walkable(c)),
+            (StaticKind::NonWalkable, non_walkable),
         ] {
-            let distance = field.grid.centre(c).norm() as f32;
+            let distance = q.norm() as f32;
             // Ties go to the nearest cell: the reason gives the hazard's near edge.
             if v > risk.static_risk
                 || (v == risk.static_risk && v > 0.0 && distance < risk.static_distance_m)

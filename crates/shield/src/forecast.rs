@@ -110,15 +110,18 @@ impl DangerForecast for Forecast {
     }
 }
 
-/// The current static masks from perception.
+/// The current static masks from perception. `walkable + non_walkable` is the probability
+/// that a pixel shows ground at all (it must not exceed 1).
 #[derive(Clone, Debug, PartialEq)]
 pub struct StaticMasks {
     /// Probability that each pixel shows a static obstacle (building, wall, fence, pole,
     /// vegetation, a parked vehicle...).
     pub obstacle: Vec<f32>,
+    /// Probability that each pixel shows ground the person may walk on (sidewalk, crossing,
+    /// terrain).
+    pub walkable: Vec<f32>,
     /// Probability that each pixel shows ground the person must not walk on (the carriageway
-    /// outside a crossing). Pixels that show no ground are 0 here: what stands on the ground
-    /// is in `obstacle` or in the forecast.
+    /// outside a crossing).
     pub non_walkable: Vec<f32>,
 }
 
@@ -194,7 +197,15 @@ pub fn check_forecast(
 
 pub fn check_static(s: &StaticMasks, width: usize, height: usize) -> Result<(), ShieldError> {
     check_image("static obstacle mask", &s.obstacle, width * height)?;
-    check_image("non-walkable mask", &s.non_walkable, width * height)
+    check_image("walkable mask", &s.walkable, width * height)?;
+    check_image("non-walkable mask", &s.non_walkable, width * height)?;
+    if let Some(i) = (0..s.walkable.len()).find(|&i| s.walkable[i] + s.non_walkable[i] > 1.0 + 1e-4) {
+        return Err(ShieldError::Invalid(format!(
+            "pixel {i}: walkable {} + non-walkable {} exceeds 1",
+            s.walkable[i], s.non_walkable[i]
+        )));
+    }
+    Ok(())
 }
 
 /// Algorithm 3's mean prediction confidence: the mean over predicted objects, here the

@@ -1,7 +1,7 @@
 //! Property tests of the shield's safety claim, on random danger fields and random logits.
 //!
-//! The footprint check is re-derived here by brute force: every cell of the field with any
-//! danger is tested against the disc at every sampled pose of the action (poses from
+//! The footprint check is re-derived here by brute force: every cell of the field is tested
+//! against the disc at every sampled pose of both sweeps of the action (poses from
 //! `motion_primitive` directly), so that the raster walk, the unions, the time window, the
 //! thresholds and the selection in the shield are all checked against an independent sweep.
 
@@ -86,6 +86,7 @@ fn run(config: &ShieldConfig, state: &ShieldState, scene: &Scene, logits: [f64; 
             camera: scene.mount,
             ego: ego(),
             uniform: None,
+            motion: None,
         },
     )
     .unwrap()
@@ -96,7 +97,7 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
     let forecast = scene.forecast();
     let statics = scene.statics();
     let projector = GroundProjector::new(&scene.mount).unwrap();
-    let field = DangerField::build(&config.field, &projector, &forecast, &statics);
+    let field = DangerField::build(&config.field, &projector, &forecast, &statics, None);
     let g = field.grid;
     let e = ego();
     let fp = &config.footprint;
@@ -106,12 +107,13 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
     };
     let (mut dynamic, mut stat) = (0.0f32, 0.0f32);
     let r = e.radius + fp.d_safe_m;
-    for k in 0..field.steps {
+    for (k, held) in (0..field.steps).flat_map(|k| [(k, false), (k, true)]) {
         let n = fp.samples_per_step;
         let poses: Vec<Vec2> = (0..=n)
             .map(|j| {
                 let t = (k as f64 + j as f64 / n as f64) * field.step_s;
-                motion_primitive(origin, action, t.min(e.decision_s), &e).pos
+                let t = if held { t } else { t.min(e.decision_s) };
+                motion_primitive(origin, action, t, &e).pos
             })
             .collect();
         let lo = k.saturating_sub(fp.time_window_steps);
@@ -128,18 +130,22 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
             }
         }
     }
-    let (speed, _) = e.twist(action);
-    let samples = ((speed * fp.static_horizon_s / (g.cell / 2.0)).ceil() as usize).max(1);
-    let path: Vec<Vec2> = (0..=samples)
-        .map(|j| {
-            motion_primitive(origin, action, fp.static_horizon_s * j as f64 / samples as f64, &e)
-                .pos
-        })
+    // Static hazards: FORWARD's one-decision step, less the disc the person stands on;
+    // non-walkable ground does not count for a person standing on it.
+    let n = fp.samples_per_step;
+    let step: Vec<Vec2> = (0..=n)
+        .map(|j| motion_primitive(origin, action, e.decision_s * j as f64 / n as f64, &e).pos)
         .collect();
     let rs = e.radius + fp.static_margin_m;
+    let under: Vec<usize> = (0..g.len())
+        .filter(|c| g.centre(*c).norm() <= e.radius)
+        .collect();
+    let stranded = 2 * under.iter().filter(|c| field.non_walkable(**c) > 0.5).count() > under.len();
     for c in 0..g.len() {
-        let v = field.obstacle(c).max(field.non_walkable(c));
-        if v > stat && path.iter().any(|p| p.distance(g.centre(c)) <= rs) {
+        let q = g.centre(c);
+        let road = if stranded { 0.0 } else { field.non_walkable(c) };
+        let v = field.obstacle(c).max(road);
+        if v > stat && q.norm() > e.radius && step.iter().any(|p| p.distance(q) <= rs) {
             stat = v;
         }
     }
@@ -169,7 +175,7 @@ proptest! {
         config.stages.uncertainty = uncertainty;
         config.stages.aggregate_risk = aggregate;
         let sc = scene(&blobs, &strips, confidence);
-        let state = ShieldState { blocked: previously };
+        let state = ShieldState { blocked: previously, ..ShieldState::default() };
         let (d, next) = run(&config, &state, &sc, logits);
         let t = config.thresholds;
         let limits = |a: Action| if previously[a.index()] {
@@ -177,10 +183,11 @@ proptest! {
         } else {
             (t.dynamic_block, t.static_block)
         };
+        // Turns are not blocked by static hazards (a person turns on the spot next to one).
         let feasible = |a: Action| {
             let (dy, st) = brute_force(&config, &sc, a);
             let (ld, ls) = limits(a);
-            dy <= ld && st <= ls
+            dy <= ld && (a != Action::Forward || st <= ls)
         };
         prop_assert!(d.shielded_logits[Action::Stop.index()].is_some(), "STOP is never masked");
         if d.executed != Action::Stop {
@@ -221,7 +228,7 @@ proptest! {
         if unique {
             prop_assert_eq!(d.executed, best);
         }
-        prop_assert_eq!(next, ShieldState::default());
+        prop_assert_eq!(next.blocked, [false; 4]);
     }
 
     /// Same inputs, same output: no hidden state, no clock.
@@ -233,7 +240,7 @@ proptest! {
         previously in prop::array::uniform4(any::<bool>()),
     ) {
         let config = small_config();
-        let state = ShieldState { blocked: previously };
+        let state = ShieldState { blocked: previously, ..ShieldState::default() };
         let a = run(&config, &state, &scene(&blobs, &strips, 0.8), logits);
         let b = run(&config, &state, &scene(&blobs, &strips, 0.8), logits);
         prop_assert_eq!(a, b);

@@ -34,6 +34,7 @@ pub struct Scene {
     pub person: Vec<Vec<f32>>,
     pub confidence: Vec<Vec<f32>>,
     pub obstacle: Vec<f32>,
+    pub walkable: Vec<f32>,
     pub non_walkable: Vec<f32>,
 }
 
@@ -47,6 +48,7 @@ impl Scene {
             person: vec![vec![0.0; n]; steps],
             confidence: vec![vec![1.0; n]; steps],
             obstacle: vec![0.0; n],
+            walkable: vec![1.0; n],
             non_walkable: vec![0.0; n],
         }
     }
@@ -78,14 +80,25 @@ impl Scene {
         Self::paint_ground(&self.projector, &mut self.person[step], w, c, r, value);
     }
 
+    /// A flat obstacle: it stands where its near edge meets the ground.
     pub fn obstacle_at(&mut self, c: Vec2, r: f64, value: f32) {
         let w = self.width();
         Self::paint_ground(&self.projector, &mut self.obstacle, w, c, r, value);
+        self.settle_ground();
     }
 
     pub fn non_walkable_at(&mut self, c: Vec2, r: f64, value: f32) {
         let w = self.width();
         Self::paint_ground(&self.projector, &mut self.non_walkable, w, c, r, value);
+        self.settle_ground();
+    }
+
+    /// What is not obstacle or non-walkable ground is walkable ground.
+    fn settle_ground(&mut self) {
+        for k in 0..self.walkable.len() {
+            self.walkable[k] = (1.0 - self.obstacle[k] - self.non_walkable[k]).max(0.0);
+            self.non_walkable[k] = self.non_walkable[k].min(1.0 - self.obstacle[k]);
+        }
     }
 
     /// A vehicle filling image columns `x0..x1` from row `y0` to the bottom edge.
@@ -115,6 +128,7 @@ impl Scene {
     pub fn statics(&self) -> StaticMasks {
         StaticMasks {
             obstacle: self.obstacle.clone(),
+            walkable: self.walkable.clone(),
             non_walkable: self.non_walkable.clone(),
         }
     }

@@ -14,8 +14,9 @@
 //! which makes them slightly larger, never smaller.
 //!
 //! The scene masks come from one rendered frame: static obstacles (buildings, walls, fences,
-//! poles, signs, lights, vegetation and parked vehicles) and ground the person must not walk
-//! on (road and parking outside crossings, decided from the ground point of each pixel).
+//! poles, signs, lights, vegetation and parked vehicles), and ground the person may or must
+//! not walk on (sidewalks, crossings and terrain; road and parking outside crossings),
+//! decided from the ground point of each pixel.
 
 use crate::labels::id;
 use crate::math::{Vec2, Vec3};
@@ -50,6 +51,8 @@ pub struct StepMasks {
 #[derive(Clone, Debug, PartialEq)]
 pub struct SceneMasks {
     pub obstacle: Vec<f32>,
+    /// Ground the person may walk on: sidewalks, crossings, terrain.
+    pub walkable: Vec<f32>,
     /// Ground the person must not walk on: road and parking outside crossings.
     pub non_walkable: Vec<f32>,
 }
@@ -113,6 +116,7 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
     let (w, h) = (frame.width(), frame.height());
     let n = w * h;
     let mut obstacle = vec![0.0; n];
+    let mut walkable = vec![0.0; n];
     let mut non_walkable = vec![0.0; n];
     let mut depth = frame.depth.clone();
     for k in 0..n {
@@ -141,7 +145,9 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
                 let p = camera.pose.position
                     + camera.ray(i as f64 + 0.5, j as f64 + 0.5) * frame.depth[k] as f64;
                 let g = world.town.ground_at(p.xy());
-                if !(g.is_walkway() || g == Ground::Terrain) {
+                if g.is_walkway() || g == Ground::Terrain {
+                    walkable[k] = 1.0;
+                } else {
                     non_walkable[k] = 1.0;
                 }
             }
@@ -151,6 +157,7 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
     (
         SceneMasks {
             obstacle,
+            walkable,
             non_walkable,
         },
         depth,

@@ -173,6 +173,16 @@ mod tests {
         let err = load_into(&mut other, &path).unwrap_err().to_string();
         assert!(err.contains("m.safetensors"), "{err}");
 
+        // A model whose weights hold a NaN.
+        let mut broken = config.init(&device);
+        let w = broken.backbone.stem.conv.weight.val();
+        let nan = w.clone().mask_fill(w.ones_like().equal_elem(1.0), f32::NAN);
+        broken.backbone.stem.conv.weight = burn::module::Param::from_tensor(nan);
+        let nan_path = dir.join("nan.safetensors");
+        save(&broken, &config, &nan_path).unwrap();
+        let err = load(&nan_path, &device).unwrap_err().to_string();
+        assert!(err.contains("nan.safetensors") && err.contains("NaN"), "{err}");
+
         // Not a model file at all.
         let junk = dir.join("junk.safetensors");
         std::fs::write(&junk, b"not safetensors").unwrap();

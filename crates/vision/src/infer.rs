@@ -89,6 +89,8 @@ pub fn run_batch(
 /// network runs at `input`).
 pub struct Panoptic {
     pub net: PanopticNet,
+    /// Traffic-light state classifier; without it `lights` stay empty.
+    pub signals: Option<(crate::signal::SignalNet, crate::signal::Thresholds)>,
     pub input: (usize, usize),
     pub post: crate::postprocess::PostConfig,
     pub offset_scale: f32,
@@ -99,6 +101,7 @@ impl Panoptic {
     pub fn new(net: PanopticNet, (height, width): (usize, usize), device: Device) -> Self {
         Self {
             net: net.fold_batch_norms(),
+            signals: None,
             input: (height, width),
             post: crate::postprocess::PostConfig::default(),
             offset_scale: crate::loss::LossConfig::default().offset_scale as f32,
@@ -135,7 +138,27 @@ impl Panoptic {
         height: usize,
     ) -> crate::postprocess::PanopticFrame {
         let raw = self.raw(rgb, width, height);
-        let f = crate::postprocess::panoptic(&raw, &self.post);
+        let mut f = self.resized(crate::postprocess::panoptic(&raw, &self.post), width, height);
+        if let Some((net, thresholds)) = &self.signals {
+            f.lights = crate::signal::classify_lights(
+                net,
+                thresholds,
+                rgb,
+                &f.semantic,
+                width,
+                height,
+                &self.device,
+            );
+        }
+        f
+    }
+
+    fn resized(
+        &self,
+        f: crate::postprocess::PanopticFrame,
+        width: usize,
+        height: usize,
+    ) -> crate::postprocess::PanopticFrame {
         if (f.width, f.height) == (width, height) {
             return f;
         }
@@ -155,6 +178,7 @@ impl Panoptic {
                 })
                 .collect(),
             center_heatmap: resize_nearest(&f.center_heatmap, f.width, f.height, width, height, 1),
+            lights: f.lights,
         }
     }
 }

@@ -15,6 +15,7 @@ pub mod model;
 pub mod onnx;
 pub mod overlay;
 pub mod postprocess;
+pub mod signal;
 pub mod targets;
 pub mod train;
 pub mod weights;

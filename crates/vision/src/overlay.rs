@@ -36,6 +36,28 @@ pub fn overlay(rgb: &[u8], frame: &PanopticFrame) -> Vec<u8> {
             }
         }
     }
+    // Traffic-light boxes coloured by the pedestrian head's state (grey: unknown).
+    for l in &frame.lights {
+        let c = match l.pedestrian {
+            crate::signal::LightState::Stop => [255, 0, 0],
+            crate::signal::LightState::Wait => [255, 200, 0],
+            crate::signal::LightState::Go => [0, 255, 0],
+            crate::signal::LightState::Unknown => [160, 160, 160],
+        };
+        let [x0, y0, x1, y1] = l.bbox.map(|v| v as usize);
+        let (x0, y0) = (x0.saturating_sub(1), y0.saturating_sub(1));
+        let (x1, y1) = ((x1 + 1).min(w - 1), (y1 + 1).min(h - 1));
+        for x in x0..=x1 {
+            for y in [y0, y1] {
+                out[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&c);
+            }
+        }
+        for y in y0..=y1 {
+            for x in [x0, x1] {
+                out[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&c);
+            }
+        }
+    }
     for inst in &frame.instances {
         let (cy, cx) = (inst.center.0.round() as i64, inst.center.1.round() as i64);
         for d in -3i64..=3 {
@@ -77,6 +99,7 @@ mod tests {
                 area: 16,
             }],
             center_heatmap: vec![0.0; w * h],
+            lights: Vec::new(),
         };
         let out = overlay(&vec![0u8; w * h * 3], &frame);
         let px = |x: usize, y: usize| &out[(y * w + x) * 3..(y * w + x) * 3 + 3];

@@ -79,6 +79,8 @@ pub struct PanopticFrame {
     pub instances: Vec<Instance>,
     /// Heatmap value per pixel, for overlays.
     pub center_heatmap: Vec<f32>,
+    /// Traffic-light segments with their classified states (empty without a classifier).
+    pub lights: Vec<crate::signal::TrafficLight>,
 }
 
 /// Separable max filter (rows then columns), window `k` (odd), edges clamped.
@@ -211,6 +213,7 @@ pub fn panoptic(raw: &RawOutput, cfg: &PostConfig) -> PanopticFrame {
         instance,
         instances,
         center_heatmap: raw.center.clone(),
+        lights: Vec::new(),
     }
 }
 

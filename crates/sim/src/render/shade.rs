@@ -95,11 +95,9 @@ const STREET_LAMP_RANGE_M: f32 = 18.0;
 const HEADLIGHT_COLOR: [f32; 3] = [1.0, 0.96, 0.86];
 const HEADLIGHT_INTENSITY: f32 = 25.0;
 const HEADLIGHT_RANGE_M: f32 = 30.0;
-/// Where a street light's lamp hangs, from the pole's centre along its arm (+x, see
-/// `things::street_light`: the lamp's box spans 0.95-1.4 m along the arm and its bottom is
-/// 0.2 m below the pole's top).
-const STREET_LAMP_ALONG_ARM_M: f64 = 1.175;
-const STREET_LAMP_BELOW_TOP_M: f64 = 0.25;
+/// The light sits just under the lamp box that `things::street_light` draws.
+const STREET_LAMP_ALONG_ARM_M: f64 = super::things::STREET_LAMP_ALONG_ARM_M;
+const STREET_LAMP_BELOW_TOP_M: f64 = super::things::STREET_LAMP_BOTTOM_BELOW_TOP_M + 0.05;
 
 impl PointLight {
     /// A light shining all round.

@@ -1378,6 +1378,12 @@ const BENCH_LEG_HALF: f64 = 0.03;
 const POLE_SIDES: usize = 8;
 const STREET_LIGHT_POLE_RADIUS: f64 = 0.08;
 const STREET_LIGHT_ARM: f64 = 1.4;
+const STREET_LAMP_LENGTH: f64 = 0.45;
+/// Where a street light's lamp box is centred along its arm, from the pole's axis; the shader
+/// puts the light there.
+pub const STREET_LAMP_ALONG_ARM_M: f64 = STREET_LIGHT_ARM - STREET_LAMP_LENGTH / 2.0;
+/// How far the lamp box's bottom hangs below the pole's top.
+pub const STREET_LAMP_BOTTOM_BELOW_TOP_M: f64 = 0.2;
 const STREET_LIGHT_GLOW: f32 = 1.0;
 const SIGN_POLE_RADIUS: f64 = 0.04;
 const SIGN_SIZE: f64 = 0.6;
@@ -1604,7 +1610,11 @@ pub fn street_light_facing(
     );
     f.block(
         mesh,
-        Vec3::new(STREET_LIGHT_ARM - 0.45, -0.15, height - 0.2),
+        Vec3::new(
+            STREET_LIGHT_ARM - STREET_LAMP_LENGTH,
+            -0.15,
+            height - STREET_LAMP_BOTTOM_BELOW_TOP_M,
+        ),
         Vec3::new(STREET_LIGHT_ARM, 0.15, height - 0.06),
         lamp_s,
     );
