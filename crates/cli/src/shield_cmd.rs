@@ -140,10 +140,7 @@ fn explain_log(args: ExplainArgs, json: bool) -> Result<()> {
     for (stage, n) in &e.interventions_by_stage {
         println!("  interventions, {:<13}{:>8}", stage.name(), n);
     }
-    println!(
-        "  evade flags                 {:>8}",
-        e.evade
-    );
+    println!("  evade flags                 {:>8}", e.evade);
     if !e.top_reasons.is_empty() {
         println!("  top override reasons:");
         for (reason, n) in &e.top_reasons {
@@ -223,7 +220,8 @@ pub fn sim_run(
     if let Some(path) = per_episode {
         let mut text = String::new();
         for (index, e) in eps.iter().enumerate() {
-            let line = serde_json::json!({ "episode": index, "stats": e.stats, "shield": e.shield });
+            let line =
+                serde_json::json!({ "episode": index, "stats": e.stats, "shield": e.shield });
             text.push_str(&serde_json::to_string(&line)?);
             text.push('\n');
         }
@@ -240,7 +238,13 @@ pub fn sim_run(
 }
 
 /// `sim table --shield gt`: every scenario preset, one Markdown row each.
-pub fn table(shield: &ShieldArgs, episodes: usize, policy: &str, seed: u64, json: bool) -> Result<()> {
+pub fn table(
+    shield: &ShieldArgs,
+    episodes: usize,
+    policy: &str,
+    seed: u64,
+    json: bool,
+) -> Result<()> {
     if shield.audit.is_some() {
         bail!("--audit works with `sim run` only");
     }
@@ -314,4 +318,60 @@ pub fn bench(args: BenchShieldArgs, json: bool) -> Result<()> {
         s.min, s.median, s.max
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(shield: ShieldSource, audit: Option<PathBuf>) -> ShieldArgs {
+        ShieldArgs {
+            shield,
+            shield_preset: "tuned".into(),
+            shield_config: None,
+            audit,
+        }
+    }
+
+    #[test]
+    fn a_shielded_run_writes_an_audit_log_that_explain_reads() {
+        let dir = std::env::temp_dir().join(format!("wayguard-shield-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("audit.jsonl");
+        let scenario = Scenario::load_with_text(
+            "signalized-crossing",
+            "[episode]\ntimeout_factor = 1.0\ntimeout_min_s = 30.0\ngoal_distance_m = [20.0, 25.0]\n",
+        )
+        .unwrap();
+        let a = args(ShieldSource::Gt, Some(log.clone()));
+        assert!(a.active().unwrap());
+        sim_run(&scenario, &a, "random", 1, 3, None, true).unwrap();
+        let text = std::fs::read_to_string(&log).unwrap();
+        let lines = text.lines().count();
+        assert!(lines > 10, "{lines} audit lines");
+        let e = explain(text.as_bytes(), 3).unwrap();
+        assert_eq!((e.decisions, e.episodes), (lines, 1));
+        explain_log(
+            ExplainArgs {
+                log: log.clone(),
+                top: 3,
+            },
+            false,
+        )
+        .unwrap();
+        std::fs::write(&log, "not json\n").unwrap();
+        let err = explain_log(ExplainArgs { log, top: 3 }, false).unwrap_err();
+        assert!(format!("{err:#}").contains("line 1"), "{err:#}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn audit_without_the_shield_is_an_error() {
+        assert!(
+            args(ShieldSource::Off, Some("x.jsonl".into()))
+                .active()
+                .is_err()
+        );
+        assert!(!args(ShieldSource::Off, None).active().unwrap());
+    }
 }

@@ -335,7 +335,13 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     if args.shield.active()? {
-        return crate::shield_cmd::table(&args.shield, args.episodes, &args.policy, args.seed, json);
+        return crate::shield_cmd::table(
+            &args.shield,
+            args.episodes,
+            &args.policy,
+            args.seed,
+            json,
+        );
     }
     let names = wayguard_sim::scenario::preset_names();
     let bar = progress(

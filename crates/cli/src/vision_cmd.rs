@@ -167,25 +167,20 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
         resume: a.resume,
         git_commit: &commit,
     };
-    let net = train(
-        &job,
-        &Device::flex(),
-        &mut validator,
-        &mut |r| {
-            bar.set_position(r.step);
-            bar.set_message(format!(
-                "lr {:.2e} loss {:.3} (sem {:.3} aux {:.3} ctr {:.5} off {:.3}) {:.2} it/s skipped {}",
-                r.lr,
-                r.losses["total"],
-                r.losses["semantic"],
-                r.losses["aux"],
-                r.losses["center"],
-                r.losses["offset"],
-                r.steps_per_s,
-                r.skipped_total
-            ));
-        },
-    )?;
+    let net = train(&job, &Device::flex(), &mut validator, &mut |r| {
+        bar.set_position(r.step);
+        bar.set_message(format!(
+            "lr {:.2e} loss {:.3} (sem {:.3} aux {:.3} ctr {:.5} off {:.3}) {:.2} it/s skipped {}",
+            r.lr,
+            r.losses["total"],
+            r.losses["semantic"],
+            r.losses["aux"],
+            r.losses["center"],
+            r.losses["offset"],
+            r.steps_per_s,
+            r.skipped_total
+        ));
+    })?;
     bar.finish();
     let counts = net.param_counts();
     println!(
@@ -272,7 +267,12 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         panels.extend(panels_from_jsonl(&val, "step")?);
     }
     let out = a.out.unwrap_or_else(|| dir.join("curves.png"));
-    draw(&panels, &format!("training curves: {}", dir.display()), 3, &out)?;
+    draw(
+        &panels,
+        &format!("training curves: {}", dir.display()),
+        3,
+        &out,
+    )?;
     println!("wrote {}", out.display());
     Ok(())
 }
@@ -335,10 +335,15 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
         model.signals = Some((signals, wayguard_vision::signal::Thresholds::default()));
     }
     let inputs = pngs_under(&a.input)?;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("{}: cannot create", a.out.display()))?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let mut lights = Vec::new();
     let categories = Categories::cityscapes();
-    let mut coco = CocoWriter::new(&a.out.join("panoptic"), categories.clone(), Side::Prediction);
+    let mut coco = CocoWriter::new(
+        &a.out.join("panoptic"),
+        categories.clone(),
+        Side::Prediction,
+    );
     let bar = ProgressBar::new(inputs.len() as u64);
     for (i, path) in inputs.iter().enumerate() {
         let img = read_png(path)?;
@@ -360,7 +365,12 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
             .trim_end_matches("_leftImg8bit")
             .to_owned();
         let overlay = wayguard_vision::overlay::overlay(&rgb, &frame);
-        write_rgb(&a.out.join(format!("{stem}_overlay.png")), img.width, img.height, &overlay)?;
+        write_rgb(
+            &a.out.join(format!("{stem}_overlay.png")),
+            img.width,
+            img.height,
+            &overlay,
+        )?;
         write_gray8(
             &a.out.join(format!("{stem}_pred_labelTrainIds.png")),
             img.width,
@@ -433,9 +443,10 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
     let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
     let data = expand_home(&a.data);
-    let total = a.limit.unwrap_or(usize::MAX).min(
-        wayguard_vision::data::FrameList::cityscapes(&data, &a.split)?.len(),
-    );
+    let total = a
+        .limit
+        .unwrap_or(usize::MAX)
+        .min(wayguard_vision::data::FrameList::cityscapes(&data, &a.split)?.len());
     let bar = ProgressBar::new(total as u64);
     bar.set_style(
         ProgressStyle::with_template("eval perception [{bar:30}] {pos}/{len} frames ({eta} left)")
@@ -526,15 +537,25 @@ pub fn train_signals(a: TrainSignalsArgs, json: bool) -> Result<()> {
     let val_set = samples(&expand_home(&a.val), &a.val_split, None)?;
     let bar = ProgressBar::new(a.steps as u64);
     bar.set_style(
-        ProgressStyle::with_template("train signals {pos}/{len} [{bar:30}] {per_sec} ETA {eta} {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "train signals {pos}/{len} [{bar:30}] {per_sec} ETA {eta} {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
     );
     let started = std::time::Instant::now();
-    let net = train(&train_set, a.steps, a.batch_size, a.lr, a.seed, &device, |s, loss| {
-        bar.set_position(s as u64);
-        bar.set_message(format!("loss {loss:.4}"));
-    });
+    let net = train(
+        &train_set,
+        a.steps,
+        a.batch_size,
+        a.lr,
+        a.seed,
+        &device,
+        |s, loss| {
+            bar.set_position(s as u64);
+            bar.set_message(format!("loss {loss:.4}"));
+        },
+    );
     bar.finish_and_clear();
     let probs = predict(&net, &val_set.crops, &device);
     let t = Thresholds::default();

@@ -32,7 +32,9 @@ use std::time::Instant;
 use wayguard_forecast::data::{SeqData, Source};
 use wayguard_forecast::model::{ForecastNet, ModelConfig};
 use wayguard_forecast::train::Validator;
-use wayguard_forecast::{ConvGruForecaster, DYNAMIC_CHANNELS, Forecast, ForecastError, Forecaster, MaskFrame};
+use wayguard_forecast::{
+    ConvGruForecaster, DYNAMIC_CHANNELS, Forecast, ForecastError, Forecaster, MaskFrame,
+};
 
 pub const CALIBRATION_BINS: usize = 10;
 
@@ -199,7 +201,11 @@ pub fn score(
     let total = (k * n).max(1) as f64;
     SequenceScores {
         iou: mean_defined(iou.iter().copied()),
-        dice: mean_defined(counts.iter().map(|c| ratio(2 * c.tp, 2 * c.tp + c.fp + c.fn_))),
+        dice: mean_defined(
+            counts
+                .iter()
+                .map(|c| ratio(2 * c.tp, 2 * c.tp + c.fp + c.fn_)),
+        ),
         precision: mean_defined(counts.iter().map(|c| ratio(c.tp, c.tp + c.fp))),
         recall: mean_defined(counts.iter().map(|c| ratio(c.tp, c.tp + c.fn_))),
         temporal_consistency: tc,
@@ -271,7 +277,12 @@ pub struct MethodReport {
 }
 
 impl MethodReport {
-    fn new(method: &str, scores: Vec<SequenceScores>, all: &Calibration, dynamic: &Calibration) -> Self {
+    fn new(
+        method: &str,
+        scores: Vec<SequenceScores>,
+        all: &Calibration,
+        dynamic: &Calibration,
+    ) -> Self {
         let s = &scores;
         let iou = stat(s.iter().map(|x| x.iou));
         let dice = stat(s.iter().map(|x| x.dice));
@@ -330,7 +341,11 @@ pub struct Margin {
     pub last_step_sequences: usize,
 }
 
-fn paired(a: &[SequenceScores], b: &[SequenceScores], pick: impl Fn(&SequenceScores) -> Option<f64>) -> Vec<f64> {
+fn paired(
+    a: &[SequenceScores],
+    b: &[SequenceScores],
+    pick: impl Fn(&SequenceScores) -> Option<f64>,
+) -> Vec<f64> {
     a.iter()
         .zip(b)
         .filter_map(|(x, y)| Some(pick(x)? - pick(y)?))
@@ -362,11 +377,21 @@ pub fn evaluate(
         .clone();
     for f in forecasters.iter() {
         let s = f.spec();
-        if (s.width, s.height, s.future, s.past) != (first.width, first.height, first.future, first.past) {
+        if (s.width, s.height, s.future, s.past)
+            != (first.width, first.height, first.future, first.past)
+        {
             return Err(ForecastError::Input(format!(
                 "{} forecasts {} steps of {}x{} from {} frames; {} forecasts {} of {}x{} from {}",
-                f.name(), s.future, s.width, s.height, s.past,
-                forecasters[0].name(), first.future, first.width, first.height, first.past
+                f.name(),
+                s.future,
+                s.width,
+                s.height,
+                s.past,
+                forecasters[0].name(),
+                first.future,
+                first.width,
+                first.height,
+                first.past
             )));
         }
     }
@@ -404,7 +429,9 @@ pub fn evaluate(
     if let Some(learned) = methods.iter().find(|m| m.method == "convgru") {
         for b in methods.iter().filter(|m| m.method != "convgru") {
             let gain = paired(&learned.scores, &b.scores, |x| x.iou);
-            let last = paired(&learned.scores, &b.scores, |x| x.iou_per_step.last().copied().flatten());
+            let last = paired(&learned.scores, &b.scores, |x| {
+                x.iou_per_step.last().copied().flatten()
+            });
             margins.push(Margin {
                 method: learned.method.clone(),
                 baseline: b.method.clone(),
@@ -429,9 +456,15 @@ impl ForecastReport {
     pub fn to_json(&self) -> serde_json::Value {
         let mut obj = serde_json::Map::new();
         for m in &self.methods {
-            obj.insert(m.method.clone(), serde_json::to_value(m).expect("serialises"));
+            obj.insert(
+                m.method.clone(),
+                serde_json::to_value(m).expect("serialises"),
+            );
         }
-        obj.insert("margins".into(), serde_json::to_value(&self.margins).expect("serialises"));
+        obj.insert(
+            "margins".into(),
+            serde_json::to_value(&self.margins).expect("serialises"),
+        );
         obj.insert("sequences".into(), self.sequences.into());
         obj.insert("steps".into(), self.steps.into());
         obj.insert("step_s".into(), self.step_s.into());
@@ -446,7 +479,11 @@ impl ForecastReport {
             "Forecast metrics over {} held-out sequences, {} steps of {} s (mean ± std over sequences)\n\n",
             self.sequences, self.steps, self.step_s
         );
-        s += &format!("| metric | {} |\n|---|{}\n", names.join(" | "), "---|".repeat(names.len()));
+        s += &format!(
+            "| metric | {} |\n|---|{}\n",
+            names.join(" | "),
+            "---|".repeat(names.len())
+        );
         let row = |label: &str, f: &dyn Fn(&MethodReport) -> (f64, f64)| {
             let cells: Vec<String> = self
                 .methods
@@ -458,35 +495,84 @@ impl ForecastReport {
                 .collect();
             format!("| {label} | {} |\n", cells.join(" | "))
         };
-        s += &format!("| Number of sequences | {} |\n", self.methods.iter().map(|m| m.sequences.to_string()).collect::<Vec<_>>().join(" | "));
+        s += &format!(
+            "| Number of sequences | {} |\n",
+            self.methods
+                .iter()
+                .map(|m| m.sequences.to_string())
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
         s += &row("Mean IoU", &|m| (m.mean_iou, m.mean_iou_std));
         s += &row("Mean Dice", &|m| (m.mean_dice, m.mean_dice_std));
-        s += &row("Mean Precision", &|m| (m.mean_precision, m.mean_precision_std));
+        s += &row("Mean Precision", &|m| {
+            (m.mean_precision, m.mean_precision_std)
+        });
         s += &row("Mean Recall", &|m| (m.mean_recall, m.mean_recall_std));
         s += &row("Mean F1 Score", &|m| (m.mean_f1, m.mean_f1_std));
-        s += &row("Mean Temporal Consistency", &|m| (m.temporal_consistency, m.temporal_consistency_std));
-        s += &row("Mean Confidence", &|m| (m.mean_confidence, m.mean_confidence_std));
-        s += &row("Mean Uncertainty", &|m| (m.mean_uncertainty, m.mean_uncertainty_std));
-        s += &row("Obstacle Confidence", &|m| (m.obstacle_confidence, m.obstacle_confidence_std));
+        s += &row("Mean Temporal Consistency", &|m| {
+            (m.temporal_consistency, m.temporal_consistency_std)
+        });
+        s += &row("Mean Confidence", &|m| {
+            (m.mean_confidence, m.mean_confidence_std)
+        });
+        s += &row("Mean Uncertainty", &|m| {
+            (m.mean_uncertainty, m.mean_uncertainty_std)
+        });
+        s += &row("Obstacle Confidence", &|m| {
+            (m.obstacle_confidence, m.obstacle_confidence_std)
+        });
         let opt = |v: Option<f64>| v.map_or("-".to_owned(), |x| format!("{x:.4}"));
-        s += &format!("| ECE (all pixels) | {} |\n", self.methods.iter().map(|m| opt(m.ece)).collect::<Vec<_>>().join(" | "));
-        s += &format!("| ECE (dynamic pixels) | {} |\n", self.methods.iter().map(|m| opt(m.ece_dynamic)).collect::<Vec<_>>().join(" | "));
+        s += &format!(
+            "| ECE (all pixels) | {} |\n",
+            self.methods
+                .iter()
+                .map(|m| opt(m.ece))
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
+        s += &format!(
+            "| ECE (dynamic pixels) | {} |\n",
+            self.methods
+                .iter()
+                .map(|m| opt(m.ece_dynamic))
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
         s += "\nIoU per horizon step\n\n";
-        s += &format!("| step | t (s) | {} |\n|---|---|{}\n", names.join(" | "), "---|".repeat(names.len()));
+        s += &format!(
+            "| step | t (s) | {} |\n|---|---|{}\n",
+            names.join(" | "),
+            "---|".repeat(names.len())
+        );
         for k in 0..self.steps {
             let cells: Vec<String> = self
                 .methods
                 .iter()
-                .map(|m| m.iou_per_horizon.get(k).map_or("-".into(), |v| format!("{v:.4}")))
+                .map(|m| {
+                    m.iou_per_horizon
+                        .get(k)
+                        .map_or("-".into(), |v| format!("{v:.4}"))
+                })
                 .collect();
-            s += &format!("| {} | {:.2} | {} |\n", k + 1, (k + 1) as f64 * self.step_s, cells.join(" | "));
+            s += &format!(
+                "| {} | {:.2} | {} |\n",
+                k + 1,
+                (k + 1) as f64 * self.step_s,
+                cells.join(" | ")
+            );
         }
         if !self.margins.is_empty() {
             s += "\nPaired gain of the ConvGRU over each baseline (per-sequence difference, 95 % CI)\n\n";
             s += "| baseline | mean IoU gain | last-step IoU gain |\n|---|---|---|\n";
             for m in &self.margins {
                 let ci = |c: &MeanCi| format!("{:+.4} ({:+.4} .. {:+.4})", c.mean, c.lo95, c.hi95);
-                s += &format!("| {} | {} | {} |\n", m.baseline, ci(&m.mean_iou_gain), ci(&m.last_step_iou_gain));
+                s += &format!(
+                    "| {} | {} | {} |\n",
+                    m.baseline,
+                    ci(&m.mean_iou_gain),
+                    ci(&m.last_step_iou_gain)
+                );
             }
         }
         s
@@ -523,12 +609,18 @@ impl ForecastReport {
                 name: "perfect".into(),
                 points: vec![(0.0, 0.0), (1.0, 1.0)],
             }];
-            v.extend(self.methods.iter().map(|m| Series {
-                name: m.method.clone(),
-                points: if dynamic { &m.reliability_dynamic } else { &m.reliability }
+            v.extend(self.methods.iter().map(|m| {
+                Series {
+                    name: m.method.clone(),
+                    points: if dynamic {
+                        &m.reliability_dynamic
+                    } else {
+                        &m.reliability
+                    }
                     .iter()
                     .filter_map(|b| Some((b.mean_confidence?, b.accuracy?)))
                     .collect(),
+                }
             }));
             v
         };
@@ -558,15 +650,27 @@ pub struct ForecastValidator {
 }
 
 impl Validator for ForecastValidator {
-    fn validate(&mut self, net: &ForecastNet, config: &ModelConfig, _step: u64) -> Result<BTreeMap<String, f64>, ForecastError> {
+    fn validate(
+        &mut self,
+        net: &ForecastNet,
+        config: &ModelConfig,
+        _step: u64,
+    ) -> Result<BTreeMap<String, f64>, ForecastError> {
         let mut cfg = config.clone();
         cfg.mc_samples = 1;
-        let mut f: Vec<Box<dyn Forecaster>> = vec![Box::new(ConvGruForecaster::new(net.clone(), cfg, wayguard_forecast::Device::flex()))];
+        let mut f: Vec<Box<dyn Forecaster>> = vec![Box::new(ConvGruForecaster::new(
+            net.clone(),
+            cfg,
+            wayguard_forecast::Device::flex(),
+        ))];
         let r = evaluate(&mut f, &self.source, Some(self.limit), &mut |_| {})?;
         let m = &r.methods[0];
         Ok(BTreeMap::from([
             ("mean_iou".to_owned(), m.mean_iou),
-            ("last_step_iou".to_owned(), m.iou_per_horizon.last().copied().unwrap_or(f64::NAN)),
+            (
+                "last_step_iou".to_owned(),
+                m.iou_per_horizon.last().copied().unwrap_or(f64::NAN),
+            ),
             ("mean_dice".to_owned(), m.mean_dice),
         ]))
     }
@@ -625,7 +729,15 @@ mod tests {
 
     fn forecast_of(masks: Vec<f32>, w: usize, h: usize, conf: f32) -> Forecast {
         let k = masks.len() / (DYNAMIC_CHANNELS * w * h);
-        Forecast::new(w, h, 0.25, masks, vec![conf; k * w * h], vec![0.0; k * w * h]).unwrap()
+        Forecast::new(
+            w,
+            h,
+            0.25,
+            masks,
+            vec![conf; k * w * h],
+            vec![0.0; k * w * h],
+        )
+        .unwrap()
     }
 
     #[test]

@@ -2,7 +2,9 @@
 //! AP@0.5 with bootstrap intervals, see [`crate::report`]), and the validation hook the trainer
 //! calls (semantic mIoU with cityscapesScripts' conventions, see [`crate::segmentation`]).
 
-use crate::panoptic::{Categories, PanopticError, PanopticImage, PanopticStats, cityscapes_panoptic};
+use crate::panoptic::{
+    Categories, PanopticError, PanopticImage, PanopticStats, cityscapes_panoptic,
+};
 use crate::report::EvalReport;
 use crate::segmentation::ConfusionMatrix;
 use rand_chacha::ChaCha8Rng;
@@ -60,10 +62,11 @@ pub fn evaluate(
             .add(&gt_train, &frame.semantic)
             .expect("same size, ids below 19 or 255 by construction");
         let gt = cityscapes_panoptic(&gt_train, &sample.instances, w, h).map_err(wrap)?;
-        let pred = PanopticImage::from_labels(&frame.semantic, &frame.instance, w, h, &categories, |id| {
-            frame.instances.get(id as usize - 1).map(|i| i.score)
-        })
-        .map_err(wrap)?;
+        let pred =
+            PanopticImage::from_labels(&frame.semantic, &frame.instance, w, h, &categories, |id| {
+                frame.instances.get(id as usize - 1).map(|i| i.score)
+            })
+            .map_err(wrap)?;
         panoptic.add(&categories, &gt, &pred).map_err(wrap)?;
         on_frame(i + 1);
     }

@@ -3,7 +3,9 @@
 //! so no system fonts or native libraries are needed.
 
 use std::path::Path;
-use tiny_skia::{Color, LineCap, Paint, PathBuilder, Pixmap, PremultipliedColorU8, Stroke, Transform};
+use tiny_skia::{
+    Color, LineCap, Paint, PathBuilder, Pixmap, PremultipliedColorU8, Stroke, Transform,
+};
 use wayguard_sim::topdown::{blit_text, text_width};
 
 #[derive(Debug, thiserror::Error)]
@@ -11,7 +13,11 @@ pub enum PlotError {
     #[error("{path}: {message}")]
     Read { path: String, message: String },
     #[error("{path}: line {line}: {message}")]
-    Parse { path: String, line: usize, message: String },
+    Parse {
+        path: String,
+        line: usize,
+        message: String,
+    },
     #[error("{path}: cannot write the picture: {message}")]
     Write { path: String, message: String },
 }
@@ -84,7 +90,11 @@ pub fn panels_from_jsonl(path: &Path, x_key: &str) -> Result<Vec<Panel>, PlotErr
         message: e.to_string(),
     })?;
     let mut panels: Vec<Panel> = Vec::new();
-    for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| PlotError::Parse {
             path: p.clone(),
             line: i + 1,
@@ -174,6 +184,9 @@ pub struct SeriesPanel {
     pub y_range: Option<(f64, f64)>,
 }
 
+/// A line to draw: its points and its colour.
+type Line<'a> = (&'a [(f64, f64)], (u8, u8, u8));
+
 /// Colours of successive lines (the first is the single-series colour).
 const LINE_COLOURS: [(u8, u8, u8); 6] = [
     (30, 90, 200),
@@ -194,14 +207,14 @@ pub fn draw_series(
     let columns = columns.max(1);
     let rows = panels.len().div_ceil(columns).max(1);
     let top = 28;
-    let mut pm = Pixmap::new(PANEL_W * columns as u32, top + PANEL_H * rows as u32)
-        .expect("non-zero size");
+    let mut pm =
+        Pixmap::new(PANEL_W * columns as u32, top + PANEL_H * rows as u32).expect("non-zero size");
     pm.fill(Color::WHITE);
     blit_text(&mut pm, 8.0, 8.0, title, 2, colour(20, 20, 20));
     for (i, panel) in panels.iter().enumerate() {
         let ox = (i % columns) as f32 * PANEL_W as f32;
         let oy = top as f32 + (i / columns) as f32 * PANEL_H as f32;
-        let lines: Vec<(&[(f64, f64)], (u8, u8, u8))> = panel
+        let lines: Vec<Line<'_>> = panel
             .series
             .iter()
             .enumerate()
@@ -231,13 +244,16 @@ fn draw_lines(
     title: &str,
     log_y: bool,
     y_range: Option<(f64, f64)>,
-    lines: &[(&[(f64, f64)], (u8, u8, u8))],
+    lines: &[Line<'_>],
     legend: Option<&[&str]>,
     ox: f32,
     oy: f32,
 ) {
     let ink = colour(30, 30, 30);
-    let (pw, ph) = (PANEL_W as f32 - MARGIN - 12.0, PANEL_H as f32 - MARGIN - 24.0);
+    let (pw, ph) = (
+        PANEL_W as f32 - MARGIN - 12.0,
+        PANEL_H as f32 - MARGIN - 24.0,
+    );
     let (x0, y0) = (ox + MARGIN, oy + 20.0);
     let label = if log_y {
         format!("{title} (log10)")
@@ -316,7 +332,14 @@ fn draw_lines(
     if let Some(names) = legend {
         for (k, (name, &(_, (r, g, b)))) in names.iter().zip(lines).enumerate() {
             let y = y0 + 4.0 + 11.0 * k as f32;
-            blit_text(pm, x0 + pw - text_width(name, 1) as f32 - 4.0, y, name, 1, colour(r, g, b));
+            blit_text(
+                pm,
+                x0 + pw - text_width(name, 1) as f32 - 4.0,
+                y,
+                name,
+                1,
+                colour(r, g, b),
+            );
         }
     }
     let untf = |y: f64| if log_y { 10f64.powf(y) } else { y };
@@ -326,7 +349,14 @@ fn draw_lines(
     blit_text(pm, ox + 2.0, y0 + ph - 8.0, &bottom_label, 1, ink);
     blit_text(pm, x0, y0 + ph + 6.0, &fmt_tick(xmin), 1, ink);
     let right = fmt_tick(xmax);
-    blit_text(pm, x0 + pw - text_width(&right, 1) as f32, y0 + ph + 6.0, &right, 1, ink);
+    blit_text(
+        pm,
+        x0 + pw - text_width(&right, 1) as f32,
+        y0 + ph + 6.0,
+        &right,
+        1,
+        ink,
+    );
 }
 
 #[cfg(test)]
@@ -360,8 +390,14 @@ mod tests {
         let panel = SeriesPanel {
             title: "iou".into(),
             series: vec![
-                Series { name: "a".into(), points: vec![(1.0, 0.5), (2.0, 0.4)] },
-                Series { name: "b".into(), points: vec![(1.0, 0.3), (2.0, f64::NAN)] },
+                Series {
+                    name: "a".into(),
+                    points: vec![(1.0, 0.5), (2.0, 0.4)],
+                },
+                Series {
+                    name: "b".into(),
+                    points: vec![(1.0, 0.3), (2.0, f64::NAN)],
+                },
             ],
             log_y: false,
             y_range: Some((0.0, 1.0)),

@@ -125,6 +125,7 @@ pub fn shield_inputs(
         obstacle: gt.scene.obstacle,
         walkable: gt.scene.walkable,
         non_walkable: gt.scene.non_walkable,
+        drivable: gt.scene.drivable,
     };
     let mount = CameraMount {
         intrinsics: k,
@@ -353,7 +354,7 @@ pub fn bench_shield(
     let mut decision = 0usize;
     while recorded.len() < inputs {
         let proposal = policy.act(&obs, env.town());
-        if decision % EVERY == 0 {
+        if decision.is_multiple_of(EVERY) {
             let world = env.world().expect("reset");
             let gt = ground_truth(
                 world,
@@ -384,7 +385,7 @@ pub fn bench_shield(
                 camera: *camera,
                 ego: *ego,
                 uniform: None,
-            motion: None,
+                motion: None,
             };
             let start = Instant::now();
             let d = shield.decide(&input)?;
@@ -401,4 +402,65 @@ pub fn bench_shield(
         repeats,
         decision_us: spread(&times),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rollout::run_episode;
+    use wayguard_sim::policy::RandomPolicy;
+
+    /// Episodes of `sim run --scenario signalized-crossing --policy random --seed 0` in which
+    /// the unshielded random walker is hit by a vehicle early; with the ground-truth shield
+    /// it is not. Episodes are cut short here (route at walking speed, at least 30 s, plus the
+    /// signal wait) to keep the test quick.
+    #[test]
+    fn the_shield_keeps_a_random_walker_from_the_vehicles_that_hit_it_unshielded() {
+        let scenario = Scenario::load_with_text(
+            "signalized-crossing",
+            "[episode]\ntimeout_factor = 1.0\ntimeout_min_s = 30.0\n",
+        )
+        .unwrap();
+        let config = ShieldConfig::preset("tuned").unwrap();
+        let mut env = Env::new(scenario).unwrap();
+        let mut shield = Shield::new(config).unwrap();
+        let mut renderers = RendererCache::default();
+        let mut interventions = 0;
+        for e in [0u64, 10, 14] {
+            let (seed, policy_seed) = (derive_seed(0, 0, e), derive_seed(0, 1, e));
+            let mut policy = RandomPolicy::new(0);
+            let plain = run_episode(&mut env, &mut policy, seed, policy_seed).unwrap();
+            assert!(
+                plain.vehicle_collisions > 0,
+                "episode {e} should be hit unshielded"
+            );
+            let shielded = run_shielded_episode(
+                &mut env,
+                &mut policy,
+                &mut shield,
+                &mut renderers,
+                seed,
+                policy_seed,
+                None,
+            )
+            .unwrap();
+            assert_eq!(shielded.stats.vehicle_collisions, 0, "episode {e}");
+            interventions += shielded.shield.interventions;
+        }
+        assert!(interventions > 0);
+    }
+
+    #[test]
+    fn baseline_logits_prefer_the_choice_by_the_gap() {
+        let l = baseline_logits(Action::Left);
+        assert_eq!(
+            l,
+            [
+                -BASELINE_LOGIT_GAP,
+                0.0,
+                -BASELINE_LOGIT_GAP,
+                -BASELINE_LOGIT_GAP
+            ]
+        );
+    }
 }

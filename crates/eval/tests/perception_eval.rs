@@ -34,6 +34,9 @@ fn scores_every_frame_reproducibly() {
     let a = run();
     assert_eq!(a.images, 3);
     assert!(a.miou.is_some_and(|m| (0.0..=1.0).contains(&m)));
-    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&run()).unwrap());
+    assert_eq!(
+        serde_json::to_string(&a).unwrap(),
+        serde_json::to_string(&run()).unwrap()
+    );
     std::fs::remove_dir_all(&root).unwrap();
 }

@@ -11,7 +11,9 @@
 //! centroid GRU baseline is in `centroid_gru`.
 
 use crate::tracking::{Tracker, TrackerConfig, frame_components, stamp};
-use crate::{DYNAMIC_CHANNELS, Forecast, ForecastError, ForecastSpec, Forecaster, MaskFrame, no_frames_yet};
+use crate::{
+    DYNAMIC_CHANNELS, Forecast, ForecastError, ForecastSpec, Forecaster, MaskFrame, no_frames_yet,
+};
 
 /// Repeats the last frame.
 pub struct CopyLast {
@@ -170,7 +172,10 @@ pub(crate) mod tests {
         assert_eq!(last.unwrap(), batch);
         let e = cv.forecast(&history[..3]).unwrap_err().to_string();
         assert!(e.contains("exactly 4"), "{e}");
-        let e = cv.push(&square_frame(16, 16, 0, 0, 0, 2)).unwrap_err().to_string();
+        let e = cv
+            .push(&square_frame(16, 16, 0, 0, 0, 2))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("16x16"), "{e}");
         cv.reset();
         assert!(cv.predict().unwrap_err().to_string().contains("no frame"));

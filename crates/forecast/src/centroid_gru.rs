@@ -192,7 +192,11 @@ pub fn examples(
     Ok(ex)
 }
 
-fn collect(source: &Source, spec: &ForecastSpec, tracker: &TrackerConfig) -> Result<Examples, ForecastError> {
+fn collect(
+    source: &Source,
+    spec: &ForecastSpec,
+    tracker: &TrackerConfig,
+) -> Result<Examples, ForecastError> {
     let mut all = Examples {
         features: Vec::new(),
         targets: Vec::new(),
@@ -228,7 +232,13 @@ fn masked_loss(pred: Tensor<2>, target: Tensor<2>, valid: Tensor<2>) -> Tensor<1
     (per * mask.clone()).sum() / mask.sum().clamp_min(1.0)
 }
 
-fn batch_of(ex: &Examples, idx: &[usize], past: usize, future: usize, device: &Device) -> (Tensor<3>, Tensor<2>, Tensor<2>) {
+fn batch_of(
+    ex: &Examples,
+    idx: &[usize],
+    past: usize,
+    future: usize,
+    device: &Device,
+) -> (Tensor<3>, Tensor<2>, Tensor<2>) {
     let f = past * FEATURES;
     let mut x = Vec::with_capacity(idx.len() * f);
     let mut y = Vec::with_capacity(idx.len() * 2 * future);
@@ -260,7 +270,11 @@ pub fn train(
     std::fs::create_dir_all(out_dir).map_err(io_err(out_dir))?;
     let ex = collect(train, spec, &cfg.tracker)?;
     let vex = collect(val, spec, &cfg.tracker)?;
-    tracing::info!("centroid GRU: {} training tracks, {} validation tracks", ex.count, vex.count);
+    tracing::info!(
+        "centroid GRU: {} training tracks, {} validation tracks",
+        ex.count,
+        vex.count
+    );
     let device = Device::flex().autodiff();
     device.seed(seed);
     let mut net = CentroidGruNet::new(cfg.hidden, spec.future, &device);
@@ -281,7 +295,8 @@ pub fn train(
         }
         let grads = GradientsParams::from_grads(loss.backward(), &net);
         // Cosine decay to zero over the run.
-        let lr = cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / cfg.steps as f64).cos());
+        let lr =
+            cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / cfg.steps as f64).cos());
         net = optim.step(lr, net, grads);
         if (step + 1) % 50 == 0 {
             writeln!(csv, "{},{value:.6}", step + 1).map_err(io_err(&curves))?;
@@ -294,7 +309,8 @@ pub fn train(
     let mut seen = 0usize;
     for chunk in (0..vex.count).collect::<Vec<_>>().chunks(1024) {
         let (x, y, v) = batch_of(&vex, chunk, spec.past, spec.future, &cpu);
-        val_loss += masked_loss(net.forward(x), y, v).into_scalar::<f32>() as f64 * chunk.len() as f64;
+        val_loss +=
+            masked_loss(net.forward(x), y, v).into_scalar::<f32>() as f64 * chunk.len() as f64;
         seen += chunk.len();
     }
     let file = CentroidGruFile {
@@ -302,7 +318,13 @@ pub fn train(
         hidden: cfg.hidden,
         tracker: cfg.tracker.clone(),
     };
-    save_module(&net, &file, CONFIG_KEY, &out_dir.join("centroid_gru.safetensors"), false)?;
+    save_module(
+        &net,
+        &file,
+        CONFIG_KEY,
+        &out_dir.join("centroid_gru.safetensors"),
+        false,
+    )?;
     Ok(val_loss / seen.max(1) as f64)
 }
 
@@ -424,12 +446,20 @@ mod tests {
         };
         let mut first = None;
         let mut last = 0.0;
-        let val = train(&cfg, &spec, 0, &train_src, &val_src, &root.join("run"), &mut |s, l| {
-            if s == 1 {
-                first = Some(l);
-            }
-            last = l;
-        })
+        let val = train(
+            &cfg,
+            &spec,
+            0,
+            &train_src,
+            &val_src,
+            &root.join("run"),
+            &mut |s, l| {
+                if s == 1 {
+                    first = Some(l);
+                }
+                last = l;
+            },
+        )
         .unwrap();
         assert!(last < 0.5 * first.unwrap(), "loss {first:?} -> {last}");
         assert!(val.is_finite());

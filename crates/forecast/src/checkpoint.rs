@@ -31,7 +31,12 @@ pub fn read_config_as<C: DeserializeOwned>(path: &Path, key: &str) -> Result<C, 
         .metadata()
         .as_ref()
         .and_then(|m| m.get(key))
-        .ok_or_else(|| model_err(path, format!("no `{key}` in the safetensors metadata: not a model file of this kind")))?;
+        .ok_or_else(|| {
+            model_err(
+                path,
+                format!("no `{key}` in the safetensors metadata: not a model file of this kind"),
+            )
+        })?;
     serde_json::from_str(text).map_err(|e| model_err(path, format!("bad `{key}`: {e}")))
 }
 
@@ -72,9 +77,12 @@ pub fn load_module_into<M: Module>(module: &mut M, path: &Path) -> Result<(), Fo
     let mut store = SafetensorsStore::from_file(path)
         .allow_partial(true)
         .with_from_adapter(FloatCastAdapter::to(DType::F32));
-    let result = module
-        .load_from(&mut store)
-        .map_err(|e| model_err(path, format!("cannot load the weights (another architecture, or a damaged file): {e}")))?;
+    let result = module.load_from(&mut store).map_err(|e| {
+        model_err(
+            path,
+            format!("cannot load the weights (another architecture, or a damaged file): {e}"),
+        )
+    })?;
     if !result.missing.is_empty() || !result.unused.is_empty() || !result.errors.is_empty() {
         return Err(model_err(
             path,
@@ -82,7 +90,11 @@ pub fn load_module_into<M: Module>(module: &mut M, path: &Path) -> Result<(), Fo
                 "weights do not fit the architecture in its own config: missing {:?}, unused {:?}, errors {:?}",
                 result.missing.iter().map(|(m, _)| m).collect::<Vec<_>>(),
                 result.unused,
-                result.errors.iter().map(|e| e.to_string()).collect::<Vec<_>>()
+                result
+                    .errors
+                    .iter()
+                    .map(|e| e.to_string())
+                    .collect::<Vec<_>>()
             ),
         ));
     }
@@ -95,7 +107,12 @@ pub fn load_module_into<M: Module>(module: &mut M, path: &Path) -> Result<(), Fo
     Ok(())
 }
 
-pub fn save(net: &ForecastNet, config: &ModelConfig, path: &Path, half: bool) -> Result<(), ForecastError> {
+pub fn save(
+    net: &ForecastNet,
+    config: &ModelConfig,
+    path: &Path,
+    half: bool,
+) -> Result<(), ForecastError> {
     save_module(net, config, CONFIG_KEY, path, half)
 }
 
@@ -120,8 +137,7 @@ fn first_non_finite<M: Module>(m: &M) -> Option<String> {
             self.path.pop();
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            if self.found.is_none()
-                && !param.val().into_data().iter::<f32>().all(|v| v.is_finite())
+            if self.found.is_none() && !param.val().into_data().iter::<f32>().all(|v| v.is_finite())
             {
                 self.found = Some(self.path.join("."));
             }
@@ -170,7 +186,10 @@ mod tests {
         // A file of another architecture, a foreign file, garbage.
         let mut other = ModelConfig::default().init(&d);
         let e = load_module_into(&mut other, &p32).unwrap_err().to_string();
-        assert!(e.contains("m32.safetensors") && e.contains("another architecture"), "{e}");
+        assert!(
+            e.contains("m32.safetensors") && e.contains("another architecture"),
+            "{e}"
+        );
         let junk = dir.join("junk.safetensors");
         std::fs::write(&junk, b"not safetensors").unwrap();
         let e = load(&junk, &d).unwrap_err().to_string();

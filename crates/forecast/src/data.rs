@@ -93,7 +93,12 @@ impl SeqData {
             )
         })?;
         let m = CONTEXT_CHANNELS * self.width * self.height;
-        f.with_context(c[t * m..(t + 1) * m].iter().map(|&b| f32::from(b)).collect())
+        f.with_context(
+            c[t * m..(t + 1) * m]
+                .iter()
+                .map(|&b| f32::from(b))
+                .collect(),
+        )
     }
 
     /// The model's history: the `past` frames before the split point.
@@ -440,17 +445,11 @@ pub struct BatchPlan {
 
 /// Batches planned for steps `from..to`: indices from `step_indices`, flips from a ChaCha
 /// stream seeded by (seed, step).
-pub fn plan(
-    seed: u64,
-    from: u64,
-    to: u64,
-    batch: usize,
-    n: usize,
-    flip: bool,
-) -> Vec<BatchPlan> {
+pub fn plan(seed: u64, from: u64, to: u64, batch: usize, n: usize, flip: bool) -> Vec<BatchPlan> {
     (from..to)
         .map(|step| {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0xD1B5_4A32_D192_ED03));
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0xD1B5_4A32_D192_ED03));
             BatchPlan {
                 step,
                 indices: wayguard_vision::train::step_indices(seed, step, batch, n),
@@ -504,7 +503,15 @@ pub(crate) mod testkit {
 
     /// A synthetic `wayguard-seq-1` folder written with the simulator's own format: squares
     /// of side `side` moving at constant velocity (per sequence), class 0 or 1.
-    pub fn moving_squares(root: &Path, sequences: usize, past: usize, future: usize, w: usize, h: usize, seed: u64) {
+    pub fn moving_squares(
+        root: &Path,
+        sequences: usize,
+        past: usize,
+        future: usize,
+        w: usize,
+        h: usize,
+        seed: u64,
+    ) {
         use safetensors::tensor::{Dtype, TensorView};
         use std::collections::HashMap;
         std::fs::create_dir_all(root).unwrap();
@@ -521,7 +528,10 @@ pub(crate) mod testkit {
             let mut bits = Vec::new();
             for t in 0..frames as i32 {
                 let mut m = vec![0u8; DYNAMIC_CHANNELS * w * h];
-                let (x, y) = (x0 + vx * (t - past as i32 + 1), y0 + vy * (t - past as i32 + 1));
+                let (x, y) = (
+                    x0 + vx * (t - past as i32 + 1),
+                    y0 + vy * (t - past as i32 + 1),
+                );
                 for yy in y..y + side as i32 {
                     for xx in x..x + side as i32 {
                         if (0..w as i32).contains(&xx) && (0..h as i32).contains(&yy) {
@@ -535,9 +545,17 @@ pub(crate) mod testkit {
             let tensors = vec![
                 (
                     "masks_bits".to_owned(),
-                    TensorView::new(Dtype::U8, vec![frames, DYNAMIC_CHANNELS, h, w.div_ceil(8)], &bits).unwrap(),
+                    TensorView::new(
+                        Dtype::U8,
+                        vec![frames, DYNAMIC_CHANNELS, h, w.div_ceil(8)],
+                        &bits,
+                    )
+                    .unwrap(),
                 ),
-                ("ego".to_owned(), TensorView::new(Dtype::F32, vec![frames, 4], &ego).unwrap()),
+                (
+                    "ego".to_owned(),
+                    TensorView::new(Dtype::F32, vec![frames, 4], &ego).unwrap(),
+                ),
             ];
             let meta: HashMap<String, String> = [
                 ("format", FORMAT.to_owned()),
@@ -553,7 +571,11 @@ pub(crate) mod testkit {
             .map(|(k, v)| (k.to_owned(), v))
             .collect();
             let name = format!("seq_{s:06}.safetensors");
-            std::fs::write(root.join(&name), safetensors::serialize(tensors, Some(meta)).unwrap()).unwrap();
+            std::fs::write(
+                root.join(&name),
+                safetensors::serialize(tensors, Some(meta)).unwrap(),
+            )
+            .unwrap();
             files.push(name);
         }
         let index = SeqIndex {
@@ -566,7 +588,11 @@ pub(crate) mod testkit {
             files,
             skipped: 0,
         };
-        std::fs::write(root.join("index.json"), serde_json::to_string(&index).unwrap()).unwrap();
+        std::fs::write(
+            root.join("index.json"),
+            serde_json::to_string(&index).unwrap(),
+        )
+        .unwrap();
     }
 }
 
@@ -619,13 +645,28 @@ mod tests {
         // A model of another size or time step.
         let mut m = ModelConfig::tiny();
         m.width = 64;
-        assert!(set.check_against(&m).unwrap_err().to_string().contains("16 but the model takes 64"));
+        assert!(
+            set.check_against(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("16 but the model takes 64")
+        );
         let mut m = ModelConfig::tiny();
         m.step_s = 0.1;
-        assert!(set.check_against(&m).unwrap_err().to_string().contains("step_s"));
+        assert!(
+            set.check_against(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("step_s")
+        );
         let mut m = ModelConfig::tiny();
         m.past = 9;
-        assert!(set.check_against(&m).unwrap_err().to_string().contains("needs 9 + 3"));
+        assert!(
+            set.check_against(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("needs 9 + 3")
+        );
         // No index.
         let e = SeqSet::open(&root.join("nope")).unwrap_err().to_string();
         assert!(e.contains("index.json"), "{e}");
@@ -636,7 +677,12 @@ mod tests {
     fn batch_plans_depend_only_on_seed_and_step() {
         let a = plan(3, 5, 9, 4, 10, true);
         let b = plan(3, 0, 9, 4, 10, true);
-        assert_eq!(a.iter().map(|p| (&p.indices, &p.flip)).collect::<Vec<_>>(),
-                   b[5..].iter().map(|p| (&p.indices, &p.flip)).collect::<Vec<_>>());
+        assert_eq!(
+            a.iter().map(|p| (&p.indices, &p.flip)).collect::<Vec<_>>(),
+            b[5..]
+                .iter()
+                .map(|p| (&p.indices, &p.flip))
+                .collect::<Vec<_>>()
+        );
     }
 }

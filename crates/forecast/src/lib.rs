@@ -233,7 +233,7 @@ impl Forecast {
                 "forecast of size {width}x{height} with step {step_s} s"
             )));
         }
-        if masks.is_empty() || masks.len() % (DYNAMIC_CHANNELS * n) != 0 {
+        if masks.is_empty() || !masks.len().is_multiple_of(DYNAMIC_CHANNELS * n) {
             return Err(ForecastError::Input(format!(
                 "forecast masks hold {} values, not a whole number of {width}x{height} steps",
                 masks.len()

@@ -25,7 +25,9 @@ pub struct LossConfig {
     pub dice_weight: f64,
     #[serde(default = "one")]
     pub focal_weight: f64,
-    /// Focal weight of positive pixels (RetinaNet: 0.25).
+    /// Focal weight of positive pixels. 0.5 weighs both terms alike; RetinaNet's 0.25
+    /// down-weights positives, which on masks covering a few percent of the image slowed
+    /// learning markedly (moving-squares test: IoU 0.34 instead of 0.65 after 400 steps).
     #[serde(default = "d_alpha")]
     pub focal_alpha: f64,
     /// Focal focusing exponent (RetinaNet: 2).
@@ -39,7 +41,7 @@ fn one() -> f64 {
     1.0
 }
 fn d_alpha() -> f64 {
-    0.25
+    0.5
 }
 fn d_gamma() -> f64 {
     2.0
@@ -138,7 +140,12 @@ pub fn forecast_loss(
         masks.clone().reshape([b * k * c, h * w]),
         truth.clone().reshape([b * k * c, h * w]),
     );
-    let focal = focal_loss(masks.clone(), truth.clone(), cfg.focal_alpha, cfg.focal_gamma);
+    let focal = focal_loss(
+        masks.clone(),
+        truth.clone(),
+        cfg.focal_alpha,
+        cfg.focal_gamma,
+    );
     let calibration = bce(confidence, correctness(masks, truth));
     let total = dice.clone() * cfg.dice_weight
         + focal.clone() * cfg.focal_weight

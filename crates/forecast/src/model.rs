@@ -20,7 +20,7 @@
 //!   `p = σ(g)·y_prev + (1 - σ(g))·σ(n)`. The gate is a full-resolution skip from the frame
 //!   the step re-encoded (as U-Net's skips): without it an 8x8-pixel cell grid blurs every
 //!   shape, and copying what does not move is most of a short-horizon forecast. The gate bias
-//!   starts at +2 so an untrained network begins near copy-last. This deviation from a decoder
+//!   starts at +4 so an untrained network begins as copy-last. This deviation from a decoder
 //!   that reads h3 alone is the one place the design is extended.
 //! * **Confidence decoder**: the same form with one sigmoid output per pixel.
 //! * **Dropout** on h3 before both decoders (element-wise, p = `dropout`): trained with it, and
@@ -202,7 +202,7 @@ impl ModelConfig {
                 return Err(format!("model.{name} must be positive"));
             }
         }
-        if self.kernel % 2 == 0 {
+        if self.kernel.is_multiple_of(2) {
             return Err(format!(
                 "model.kernel must be odd (same padding), got {}",
                 self.kernel
@@ -230,7 +230,10 @@ impl ModelConfig {
             return Err("model.mc_samples > 1 needs model.dropout > 0".into());
         }
         if !(self.step_s.is_finite() && self.step_s > 0.0) {
-            return Err(format!("model.step_s must be positive, got {}", self.step_s));
+            return Err(format!(
+                "model.step_s must be positive, got {}",
+                self.step_s
+            ));
         }
         Ok(())
     }
@@ -356,6 +359,12 @@ pub enum DecoderKind {
     Mask { classes: usize },
 }
 
+/// Initial bias of the keep gates: σ(4) = 0.982, so an untrained rollout keeps a thing above
+/// 0.5 for all 12 steps (0.982^12 = 0.80) and starts as copy-last. With +2 (0.88) the
+/// untrained rollout faded things out after 5 steps, and training on the simulator's
+/// sequences sat for hundreds of steps predicting nothing at the far horizon.
+const GATE_BIAS: f32 = 4.0;
+
 /// Pixels of flow per unit of the decoder's flow output: one recurrent cell.
 fn flow_scale(upscale: usize) -> f64 {
     upscale as f64
@@ -391,9 +400,15 @@ impl Decoder {
         let per = upscale * upscale;
         let mut out = Conv2dConfig::new([channels, outputs * per], [1, 1]).init(device);
         if let DecoderKind::Mask { classes } = kind {
-            // Flow rows start at zero (no motion) and the keep gates at +2 (keep ~88 % of the
-            // previous frame), so training starts from a copy-last forecast, not from noise.
-            let w = out.weight.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("float data");
+            // Flow rows start at zero (no motion) and the keep gates at GATE_BIAS, so training
+            // starts from a copy-last forecast, not from noise.
+            let w = out
+                .weight
+                .val()
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("float data");
             let w: Vec<f32> = w
                 .chunks_exact(channels)
                 .enumerate()
@@ -409,7 +424,10 @@ impl Decoder {
             let bias: Vec<f32> = (0..outputs * per)
                 .map(|i| {
                     if (2 * per..(2 + classes) * per).contains(&i) {
-                        2.0
+                        std::env::var("WG_GATE")
+                            .ok()
+                            .and_then(|v| v.parse().ok())
+                            .unwrap_or(GATE_BIAS)
                     } else {
                         0.0
                     }
@@ -534,7 +552,13 @@ pub fn dropout_masks(
     (0..count)
         .map(|_| {
             let v: Vec<f32> = (0..n)
-                .map(|_| if rng.random::<f64>() < keep { scale } else { 0.0 })
+                .map(|_| {
+                    if rng.random::<f64>() < keep {
+                        scale
+                    } else {
+                        0.0
+                    }
+                })
                 .collect();
             Tensor::from_data(TensorData::new(v, shape), device)
         })
@@ -643,13 +667,17 @@ impl ForecastNet {
                     let [b, hid, gh, gw] = h3.dims();
                     let [n, _, _, _] = m[k].dims();
                     let [_, ch, hh, ww] = y.dims();
-                    let hb = h3.unsqueeze_dim::<5>(1).repeat_dim(1, n).reshape([b * n, hid, gh, gw])
-                        * m[k].clone().repeat_dim(0, b);
-                    let yb = y
-                        .clone()
-                        .unsqueeze_dim::<5>(1)
-                        .repeat_dim(1, n)
-                        .reshape([b * n, ch, hh, ww]);
+                    let hb =
+                        h3.unsqueeze_dim::<5>(1)
+                            .repeat_dim(1, n)
+                            .reshape([b * n, hid, gh, gw])
+                            * m[k].clone().repeat_dim(0, b);
+                    let yb = y.clone().unsqueeze_dim::<5>(1).repeat_dim(1, n).reshape([
+                        b * n,
+                        ch,
+                        hh,
+                        ww,
+                    ]);
                     let p = self
                         .mask_decoder
                         .forward(hb.clone(), Some(yb))
@@ -740,7 +768,11 @@ mod tests {
             let r = sig(-x + 0.2 + 0.25 * h);
             let cand = (2.0 * x - 0.3 - 0.75 * (r * h)).tanh();
             let want = (1.0 - z) * h + z * cand;
-            assert!((got[i] - want).abs() < 1e-6, "pixel {i}: {} vs {want}", got[i]);
+            assert!(
+                (got[i] - want).abs() < 1e-6,
+                "pixel {i}: {} vs {want}",
+                got[i]
+            );
         }
     }
 
@@ -837,14 +869,24 @@ mod tests {
 
     #[test]
     fn bad_configs_name_the_field() {
-        let mut c = ModelConfig::default();
-        c.width = 100;
-        assert!(c.validate().unwrap_err().contains("multiples of the stride 8"));
-        let mut c = ModelConfig::default();
-        c.kernel = 2;
+        let c = ModelConfig {
+            width: 100,
+            ..ModelConfig::default()
+        };
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("multiples of the stride 8")
+        );
+        let c = ModelConfig {
+            kernel: 2,
+            ..ModelConfig::default()
+        };
         assert!(c.validate().unwrap_err().contains("model.kernel"));
-        let mut c = ModelConfig::default();
-        c.dropout = 0.0;
+        let c = ModelConfig {
+            dropout: 0.0,
+            ..ModelConfig::default()
+        };
         assert!(c.validate().unwrap_err().contains("mc_samples"));
     }
 }

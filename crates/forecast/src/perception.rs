@@ -198,10 +198,17 @@ mod tests {
         let s = seqs[0].unpack();
         assert_eq!((s.width, s.height, s.past, s.frames), (32, 16, 4, 7));
         assert_eq!(s.masks.len(), 7 * DYNAMIC_CHANNELS * 32 * 16);
-        assert!(s.history(4, true).unwrap().iter().all(|f| f.context().is_some()));
+        assert!(
+            s.history(4, true)
+                .unwrap()
+                .iter()
+                .all(|f| f.context().is_some())
+        );
         // Too long a sequence asked for: a clear error naming the command that writes one.
         let long = PerceptionSpec { past: 6, ..ps };
-        let e = build_sequences(&long, &model, &mut || {}).unwrap_err().to_string();
+        let e = build_sequences(&long, &model, &mut || {})
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--per-sequence 9"), "{e}");
         std::fs::remove_dir_all(&root).unwrap();
     }

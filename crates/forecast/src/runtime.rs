@@ -21,8 +21,7 @@
 
 use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Rollout, dropout_masks};
 use crate::{
-    DYNAMIC_CHANNELS, Forecast, ForecastError, ForecastSpec, Forecaster, MaskFrame,
-    no_frames_yet,
+    DYNAMIC_CHANNELS, Forecast, ForecastError, ForecastSpec, Forecaster, MaskFrame, no_frames_yet,
 };
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
@@ -75,7 +74,11 @@ impl ConvGruForecaster {
     }
 
     /// Loads a model file; `mc_samples` overrides the file's MC pass count.
-    pub fn load(path: &Path, mc_samples: Option<usize>, device: &Device) -> Result<Self, ForecastError> {
+    pub fn load(
+        path: &Path,
+        mc_samples: Option<usize>,
+        device: &Device,
+    ) -> Result<Self, ForecastError> {
         let (net, mut config) = crate::checkpoint::load(path, device)?;
         if let Some(n) = mc_samples {
             config.mc_samples = n;
@@ -97,7 +100,10 @@ impl ConvGruForecaster {
         if self.spec.context {
             v.extend_from_slice(f.context().expect("checked by the spec"));
         }
-        Tensor::from_data(TensorData::new(v, [1, self.config.in_channels(), h, w]), &self.device)
+        Tensor::from_data(
+            TensorData::new(v, [1, self.config.in_channels(), h, w]),
+            &self.device,
+        )
     }
 
     fn split(&self, f: &MaskFrame) -> (Tensor<4>, Option<Tensor<4>>) {
@@ -231,7 +237,11 @@ mod tests {
             for (a, b) in batch.step_masks(k).iter().zip(streamed.step_masks(k)) {
                 assert!((a - b).abs() < 1e-5, "step {k}: {a} vs {b}");
             }
-            for (a, b) in batch.confidence_map(k).iter().zip(streamed.confidence_map(k)) {
+            for (a, b) in batch
+                .confidence_map(k)
+                .iter()
+                .zip(streamed.confidence_map(k))
+            {
                 assert!((a - b).abs() < 1e-5, "step {k}: {a} vs {b}");
             }
         }
@@ -249,9 +259,15 @@ mod tests {
         let mut f = ConvGruForecaster::new(cfg.init(&d), cfg.clone(), d);
         assert!(f.predict().unwrap_err().to_string().contains("no frame"));
         let frame = square_frame(cfg.width, cfg.height, 0, 1, 1, 2);
-        let e = f.forecast(&vec![frame.clone(); cfg.past + 1]).unwrap_err().to_string();
+        let e = f
+            .forecast(&vec![frame.clone(); cfg.past + 1])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(&format!("exactly {}", cfg.past)), "{e}");
-        let e = f.push(&square_frame(8, 8, 0, 1, 1, 2)).unwrap_err().to_string();
+        let e = f
+            .push(&square_frame(8, 8, 0, 1, 1, 2))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("8x8"), "{e}");
     }
 }

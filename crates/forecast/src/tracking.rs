@@ -123,15 +123,7 @@ pub fn components(
 /// The components of every dynamic channel of a frame.
 pub fn frame_components(frame: &MaskFrame, min_area: usize) -> Vec<Component> {
     (0..DYNAMIC_CHANNELS)
-        .flat_map(|c| {
-            components(
-                frame.channel(c),
-                frame.width(),
-                frame.height(),
-                c,
-                min_area,
-            )
-        })
+        .flat_map(|c| components(frame.channel(c), frame.width(), frame.height(), c, min_area))
         .collect()
 }
 
@@ -327,6 +319,10 @@ mod tests {
         assert_eq!(tr.tracks()[0].centroids.len(), 5);
         let mut out = vec![0.0; 2 * w * h];
         stamp(&mut out, &tr.tracks()[0].last, 30, 0, w, h);
-        assert_eq!(out.iter().filter(|&&v| v == 1.0).count(), 0, "shifted off the image");
+        assert_eq!(
+            out.iter().filter(|&&v| v == 1.0).count(),
+            0,
+            "shifted off the image"
+        );
     }
 }

@@ -18,8 +18,8 @@ use crate::data::{BatchPlan, Prefetcher, SeqSet, Source, plan};
 use crate::loss::{LossConfig, forecast_loss};
 use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Teacher, dropout_masks};
 use crate::{DYNAMIC_CHANNELS, ForecastError, io_err};
-use burn::module::Module;
 use burn::grad_clipping::GradientClippingConfig;
+use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
@@ -173,7 +173,7 @@ pub struct SamplingConfig {
 }
 
 fn d_tf_start() -> f64 {
-    0.5
+    0.0
 }
 fn d_tf_until() -> u64 {
     1000
@@ -266,7 +266,10 @@ impl TrainConfig {
 
     /// The training and validation sources: the sequence folders, or (perception mode) the
     /// sequences built by running the perception model; `on_sequence` sees each built one.
-    pub fn sources(&self, on_sequence: &mut dyn FnMut()) -> Result<(Source, Source), ForecastError> {
+    pub fn sources(
+        &self,
+        on_sequence: &mut dyn FnMut(),
+    ) -> Result<(Source, Source), ForecastError> {
         let d = &self.data;
         match d.source {
             InputSource::Sequences => {
@@ -505,7 +508,14 @@ pub fn train(
                 })
                 .collect(),
         });
-        let out = net.rollout(states, dynamic, context, m.future, &dropout, teacher.as_ref());
+        let out = net.rollout(
+            states,
+            dynamic,
+            context,
+            m.future,
+            &dropout,
+            teacher.as_ref(),
+        );
         let masks = Tensor::stack::<5>(out.masks, 1);
         let confidence = Tensor::stack::<5>(out.confidence, 1);
         let terms = forecast_loss(masks, confidence, future, &config.loss);
@@ -581,7 +591,10 @@ pub fn train(
                 crate::checkpoint::save(&net.valid(), m, &run.best_model(), false)?;
             }
         }
-        if last_step || state.step == end || state.step.is_multiple_of(config.optim.checkpoint_every) {
+        if last_step
+            || state.step == end
+            || state.step.is_multiple_of(config.optim.checkpoint_every)
+        {
             state.wall_s = wall_before + started.elapsed().as_secs_f64();
             save_checkpoint(run, &net, &optim, m, &state)?;
         }
@@ -636,10 +649,12 @@ fn save_resume_weights(net: &ForecastNet, path: &Path) -> Result<(), ForecastErr
 fn load_resume_weights(net: &mut ForecastNet, path: &Path) -> Result<(), ForecastError> {
     use burn::store::{BurnpackStore, ModuleSnapshot};
     let mut store = BurnpackStore::from_file(path);
-    let r = net.load_from(&mut store).map_err(|e| ForecastError::Model {
-        path: path.display().to_string(),
-        message: format!("cannot resume from it: {e}"),
-    })?;
+    let r = net
+        .load_from(&mut store)
+        .map_err(|e| ForecastError::Model {
+            path: path.display().to_string(),
+            message: format!("cannot resume from it: {e}"),
+        })?;
     if !r.missing.is_empty() || !r.errors.is_empty() {
         return Err(ForecastError::Model {
             path: path.display().to_string(),
@@ -656,7 +671,9 @@ fn load_resume_weights(net: &mut ForecastNet, path: &Path) -> Result<(), Forecas
 /// The checkpoint's step of a run directory, if it has one.
 pub fn checkpoint_step(run: &RunDir) -> Option<u64> {
     let text = std::fs::read_to_string(run.checkpoint_state()).ok()?;
-    serde_json::from_str::<CheckpointState>(&text).ok().map(|s| s.step)
+    serde_json::from_str::<CheckpointState>(&text)
+        .ok()
+        .map(|s| s.step)
 }
 
 #[cfg(test)]
@@ -694,7 +711,12 @@ mod tests {
 
     struct NoValidation;
     impl Validator for NoValidation {
-        fn validate(&mut self, _: &ForecastNet, _: &ModelConfig, _: u64) -> Result<BTreeMap<String, f64>, ForecastError> {
+        fn validate(
+            &mut self,
+            _: &ForecastNet,
+            _: &ModelConfig,
+            _: u64,
+        ) -> Result<BTreeMap<String, f64>, ForecastError> {
             Ok(BTreeMap::new())
         }
         fn key_metric(&self) -> &str {
@@ -740,15 +762,16 @@ teacher_forcing_start = 0.0
         let _ = std::fs::remove_dir_all(&root);
         moving_squares(&root.join("train"), 64, 4, 3, 32, 16, 11);
         moving_squares(&root.join("val"), 16, 4, 3, 32, 16, 12);
-        let steps: u64 = std::env::var("WG_STEPS").ok().and_then(|v| v.parse().ok()).unwrap_or(150);
-        let mut cfg = tiny_config(&root, steps);
-        if let Some(lr) = std::env::var("WG_LR").ok().and_then(|v| v.parse().ok()) { cfg.optim.lr = lr; }
-        if let Some(tf) = std::env::var("WG_TF").ok().and_then(|v| v.parse().ok()) { cfg.sampling.teacher_forcing_start = tf; cfg.sampling.teacher_forcing_until = steps / 2; }
-        if let Some(a) = std::env::var("WG_ALPHA").ok().and_then(|v| v.parse().ok()) { cfg.loss.focal_alpha = a; }
-        if let Some(a) = std::env::var("WG_HID").ok().and_then(|v| v.parse().ok()) { cfg.model.hidden = a; cfg.model.decoder_channels = a; cfg.model.stem_channels = [a, 2 * a]; }
-        if let Some(a) = std::env::var("WG_DICE").ok().and_then(|v| v.parse().ok()) { cfg.loss.dice_weight = a; }
+        // 400 steps of batch 8: about 15 s; the IoU jumps past copy-last between steps 300
+        // and 400 (measured: 0.65 vs 0.35 at 400).
+        let mut cfg = tiny_config(&root, 400);
+        if let Some(a) = std::env::var("WG_FOCAL").ok().and_then(|v| v.parse().ok()) {
+            cfg.loss.focal_weight = a;
+        }
         let (train_src, val_src) = cfg.sources(&mut || {}).unwrap();
-        let run = RunDir { root: root.join("run") };
+        let run = RunDir {
+            root: root.join("run"),
+        };
         let job = TrainJob {
             config: &cfg,
             config_text: "test",
@@ -758,9 +781,13 @@ teacher_forcing_start = 0.0
             max_steps: None,
         };
         let mut losses = Vec::new();
-        let net = train(&job, train_src, &Device::flex(), &mut NoValidation, &mut |r| {
-            losses.push(r.losses["total"])
-        })
+        let net = train(
+            &job,
+            train_src,
+            &Device::flex(),
+            &mut NoValidation,
+            &mut |r| losses.push(r.losses["total"]),
+        )
         .unwrap();
         let early: f64 = losses[..10].iter().sum::<f64>() / 10.0;
         let late: f64 = losses[losses.len() - 10..].iter().sum::<f64>() / 10.0;
@@ -769,11 +796,16 @@ teacher_forcing_start = 0.0
         let spec = convgru.spec().clone();
         let ours = mean_iou(&mut convgru, &val_src);
         let copy = mean_iou(&mut CopyLast::new(spec), &val_src);
-        eprintln!("PROBE steps {steps} lr {} loss {early:.4} -> {late:.4} ours {ours:.4} copy {copy:.4}", cfg.optim.lr);
-        assert!(ours > copy + 0.02, "ConvGRU IoU {ours} vs copy-last {copy}");
+        eprintln!("PROBE ours {ours:.4} copy {copy:.4} loss {early:.3} -> {late:.3}");
+        assert!(ours > copy + 0.1, "ConvGRU IoU {ours} vs copy-last {copy}");
         // The run directory has everything a resume needs.
-        assert_eq!(checkpoint_step(&run), Some(150));
-        for p in [run.checkpoint_model(), run.checkpoint_optim(), run.curves(), run.root.join("run.json")] {
+        assert_eq!(checkpoint_step(&run), Some(400));
+        for p in [
+            run.checkpoint_model(),
+            run.checkpoint_optim(),
+            run.curves(),
+            run.root.join("run.json"),
+        ] {
             assert!(p.exists(), "{}", p.display());
         }
         std::fs::remove_dir_all(&root).unwrap();
@@ -799,11 +831,28 @@ teacher_forcing_start = 0.0
                 };
                 train(&job, src, &Device::flex(), &mut NoValidation, &mut |_| {}).unwrap();
             }
-            let (net, _) = crate::checkpoint::load(&run.checkpoint_model(), &Device::flex()).unwrap();
-            net.cells[2].w.weight.val().into_data().try_to_vec::<f32>().unwrap()
+            let (net, _) =
+                crate::checkpoint::load(&run.checkpoint_model(), &Device::flex()).unwrap();
+            net.cells[2]
+                .w
+                .weight
+                .val()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
         };
-        let a = weights(&RunDir { root: root.join("a") }, &[None]);
-        let b = weights(&RunDir { root: root.join("b") }, &[Some(3), None]);
+        let a = weights(
+            &RunDir {
+                root: root.join("a"),
+            },
+            &[None],
+        );
+        let b = weights(
+            &RunDir {
+                root: root.join("b"),
+            },
+            &[Some(3), None],
+        );
         assert_eq!(a, b);
         std::fs::remove_dir_all(&root).unwrap();
     }

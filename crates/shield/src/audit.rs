@@ -166,7 +166,9 @@ mod tests {
     #[test]
     fn templates_group_numbers() {
         assert_eq!(
-            reason_template("FORWARD blocked: vehicle predicted in path in 1.25 s (risk 1.00); STOP instead"),
+            reason_template(
+                "FORWARD blocked: vehicle predicted in path in 1.25 s (risk 1.00); STOP instead"
+            ),
             "FORWARD blocked: vehicle predicted in path in # s (risk #); STOP instead"
         );
     }

@@ -56,6 +56,7 @@ pub struct Thresholds {
 #[serde(deny_unknown_fields)]
 pub struct FootprintConfig {
     pub d_safe_m: f64,
+    pub person_clearance_m: f64,
     pub static_margin_m: f64,
     pub time_window_steps: usize,
     pub samples_per_step: usize,
@@ -97,19 +98,21 @@ impl ShieldConfig {
     }
 
     fn from_parts(preset: &str, user: Option<(&str, &str)>) -> Result<Self, ShieldError> {
-        let (_, preset_text) = PRESETS
-            .iter()
-            .find(|(n, _)| *n == preset)
-            .ok_or_else(|| ShieldError::UnknownPreset {
+        let (_, preset_text) = PRESETS.iter().find(|(n, _)| *n == preset).ok_or_else(|| {
+            ShieldError::UnknownPreset {
                 name: preset.to_owned(),
                 known: PRESETS
                     .iter()
                     .map(|(n, _)| *n)
                     .collect::<Vec<_>>()
                     .join(", "),
-            })?;
+            }
+        })?;
         let mut table = parse(BASE_CONFIG, "configs/shield.toml")?;
-        merge(&mut table, &parse(preset_text, &format!("preset `{preset}`"))?);
+        merge(
+            &mut table,
+            &parse(preset_text, &format!("preset `{preset}`"))?,
+        );
         let origin = match user {
             Some((origin, text)) => {
                 merge(&mut table, &parse(text, origin)?);
@@ -154,6 +157,7 @@ impl ShieldConfig {
         non_negative(t.aggregate_risk_m2, "thresholds.aggregate_risk_m2")?;
         let f = &self.footprint;
         non_negative(f.d_safe_m, "footprint.d_safe_m")?;
+        non_negative(f.person_clearance_m, "footprint.person_clearance_m")?;
         non_negative(f.static_margin_m, "footprint.static_margin_m")?;
         check(
             (1..=64).contains(&f.samples_per_step),
@@ -184,7 +188,11 @@ impl ShieldConfig {
 
 type FieldError = (&'static str, String);
 
-fn check(ok: bool, field: &'static str, message: impl FnOnce() -> String) -> Result<(), FieldError> {
+fn check(
+    ok: bool,
+    field: &'static str,
+    message: impl FnOnce() -> String,
+) -> Result<(), FieldError> {
     if ok { Ok(()) } else { Err((field, message())) }
 }
 
@@ -201,14 +209,17 @@ fn non_negative(v: f64, field: &'static str) -> Result<(), FieldError> {
 }
 
 fn positive(v: f64, field: &'static str) -> Result<(), FieldError> {
-    check(v.is_finite() && v > 0.0, field, || format!("must be > 0, got {v}"))
+    check(v.is_finite() && v > 0.0, field, || {
+        format!("must be > 0, got {v}")
+    })
 }
 
 fn parse(text: &str, origin: &str) -> Result<toml::Table, ShieldError> {
-    text.parse::<toml::Table>().map_err(|e| ShieldError::Syntax {
-        origin: origin.to_owned(),
-        message: e.to_string(),
-    })
+    text.parse::<toml::Table>()
+        .map_err(|e| ShieldError::Syntax {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })
 }
 
 /// Recursively overwrites `base` with `over`; tables merge, everything else replaces.
@@ -231,7 +242,10 @@ mod tests {
     fn presets_load_with_the_design_thresholds() {
         let tuned = ShieldConfig::preset("tuned").unwrap();
         assert_eq!(
-            (tuned.thresholds.static_block, tuned.thresholds.dynamic_block),
+            (
+                tuned.thresholds.static_block,
+                tuned.thresholds.dynamic_block
+            ),
             (0.2, 0.6)
         );
         let spec = ShieldConfig::preset("spec").unwrap();
@@ -246,8 +260,8 @@ mod tests {
     fn bad_files_are_named_errors() {
         let e = ShieldConfig::with_text("tuned", "[thresholds]\nstatic_blok = 0.3\n").unwrap_err();
         assert!(e.to_string().contains("static_blok"), "{e}");
-        let e = ShieldConfig::with_text("tuned", "[thresholds]\ndynamic_release = 0.9\n")
-            .unwrap_err();
+        let e =
+            ShieldConfig::with_text("tuned", "[thresholds]\ndynamic_release = 0.9\n").unwrap_err();
         assert!(e.to_string().contains("thresholds.dynamic_release"), "{e}");
         let e = ShieldConfig::with_text("tuned", "selection = \"greedy\"\n").unwrap_err();
         assert!(e.to_string().contains("selection"), "{e}");

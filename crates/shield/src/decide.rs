@@ -3,13 +3,12 @@
 //!
 //! 1. policy inference happens outside: the shield receives the raw logits;
 //! 2. uncertainty shield: mean forecast confidence below theta_conf masks LEFT and RIGHT;
-//! 3. collision shield: a moving action whose swept footprint (person's radius + d_safe) meets
-//!    a confident predicted moving thing is masked, and so is FORWARD if its step meets a
-//!    static obstacle or non-walkable ground (radius + static margin); turns are not masked
-//!    for static hazards: they move the person 0.17 m at most, a person next to a wall turns
-//!    on the spot (as the simulator's ego does), and masking them could leave a person facing
-//!    a kerb no way out but standing still. An action masked at the previous decision stays
-//!    masked until its risks fall to the release thresholds (hysteresis);
+//! 3. collision shield: a moving action whose swept footprint (person's radius + d_safe for
+//!    vehicles, + a smaller clearance for people) meets a confident predicted moving thing is
+//!    masked, and so is a move whose step meets non-walkable
+//!    ground or, for FORWARD, a static obstacle (radius + static margin; beside an obstacle a
+//!    person turns on the spot, as the simulator's ego does). An action masked at the previous
+//!    decision stays masked until its risks fall to the release thresholds (hysteresis);
 //! 4. aggregate-risk shield: above theta_risk, LEFT / RIGHT logits -2, FORWARD -1, STOP +1;
 //! 5. softmax and sampling (or argmax in deployment) over the unmasked actions.
 //!
@@ -101,7 +100,8 @@ pub struct Decision {
     pub mean_confidence: f64,
     pub mean_uncertainty: f64,
     pub aggregate_risk_m2: f64,
-    /// The person stands on non-walkable ground, which then does not block (to let them off).
+    /// The person stands on the carriageway, where non-walkable ground does not block (to let
+    /// them off it).
     pub stranded: bool,
     /// Set when STOP is executed and standing still is in a vehicle's predicted path: the
     /// lowest-risk move.
@@ -118,11 +118,13 @@ pub struct Shield {
 
 impl Shield {
     pub fn new(config: ShieldConfig) -> Result<Self, ShieldError> {
-        config.validate().map_err(|(field, message)| ShieldError::Field {
-            origin: "shield config".into(),
-            field: field.into(),
-            message,
-        })?;
+        config
+            .validate()
+            .map_err(|(field, message)| ShieldError::Field {
+                origin: "shield config".into(),
+                field: field.into(),
+                message,
+            })?;
         Ok(Self {
             config,
             state: ShieldState::default(),
@@ -150,26 +152,37 @@ impl Shield {
 }
 
 fn check_input(config: &ShieldConfig, input: &DecisionInput) -> Result<(), ShieldError> {
-    config.validate().map_err(|(field, message)| ShieldError::Field {
-        origin: "shield config".into(),
-        field: field.into(),
-        message,
-    })?;
-    if let Some((i, v)) = input.logits.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+    config
+        .validate()
+        .map_err(|(field, message)| ShieldError::Field {
+            origin: "shield config".into(),
+            field: field.into(),
+            message,
+        })?;
+    if let Some((i, v)) = input
+        .logits
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !v.is_finite())
+    {
         return Err(ShieldError::Invalid(format!(
             "logit of {} is {v}; logits must be finite",
             Action::ALL[i].name()
         )));
     }
     let e = &input.ego;
-    let ok = [e.radius, e.walk_speed, e.turn_speed_fraction].iter().all(|v| v.is_finite() && *v >= 0.0)
+    let ok = [e.radius, e.walk_speed, e.turn_speed_fraction]
+        .iter()
+        .all(|v| v.is_finite() && *v >= 0.0)
         && e.turn.is_finite()
         && e.decision_s.is_finite()
         && e.decision_s > 0.0;
     if !ok {
         return Err(ShieldError::Invalid(format!("bad ego parameters: {e:?}")));
     }
-    if config.selection == Selection::Sample && !input.uniform.is_some_and(|u| (0.0..1.0).contains(&u)) {
+    if config.selection == Selection::Sample
+        && !input.uniform.is_some_and(|u| (0.0..1.0).contains(&u))
+    {
         return Err(ShieldError::Invalid(format!(
             "selection = \"sample\" needs a uniform number in [0, 1), got {:?}",
             input.uniform
@@ -234,13 +247,8 @@ pub fn decide(
     if stages.collision {
         for a in MOVES {
             let r = &risks[a.index()];
-            let static_risk = if a == Action::Forward {
-                r.static_risk
-            } else {
-                0.0
-            };
-            let over_block = r.dynamic > t.dynamic_block || static_risk > t.static_block;
-            let over_release = r.dynamic > t.dynamic_release || static_risk > t.static_release;
+            let over_block = r.dynamic > t.dynamic_block || r.static_risk > t.static_block;
+            let over_release = r.dynamic > t.dynamic_release || r.static_risk > t.static_release;
             if over_block || (state.blocked[a.index()] && over_release) {
                 next.blocked[a.index()] = true;
                 held[a.index()] = !over_block;
@@ -263,7 +271,12 @@ pub fn decide(
         }
     }
     // Step 5.
-    let proposed = select(&input.logits.map(Some), &risks, config.selection, input.uniform);
+    let proposed = select(
+        &input.logits.map(Some),
+        &risks,
+        config.selection,
+        input.uniform,
+    );
     let executed = select(&safe, &risks, config.selection, input.uniform);
     let stage = if executed == proposed {
         None
@@ -273,7 +286,9 @@ pub fn decide(
         Some(Stage::AggregateRisk)
     } else {
         // Sampling: masking other actions moved the proposed one's share of the draw.
-        Stage::ALL.into_iter().find(|s| masked_by.contains(&Some(*s)))
+        Stage::ALL
+            .into_iter()
+            .find(|s| masked_by.contains(&Some(*s)))
     };
     next.last_executed = Some(executed);
     let evade = (stages.collision
@@ -477,7 +492,12 @@ mod tests {
         ShieldConfig::preset("tuned").unwrap()
     }
 
-    fn run(config: &ShieldConfig, state: &ShieldState, scene: &Scene, logits: [f64; 4]) -> (Decision, ShieldState) {
+    fn run(
+        config: &ShieldConfig,
+        state: &ShieldState,
+        scene: &Scene,
+        logits: [f64; 4],
+    ) -> (Decision, ShieldState) {
         let forecast = scene.forecast();
         let statics = scene.statics();
         decide(
@@ -503,7 +523,10 @@ mod tests {
     fn a_clear_scene_lets_the_policy_through() {
         let scene = Scene::new(mount(128, 64, -5.0), 12);
         let (d, s) = run(&config(), &ShieldState::default(), &scene, FORWARD);
-        assert_eq!((d.proposed, d.executed, d.overridden), (Action::Forward, Action::Forward, false));
+        assert_eq!(
+            (d.proposed, d.executed, d.overridden),
+            (Action::Forward, Action::Forward, false)
+        );
         assert_eq!(d.stage, None);
         assert_eq!(s.blocked, [false; 4]);
         assert_eq!(s.last_executed, Some(Action::Forward));
@@ -532,8 +555,15 @@ mod tests {
         // walking 7 steps would touch it; the memory holds the edge to a cell and a pixel
         // (about 0.2 m), which may stop the person one step earlier.
         assert!((6..=7).contains(&walked), "{walked}: {}", blocked.reason);
-        assert_eq!((blocked.executed, blocked.stage), (Action::Stop, Some(Stage::Collision)));
-        assert!(blocked.reason.starts_with("FORWARD blocked: obstacle 0."), "{}", blocked.reason);
+        assert_eq!(
+            (blocked.executed, blocked.stage),
+            (Action::Stop, Some(Stage::Collision))
+        );
+        assert!(
+            blocked.reason.starts_with("FORWARD blocked: obstacle 0."),
+            "{}",
+            blocked.reason
+        );
         let near = blocked.risks_per_action[0].static_distance_m;
         assert!((0.3..=0.7).contains(&near), "{near}");
         // A turn is not blocked by it (a person turns on the spot next to an obstacle).
@@ -554,9 +584,13 @@ mod tests {
         assert_ne!(d.executed, Action::Forward);
         let r = &d.risks_per_action[0];
         assert_eq!(r.dynamic_class, Some(crate::DangerClass::Person));
-        assert!((6..=8).contains(&r.dynamic_step.unwrap()), "time window around step 7");
         assert!(
-            d.reason.starts_with("FORWARD blocked: person predicted in path in"),
+            (6..=8).contains(&r.dynamic_step.unwrap()),
+            "time window around step 7"
+        );
+        assert!(
+            d.reason
+                .starts_with("FORWARD blocked: person predicted in path in"),
             "{}",
             d.reason
         );
@@ -569,11 +603,69 @@ mod tests {
         scene.vehicle_at_bottom(3, 40, 90, 40, 1.0);
         let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
         assert_eq!(d.executed, Action::Stop);
-        assert!(d.masked_by[..3].iter().all(|m| *m == Some(Stage::Collision)));
+        assert!(
+            d.masked_by[..3]
+                .iter()
+                .all(|m| *m == Some(Stage::Collision))
+        );
         assert!(d.shielded_logits[3].is_some(), "STOP is never masked");
         assert!(d.evade.is_some(), "standing still is in the vehicle's path");
-        assert!(d.reason.starts_with("every move is blocked"), "{}", d.reason);
+        assert!(
+            d.reason.starts_with("every move is blocked"),
+            "{}",
+            d.reason
+        );
         assert!(d.reason.contains("evade"), "{}", d.reason);
+    }
+
+    #[test]
+    fn a_cut_off_vehicle_that_stands_still_is_not_continued() {
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        for k in 0..12 {
+            scene.vehicle_at_bottom(k, 40, 90, 40, 1.0);
+        }
+        // Walking on into it is blocked (it is in view ahead), standing or turning is not.
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!((d.executed, d.evade), (Action::Stop, None), "{}", d.reason);
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, LEFT);
+        assert_eq!((d.executed, d.evade), (Action::Left, None), "{}", d.reason);
+        // Once it pulls away (its mask changes), it may be anywhere below the image again.
+        scene.vehicle_at_bottom(6, 30, 40, 40, 1.0);
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.executed, Action::Stop, "{}", d.reason);
+        assert!(d.evade.is_some());
+    }
+
+    #[test]
+    fn a_cut_off_vehicle_does_not_block_a_person_known_to_stand_on_the_sidewalk() {
+        // Walk 3 m along a sidewalk (walkable, not drivable) that the camera sees ahead; then
+        // a vehicle appears cut off in the bottom-left corner, as one in the lane beside the
+        // sidewalk does. The remembered sidewalk around the person holds no vehicle.
+        let cfg = config();
+        let sidewalk = || {
+            let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+            scene.drivable.iter_mut().for_each(|d| *d = 0.0);
+            scene
+        };
+        let mut state = ShieldState::default();
+        for _ in 0..9 {
+            let (d, s) = run(&cfg, &state, &sidewalk(), FORWARD);
+            assert_eq!(d.executed, Action::Forward);
+            state = s;
+        }
+        let mut scene = sidewalk();
+        scene.vehicle_at_bottom(2, 0, 20, 45, 1.0);
+        let (d, _) = run(&cfg, &state, &scene, FORWARD);
+        assert_eq!(
+            (d.executed, d.evade),
+            (Action::Forward, None),
+            "{}",
+            d.reason
+        );
+        // Without the memory the same vehicle may be anywhere below the image.
+        let (d, _) = run(&cfg, &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.executed, Action::Stop);
+        assert!(d.evade.is_some(), "{}", d.reason);
     }
 
     #[test]
@@ -585,7 +677,15 @@ mod tests {
         }
         let (d, _) = run(&config(), &ShieldState::default(), &scene, LEFT);
         assert_eq!(d.stage, Some(Stage::Uncertainty));
-        assert_eq!(d.masked_by, [None, Some(Stage::Uncertainty), Some(Stage::Uncertainty), None]);
+        assert_eq!(
+            d.masked_by,
+            [
+                None,
+                Some(Stage::Uncertainty),
+                Some(Stage::Uncertainty),
+                None
+            ]
+        );
         assert!((d.mean_confidence - 0.3).abs() < 1e-6);
         assert_eq!(
             d.reason,
@@ -605,9 +705,20 @@ mod tests {
         let logits = [0.5, 0.0, 0.0, 0.0];
         let (d, _) = run(&config(), &ShieldState::default(), &scene, logits);
         assert!(d.aggregate_risk_m2 > 8.0, "{}", d.aggregate_risk_m2);
-        assert_eq!(d.shielded_logits, [Some(-0.5), Some(-2.0), Some(-2.0), Some(1.0)]);
-        assert_eq!((d.executed, d.stage), (Action::Stop, Some(Stage::AggregateRisk)));
-        assert!(d.reason.starts_with("STOP instead of FORWARD: aggregate risk"), "{}", d.reason);
+        assert_eq!(
+            d.shielded_logits,
+            [Some(-0.5), Some(-2.0), Some(-2.0), Some(1.0)]
+        );
+        assert_eq!(
+            (d.executed, d.stage),
+            (Action::Stop, Some(Stage::AggregateRisk))
+        );
+        assert!(
+            d.reason
+                .starts_with("STOP instead of FORWARD: aggregate risk"),
+            "{}",
+            d.reason
+        );
         // A sure baseline choice survives the shifts.
         let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
         assert_eq!(d.executed, Action::Forward);
@@ -658,7 +769,10 @@ mod tests {
             .iter()
             .map(|u| {
                 input.uniform = Some(*u);
-                decide(&cfg, &ShieldState::default(), &input).unwrap().0.executed
+                decide(&cfg, &ShieldState::default(), &input)
+                    .unwrap()
+                    .0
+                    .executed
             })
             .collect();
         assert_eq!(picks, Action::ALL);
@@ -680,7 +794,7 @@ mod tests {
                     camera,
                     ego: ego(),
                     uniform: None,
-                motion: None,
+                    motion: None,
                 },
             )
         };

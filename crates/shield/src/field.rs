@@ -22,8 +22,11 @@
 //! 2.6 m ahead for wayguard's head camera: 1.6 m high, 5 degrees down, 53 degree vertical
 //! view). For vehicles the field continues every bottom-row pixel along the ground from where
 //! its ray meets the ground back to the person: a vehicle cut off by the image's bottom edge
-//! may stand anywhere in between, and a shield must assume the worst. People are not
-//! continued: every ray of such a fan passes the person, so a continued thing blocks every
+//! may stand anywhere in between, and a shield must assume the worst; but a vehicle that
+//! stands still over the horizon cannot come to the person and is not continued, and
+//! vehicles keep to the carriageway, so on ground the camera saw to be sidewalk (remembered,
+//! see below) the field holds no vehicle. That assumption is the shield's: a car mounting the kerb is not
+//! predicted, and a forecast of one would be ignored. People are not continued: every ray of such a fan passes the person, so a continued thing blocks every
 //! move whatever its bearing; done for people it froze the classical planner on the sidewalk
 //! (success 88 % -> 5 % in 20 episodes of `signalized-crossing`), while people walk at a few
 //! km/h and give way to a person with a cane (the simulator's walkers never enter the
@@ -33,9 +36,9 @@
 //! they meet visible ground (see [`DangerField::build`]); placed by plain projection, their
 //! upper parts would leave phantom obstacles behind them that the person later walks into.
 
+use crate::ShieldError;
 use crate::config::FieldConfig;
 use crate::forecast::{DangerClass, DangerForecast, StaticMasks};
-use crate::ShieldError;
 use serde::{Deserialize, Serialize};
 use wayguard_sim::Pose;
 use wayguard_sim::math::{Vec2, Vec3, cos, sin};
@@ -65,9 +68,17 @@ pub struct GroundProjector {
 impl GroundProjector {
     pub fn new(mount: &CameraMount) -> Result<Self, ShieldError> {
         let k = &mount.intrinsics;
-        let finite = [k.fx, k.fy, k.cx, k.cy, mount.height_m, mount.pitch_rad, mount.yaw_rad]
-            .iter()
-            .all(|v| v.is_finite());
+        let finite = [
+            k.fx,
+            k.fy,
+            k.cx,
+            k.cy,
+            mount.height_m,
+            mount.pitch_rad,
+            mount.yaw_rad,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
         if !finite {
             return Err(ShieldError::Invalid(format!(
                 "camera mount has a non-finite value: {mount:?}"
@@ -199,8 +210,9 @@ impl Grid {
 
     /// The cell containing `p`, if any.
     pub fn cell_at(&self, p: Vec2) -> Option<usize> {
-        let i = ((p.x - self.x0) / self.cell).floor();
-        let j = ((p.y - self.y0) / self.cell).floor();
+        let i = (p.x - self.x0) / self.cell;
+        let j = (p.y - self.y0) / self.cell;
+        // Truncation is the floor for the non-negative values that lie in the grid.
         (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
             .then(|| j as usize * self.nx + i as usize)
     }
@@ -217,7 +229,9 @@ impl Grid {
     pub fn for_disc(&self, c: Vec2, r: f64, mut f: impl FnMut(usize)) {
         let span = |lo: f64, hi: f64, origin: f64, n: usize| {
             let a = ((lo - origin) / self.cell - 0.5).ceil().max(0.0);
-            let b = ((hi - origin) / self.cell - 0.5).floor().min(n as f64 - 1.0);
+            let b = ((hi - origin) / self.cell - 0.5)
+                .floor()
+                .min(n as f64 - 1.0);
             (a as usize, b)
         };
         let (i0, i1) = span(c.x - r, c.x + r, self.x0, self.nx);
@@ -251,19 +265,27 @@ pub enum Seen {
     Unseen,
 }
 
-/// The static part of past fields: every static hazard the camera saw, as points in the
-/// person's current frame, moved with the person (dead reckoning). Points keep their exact
-/// positions (no resampling, so no drift from the raster); a point is dropped when the camera
-/// sees its cell again (what is seen now wins) or when it leaves the field.
+/// What the camera saw of the static world, as points in the person's current frame, moved
+/// with the person (dead reckoning): obstacle bases, and ground with whether it is walkable
+/// and whether vehicles drive on it. Points keep their exact positions (no resampling, so no
+/// drift from the raster); a point is dropped when the camera sees its cell's ground again
+/// (what is seen now wins) or when it leaves the field.
 #[derive(Clone, PartialEq, Default)]
 pub struct StaticMemory {
-    /// Position, obstacle probability, non-walkable probability.
-    pub points: Vec<(Vec2, f32, f32)>,
+    /// Position and probability of an obstacle standing there.
+    pub bases: Vec<(Vec2, f32)>,
+    /// Position, non-walkable and drivable probabilities of ground seen there.
+    pub ground: Vec<(Vec2, f32, f32)>,
 }
 
 impl std::fmt::Debug for StaticMemory {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "StaticMemory {{ {} points }}", self.points.len())
+        write!(
+            f,
+            "StaticMemory {{ {} bases, {} ground points }}",
+            self.bases.len(),
+            self.ground.len()
+        )
     }
 }
 
@@ -271,14 +293,16 @@ impl StaticMemory {
     /// The memory seen from the person's new pose, `motion` being that pose in the old frame.
     pub fn moved(&self, motion: Pose) -> StaticMemory {
         let (c, s) = (cos(motion.heading), sin(motion.heading));
+        let to_new = |p: Vec2| {
+            let d = p - motion.pos;
+            Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y)
+        };
         StaticMemory {
-            points: self
-                .points
+            bases: self.bases.iter().map(|&(p, o)| (to_new(p), o)).collect(),
+            ground: self
+                .ground
                 .iter()
-                .map(|&(p, o, n)| {
-                    let d = p - motion.pos;
-                    (Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y), o, n)
-                })
+                .map(|&(p, n, d)| (to_new(p), n, d))
                 .collect(),
         }
     }
@@ -297,12 +321,92 @@ pub struct DangerField {
     confidence: Vec<f32>,
     obstacle: Vec<f32>,
     non_walkable: Vec<f32>,
+    /// Probability that vehicles drive on each cell's ground (1 where never seen).
+    drivable: Vec<f32>,
+    /// Whether each cell's ground was seen, now or before.
+    ground_known: Vec<bool>,
     seen: Vec<Seen>,
     /// The static hazards to remember for the next decision.
     memory: StaticMemory,
 }
 
 const NONE: u32 = u32::MAX;
+
+/// Share of a vehicle's bounding box whose mask may change between steps while it still counts
+/// as standing still (a learned forecast is never pixel-identical from step to step).
+const STILL_TOLERANCE: f64 = 0.02;
+
+/// For each bottom-row column at step `k`: whether the vehicle cut off there moves. The
+/// vehicle is the 4-connected component of the thresholded mask that reaches the column; it
+/// stands still if its bounding box (grown by a pixel) looks the same at the steps before and
+/// after. A vehicle standing still cannot come to the person; only walking into it can hurt.
+fn moving_bottom_columns(forecast: &dyn DangerForecast, w: usize, h: usize, k: usize) -> Vec<bool> {
+    let on = |s: usize, px: usize| forecast.mask(s, DangerClass::Vehicle)[px] >= 0.5;
+    let mut moving = vec![false; w];
+    let mut label = vec![false; w * h];
+    let mut stack = Vec::new();
+    for u in 0..w {
+        let start = (h - 1) * w + u;
+        if !on(k, start) || label[start] {
+            continue;
+        }
+        let (mut x0, mut x1, mut y0, mut y1) = (u, u, h - 1, h - 1);
+        let mut columns = Vec::new();
+        label[start] = true;
+        stack.push(start);
+        while let Some(px) = stack.pop() {
+            let (x, y) = (px % w, px / w);
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+            if y == h - 1 {
+                columns.push(x);
+            }
+            let mut visit = |q: usize| {
+                if !label[q] && on(k, q) {
+                    label[q] = true;
+                    stack.push(q);
+                }
+            };
+            if x > 0 {
+                visit(px - 1);
+            }
+            if x + 1 < w {
+                visit(px + 1);
+            }
+            if y > 0 {
+                visit(px - w);
+            }
+            if y + 1 < h {
+                visit(px + w);
+            }
+        }
+        let (x0, x1, y0, y1) = (
+            x0.saturating_sub(1),
+            (x1 + 1).min(w - 1),
+            y0.saturating_sub(1),
+            y1,
+        );
+        let area = ((x1 - x0 + 1) * (y1 - y0 + 1)) as f64;
+        let changed = |s: usize| {
+            let mut n = 0usize;
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    n += usize::from(on(s, y * w + x) != on(k, y * w + x));
+                }
+            }
+            n as f64 > STILL_TOLERANCE * area
+        };
+        let neighbours = [
+            k.checked_sub(1),
+            (k + 1 < forecast.steps()).then_some(k + 1),
+        ];
+        let still = neighbours.iter().flatten().all(|&s| !changed(s))
+            && neighbours.iter().any(Option::is_some);
+        for x in columns {
+            moving[x] = !still;
+        }
+    }
+    moving
+}
 
 impl DangerField {
     /// Projects the forecast and the static masks (already checked against the camera's
@@ -341,33 +445,10 @@ impl DangerField {
                 }
             }
         }
-        let steps = forecast.steps();
-        let mut vehicle = vec![0.0; steps * n];
-        let mut person = vec![0.0; steps * n];
-        let mut confidence = vec![0.0; steps * n];
-        for s in 0..steps {
-            let (mv, mp) = (
-                forecast.mask(s, DangerClass::Vehicle),
-                forecast.mask(s, DangerClass::Person),
-            );
-            let conf = forecast.confidence(s);
-            let base = s * n;
-            for c in 0..n {
-                if vehicle_px[c] != NONE {
-                    let px = vehicle_px[c] as usize;
-                    vehicle[base + c] = mv[px] * conf[px];
-                    confidence[base + c] = conf[px];
-                }
-                if observed_px[c] != NONE {
-                    let px = observed_px[c] as usize;
-                    person[base + c] = mp[px] * conf[px];
-                }
-            }
-        }
         let ground_p = |px: usize| (scene.walkable[px] + scene.non_walkable[px]).min(1.0);
         let ground = |px: usize| ground_p(px) >= 0.5;
+        let shows_ground = |c: usize| observed_px[c] != NONE && ground(observed_px[c] as usize);
         let mut obstacle = vec![0.0f32; n];
-        let mut non_walkable = vec![0.0f32; n];
         let mut has_base = vec![false; n];
         let mut memory = StaticMemory::default();
         // Obstacles stand where they meet the ground: the lowest obstacle pixel of a column
@@ -384,31 +465,90 @@ impl DangerField {
                 {
                     obstacle[c] = obstacle[c].max(base);
                     has_base[c] = true;
-                    memory.points.push((p, base, 0.0));
+                    memory.bases.push((p, base));
                 }
             }
         }
+        // Ground: what is seen now, else what was seen before; ground never seen may be
+        // drivable.
+        let mut non_walkable = vec![0.0f32; n];
+        let mut drivable = vec![1.0f32; n];
+        let mut remembered_ground = vec![false; n];
         for c in 0..n {
-            if observed_px[c] != NONE {
-                let v = scene.non_walkable[observed_px[c] as usize];
-                non_walkable[c] = v;
-                if v > 0.0 {
-                    memory.points.push((grid.centre(c), 0.0, v));
+            if shows_ground(c) {
+                let px = observed_px[c] as usize;
+                non_walkable[c] = scene.non_walkable[px];
+                drivable[c] = scene.drivable[px];
+                memory
+                    .ground
+                    .push((grid.centre(c), non_walkable[c], drivable[c]));
+            }
+        }
+        if let Some(m) = remembered {
+            // A remembered base stays unless its cell's ground is seen now or a base is seen
+            // there now.
+            for &(p, o) in &m.bases {
+                if let Some(c) = grid.cell_at(p)
+                    && !(shows_ground(c) || has_base[c])
+                {
+                    obstacle[c] = obstacle[c].max(o);
+                    memory.bases.push((p, o));
+                }
+            }
+            // Each ground point stands for the cell-sized patch around it; spread over the
+            // cells that patch overlaps, moved points leave no holes between them.
+            let half = grid.cell / 2.0;
+            for &(p, nw, dr) in &m.ground {
+                let mut kept = false;
+                for corner in [(-half, -half), (-half, half), (half, -half), (half, half)] {
+                    if let Some(c) = grid.cell_at(p + Vec2::new(corner.0, corner.1))
+                        && !shows_ground(c)
+                    {
+                        if remembered_ground[c] {
+                            non_walkable[c] = non_walkable[c].max(nw);
+                            drivable[c] = drivable[c].max(dr);
+                        } else {
+                            (non_walkable[c], drivable[c]) = (nw, dr);
+                            remembered_ground[c] = true;
+                        }
+                        kept = true;
+                    }
+                }
+                if kept && grid.cell_at(p).is_some_and(|c| !shows_ground(c)) {
+                    memory.ground.push((p, nw, dr));
                 }
             }
         }
-        // What the camera saw before and cannot see now: cells out of view, or hidden behind
-        // something. Ground seen now clears them, and a base seen now replaces them.
-        for &(p, o, nw) in remembered.map_or(&[][..], |m| &m.points[..]) {
-            if let Some(c) = grid.cell_at(p) {
-                let px = observed_px[c];
-                if px == NONE || !(ground(px as usize) || has_base[c]) {
-                    obstacle[c] = obstacle[c].max(o);
-                    if px == NONE {
-                        non_walkable[c] = non_walkable[c].max(nw);
-                    }
-                    memory.points.push((p, o, nw));
+        let pairs = |px: &[u32]| -> Vec<(usize, usize)> {
+            (0..n)
+                .filter(|&c| px[c] != NONE)
+                .map(|c| (c, px[c] as usize))
+                .collect()
+        };
+        let (vehicle_cells, observed_cells) = (pairs(&vehicle_px), pairs(&observed_px));
+        let steps = forecast.steps();
+        let mut vehicle = vec![0.0; steps * n];
+        let mut person = vec![0.0; steps * n];
+        let mut confidence = vec![0.0; steps * n];
+        for s in 0..steps {
+            let (mv, mp) = (
+                forecast.mask(s, DangerClass::Vehicle),
+                forecast.mask(s, DangerClass::Person),
+            );
+            let conf = forecast.confidence(s);
+            let base = s * n;
+            let moving = moving_bottom_columns(forecast, w, h, s);
+            for &(c, px) in &vehicle_cells {
+                if seen[c] == Seen::BelowImage && !moving[px % w] {
+                    continue;
                 }
+                // Vehicles keep to the carriageway: on ground known to be sidewalk a vehicle
+                // pixel is the projection of one further off, not a vehicle.
+                vehicle[base + c] = mv[px] * conf[px] * drivable[c];
+                confidence[base + c] = conf[px];
+            }
+            for &(c, px) in &observed_cells {
+                person[base + c] = mp[px] * conf[px];
             }
         }
         Self {
@@ -420,6 +560,10 @@ impl DangerField {
             confidence,
             obstacle,
             non_walkable,
+            drivable,
+            ground_known: (0..n)
+                .map(|c| shows_ground(c) || remembered_ground[c])
+                .collect(),
             memory,
             seen,
         }
@@ -444,6 +588,14 @@ impl DangerField {
 
     pub fn non_walkable(&self, cell: usize) -> f32 {
         self.non_walkable[cell]
+    }
+
+    pub fn drivable(&self, cell: usize) -> f32 {
+        self.drivable[cell]
+    }
+
+    pub fn ground_known(&self, cell: usize) -> bool {
+        self.ground_known[cell]
     }
 
     pub fn seen(&self, cell: usize) -> Seen {
@@ -550,6 +702,7 @@ mod tests {
         .unwrap();
         let scene = StaticMasks {
             walkable: obstacle.iter().map(|o| 1.0 - o).collect(),
+            drivable: obstacle.iter().map(|o| 1.0 - o).collect(),
             obstacle,
             non_walkable: vec![0.0; w * h],
         };
@@ -568,7 +721,11 @@ mod tests {
         assert_eq!(field.seen(at(-0.5, 0.0)), Seen::Unseen);
         assert_eq!(field.obstacle(at(3.89, 0.0)), 1.0, "the base");
         assert_eq!(field.obstacle(ahead), 0.0, "ground in front of it");
-        assert_eq!(field.obstacle(at(4.5, 0.0)), 0.0, "its upper pixels are not obstacles");
+        assert_eq!(
+            field.obstacle(at(4.5, 0.0)),
+            0.0,
+            "its upper pixels are not obstacles"
+        );
         // Walk 1 m forward and turn a quarter left: the base seen 3.89 m ahead is remembered
         // 2.89 m to the right, where the camera no longer looks.
         let memory = field.static_memory().moved(Pose {
@@ -579,11 +736,12 @@ mod tests {
             obstacle: vec![0.0; w * h],
             walkable: vec![1.0; w * h],
             non_walkable: vec![0.0; w * h],
+            drivable: vec![1.0; w * h],
         };
         let later = DangerField::build(&cfg, &proj, &f, &ground, Some(&memory));
         assert_eq!(later.seen(at(0.0, -2.89)), Seen::Unseen);
         assert_eq!(later.obstacle(at(0.0, -2.89)), 1.0);
-        assert_eq!(later.static_memory().points.len(), memory.points.len());
+        assert_eq!(later.static_memory().bases.len(), memory.bases.len());
         // Turned back to face it, with the ground in view: what is seen now wins.
         let back = later.static_memory().moved(Pose {
             pos: Vec2::ZERO,
@@ -591,7 +749,7 @@ mod tests {
         });
         let again = DangerField::build(&cfg, &proj, &f, &ground, Some(&back));
         assert_eq!(again.obstacle(at(2.89, 0.0)), 0.0);
-        assert!(again.static_memory().points.is_empty());
+        assert!(again.static_memory().bases.is_empty());
         // Standing still in front of it, the memory does not grow.
         let mut still = field.static_memory().clone();
         for _ in 0..5 {
@@ -599,6 +757,7 @@ mod tests {
                 .static_memory()
                 .clone();
         }
-        assert_eq!(still.points.len(), field.static_memory().points.len());
+        assert_eq!(still.bases.len(), field.static_memory().bases.len());
+        assert_eq!(still.ground.len(), field.static_memory().ground.len());
     }
 }

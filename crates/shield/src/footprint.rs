@@ -5,7 +5,8 @@
 //! predicted moving things for the whole horizon (the fallback sweep). It must also not walk
 //! into them if the person keeps it up (the held sweep), which is where a person ahead in the
 //! walking line shows: the camera sees people only from about 2.6 m on. At forecast step k
-//! each sweep's footprint is the person's disc (radius + d_safe) at every pose passed through
+//! each sweep's footprint is the person's disc (radius + d_safe against vehicles, radius +
+//! a smaller clearance against people, who move slowly and give way) at every pose passed through
 //! between steps k - 1 and k (the exact primitive of `wayguard_sim::motion_primitive`),
 //! compared with the danger of step k and `time_window_steps` either side. The fallback sweep
 //! looks before it steps: the place the person will stand is ahead, where the camera looks,
@@ -15,9 +16,12 @@
 //! Static hazards do not move; they matter only if the person walks into them, and the next
 //! decision can always stop or turn, so they are checked on the ground the one-decision move
 //! newly covers (disc radius + static margin, less the disc the person stands on), in the
-//! static field with its memory of what the camera saw before. A person already on
-//! non-walkable ground (stranded on the road) must be able to walk off it, so non-walkable
-//! ground then counts for nothing, as in the classical planner of `wayguard_sim::policy`.
+//! static field with its memory of what the camera saw before. Obstacles count against
+//! FORWARD only: beside one a person turns on the spot, as the simulator's ego does. A person already on the
+//! carriageway (on the road, or on a crossing, where vehicles drive too) must be able to walk
+//! off it by the shortest way, so non-walkable ground then counts for nothing, as in the
+//! classical planner of `wayguard_sim::policy`: held at the edge of a crossing for the road
+//! beside it, a person was left standing there until the signal changed and a car came.
 
 use crate::config::FootprintConfig;
 use crate::field::DangerField;
@@ -104,13 +108,14 @@ impl Union {
     }
 }
 
-/// Whether the person stands on non-walkable ground: more than half of the cells under their
-/// disc are more likely non-walkable than not.
+/// Whether the person stands on the carriageway: more than half of the cells under their
+/// disc are ground the camera saw (now or before) that is more likely non-walkable or
+/// drivable than not.
 pub fn is_stranded(field: &DangerField, radius: f64) -> bool {
     let (mut on, mut all) = (0usize, 0usize);
     field.grid.for_disc(Vec2::ZERO, radius, |c| {
         all += 1;
-        if field.non_walkable(c) > 0.5 {
+        if field.ground_known(c) && (field.non_walkable(c) > 0.5 || field.drivable(c) > 0.5) {
             on += 1;
         }
     });
@@ -153,7 +158,6 @@ fn action_risk(
         static_distance_m: 0.0,
         integrated: 0.0,
     };
-    let radius = ego.radius + cfg.d_safe_m;
     let dt = field.step_s;
     let cell_area = (field.grid.cell * field.grid.cell) as f32;
     let held = |t: f64| motion_primitive(origin, action, t, ego);
@@ -164,36 +168,38 @@ fn action_risk(
     } else {
         &[&fallback, &held]
     };
-    for (sweep, at) in sweeps.iter().enumerate() {
-        let mut standing_built = false;
-        for k in 0..field.steps {
-            let (t0, t1) = (k as f64 * dt, (k + 1) as f64 * dt);
-            if sweep == 0 && t0 >= ego.decision_s {
-                // Standing from here on: every later step has the same disc.
-                if !standing_built {
+    for class in DangerClass::ALL {
+        let radius = ego.radius
+            + match class {
+                DangerClass::Vehicle => cfg.d_safe_m,
+                DangerClass::Person => cfg.person_clearance_m,
+            };
+        for (sweep, at) in sweeps.iter().enumerate() {
+            let mut standing_built = false;
+            for k in 0..field.steps {
+                let (t0, t1) = (k as f64 * dt, (k + 1) as f64 * dt);
+                if sweep == 0 && t0 >= ego.decision_s {
+                    // Standing from here on: every later step has the same disc.
+                    if !standing_built {
+                        union.start();
+                        union.add_disc(field, at(t1).pos, radius);
+                        standing_built = true;
+                    }
+                } else {
                     union.start();
-                    union.add_disc(field, at(t1).pos, radius);
-                    standing_built = true;
+                    let n = cfg.samples_per_step;
+                    for j in 0..=n {
+                        let t = t0 + (t1 - t0) * j as f64 / n as f64;
+                        union.add_disc(field, at(t).pos, radius);
+                    }
                 }
-            } else {
-                union.start();
-                let n = cfg.samples_per_step;
-                for j in 0..=n {
-                    let t = t0 + (t1 - t0) * j as f64 / n as f64;
-                    union.add_disc(field, at(t).pos, radius);
-                }
-            }
-            let lo = k.saturating_sub(cfg.time_window_steps);
-            let hi = (k + cfg.time_window_steps).min(field.steps - 1);
-            for &c in &union.cells {
-                if sweep == 0 {
-                    let here = field
-                        .dynamic(k, DangerClass::Vehicle, c)
-                        .max(field.dynamic(k, DangerClass::Person, c));
-                    risk.integrated += here * cell_area * dt as f32;
-                }
-                for s in lo..=hi {
-                    for class in DangerClass::ALL {
+                let lo = k.saturating_sub(cfg.time_window_steps);
+                let hi = (k + cfg.time_window_steps).min(field.steps - 1);
+                for &c in &union.cells {
+                    if sweep == 0 {
+                        risk.integrated += field.dynamic(k, class, c) * cell_area * dt as f32;
+                    }
+                    for s in lo..=hi {
                         let d = field.dynamic(s, class, c);
                         // Ties go to the earliest step: the reason gives the soonest danger.
                         if d > risk.dynamic
@@ -220,7 +226,11 @@ fn action_risk(
     let n = cfg.samples_per_step;
     for j in 0..=n {
         let t = ego.decision_s * j as f64 / n as f64;
-        union.add_disc(field, motion_primitive(origin, action, t, ego).pos, static_radius);
+        union.add_disc(
+            field,
+            motion_primitive(origin, action, t, ego).pos,
+            static_radius,
+        );
     }
     for &c in &union.cells {
         let q = field.grid.centre(c);
@@ -228,8 +238,15 @@ fn action_risk(
             continue;
         }
         let non_walkable = if stranded { 0.0 } else { field.non_walkable(c) };
+        // A person beside an obstacle turns on the spot (as the simulator's ego does), so
+        // obstacles do not count against turns; the road still does.
+        let obstacle = if action == Action::Forward {
+            field.obstacle(c)
+        } else {
+            0.0
+        };
         for (kind, v) in [
-            (StaticKind::Obstacle, field.obstacle(c)),
+            (StaticKind::Obstacle, obstacle),
             (StaticKind::NonWalkable, non_walkable),
         ] {
             let distance = q.norm() as f32;

@@ -123,6 +123,9 @@ pub struct StaticMasks {
     /// Probability that each pixel shows ground the person must not walk on (the carriageway
     /// outside a crossing).
     pub non_walkable: Vec<f32>,
+    /// Probability that each pixel shows ground vehicles drive on (the carriageway and its
+    /// crossings).
+    pub drivable: Vec<f32>,
 }
 
 fn check_image(what: &str, values: &[f32], expected: usize) -> Result<(), ShieldError> {
@@ -182,7 +185,11 @@ pub fn check_forecast(
     let n = width * height;
     for k in 0..f.steps() {
         for class in DangerClass::ALL {
-            check_image(&format!("forecast step {k} {} mask", class.name()), f.mask(k, class), n)?;
+            check_image(
+                &format!("forecast step {k} {} mask", class.name()),
+                f.mask(k, class),
+                n,
+            )?;
         }
         check_image(&format!("forecast step {k} confidence"), f.confidence(k), n)?;
         let u = f.uncertainty(k);
@@ -199,7 +206,9 @@ pub fn check_static(s: &StaticMasks, width: usize, height: usize) -> Result<(), 
     check_image("static obstacle mask", &s.obstacle, width * height)?;
     check_image("walkable mask", &s.walkable, width * height)?;
     check_image("non-walkable mask", &s.non_walkable, width * height)?;
-    if let Some(i) = (0..s.walkable.len()).find(|&i| s.walkable[i] + s.non_walkable[i] > 1.0 + 1e-4) {
+    check_image("drivable mask", &s.drivable, width * height)?;
+    if let Some(i) = (0..s.walkable.len()).find(|&i| s.walkable[i] + s.non_walkable[i] > 1.0 + 1e-4)
+    {
         return Err(ShieldError::Invalid(format!(
             "pixel {i}: walkable {} + non-walkable {} exceeds 1",
             s.walkable[i], s.non_walkable[i]
@@ -215,13 +224,19 @@ pub fn mean_confidence(f: &dyn DangerForecast) -> f64 {
     let (mut weighted, mut mass, mut plain, mut count) = (0.0f64, 0.0f64, 0.0f64, 0usize);
     for k in 0..f.steps() {
         let c = f.confidence(k);
-        let (v, p) = (f.mask(k, DangerClass::Vehicle), f.mask(k, DangerClass::Person));
-        for i in 0..c.len() {
-            let m = (v[i] + p[i]).min(1.0) as f64;
-            weighted += m * c[i] as f64;
-            mass += m;
-            plain += c[i] as f64;
+        let (v, p) = (
+            f.mask(k, DangerClass::Vehicle),
+            f.mask(k, DangerClass::Person),
+        );
+        // One image's sums in f32 (they vectorise), accumulated over steps in f64.
+        let (mut w, mut m, mut q) = (0.0f32, 0.0f32, 0.0f32);
+        for ((&c, &v), &p) in c.iter().zip(v).zip(p) {
+            let thing = (v + p).min(1.0);
+            w += thing * c;
+            m += thing;
+            q += c;
         }
+        (weighted, mass, plain) = (weighted + w as f64, mass + m as f64, plain + q as f64);
         count += c.len();
     }
     // Less than one pixel's worth of predicted things is "nothing predicted".

@@ -55,7 +55,11 @@ pub enum ShieldError {
         got: usize,
     },
     #[error("{what}: pixel {index} is {value}, not a probability in [0, 1]")]
-    NotProbability { what: String, index: usize, value: f32 },
+    NotProbability {
+        what: String,
+        index: usize,
+        value: f32,
+    },
     #[error("{0}")]
     Invalid(String),
     #[error("audit log line {line}: {message}")]

@@ -27,16 +27,22 @@ struct Blob {
 }
 
 fn blob() -> impl Strategy<Value = Blob> {
-    (0..STEPS, 0u8..4, 0.0..6.0f64, -3.0..3.0f64, 0.1..1.2f64, 0.0..=1.0f32).prop_map(
-        |(step, class, x, y, r, p)| Blob {
+    (
+        0..STEPS,
+        0u8..4,
+        0.0..6.0f64,
+        -3.0..3.0f64,
+        0.1..1.2f64,
+        0.0..=1.0f32,
+    )
+        .prop_map(|(step, class, x, y, r, p)| Blob {
             step,
             class,
             x,
             y,
             r,
             p,
-        },
-    )
+        })
 }
 
 /// A thing cut off by the bottom edge: columns, top row, probability.
@@ -73,7 +79,12 @@ fn small_config() -> ShieldConfig {
     c
 }
 
-fn run(config: &ShieldConfig, state: &ShieldState, scene: &Scene, logits: [f64; 4]) -> (Decision, ShieldState) {
+fn run(
+    config: &ShieldConfig,
+    state: &ShieldState,
+    scene: &Scene,
+    logits: [f64; 4],
+) -> (Decision, ShieldState) {
     let forecast = scene.forecast();
     let statics = scene.statics();
     decide(
@@ -106,7 +117,13 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
         heading: 0.0,
     };
     let (mut dynamic, mut stat) = (0.0f32, 0.0f32);
-    let r = e.radius + fp.d_safe_m;
+    let radius = |class: DangerClass| {
+        e.radius
+            + match class {
+                DangerClass::Vehicle => fp.d_safe_m,
+                DangerClass::Person => fp.person_clearance_m,
+            }
+    };
     for (k, held) in (0..field.steps).flat_map(|k| [(k, false), (k, true)]) {
         let n = fp.samples_per_step;
         let poses: Vec<Vec2> = (0..=n)
@@ -120,18 +137,17 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
         let hi = (k + fp.time_window_steps).min(field.steps - 1);
         for c in 0..g.len() {
             let q = g.centre(c);
-            if !poses.iter().any(|p| p.distance(q) <= r) {
-                continue;
-            }
-            for s in lo..=hi {
-                for class in DangerClass::ALL {
-                    dynamic = dynamic.max(field.dynamic(s, class, c));
+            for class in DangerClass::ALL {
+                if poses.iter().any(|p| p.distance(q) <= radius(class)) {
+                    for s in lo..=hi {
+                        dynamic = dynamic.max(field.dynamic(s, class, c));
+                    }
                 }
             }
         }
     }
-    // Static hazards: FORWARD's one-decision step, less the disc the person stands on;
-    // non-walkable ground does not count for a person standing on it.
+    // Static hazards: the one-decision step, less the disc the person stands on; obstacles
+    // count against FORWARD only, non-walkable ground not for a person on the carriageway.
     let n = fp.samples_per_step;
     let step: Vec<Vec2> = (0..=n)
         .map(|j| motion_primitive(origin, action, e.decision_s * j as f64 / n as f64, &e).pos)
@@ -140,11 +156,19 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
     let under: Vec<usize> = (0..g.len())
         .filter(|c| g.centre(*c).norm() <= e.radius)
         .collect();
-    let stranded = 2 * under.iter().filter(|c| field.non_walkable(**c) > 0.5).count() > under.len();
+    let on = |c: usize| {
+        field.ground_known(c) && (field.non_walkable(c) > 0.5 || field.drivable(c) > 0.5)
+    };
+    let stranded = 2 * under.iter().filter(|c| on(**c)).count() > under.len();
     for c in 0..g.len() {
         let q = g.centre(c);
         let road = if stranded { 0.0 } else { field.non_walkable(c) };
-        let v = field.obstacle(c).max(road);
+        let obstacle = if action == Action::Forward {
+            field.obstacle(c)
+        } else {
+            0.0
+        };
+        let v = obstacle.max(road);
         if v > stat && q.norm() > e.radius && step.iter().any(|p| p.distance(q) <= rs) {
             stat = v;
         }
@@ -183,11 +207,10 @@ proptest! {
         } else {
             (t.dynamic_block, t.static_block)
         };
-        // Turns are not blocked by static hazards (a person turns on the spot next to one).
         let feasible = |a: Action| {
             let (dy, st) = brute_force(&config, &sc, a);
             let (ld, ls) = limits(a);
-            dy <= ld && (a != Action::Forward || st <= ls)
+            dy <= ld && st <= ls
         };
         prop_assert!(d.shielded_logits[Action::Stop.index()].is_some(), "STOP is never masked");
         if d.executed != Action::Stop {

@@ -36,6 +36,8 @@ pub struct Scene {
     pub obstacle: Vec<f32>,
     pub walkable: Vec<f32>,
     pub non_walkable: Vec<f32>,
+    /// 1 by default: the ground is a crossing unless a test says otherwise.
+    pub drivable: Vec<f32>,
 }
 
 impl Scene {
@@ -50,6 +52,7 @@ impl Scene {
             obstacle: vec![0.0; n],
             walkable: vec![1.0; n],
             non_walkable: vec![0.0; n],
+            drivable: vec![1.0; n],
         }
     }
 
@@ -59,7 +62,14 @@ impl Scene {
 
     /// Sets `value` (keeping the larger) at every pixel whose ground point lies within `r` of
     /// `c` (person's frame).
-    pub fn paint_ground(projector: &GroundProjector, image: &mut [f32], w: usize, c: Vec2, r: f64, value: f32) {
+    pub fn paint_ground(
+        projector: &GroundProjector,
+        image: &mut [f32],
+        w: usize,
+        c: Vec2,
+        r: f64,
+        value: f32,
+    ) {
         for (k, px) in image.iter_mut().enumerate() {
             let (i, j) = (k % w, k / w);
             if let Some(g) = projector.pixel_to_ground(i as f64 + 0.5, j as f64 + 0.5)
@@ -130,6 +140,7 @@ impl Scene {
             obstacle: self.obstacle.clone(),
             walkable: self.walkable.clone(),
             non_walkable: self.non_walkable.clone(),
+            drivable: self.drivable.clone(),
         }
     }
 }

@@ -68,7 +68,10 @@ fn projected_ground_pixels_match_the_rendered_ground_within_20_m() {
                 let error = flat.distance(truth);
                 if dz.abs() < 1e-6 {
                     same_level += 1;
-                    assert!(error < TOLERANCE_M, "pixel {k}: {error} m off on level ground");
+                    assert!(
+                        error < TOLERANCE_M,
+                        "pixel {k}: {error} m off on level ground"
+                    );
                 } else {
                     other_level += 1;
                     let bound = dz.abs() / h * flat.norm() + TOLERANCE_M;
@@ -85,9 +88,18 @@ fn projected_ground_pixels_match_the_rendered_ground_within_20_m() {
             break;
         }
     }
-    assert!(same_level > 10_000, "{same_level} level ground pixels checked");
-    assert!(other_level > 100, "{other_level} pixels across a kerb checked");
+    assert!(
+        same_level > 10_000,
+        "{same_level} level ground pixels checked"
+    );
+    assert!(
+        other_level > 100,
+        "{other_level} pixels across a kerb checked"
+    );
     // The kerb's error relative to the true distance, as the field's docs state it: at most
     // 0.15 / 1.45 (seen from the road, the camera 1.6 m up less its 3 cm bob).
-    assert!(worst_flat <= 0.15 / (1.6 - 0.03 - 0.15) + 1e-3, "{worst_flat}");
+    assert!(
+        worst_flat <= 0.15 / (1.6 - 0.03 - 0.15) + 1e-3,
+        "{worst_flat}"
+    );
 }

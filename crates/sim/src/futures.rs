@@ -15,9 +15,10 @@
 //!
 //! The scene masks come from one rendered frame: static obstacles (buildings, walls, fences,
 //! poles, signs, lights, vegetation and parked vehicles), and ground the person may or must
-//! not walk on (sidewalks, crossings and terrain; road and parking outside crossings),
-//! decided from the ground point of each pixel.
+//! not walk on (sidewalks, crossings and terrain; road and parking outside crossings) and
+//! that vehicles drive on (road and crossings), decided from the ground point of each pixel.
 
+use crate::Action;
 use crate::labels::id;
 use crate::math::{Vec2, Vec3};
 use crate::render::camera::Camera;
@@ -27,7 +28,6 @@ use crate::render::{Frame, Renderer};
 use crate::scenario::CameraConfig;
 use crate::town::Ground;
 use crate::world::World;
-use crate::Action;
 
 /// Moving things farther than this from the camera are not drawn (at 128 px across a 90
 /// degree view a car 60 m away is 4 px wide, and the shield's field ends long before).
@@ -55,6 +55,8 @@ pub struct SceneMasks {
     pub walkable: Vec<f32>,
     /// Ground the person must not walk on: road and parking outside crossings.
     pub non_walkable: Vec<f32>,
+    /// Ground vehicles drive on: road and crossings.
+    pub drivable: Vec<f32>,
 }
 
 /// Ground-truth futures seen from the current head camera.
@@ -118,6 +120,7 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
     let mut obstacle = vec![0.0; n];
     let mut walkable = vec![0.0; n];
     let mut non_walkable = vec![0.0; n];
+    let mut drivable = vec![0.0; n];
     let mut depth = frame.depth.clone();
     for k in 0..n {
         let label = frame.labels[k];
@@ -150,6 +153,9 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
                 } else {
                     non_walkable[k] = 1.0;
                 }
+                if matches!(g, Ground::Road | Ground::Crossing) {
+                    drivable[k] = 1.0;
+                }
             }
             _ => {}
         }
@@ -159,6 +165,7 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
             obstacle,
             walkable,
             non_walkable,
+            drivable,
         },
         depth,
     )
@@ -177,8 +184,15 @@ fn pixel_rays(camera: &Camera) -> Vec<Vec3> {
 /// cylinder (walker).
 #[derive(Clone, Copy)]
 enum Body {
-    Box { center: Vec2, axis: Vec2, half: Vec2 },
-    Cylinder { center: Vec2, radius: f64 },
+    Box {
+        center: Vec2,
+        axis: Vec2,
+        half: Vec2,
+    },
+    Cylinder {
+        center: Vec2,
+        radius: f64,
+    },
 }
 
 /// Depth (along the optical axis) at which the ray `origin + d * t` enters the body standing
@@ -234,7 +248,12 @@ fn corners(body: Body, z0: f64, z1: f64) -> [Vec3; 8] {
     let ground: [Vec2; 4] = match body {
         Body::Box { center, axis, half } => {
             let (x, y) = (axis * half.x, axis.perp() * half.y);
-            [center + x + y, center + x - y, center - x + y, center - x - y]
+            [
+                center + x + y,
+                center + x - y,
+                center - x + y,
+                center - x - y,
+            ]
         }
         Body::Cylinder { center, radius } => [
             center + Vec2::new(radius, radius),

@@ -181,7 +181,10 @@ mod tests {
         let nan_path = dir.join("nan.safetensors");
         save(&broken, &config, &nan_path).unwrap();
         let err = load(&nan_path, &device).unwrap_err().to_string();
-        assert!(err.contains("nan.safetensors") && err.contains("NaN"), "{err}");
+        assert!(
+            err.contains("nan.safetensors") && err.contains("NaN"),
+            "{err}"
+        );
 
         // Not a model file at all.
         let junk = dir.join("junk.safetensors");

@@ -138,7 +138,11 @@ impl Panoptic {
         height: usize,
     ) -> crate::postprocess::PanopticFrame {
         let raw = self.raw(rgb, width, height);
-        let mut f = self.resized(crate::postprocess::panoptic(&raw, &self.post), width, height);
+        let mut f = self.resized(
+            crate::postprocess::panoptic(&raw, &self.post),
+            width,
+            height,
+        );
         if let Some((net, thresholds)) = &self.signals {
             f.lights = crate::signal::classify_lights(
                 net,

@@ -15,8 +15,8 @@ use crate::model::PanopticNet;
 use crate::model::backbone::InvertedResidual;
 use crate::model::heads::{Aspp, InstanceTower, LrAsppLite, SemanticPath};
 use crate::model::layers::{Activation, ConvBnAct, DsConv, Eca, SqueezeExcite};
-use burn::nn::conv::{Conv1d, Conv2d};
 use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv1d, Conv2d};
 
 /// Minimal protobuf writer: varints and length-delimited fields are all ONNX needs.
 #[derive(Default)]
@@ -102,7 +102,13 @@ impl Graph {
         format!("{hint}_{}", self.counter)
     }
 
-    fn node(&mut self, op: &str, inputs: &[&str], attrs: &[(&str, Attr)], shape: [usize; 3]) -> String {
+    fn node(
+        &mut self,
+        op: &str,
+        inputs: &[&str],
+        attrs: &[(&str, Attr)],
+        shape: [usize; 3],
+    ) -> String {
         let out = self.fresh(&op.to_lowercase());
         let mut n = Pb::default();
         for i in inputs {
@@ -151,11 +157,22 @@ impl Graph {
     }
 
     fn conv2d(&mut self, c: &Conv2d, x: &str) -> String {
-        let w: Vec<f32> = c.weight.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("floats");
+        let w: Vec<f32> = c
+            .weight
+            .val()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("floats");
         let [out, per_group, kh, kw] = c.weight.dims();
         let wn = self.init_f32("w", &[out, per_group, kh, kw], &w);
         let bn = c.bias.as_ref().map(|b| {
-            let v: Vec<f32> = b.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("floats");
+            let v: Vec<f32> = b
+                .val()
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("floats");
             self.init_f32("b", &[out], &v)
         });
         let [_, h, wd] = self.shape(x);
@@ -175,8 +192,14 @@ impl Graph {
             &inputs,
             &[
                 ("kernel_shape", Attr::Ints(vec![kh as i64, kw as i64])),
-                ("strides", Attr::Ints(c.stride.iter().map(|&s| s as i64).collect())),
-                ("dilations", Attr::Ints(c.dilation.iter().map(|&s| s as i64).collect())),
+                (
+                    "strides",
+                    Attr::Ints(c.stride.iter().map(|&s| s as i64).collect()),
+                ),
+                (
+                    "dilations",
+                    Attr::Ints(c.dilation.iter().map(|&s| s as i64).collect()),
+                ),
                 (
                     "pads",
                     Attr::Ints(vec![top as i64, left as i64, bottom as i64, right as i64]),
@@ -227,7 +250,10 @@ impl Graph {
         let s = self.node(
             "HardSigmoid",
             &[&s],
-            &[("alpha", Attr::Float(1.0 / 6.0)), ("beta", Attr::Float(0.5))],
+            &[
+                ("alpha", Attr::Float(1.0 / 6.0)),
+                ("beta", Attr::Float(0.5)),
+            ],
             shape,
         );
         self.binary("Mul", x, &s)
@@ -246,7 +272,13 @@ impl Graph {
     }
 
     fn conv1d(&mut self, c: &Conv1d, x: &str, length: usize) -> String {
-        let w: Vec<f32> = c.weight.val().into_data().convert::<f32>().try_into_vec::<f32>().expect("floats");
+        let w: Vec<f32> = c
+            .weight
+            .val()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("floats");
         let [out, inp, k] = c.weight.dims();
         let wn = self.init_f32("w", &[out, inp, k], &w);
         let pad = (k - 1) / 2;
@@ -282,7 +314,12 @@ impl Graph {
     fn concat(&mut self, xs: &[&str]) -> String {
         let shapes: Vec<[usize; 3]> = xs.iter().map(|x| self.shape(x)).collect();
         let c = shapes.iter().map(|s| s[0]).sum();
-        self.node("Concat", xs, &[("axis", Attr::Int(1))], [c, shapes[0][1], shapes[0][2]])
+        self.node(
+            "Concat",
+            xs,
+            &[("axis", Attr::Int(1))],
+            [c, shapes[0][1], shapes[0][2]],
+        )
     }
 
     fn inverted_residual(&mut self, m: &InvertedResidual, x: &str) -> String {
@@ -295,7 +332,11 @@ impl Graph {
             y = self.squeeze_excite(se, &y);
         }
         y = self.conv_bn_act(&m.project, &y);
-        if m.residual { self.binary("Add", &y, x) } else { y }
+        if m.residual {
+            self.binary("Add", &y, x)
+        } else {
+            y
+        }
     }
 
     fn aspp(&mut self, m: &Aspp, x: &str) -> String {
@@ -460,7 +501,11 @@ pub fn export_with_check(
     use burn::tensor::{Distribution, Tensor};
     let device = net.backbone.stem.conv.weight.device();
     device.seed(0);
-    let image = Tensor::<4>::random([1, 3, height, width], Distribution::Normal(0.0, 1.0), &device);
+    let image = Tensor::<4>::random(
+        [1, 3, height, width],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let out = net.clone().fold_batch_norms().forward(image.clone(), false);
     let onnx = export(net, height, width);
     let data: Vec<(String, Vec<usize>, Vec<u8>)> = [
@@ -472,8 +517,16 @@ pub fn export_with_check(
     .into_iter()
     .map(|(name, t)| {
         let dims = t.dims().to_vec();
-        let v: Vec<f32> = t.into_data().convert::<f32>().try_into_vec::<f32>().expect("floats");
-        (name.to_owned(), dims, v.iter().flat_map(|x| x.to_le_bytes()).collect())
+        let v: Vec<f32> = t
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("floats");
+        (
+            name.to_owned(),
+            dims,
+            v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        )
     })
     .collect();
     let views = data
@@ -540,7 +593,8 @@ mod tests {
                 .filter(|(f, _)| *f == field)
                 .map(|(_, m)| {
                     let inner = fields(m);
-                    String::from_utf8(inner.iter().find(|(f, _)| *f == 1).unwrap().1.clone()).unwrap()
+                    String::from_utf8(inner.iter().find(|(f, _)| *f == 1).unwrap().1.clone())
+                        .unwrap()
                 })
                 .collect()
         };
@@ -550,7 +604,10 @@ mod tests {
         let initializers = g.iter().filter(|(f, _)| *f == 5).count();
         assert!(nodes > 100, "{nodes}");
         // Every conv has a weight and (after folding) a bias; plus reshape/resize constants.
-        assert!(initializers > nodes / 3, "{initializers} initializers for {nodes} nodes");
+        assert!(
+            initializers > nodes / 3,
+            "{initializers} initializers for {nodes} nodes"
+        );
         let opset = &model.iter().find(|(f, _)| *f == 8).expect("opset").1;
         assert!(!opset.is_empty());
     }

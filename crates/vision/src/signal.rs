@@ -72,8 +72,16 @@ impl Thresholds {
             .enumerate()
             .max_by(|a, b| a.1.total_cmp(b.1))
             .expect("three classes");
-        let needed = if k == 2 { self.go_threshold } else { self.threshold };
-        if p >= needed { STATES[k] } else { LightState::Unknown }
+        let needed = if k == 2 {
+            self.go_threshold
+        } else {
+            self.threshold
+        };
+        if p >= needed {
+            STATES[k]
+        } else {
+            LightState::Unknown
+        }
     }
 }
 
@@ -165,7 +173,11 @@ pub enum SignalError {
     Model { path: String, message: String },
 }
 
-pub fn samples(root: &Path, split: &str, limit: Option<usize>) -> Result<SignalSamples, SignalError> {
+pub fn samples(
+    root: &Path,
+    split: &str,
+    limit: Option<usize>,
+) -> Result<SignalSamples, SignalError> {
     let mut frames: Vec<FrameName> = dataset::list_frames(root)?
         .into_iter()
         .filter(|f| f.split == split)
@@ -188,14 +200,31 @@ pub fn samples(root: &Path, split: &str, limit: Option<usize>) -> Result<SignalS
             path: path.display().to_string(),
             message: e.to_string(),
         })?;
-        if side.traffic_lights.iter().all(|l| (l.pixels as usize) < MIN_PIXELS) {
+        if side
+            .traffic_lights
+            .iter()
+            .all(|l| (l.pixels as usize) < MIN_PIXELS)
+        {
             continue;
         }
         let sample = dataset::load(root, name)?;
-        let mask: Vec<bool> = sample.labels.iter().map(|&l| l == label_id::TRAFFIC_LIGHT).collect();
-        for l in side.traffic_lights.iter().filter(|l| l.pixels as usize >= MIN_PIXELS) {
-            s.crops
-                .extend(crop(&sample.rgb, &mask, sample.width, sample.height, l.bbox));
+        let mask: Vec<bool> = sample
+            .labels
+            .iter()
+            .map(|&l| l == label_id::TRAFFIC_LIGHT)
+            .collect();
+        for l in side
+            .traffic_lights
+            .iter()
+            .filter(|l| l.pixels as usize >= MIN_PIXELS)
+        {
+            s.crops.extend(crop(
+                &sample.rgb,
+                &mask,
+                sample.width,
+                sample.height,
+                l.bbox,
+            ));
             s.pedestrian.push(class_of(l.pedestrian) as i64);
             s.vehicle.push(class_of(l.vehicle) as i64);
         }
@@ -209,14 +238,30 @@ pub fn samples(root: &Path, split: &str, limit: Option<usize>) -> Result<SignalS
     Ok(s)
 }
 
-fn batch(s: &SignalSamples, idx: &[usize], device: &Device) -> (Tensor<4>, Tensor<1, Int>, Tensor<1, Int>) {
+fn batch(
+    s: &SignalSamples,
+    idx: &[usize],
+    device: &Device,
+) -> (Tensor<4>, Tensor<1, Int>, Tensor<1, Int>) {
     let m = 4 * CROP_H * CROP_W;
-    let crops: Vec<f32> = idx.iter().flat_map(|&i| s.crops[i * m..(i + 1) * m].iter().copied()).collect();
+    let crops: Vec<f32> = idx
+        .iter()
+        .flat_map(|&i| s.crops[i * m..(i + 1) * m].iter().copied())
+        .collect();
     let b = idx.len();
     (
         Tensor::from_data(TensorData::new(crops, [b, 4, CROP_H, CROP_W]), device),
-        Tensor::from_data(TensorData::new(idx.iter().map(|&i| s.pedestrian[i]).collect::<Vec<_>>(), [b]), device),
-        Tensor::from_data(TensorData::new(idx.iter().map(|&i| s.vehicle[i]).collect::<Vec<_>>(), [b]), device),
+        Tensor::from_data(
+            TensorData::new(
+                idx.iter().map(|&i| s.pedestrian[i]).collect::<Vec<_>>(),
+                [b],
+            ),
+            device,
+        ),
+        Tensor::from_data(
+            TensorData::new(idx.iter().map(|&i| s.vehicle[i]).collect::<Vec<_>>(), [b]),
+            device,
+        ),
     )
 }
 
@@ -271,10 +316,17 @@ pub fn predict(net: &SignalNet, crops: &[f32], device: &Device) -> Vec<([f32; 3]
     if b == 0 {
         return Vec::new();
     }
-    let x = Tensor::<4>::from_data(TensorData::new(crops.to_vec(), [b, 4, CROP_H, CROP_W]), device);
+    let x = Tensor::<4>::from_data(
+        TensorData::new(crops.to_vec(), [b, 4, CROP_H, CROP_W]),
+        device,
+    );
     let (lp, lv) = net.forward(x);
     let to_vec = |t: Tensor<2>| -> Vec<f32> {
-        softmax(t, 1).into_data().convert::<f32>().try_into_vec::<f32>().expect("floats")
+        softmax(t, 1)
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("floats")
     };
     let (p, v) = (to_vec(lp), to_vec(lv));
     (0..b)
@@ -414,7 +466,10 @@ pub fn light_segments(semantic: &[u8], width: usize, height: usize) -> Vec<([u32
             if semantic[i] != LIGHT {
                 continue;
             }
-            for j in [(x > 0).then(|| i - 1), (y > 0).then(|| i - width)].into_iter().flatten() {
+            for j in [(x > 0).then(|| i - 1), (y > 0).then(|| i - width)]
+                .into_iter()
+                .flatten()
+            {
                 if semantic[j] == LIGHT {
                     let (a, b) = (find(&mut parent, i as u32), find(&mut parent, j as u32));
                     if a != b {
@@ -425,8 +480,8 @@ pub fn light_segments(semantic: &[u8], width: usize, height: usize) -> Vec<([u32
         }
     }
     let mut boxes: std::collections::BTreeMap<u32, ([u32; 4], usize)> = Default::default();
-    for i in 0..n {
-        if semantic[i] != LIGHT {
+    for (i, &s) in semantic.iter().enumerate().take(n) {
+        if s != LIGHT {
             continue;
         }
         let r = find(&mut parent, i as u32);

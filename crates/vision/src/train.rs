@@ -578,8 +578,8 @@ pub fn train(
         });
 
         let last = state.step == config.optim.steps;
-        let validate_now =
-            last || (config.optim.val_every > 0 && state.step.is_multiple_of(config.optim.val_every));
+        let validate_now = last
+            || (config.optim.val_every > 0 && state.step.is_multiple_of(config.optim.val_every));
         if validate_now {
             let metrics = validator.validate(&net.valid(), state.step)?;
             let key = metrics.get(validator.key_metric()).copied();

@@ -69,7 +69,11 @@ width = 96
 struct CountingValidator(usize);
 
 impl Validator for CountingValidator {
-    fn validate(&mut self, _: &PanopticNet, step: u64) -> Result<BTreeMap<String, f64>, TrainError> {
+    fn validate(
+        &mut self,
+        _: &PanopticNet,
+        step: u64,
+    ) -> Result<BTreeMap<String, f64>, TrainError> {
         self.0 += 1;
         Ok(BTreeMap::from([("score".to_owned(), step as f64)]))
     }
@@ -99,12 +103,18 @@ fn trains_checkpoints_and_resumes() {
     };
     let mut v = CountingValidator(0);
     let mut seen = Vec::new();
-    train(&job, &device, &mut v, &mut |r| seen.push((r.step, r.losses.len()))).unwrap();
+    train(&job, &device, &mut v, &mut |r| {
+        seen.push((r.step, r.losses.len()))
+    })
+    .unwrap();
     assert_eq!(seen, vec![(1, 5), (2, 5), (3, 5), (4, 5)]);
     assert_eq!(v.0, 2);
     let curves = std::fs::read_to_string(run.curves()).unwrap();
     assert_eq!(curves.lines().count(), 5, "{curves}");
-    assert!(curves.lines().nth(4).unwrap().contains(",48,96,"), "{curves}");
+    assert!(
+        curves.lines().nth(4).unwrap().contains(",48,96,"),
+        "{curves}"
+    );
     assert!(run.checkpoint_model().exists() && run.best_model().exists());
 
     // Resume to 6 steps: only steps 5 and 6 run.
@@ -126,9 +136,7 @@ fn trains_checkpoints_and_resumes() {
     let list = FrameList::cityscapes(&data, "train").unwrap();
     let (root, name) = &list.frames[0];
     std::fs::write(name.image(root), b"not a png").unwrap();
-    let run2 = RunDir {
-        root: temp("run2"),
-    };
+    let run2 = RunDir { root: temp("run2") };
     let job2 = TrainJob {
         run: &run2,
         resume: false,
@@ -146,9 +154,16 @@ fn trains_checkpoints_and_resumes() {
 #[test]
 fn config_errors_name_the_file_and_field() {
     let text = config_text(Path::new("/nonexistent"), 4).replace("lr = 0.001", "lr = \"fast\"");
-    let err = TrainConfig::from_toml(Path::new("bad.toml"), &text).unwrap_err().to_string();
-    assert!(err.contains("bad.toml") && err.contains("optim.lr"), "{err}");
+    let err = TrainConfig::from_toml(Path::new("bad.toml"), &text)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("bad.toml") && err.contains("optim.lr"),
+        "{err}"
+    );
     let text = config_text(Path::new("/x"), 4).replace("seed = 3", "seed = 3\nsede = 4");
-    let err = TrainConfig::from_toml(Path::new("bad.toml"), &text).unwrap_err().to_string();
+    let err = TrainConfig::from_toml(Path::new("bad.toml"), &text)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("sede"), "{err}");
 }

@@ -195,7 +195,11 @@ impl MobileNetV3 {
     pub fn fold(self) -> Self {
         Self {
             stem: self.stem.fold(),
-            blocks: self.blocks.into_iter().map(InvertedResidual::fold).collect(),
+            blocks: self
+                .blocks
+                .into_iter()
+                .map(InvertedResidual::fold)
+                .collect(),
             last: self.last.fold(),
         }
     }

@@ -309,7 +309,11 @@ mod tests {
         // A few training-mode passes give the norms non-trivial running statistics.
         for seed in 0..3 {
             train_device.seed(seed);
-            let x = Tensor::<4>::random([2, 3, 32, 64], burn::tensor::Distribution::Normal(0.5, 2.0), &train_device);
+            let x = Tensor::<4>::random(
+                [2, 3, 32, 64],
+                burn::tensor::Distribution::Normal(0.5, 2.0),
+                &train_device,
+            );
             let _ = net.forward(x, false);
         }
         let net = net.valid();
@@ -317,9 +321,15 @@ mod tests {
         let x = Tensor::<4>::random([1, 3, 32, 64], burn::tensor::Distribution::Default, &device);
         let before = net.forward(x.clone(), false);
         let after = net.fold_batch_norms().forward(x, false);
-        let diff = (before.semantic - after.semantic).abs().max().into_scalar::<f32>();
+        let diff = (before.semantic - after.semantic)
+            .abs()
+            .max()
+            .into_scalar::<f32>();
         assert!(diff < 1e-3, "{diff}");
-        let diff = (before.center - after.center).abs().max().into_scalar::<f32>();
+        let diff = (before.center - after.center)
+            .abs()
+            .max()
+            .into_scalar::<f32>();
         assert!(diff < 1e-3, "{diff}");
     }
 
