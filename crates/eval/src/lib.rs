@@ -9,7 +9,6 @@
 pub mod ap;
 pub mod bench;
 pub mod coco_panoptic;
-pub mod forecast;
 pub mod panoptic;
 pub mod perception;
 pub mod plot;
