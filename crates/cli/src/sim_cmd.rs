@@ -416,11 +416,13 @@ pub(crate) fn print_summary(s: &RolloutSummary) {
         c.hi95
     );
     println!(
-        "  collision-episode rate    {:>9}  (95 % CI {} - {}; with a vehicle {})",
+        "  collision-episode rate    {:>9}  (95 % CI {} - {}; with a vehicle {}, 95 % CI {} - {})",
         pct(s.collision_episode_rate),
         pct(s.collision_episode_rate_ci95.0),
         pct(s.collision_episode_rate_ci95.1),
-        pct(s.vehicle_collision_episode_rate)
+        pct(s.vehicle_collision_episode_rate),
+        pct(s.vehicle_collision_episode_rate_ci95.0),
+        pct(s.vehicle_collision_episode_rate_ci95.1)
     );
     println!(
         "  mean episode length       {:>9.1}  decisions ({:.1} s)",

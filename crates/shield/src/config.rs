@@ -69,6 +69,7 @@ pub struct FieldConfig {
     pub back_m: f64,
     pub forward_m: f64,
     pub half_width_m: f64,
+    pub obstacle_memory_m: f64,
 }
 
 impl ShieldConfig {
@@ -178,6 +179,7 @@ impl ShieldConfig {
         non_negative(g.back_m, "field.back_m")?;
         positive(g.forward_m, "field.forward_m")?;
         positive(g.half_width_m, "field.half_width_m")?;
+        non_negative(g.obstacle_memory_m, "field.obstacle_memory_m")?;
         let cells = ((g.back_m + g.forward_m) / g.cell_m) * (2.0 * g.half_width_m / g.cell_m);
         check(cells <= 4.0e6, "field", || {
             format!("{cells:.0} cells is more than 4 million; use larger cells or a smaller field")

@@ -131,15 +131,7 @@ impl Shield {
         })
     }
 
-    pub fn config(&self) -> &ShieldConfig {
-        &self.config
-    }
-
-    pub fn state(&self) -> &ShieldState {
-        &self.state
-    }
-
-    /// Forgets the hysteresis (a new episode, or after the person was out of view).
+    /// Forgets the hysteresis and the remembered static hazards (a new episode).
     pub fn reset(&mut self) {
         self.state = ShieldState::default();
     }

@@ -148,14 +148,6 @@ impl GroundProjector {
             .map(|(u, v, _)| (u, v))
     }
 
-    /// Distance to the nearest ground the image shows (the depth of the blind zone).
-    pub fn nearest_visible_ground_m(&self) -> Option<f64> {
-        let (a, b) = self.bottom_row?;
-        let e = b - a;
-        let t = (-a.dot(e) / e.norm2()).clamp(0.0, 1.0);
-        Some((a + e * t).norm())
-    }
-
     /// For a ground point below the image: the bottom-row column whose ground ray (from the
     /// point under the camera through the column's ground point) passes it, if the point lies
     /// nearer than that ground point.
@@ -269,11 +261,17 @@ pub enum Seen {
 /// with the person (dead reckoning): obstacle bases, and ground with whether it is walkable
 /// and whether vehicles drive on it. Points keep their exact positions (no resampling, so no
 /// drift from the raster); a point is dropped when the camera sees its cell's ground again
-/// (what is seen now wins) or when it leaves the field.
+/// (what is seen now wins) or when it leaves the field, and an obstacle base also once the
+/// person has walked `field.obstacle_memory_m` since it was last seen: a body whose lowest
+/// visible edge is above the ground (a truck's sill, a bench's seat) is placed behind itself,
+/// and such a phantom must not hold the person back for good once they walk where it seems to
+/// be. The age is distance, not time, on purpose: a person held still (waiting for a car)
+/// in front of a pole in the blind zone must not forget the pole because time passed.
 #[derive(Clone, PartialEq, Default)]
 pub struct StaticMemory {
-    /// Position and probability of an obstacle standing there.
-    pub bases: Vec<(Vec2, f32)>,
+    /// Position, probability of an obstacle standing there, and metres walked since it was
+    /// seen.
+    pub bases: Vec<(Vec2, f32, f64)>,
     /// Position, non-walkable and drivable probabilities of ground seen there.
     pub ground: Vec<(Vec2, f32, f32)>,
 }
@@ -290,15 +288,21 @@ impl std::fmt::Debug for StaticMemory {
 }
 
 impl StaticMemory {
-    /// The memory seen from the person's new pose, `motion` being that pose in the old frame.
+    /// The memory seen from the person's new pose, `motion` being that pose in the old frame
+    /// (a straight step: its length is the distance walked).
     pub fn moved(&self, motion: Pose) -> StaticMemory {
+        let walked = motion.pos.norm();
         let (c, s) = (cos(motion.heading), sin(motion.heading));
         let to_new = |p: Vec2| {
             let d = p - motion.pos;
             Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y)
         };
         StaticMemory {
-            bases: self.bases.iter().map(|&(p, o)| (to_new(p), o)).collect(),
+            bases: self
+                .bases
+                .iter()
+                .map(|&(p, o, age)| (to_new(p), o, age + walked))
+                .collect(),
             ground: self
                 .ground
                 .iter()
@@ -465,7 +469,7 @@ impl DangerField {
                 {
                     obstacle[c] = obstacle[c].max(base);
                     has_base[c] = true;
-                    memory.bases.push((p, base));
+                    memory.bases.push((p, base, 0.0));
                 }
             }
         }
@@ -487,12 +491,13 @@ impl DangerField {
         if let Some(m) = remembered {
             // A remembered base stays unless its cell's ground is seen now or a base is seen
             // there now.
-            for &(p, o) in &m.bases {
-                if let Some(c) = grid.cell_at(p)
+            for &(p, o, age) in &m.bases {
+                if age <= cfg.obstacle_memory_m
+                    && let Some(c) = grid.cell_at(p)
                     && !(shows_ground(c) || has_base[c])
                 {
                     obstacle[c] = obstacle[c].max(o);
-                    memory.bases.push((p, o));
+                    memory.bases.push((p, o, age));
                 }
             }
             // Each ground point stands for the cell-sized patch around it; spread over the
@@ -652,8 +657,11 @@ mod tests {
         // Straight ahead, the bottom row meets the ground at 1.6 / tan(5 + 26.18 deg) m
         // (the bottom pixel centre is 31.5 px below the principal point at f = 64 px).
         let expected = 1.6 / (5f64.to_radians() + (31.5f64 / 64.0).atan()).tan();
-        let near = p.nearest_visible_ground_m().unwrap();
-        assert!((near - expected).abs() < 1e-9, "{near} vs {expected}");
+        let near = p.pixel_to_ground(64.0, 63.5).unwrap();
+        assert!(
+            (near.x - expected).abs() < 1e-9 && near.y.abs() < 1e-9,
+            "{near:?} vs {expected}"
+        );
     }
 
     #[test]
@@ -742,6 +750,37 @@ mod tests {
         assert_eq!(later.seen(at(0.0, -2.89)), Seen::Unseen);
         assert_eq!(later.obstacle(at(0.0, -2.89)), 1.0);
         assert_eq!(later.static_memory().bases.len(), memory.bases.len());
+        // Standing still, however long, it is remembered; not seen again, it is forgotten
+        // once the person has walked obstacle_memory_m (here sideways along its row).
+        let still_pose = Pose {
+            pos: Vec2::ZERO,
+            heading: 0.0,
+        };
+        let mut waited = later.static_memory().clone();
+        for _ in 0..100 {
+            waited = DangerField::build(&cfg, &proj, &f, &ground, Some(&waited.moved(still_pose)))
+                .static_memory()
+                .clone();
+        }
+        assert_eq!(
+            DangerField::build(&cfg, &proj, &f, &ground, Some(&waited)).obstacle(at(0.0, -2.89)),
+            1.0
+        );
+        let step = |m: &StaticMemory, metres: f64| {
+            m.moved(Pose {
+                pos: Vec2::new(0.0, metres),
+                heading: 0.0,
+            })
+        };
+        let there_and_back = |metres: f64| {
+            let m = step(&step(later.static_memory(), metres / 2.0), -metres / 2.0);
+            DangerField::build(&cfg, &proj, &f, &ground, Some(&m)).obstacle(at(0.0, -2.89))
+        };
+        // It was last seen 1 m of walking ago.
+        let left = cfg.obstacle_memory_m - 1.0;
+        assert_eq!(there_and_back(left - 0.1), 1.0);
+        let forgotten = there_and_back(left + 0.1);
+        assert_eq!(forgotten, 0.0);
         // Turned back to face it, with the ground in view: what is seen now wins.
         let back = later.static_memory().moved(Pose {
             pos: Vec2::ZERO,

@@ -345,6 +345,29 @@ pub struct RunInfo {
     pub config_file: String,
 }
 
+/// Rewrites a log (atomically) without the rows whose step is after `step`; rows without a
+/// step (the CSV header) stay. A missing log is left missing.
+fn keep_rows_up_to(
+    path: &Path,
+    step: u64,
+    step_of: impl Fn(&str) -> Option<u64>,
+) -> Result<(), TrainError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(io_err(path)(e)),
+    };
+    let kept: String = text
+        .lines()
+        .filter(|line| step_of(line).is_none_or(|s| s <= step))
+        .flat_map(|line| [line, "\n"])
+        .collect();
+    if kept.len() == text.len() {
+        return Ok(());
+    }
+    write_atomic(path, kept.as_bytes())
+}
+
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
@@ -461,6 +484,13 @@ pub fn train(
         optim = optim.load(&optim_path).map_err(|e| TrainError::Io {
             path: optim_path.display().to_string(),
             message: e.to_string(),
+        })?;
+        // Rows logged after the checkpoint belong to steps that run again now.
+        keep_rows_up_to(&run.curves(), state.step, |line| {
+            line.split(',').next()?.parse().ok()
+        })?;
+        keep_rows_up_to(&run.validation(), state.step, |line| {
+            serde_json::from_str::<serde_json::Value>(line).ok()?["step"].as_u64()
         })?;
         tracing::info!("resumed {} at step {}", run.root.display(), state.step);
     } else {

@@ -2,6 +2,7 @@
 //! resumes where it stopped, and skips-and-counts an unreadable sample.
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use wayguard_sim::dataset::{GenSpec, generate};
 use wayguard_vision::data::FrameList;
@@ -117,6 +118,19 @@ fn trains_checkpoints_and_resumes() {
     );
     assert!(run.checkpoint_model().exists() && run.best_model().exists());
 
+    // An interrupted run may have logged steps after its last checkpoint; they run again on
+    // resume and are logged once.
+    let mut log = std::fs::OpenOptions::new()
+        .append(true)
+        .open(run.curves())
+        .unwrap();
+    writeln!(log, "5,0,48,96,1,1,1,1,1,1,0").unwrap();
+    let mut log = std::fs::OpenOptions::new()
+        .append(true)
+        .open(run.validation())
+        .unwrap();
+    writeln!(log, "{{\"score\":5.0,\"step\":5}}").unwrap();
+
     // Resume to 6 steps: only steps 5 and 6 run.
     let text6 = config_text(&data, 6);
     let config6 = TrainConfig::from_toml(Path::new("tiny.toml"), &text6).unwrap();
@@ -131,6 +145,10 @@ fn trains_checkpoints_and_resumes() {
     assert_eq!(steps, vec![5, 6]);
     let curves = std::fs::read_to_string(run.curves()).unwrap();
     assert_eq!(curves.lines().count(), 7, "{curves}");
+    let logged: Vec<&str> = curves.lines().skip(1).map(|l| &l[..2]).collect();
+    assert_eq!(logged, ["1,", "2,", "3,", "4,", "5,", "6,"], "{curves}");
+    let validation = std::fs::read_to_string(run.validation()).unwrap();
+    assert!(!validation.contains("5.0"), "{validation}");
 
     // A corrupt image is skipped and counted, not fatal.
     let list = FrameList::cityscapes(&data, "train").unwrap();
