@@ -23,6 +23,15 @@ pub enum EvalCommand {
     /// Score a perception model on a Cityscapes-layout folder: mIoU, PQ/SQ/DQ, AP@0.5 and
     /// mAP with class-macro bootstrap 95 % intervals (JSON with --json, else Markdown tables).
     Perception(crate::vision_cmd::EvalPerceptionArgs),
+    /// Score the ConvGRU forecaster against copy-last, constant velocity and (with
+    /// --centroid-gru) the centroid GRU on held-out sequences: the reference's table 5.3 side
+    /// by side, IoU per horizon, calibration (ECE, reliability diagram), paired margins.
+    #[command(
+        after_help = "Example:\n  wayguard eval forecast --model models/forecast/forecast.safetensors \
+        --centroid-gru models/forecast/centroid_gru.safetensors \
+        --data ~/.cache/wayguard/data/forecast/test --out eval-forecast"
+    )]
+    Forecast(crate::forecast_cmd::EvalForecastArgs),
 }
 
 #[derive(Args)]
@@ -51,6 +60,7 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
     match cmd {
         EvalCommand::Panoptic(args) => panoptic(args, json),
         EvalCommand::Perception(args) => crate::vision_cmd::eval_perception(args, json),
+        EvalCommand::Forecast(args) => crate::forecast_cmd::eval_forecast(args, json),
     }
 }
 

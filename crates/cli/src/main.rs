@@ -3,6 +3,7 @@
 
 mod dataset_cmd;
 mod eval_cmd;
+mod forecast_cmd;
 mod shield_cmd;
 mod sim_cmd;
 mod vision_cmd;
@@ -75,6 +76,9 @@ enum TrainCommand {
     Perception(vision_cmd::TrainPerceptionArgs),
     /// Train the traffic-light state classifier on the simulator's sidecar states.
     Signals(vision_cmd::TrainSignalsArgs),
+    /// Train the ConvGRU danger forecaster (or, with --centroid-gru, its centroid-GRU
+    /// baseline) on `dataset gen-seq` sequences (resumable).
+    Forecast(forecast_cmd::TrainForecastArgs),
 }
 
 #[derive(Subcommand)]
@@ -85,6 +89,8 @@ enum BenchCommand {
     Shield(shield_cmd::BenchShieldArgs),
     /// Perception latency: forward pass and post-processing, peak memory.
     Perception(vision_cmd::BenchPerceptionArgs),
+    /// Forecaster streaming step at 64x128: one encoder step, the rollout and MC passes.
+    Forecast(forecast_cmd::BenchForecastArgs),
 }
 
 fn main() {
@@ -106,6 +112,7 @@ fn main() {
         Command::Vision(cmd) => vision_cmd::run(cmd, cli.json),
         Command::Train(TrainCommand::Perception(args)) => vision_cmd::train_perception(args),
         Command::Train(TrainCommand::Signals(args)) => vision_cmd::train_signals(args, cli.json),
+        Command::Train(TrainCommand::Forecast(args)) => forecast_cmd::train_forecast(args),
         Command::Plot(args) => vision_cmd::plot(args),
         Command::Infer(InferCommand::Perception(args)) => vision_cmd::infer_perception(args),
         Command::Eval(cmd) => eval_cmd::run(cmd, cli.json),
@@ -114,6 +121,9 @@ fn main() {
         Command::Bench(BenchCommand::Shield(args)) => shield_cmd::bench(args, cli.json),
         Command::Bench(BenchCommand::Perception(args)) => {
             vision_cmd::bench_perception(args, cli.json)
+        }
+        Command::Bench(BenchCommand::Forecast(args)) => {
+            forecast_cmd::bench_forecast(args, cli.json)
         }
     };
     if let Err(e) = result {

@@ -122,7 +122,7 @@ fn info(a: InfoArgs, json: bool) -> Result<()> {
 
 /// The checkout's commit, with `-dirty` when the working tree has uncommitted changes, so a
 /// run's `run.json` never claims a cleaner provenance than it had.
-fn git_commit() -> String {
+pub(crate) fn git_commit() -> String {
     let git = |args: &[&str]| {
         std::process::Command::new("git")
             .args(args)

@@ -9,6 +9,7 @@
 pub mod ap;
 pub mod bench;
 pub mod coco_panoptic;
+pub mod forecast;
 pub mod panoptic;
 pub mod perception;
 pub mod plot;

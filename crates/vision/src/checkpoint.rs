@@ -117,7 +117,7 @@ pub fn load_into(net: &mut PanopticNet, path: &Path) -> Result<(), ModelFileErro
 }
 
 /// The path of the first parameter holding a NaN or infinity, if any.
-fn first_non_finite(net: &PanopticNet) -> Option<String> {
+pub fn first_non_finite<M: Module>(net: &M) -> Option<String> {
     use burn::module::{ModuleVisitor, Param};
     use burn::tensor::Tensor;
     struct Finder {

@@ -15,6 +15,7 @@ use crate::checkpoint::{self, ModelFileError};
 use crate::data::{Augment, Batch, BatchPlan, DataError, FrameList, Prefetcher};
 use crate::loss::{LossConfig, TargetTensors, panoptic_loss};
 use crate::model::{ModelConfig, PanopticNet};
+use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::{Device, Int, Tensor, TensorData};
@@ -127,6 +128,36 @@ pub struct OptimConfig {
     /// Steps between curve rows.
     #[serde(default = "d_log_every")]
     pub log_every: u64,
+    /// Global gradient-norm clip; 0 turns clipping off.
+    #[serde(default)]
+    pub grad_clip_norm: f64,
+}
+
+impl OptimConfig {
+    /// Learning rate at a step: linear warm-up, then the configured decay to 0 at `steps`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = self.steps.saturating_sub(self.warmup_steps).max(1) as f64;
+        let t = ((step - self.warmup_steps) as f64 / span).min(1.0);
+        match self.decay {
+            Decay::Poly => self.lr * (1.0 - t).powf(0.9),
+            Decay::Cosine => self.lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()),
+        }
+    }
+
+    /// AdamW with the configured weight decay and gradient clipping.
+    pub fn adamw(&self) -> AdamWConfig {
+        let adamw = AdamWConfig::new().with_weight_decay(self.weight_decay as f32);
+        if self.grad_clip_norm > 0.0 {
+            adamw.with_grad_clipping(Some(GradientClippingConfig::Norm(
+                self.grad_clip_norm as f32,
+            )))
+        } else {
+            adamw
+        }
+    }
 }
 
 fn d_wd() -> f64 {
@@ -254,18 +285,9 @@ impl TrainConfig {
         (s.height, s.width)
     }
 
-    /// Learning rate at a step: linear warm-up, then the configured decay to 0 at `steps`.
+    /// Learning rate at a step (see [`OptimConfig::lr_at`]).
     pub fn lr_at(&self, step: u64) -> f64 {
-        let o = &self.optim;
-        if step < o.warmup_steps {
-            return o.lr * (step + 1) as f64 / o.warmup_steps as f64;
-        }
-        let span = o.steps.saturating_sub(o.warmup_steps).max(1) as f64;
-        let t = ((step - o.warmup_steps) as f64 / span).min(1.0);
-        match o.decay {
-            Decay::Poly => o.lr * (1.0 - t).powf(0.9),
-            Decay::Cosine => o.lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()),
-        }
+        self.optim.lr_at(step)
     }
 }
 
@@ -312,6 +334,12 @@ impl RunDir {
     pub fn checkpoint_optim(&self) -> PathBuf {
         self.root.join("checkpoint").join("optim.bpk")
     }
+    /// The checkpoint's weights in burnpack form, which (unlike safetensors) keeps every
+    /// parameter's id: AdamW's moments are keyed by parameter id, so resuming from the ids of
+    /// a fresh network would silently restart the moments.
+    pub fn resume_weights(&self) -> PathBuf {
+        self.root.join("checkpoint").join("model.bpk")
+    }
     pub fn checkpoint_state(&self) -> PathBuf {
         self.root.join("checkpoint").join("state.json")
     }
@@ -345,6 +373,47 @@ pub struct RunInfo {
     pub config_file: String,
 }
 
+impl RunDir {
+    /// Starts a fresh run: the config as given, `run.json` (seed, commit, start time) and the
+    /// curves file with its header.
+    pub fn start(
+        &self,
+        config_text: &str,
+        seed: u64,
+        git_commit: &str,
+        curves_header: &str,
+    ) -> Result<(), TrainError> {
+        write_atomic(&self.root.join("config.toml"), config_text.as_bytes())?;
+        let info = RunInfo {
+            seed,
+            git_commit: git_commit.to_owned(),
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
+            config_file: "config.toml".into(),
+        };
+        write_atomic(
+            &self.root.join("run.json"),
+            serde_json::to_string_pretty(&info)
+                .expect("serialises")
+                .as_bytes(),
+        )?;
+        write_atomic(&self.curves(), curves_header.as_bytes())
+    }
+
+    /// On resume: drops the curve and validation rows logged after the checkpoint's step
+    /// (by an interrupted run), since those steps run again.
+    pub fn trim_logs_after(&self, step: u64) -> Result<(), TrainError> {
+        keep_rows_up_to(&self.curves(), step, |line| {
+            line.split(',').next()?.parse().ok()
+        })?;
+        keep_rows_up_to(&self.validation(), step, |line| {
+            serde_json::from_str::<serde_json::Value>(line).ok()?["step"].as_u64()
+        })
+    }
+}
+
 /// Rewrites a log (atomically) without the rows whose step is after `step`; rows without a
 /// step (the CSV header) stay. A missing log is left missing.
 fn keep_rows_up_to(
@@ -368,7 +437,9 @@ fn keep_rows_up_to(
     write_atomic(path, kept.as_bytes())
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+/// Writes through a `.partial` file and a rename, so a reader (or a resume after a crash)
+/// finds the old file or the new one, never half of one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     }
@@ -463,9 +534,7 @@ pub fn train(
             report.unused.len()
         );
     }
-    let mut optim = AdamWConfig::new()
-        .with_weight_decay(config.optim.weight_decay as f32)
-        .init();
+    let mut optim = config.optim.adamw().init();
     let mut state = CheckpointState {
         step: 0,
         wall_s: 0.0,
@@ -479,40 +548,29 @@ pub fn train(
             path: state_path.display().to_string(),
             message: e.to_string(),
         })?;
-        checkpoint::load_into(&mut net, &run.checkpoint_model())?;
+        if run.resume_weights().exists() {
+            load_resume_weights(&mut net, &run.resume_weights())?;
+        } else {
+            checkpoint::load_into(&mut net, &run.checkpoint_model())?;
+            tracing::warn!(
+                "{} has no model.bpk (a checkpoint from before it was written): the weights \
+                 resume, AdamW's moments restart",
+                run.root.display()
+            );
+        }
         let optim_path = run.checkpoint_optim();
         optim = optim.load(&optim_path).map_err(|e| TrainError::Io {
             path: optim_path.display().to_string(),
             message: e.to_string(),
         })?;
-        // Rows logged after the checkpoint belong to steps that run again now.
-        keep_rows_up_to(&run.curves(), state.step, |line| {
-            line.split(',').next()?.parse().ok()
-        })?;
-        keep_rows_up_to(&run.validation(), state.step, |line| {
-            serde_json::from_str::<serde_json::Value>(line).ok()?["step"].as_u64()
-        })?;
+        run.trim_logs_after(state.step)?;
         tracing::info!("resumed {} at step {}", run.root.display(), state.step);
     } else {
-        write_atomic(&run.root.join("config.toml"), config_text.as_bytes())?;
-        let info = RunInfo {
-            seed: config.seed,
-            git_commit: git_commit.to_owned(),
-            started_unix_s: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_secs())
-                .unwrap_or(0),
-            config_file: "config.toml".into(),
-        };
-        write_atomic(
-            &run.root.join("run.json"),
-            serde_json::to_string_pretty(&info)
-                .expect("serialises")
-                .as_bytes(),
-        )?;
-        write_atomic(
-            &run.curves(),
-            b"step,lr,height,width,loss_total,loss_semantic,loss_aux,loss_center,loss_offset,steps_per_s,skipped_total\n",
+        run.start(
+            config_text,
+            config.seed,
+            git_commit,
+            "step,lr,height,width,loss_total,loss_semantic,loss_aux,loss_center,loss_offset,steps_per_s,skipped_total\n",
         )?;
     }
 
@@ -647,10 +705,21 @@ fn save_checkpoint(
     model: &ModelConfig,
     state: &CheckpointState,
 ) -> Result<(), TrainError> {
-    // Model and optimizer first, the state file last: a crash in between leaves the previous
-    // state file, which then points at weights one checkpoint newer than its step; resuming
-    // from there repeats a few steps but loses nothing.
     checkpoint::save(&net.valid(), model, &run.checkpoint_model())?;
+    save_resume_state(run, net, optim, state)
+}
+
+/// The resumable part of a checkpoint, after the crate's own model file: weights with their
+/// parameter ids, the optimizer, and the state file last. A crash in between leaves the
+/// previous state file, which then points at weights one checkpoint newer than its step;
+/// resuming repeats a few steps but loses nothing.
+pub fn save_resume_state<M: Module>(
+    run: &RunDir,
+    net: &M,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &CheckpointState,
+) -> Result<(), TrainError> {
+    save_resume_weights(net, &run.resume_weights())?;
     let optim_path = run.checkpoint_optim();
     let bytes = optim.into_bytes().map_err(|e| TrainError::Io {
         path: optim_path.display().to_string(),
@@ -663,6 +732,38 @@ fn save_checkpoint(
             .expect("serialises")
             .as_bytes(),
     )
+}
+
+fn save_resume_weights<M: Module>(net: &M, path: &Path) -> Result<(), TrainError> {
+    use burn::store::{BurnpackStore, ModuleSnapshot};
+    let tmp = path.with_extension("partial");
+    let mut store = BurnpackStore::from_file(&tmp).overwrite(true);
+    net.save_into(&mut store).map_err(|e| TrainError::Io {
+        path: tmp.display().to_string(),
+        message: e.to_string(),
+    })?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+/// Loads weights with their parameter ids from a run's `model.bpk`.
+pub fn load_resume_weights<M: Module>(net: &mut M, path: &Path) -> Result<(), TrainError> {
+    use burn::store::{BurnpackStore, ModuleSnapshot};
+    let mut store = BurnpackStore::from_file(path);
+    let r = net.load_from(&mut store).map_err(|e| TrainError::Config {
+        path: path.display().to_string(),
+        message: format!("cannot resume from it: {e}"),
+    })?;
+    if !r.missing.is_empty() || !r.errors.is_empty() {
+        return Err(TrainError::Config {
+            path: path.display().to_string(),
+            message: format!(
+                "does not fit the configured model: missing {:?}, errors {:?}",
+                r.missing.iter().map(|(m, _)| m).collect::<Vec<_>>(),
+                r.errors.iter().map(|e| e.to_string()).collect::<Vec<_>>()
+            ),
+        });
+    }
+    Ok(())
 }
 
 #[cfg(test)]

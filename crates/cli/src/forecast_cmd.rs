@@ -1,0 +1,393 @@
+//! `wayguard train forecast`, `wayguard eval forecast` and `wayguard bench forecast`.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use wayguard_eval::forecast::{ForecastValidator, bench_streaming, evaluate};
+use wayguard_forecast::baselines::{ConstantVelocity, CopyLast};
+use wayguard_forecast::centroid_gru::CentroidGru;
+use wayguard_forecast::data::{SeqSet, Source};
+use wayguard_forecast::train::{
+    RunDir, TrainConfig, TrainJob, checkpoint_step, expand_home, train,
+};
+use wayguard_forecast::{ConvGruForecaster, Device, Forecaster, MaskFrame};
+
+const DEFAULT_CONFIG: &str = include_str!("../../../configs/forecast.toml");
+
+fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
+    let (name, text) = match path {
+        Some(p) => (
+            p.to_path_buf(),
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
+        ),
+        None => (
+            PathBuf::from("configs/forecast.toml"),
+            DEFAULT_CONFIG.to_owned(),
+        ),
+    };
+    Ok((TrainConfig::from_toml(&name, &text)?, text))
+}
+
+fn bar(len: u64, template: &str, hidden: bool) -> ProgressBar {
+    let b = ProgressBar::new(len);
+    b.set_style(
+        ProgressStyle::with_template(template)
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    if hidden {
+        b.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    b
+}
+
+#[derive(Args)]
+pub struct TrainForecastArgs {
+    /// Training config (default: the built-in configs/forecast.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run directory: config copy, run.json, curves.csv, checkpoints, best model.
+    #[arg(long, default_value = "~/.cache/wayguard/runs/forecast")]
+    run_dir: PathBuf,
+    /// Continue from the run directory's last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Stop after this many steps of this invocation (with a checkpoint); resume later.
+    #[arg(long)]
+    max_steps: Option<u64>,
+    /// Train the centroid-GRU baseline ([centroid_gru] of the config) instead, into
+    /// RUN_DIR/centroid_gru/.
+    #[arg(long)]
+    centroid_gru: bool,
+}
+
+pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
+    let (config, text) = load_config(a.config.as_deref())?;
+    let run = RunDir {
+        root: expand_home(&a.run_dir),
+    };
+    let building = bar(
+        0,
+        "building perception-mode sequences: {pos} {per_sec}",
+        false,
+    );
+    let (train_src, val_src) = config.sources(&mut || building.inc(1))?;
+    building.finish_and_clear();
+    if a.centroid_gru {
+        let c = &config.centroid_gru;
+        let b = bar(
+            c.steps,
+            "train centroid GRU {pos}/{len} [{bar:30}] ETA {eta} {msg}",
+            false,
+        );
+        let spec = wayguard_forecast::ForecastSpec {
+            width: config.model.width,
+            height: config.model.height,
+            past: config.model.past,
+            future: config.model.future,
+            step_s: config.model.step_s,
+            context: false,
+        };
+        let out = run.root.join("centroid_gru");
+        let val = wayguard_forecast::centroid_gru::train(
+            c,
+            &spec,
+            config.seed,
+            &train_src,
+            &val_src,
+            &out,
+            &mut |s, l| {
+                b.set_position(s);
+                b.set_message(format!("loss {l:.4}"));
+            },
+        )?;
+        b.finish();
+        println!(
+            "done: {} steps; validation Smooth-L1 {val:.4}; model {}",
+            c.steps,
+            out.join("centroid_gru.safetensors").display()
+        );
+        return Ok(());
+    }
+    let mut validator = ForecastValidator {
+        source: val_src,
+        limit: config.data.val_sequences,
+    };
+    let b = bar(
+        config.optim.steps,
+        "train forecast {pos}/{len} [{bar:30}] ETA {eta} {msg}",
+        false,
+    );
+    if a.resume
+        && let Some(s) = checkpoint_step(&run)
+    {
+        b.set_position(s);
+    }
+    let commit = crate::vision_cmd::git_commit();
+    let job = TrainJob {
+        config: &config,
+        config_text: &text,
+        run: &run,
+        resume: a.resume,
+        git_commit: &commit,
+        max_steps: a.max_steps,
+    };
+    let net = train(&job, train_src, &Device::flex(), &mut validator, &mut |r| {
+        b.set_position(r.step);
+        b.set_message(format!(
+            "lr {:.2e} tf {:.2} loss {:.3} (dice {:.3} focal {:.3} cal {:.3}) {:.2} it/s",
+            r.lr,
+            r.teacher_forcing,
+            r.losses["total"],
+            r.losses["dice"],
+            r.losses["focal"],
+            r.losses["calibration"],
+            r.steps_per_s
+        ));
+    })?;
+    b.finish();
+    let done = checkpoint_step(&run).unwrap_or(0);
+    println!(
+        "{} of {} steps; run directory {} (best model: {})",
+        done,
+        config.optim.steps,
+        run.root.display(),
+        run.best_model().display()
+    );
+    if done < config.optim.steps {
+        println!("resume with the same command and --resume");
+    }
+    println!("network: {} trainable parameters", net.num_params());
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct EvalForecastArgs {
+    /// ConvGRU model file (safetensors with its config).
+    #[arg(long)]
+    model: PathBuf,
+    /// Held-out `wayguard dataset gen-seq` folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// Centroid-GRU baseline model file (default: left out of the comparison).
+    #[arg(long)]
+    centroid_gru: Option<PathBuf>,
+    /// MC dropout passes (default: the model file's).
+    #[arg(long)]
+    mc_samples: Option<usize>,
+    /// Score only the first N sequences.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Folder for report.json, iou_per_horizon.png and reliability.png.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Before scoring, write the models as f16 into this folder (forecast.safetensors,
+    /// centroid_gru.safetensors) and score those; with --manifest-from, also manifest.json.
+    #[arg(long)]
+    ship: Option<PathBuf>,
+    /// Run directory whose run.json, config and checkpoint state go into the manifest.
+    #[arg(long, requires = "ship")]
+    manifest_from: Option<PathBuf>,
+    /// Text file with the exact commands that made the data (copied into the manifest).
+    #[arg(long, requires = "ship")]
+    recipe: Option<PathBuf>,
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
+    let device = Device::flex();
+    let (mut model, mut cgru) = (a.model.clone(), a.centroid_gru.clone());
+    if let Some(dir) = &a.ship {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let (net, config) = wayguard_forecast::checkpoint::load(&model, &device)?;
+        let out = dir.join("forecast.safetensors");
+        wayguard_forecast::checkpoint::save(&net, &config, &out, true)?;
+        model = out;
+        if let Some(c) = &cgru {
+            let out = dir.join("centroid_gru.safetensors");
+            CentroidGru::load(c, &device)?.save(&out, true)?;
+            cgru = Some(out);
+        }
+    }
+    let convgru = ConvGruForecaster::load(&model, a.mc_samples, &device)?;
+    let spec = convgru.spec().clone();
+    let mut methods: Vec<Box<dyn Forecaster>> = vec![
+        Box::new(convgru),
+        Box::new(CopyLast::new(spec.clone())),
+        Box::new(ConstantVelocity::new(spec.clone(), Default::default())),
+    ];
+    if let Some(c) = &cgru {
+        methods.push(Box::new(CentroidGru::load(c, &device)?));
+    }
+    let set = SeqSet::open(&expand_home(&a.data))?;
+    let total = a.limit.unwrap_or(usize::MAX).min(set.len());
+    let source = Source::Files(set);
+    let b = bar(
+        total as u64,
+        "eval forecast [{bar:30}] {pos}/{len} sequences ({eta} left)",
+        json,
+    );
+    let report = evaluate(&mut methods, &source, a.limit, &mut |i| {
+        b.set_position(i as u64)
+    })?;
+    b.finish_and_clear();
+    let value = report.to_json();
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("{}: cannot create", out.display()))?;
+        std::fs::write(
+            out.join("report.json"),
+            serde_json::to_string_pretty(&value)?,
+        )?;
+        report.plot_per_horizon(&out.join("iou_per_horizon.png"))?;
+        report.plot_reliability(&out.join("reliability.png"))?;
+    }
+    if let Some(dir) = &a.ship {
+        let mut manifest = serde_json::json!({
+            "format": "wayguard-forecast-model-1",
+            "files": {
+                "forecast": "forecast.safetensors",
+                "centroid_gru": cgru.as_ref().map(|_| "centroid_gru.safetensors"),
+            },
+            "weights_dtype": "f16",
+            "config": wayguard_forecast::checkpoint::read_config(&model)?,
+            "evaluation": {
+                "data": a.data,
+                "command": std::env::args().collect::<Vec<_>>().join(" "),
+                "mc_samples": a.mc_samples,
+                "metrics": value,
+            },
+        });
+        if let Some(run) = &a.manifest_from {
+            let run = expand_home(run);
+            manifest["run"] = read_json(&run.join("run.json"))?;
+            manifest["checkpoint_state"] = read_json(&run.join("checkpoint").join("state.json"))?;
+            manifest["training_config"] = std::fs::read_to_string(run.join("config.toml"))
+                .with_context(|| format!("{}: cannot read config.toml", run.display()))?
+                .into();
+        }
+        if let Some(r) = &a.recipe {
+            manifest["data_recipe"] = std::fs::read_to_string(r)
+                .with_context(|| format!("{}: cannot read", r.display()))?
+                .into();
+        }
+        std::fs::write(
+            dir.join("manifest.json"),
+            serde_json::to_string_pretty(&manifest)?,
+        )?;
+    }
+    let mut out = std::io::stdout().lock();
+    if json {
+        writeln!(out, "{}", serde_json::to_string_pretty(&value)?)?;
+    } else {
+        write!(out, "{}", report.markdown())?;
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct BenchForecastArgs {
+    /// Model file (default: an untrained network of the default config: the same cost).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// MC dropout passes (default: the model's, 8 for the default config).
+    #[arg(long)]
+    mc_samples: Option<usize>,
+    /// Timed pushes after the warm-up.
+    #[arg(long, default_value_t = 50)]
+    repeats: usize,
+    /// Untimed pushes first (fills the recurrent state, warms caches).
+    #[arg(long, default_value_t = 16)]
+    warmup: usize,
+    /// Frames from this `gen-seq` folder (default: a synthetic moving blob; the cost does not
+    /// depend on the content).
+    #[arg(long)]
+    data: Option<PathBuf>,
+}
+
+pub fn bench_forecast(a: BenchForecastArgs, json: bool) -> Result<()> {
+    if a.repeats == 0 {
+        bail!("--repeats must be at least 1");
+    }
+    let device = Device::flex();
+    let mut f = match &a.model {
+        Some(m) => ConvGruForecaster::load(m, a.mc_samples, &device)?,
+        None => {
+            let mut c = wayguard_forecast::ModelConfig::default();
+            if let Some(n) = a.mc_samples {
+                c.mc_samples = n;
+            }
+            c.validate().map_err(anyhow::Error::msg)?;
+            ConvGruForecaster::new(c.init(&device), c, device.clone())
+        }
+    };
+    let spec = f.spec().clone();
+    let n = a.warmup + a.repeats;
+    let frames: Vec<MaskFrame> = match &a.data {
+        Some(d) => {
+            let set = SeqSet::open(&expand_home(d))?;
+            let mut v = Vec::with_capacity(n);
+            'outer: for i in 0..set.len() {
+                let s = set.load(i)?;
+                for t in 0..s.frames {
+                    v.push(s.frame(t, spec.context)?);
+                    if v.len() == n {
+                        break 'outer;
+                    }
+                }
+            }
+            v
+        }
+        None => (0..n)
+            .map(|t| {
+                let (w, h) = (spec.width, spec.height);
+                let mut m = vec![0.0f32; wayguard_forecast::DYNAMIC_CHANNELS * w * h];
+                let x0 = (t * 2) % (w - 8);
+                for y in h / 2..h / 2 + 8 {
+                    for x in x0..x0 + 8 {
+                        m[y * w + x] = 1.0;
+                    }
+                }
+                let ctx = spec
+                    .context
+                    .then(|| vec![0.0; wayguard_forecast::CONTEXT_CHANNELS * w * h]);
+                MaskFrame::new(w, h, m, ctx)
+            })
+            .collect::<Result<_, _>>()?,
+    };
+    let b = bar(
+        frames.len() as u64,
+        "bench forecast [{bar:30}] {pos}/{len}",
+        json,
+    );
+    let r = bench_streaming(&mut f, &frames, a.warmup, &mut || b.inc(1))?;
+    b.finish_and_clear();
+    if json {
+        let mut v = serde_json::to_value(&r)?;
+        v["mc_samples"] = f.config().mc_samples.into();
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    println!(
+        "ConvGRU streaming step at {}x{}: one encoder step + {}-step rollout, {} MC passes, {} threads, {} timed pushes",
+        r.width,
+        r.height,
+        r.steps,
+        f.config().mc_samples,
+        r.threads,
+        r.repeats
+    );
+    println!(
+        "  push ms   min {:>8.2}  median {:>8.2}  max {:>8.2}",
+        r.push_ms.min, r.push_ms.median, r.push_ms.max
+    );
+    Ok(())
+}

@@ -1,0 +1,688 @@
+//! Training and evaluation data: sequences of dynamic-object masks.
+//!
+//! The primary source is a `wayguard-seq-1` folder written by `wayguard dataset gen-seq`
+//! (`wayguard_sim::sequences`). Every file is checked against its index and the model before
+//! the simulator's loader reads it: a truncated or foreign file is an error that names the
+//! file and what is wrong, never a panic. The second source is the perception-outputs mode
+//! (`perception`), whose sequences are built in memory, bit-packed like the files.
+//!
+//! A sample is the last `past` observed frames before the file's split point and the first
+//! `future` frames after it. Batches are assembled on a worker thread ahead of the training
+//! step, in an order that depends only on (seed, step).
+
+use crate::model::ModelConfig;
+use crate::{CONTEXT_CHANNELS, DYNAMIC_CHANNELS, ForecastError, MaskFrame};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+use wayguard_sim::sequences::{FORMAT, SeqIndex, read_sequence, unpack_masks};
+
+/// Which static-context channel a Cityscapes train id belongs to: 0 walkable ground
+/// (sidewalk, terrain), 1 static obstacles (building, wall, fence, pole, traffic light and
+/// sign, vegetation).
+pub fn context_channel_of_train_id(train_id: u8) -> Option<usize> {
+    match train_id {
+        1 | 9 => Some(0),
+        2..=8 => Some(1),
+        _ => None,
+    }
+}
+
+/// Static context [2, H, W] of 0/1 bytes from a map of train ids.
+pub fn context_from_train_ids(train_ids: &[u8], width: usize, height: usize) -> Vec<u8> {
+    let n = width * height;
+    let mut out = vec![0u8; CONTEXT_CHANNELS * n];
+    for (i, &t) in train_ids.iter().enumerate().take(n) {
+        if let Some(c) = context_channel_of_train_id(t) {
+            out[c * n + i] = 1;
+        }
+    }
+    out
+}
+
+/// Packs 0/1 bytes `[C, H, W]` into bits `[C, H, ceil(W / 8)]`, the `wayguard-seq-1` layout.
+pub fn pack_bits(values: &[u8], channels: usize, width: usize, height: usize) -> Vec<u8> {
+    let row = width.div_ceil(8);
+    let mut out = vec![0u8; channels * height * row];
+    for c in 0..channels {
+        for y in 0..height {
+            for x in 0..width {
+                if values[(c * height + y) * width + x] != 0 {
+                    out[(c * height + y) * row + x / 8] |= 1 << (x % 8);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// One sequence in memory: 0/1 bytes, frames in time order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SeqData {
+    pub width: usize,
+    pub height: usize,
+    /// Observed frames (the split point).
+    pub past: usize,
+    pub frames: usize,
+    /// [T, DYNAMIC_CHANNELS, H, W].
+    pub masks: Vec<u8>,
+    /// [T, CONTEXT_CHANNELS, H, W] when the source has semantic maps.
+    pub context: Option<Vec<u8>>,
+}
+
+impl SeqData {
+    fn frame_len(&self) -> usize {
+        DYNAMIC_CHANNELS * self.width * self.height
+    }
+
+    /// Frame `t` as forecaster input (with context when `context` is asked for).
+    pub fn frame(&self, t: usize, context: bool) -> Result<MaskFrame, ForecastError> {
+        let n = self.frame_len();
+        let f = MaskFrame::from_bits(self.width, self.height, &self.masks[t * n..(t + 1) * n])?;
+        if !context {
+            return Ok(f);
+        }
+        let c = self.context.as_ref().ok_or_else(|| {
+            ForecastError::Input(
+                "the model reads static context but the sequence has no semantic maps \
+                 (generate with `dataset gen-seq --semantic`)"
+                    .into(),
+            )
+        })?;
+        let m = CONTEXT_CHANNELS * self.width * self.height;
+        f.with_context(
+            c[t * m..(t + 1) * m]
+                .iter()
+                .map(|&b| f32::from(b))
+                .collect(),
+        )
+    }
+
+    /// The model's history: the `past` frames before the split point.
+    pub fn history(&self, past: usize, context: bool) -> Result<Vec<MaskFrame>, ForecastError> {
+        (self.past - past..self.past)
+            .map(|t| self.frame(t, context))
+            .collect()
+    }
+
+    /// The truth of future step `k` (0-based): dynamic masks [C, H, W] as 0/1 bytes.
+    pub fn future(&self, k: usize) -> &[u8] {
+        let n = self.frame_len();
+        let t = self.past + k;
+        &self.masks[t * n..(t + 1) * n]
+    }
+
+    /// Mirrors every frame left-right.
+    pub fn flip(&mut self) {
+        let (w, h) = (self.width, self.height);
+        let flip_rows = |v: &mut [u8]| {
+            for row in v.chunks_exact_mut(w) {
+                row.reverse();
+            }
+        };
+        flip_rows(&mut self.masks);
+        if let Some(c) = &mut self.context {
+            flip_rows(c);
+        }
+        debug_assert_eq!(self.masks.len() % (w * h), 0);
+    }
+
+    /// Bit-packed copy (for holding thousands of sequences in memory).
+    pub fn pack(&self) -> PackedSeq {
+        let per = |v: &[u8], ch: usize| -> Vec<u8> {
+            v.chunks_exact(ch * self.width * self.height)
+                .flat_map(|f| pack_bits(f, ch, self.width, self.height))
+                .collect()
+        };
+        PackedSeq {
+            width: self.width,
+            height: self.height,
+            past: self.past,
+            frames: self.frames,
+            masks: per(&self.masks, DYNAMIC_CHANNELS),
+            context: self.context.as_ref().map(|c| per(c, CONTEXT_CHANNELS)),
+        }
+    }
+}
+
+/// A [`SeqData`] with every frame bit-packed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PackedSeq {
+    pub width: usize,
+    pub height: usize,
+    pub past: usize,
+    pub frames: usize,
+    masks: Vec<u8>,
+    context: Option<Vec<u8>>,
+}
+
+impl PackedSeq {
+    pub fn unpack(&self) -> SeqData {
+        let row = self.width.div_ceil(8);
+        let per = |v: &[u8], ch: usize| -> Vec<u8> {
+            // Both channel groups have two channels, the count `unpack_masks` assumes.
+            debug_assert_eq!(ch, wayguard_sim::sequences::CHANNELS);
+            v.chunks_exact(ch * self.height * row)
+                .flat_map(|f| unpack_masks(f, self.width, self.height))
+                .collect()
+        };
+        SeqData {
+            width: self.width,
+            height: self.height,
+            past: self.past,
+            frames: self.frames,
+            masks: per(&self.masks, DYNAMIC_CHANNELS),
+            context: self.context.as_ref().map(|c| per(c, CONTEXT_CHANNELS)),
+        }
+    }
+}
+
+/// A `wayguard-seq-1` folder: its index, checked against what the model needs.
+#[derive(Clone, Debug)]
+pub struct SeqSet {
+    pub root: PathBuf,
+    pub index: SeqIndex,
+}
+
+fn data_err(path: &Path, message: impl Into<String>) -> ForecastError {
+    ForecastError::Data {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
+}
+
+impl SeqSet {
+    /// Opens a folder's `index.json`.
+    pub fn open(root: &Path) -> Result<Self, ForecastError> {
+        let path = root.join("index.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            data_err(
+                &path,
+                format!("{e} (is this a `wayguard dataset gen-seq` folder?)"),
+            )
+        })?;
+        let index: SeqIndex =
+            serde_json::from_str(&text).map_err(|e| data_err(&path, e.to_string()))?;
+        if index.format != FORMAT {
+            return Err(data_err(
+                &path,
+                format!("format `{}`, expected `{FORMAT}`", index.format),
+            ));
+        }
+        if index.files.is_empty() {
+            return Err(data_err(&path, "the index lists no sequences"));
+        }
+        Ok(Self {
+            root: root.to_path_buf(),
+            index,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.index.files.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.index.files.is_empty()
+    }
+
+    /// Checks that the folder can feed a model of this config: size, time step, frame counts,
+    /// and semantic maps when the model reads static context (checked on the first file).
+    pub fn check_against(&self, m: &ModelConfig) -> Result<(), ForecastError> {
+        let path = self.root.join("index.json");
+        let i = &self.index;
+        if (i.width, i.height) != (m.width, m.height) {
+            return Err(data_err(
+                &path,
+                format!(
+                    "sequences are {}x{} but the model takes {}x{}",
+                    i.width, i.height, m.width, m.height
+                ),
+            ));
+        }
+        if (i.dt_s - m.step_s).abs() > 1e-9 {
+            return Err(data_err(
+                &path,
+                format!(
+                    "sequences step {} s but the model's step_s is {} s",
+                    i.dt_s, m.step_s
+                ),
+            ));
+        }
+        if i.past < m.past || i.future < m.future {
+            return Err(data_err(
+                &path,
+                format!(
+                    "sequences hold {} past + {} future frames; the model needs {} + {}",
+                    i.past, i.future, m.past, m.future
+                ),
+            ));
+        }
+        if m.static_context && self.load(0)?.context.is_none() {
+            return Err(data_err(
+                &self.root.join(&i.files[0]),
+                "no semantic maps for the model's static context (generate with \
+                 `dataset gen-seq --semantic`)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Reads sequence `i`, checking the file's header before the simulator's loader runs.
+    pub fn load(&self, i: usize) -> Result<SeqData, ForecastError> {
+        let name = self
+            .index
+            .files
+            .get(i)
+            .ok_or_else(|| data_err(&self.root, format!("no sequence {i}")))?;
+        load_file(&self.root.join(name), &self.index)
+    }
+}
+
+/// Reads one sequence file and checks it against its index.
+pub fn load_file(path: &Path, index: &SeqIndex) -> Result<SeqData, ForecastError> {
+    use safetensors::{Dtype, SafeTensors};
+    let bytes = std::fs::read(path).map_err(|e| data_err(path, e.to_string()))?;
+    let st = SafeTensors::deserialize(&bytes)
+        .map_err(|e| data_err(path, format!("not a readable safetensors file: {e}")))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| data_err(path, format!("unreadable header: {e}")))?;
+    let info = meta.metadata().clone().unwrap_or_default();
+    if info.get("format").map(String::as_str) != Some(FORMAT) {
+        return Err(data_err(path, format!("not a {FORMAT} file")));
+    }
+    let (w, h) = (index.width, index.height);
+    for (key, want) in [("width", w), ("height", h)] {
+        let got = info.get(key).and_then(|v| v.parse::<usize>().ok());
+        if got != Some(want) {
+            return Err(data_err(
+                path,
+                format!("metadata {key} is {got:?}, the index says {want}"),
+            ));
+        }
+    }
+    let frames = index.past + index.future;
+    let bits = st
+        .tensor("masks_bits")
+        .map_err(|e| data_err(path, format!("masks_bits: {e}")))?;
+    let want = [frames, DYNAMIC_CHANNELS, h, w.div_ceil(8)];
+    if bits.dtype() != Dtype::U8 || bits.shape() != want {
+        return Err(data_err(
+            path,
+            format!(
+                "masks_bits is {:?} {:?}, expected U8 {want:?}",
+                bits.dtype(),
+                bits.shape()
+            ),
+        ));
+    }
+    if let Ok(s) = st.tensor("semantic")
+        && (s.dtype() != Dtype::U8 || s.shape() != [frames, h, w])
+    {
+        return Err(data_err(
+            path,
+            format!(
+                "semantic is {:?} {:?}, expected U8 {:?}",
+                s.dtype(),
+                s.shape(),
+                [frames, h, w]
+            ),
+        ));
+    }
+    let seq = read_sequence(path).map_err(|e| data_err(path, e.to_string()))?;
+    let context = seq.semantic.as_ref().map(|sem| {
+        sem.chunks_exact(w * h)
+            .flat_map(|f| {
+                let train: Vec<u8> = f
+                    .iter()
+                    .map(|&l| wayguard_sim::labels::train_id(l))
+                    .collect();
+                context_from_train_ids(&train, w, h)
+            })
+            .collect()
+    });
+    Ok(SeqData {
+        width: w,
+        height: h,
+        past: index.past,
+        frames,
+        masks: seq.masks,
+        context,
+    })
+}
+
+/// Where samples come from.
+#[derive(Clone, Debug)]
+pub enum Source {
+    /// A `wayguard-seq-1` folder, read file by file.
+    Files(SeqSet),
+    /// Sequences built in memory (perception-outputs mode).
+    Memory(Arc<Vec<PackedSeq>>),
+}
+
+impl Source {
+    pub fn len(&self) -> usize {
+        match self {
+            Source::Files(s) => s.len(),
+            Source::Memory(v) => v.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn get(&self, i: usize) -> Result<SeqData, ForecastError> {
+        match self {
+            Source::Files(s) => s.load(i),
+            Source::Memory(v) => v
+                .get(i)
+                .map(PackedSeq::unpack)
+                .ok_or_else(|| ForecastError::Input(format!("no sequence {i}"))),
+        }
+    }
+}
+
+/// One training batch as flat arrays.
+#[derive(Clone, Debug)]
+pub struct Batch {
+    pub size: usize,
+    /// [B, past, Cin, H, W].
+    pub history: Vec<f32>,
+    /// [B, future, C, H, W].
+    pub future: Vec<f32>,
+}
+
+/// Assembles a batch from sequence indices; `flip[i]` mirrors sample i.
+pub fn make_batch(
+    source: &Source,
+    indices: &[usize],
+    flip: &[bool],
+    m: &ModelConfig,
+) -> Result<Batch, ForecastError> {
+    let cin = m.in_channels();
+    let n = m.width * m.height;
+    let mut history = Vec::with_capacity(indices.len() * m.past * cin * n);
+    let mut future = Vec::with_capacity(indices.len() * m.future * DYNAMIC_CHANNELS * n);
+    for (&i, &f) in indices.iter().zip(flip) {
+        let mut s = source.get(i)?;
+        if (s.width, s.height) != (m.width, m.height) || s.past < m.past {
+            return Err(ForecastError::Input(format!(
+                "sequence {i} is {}x{} with {} observed frames; the model needs {}x{} with {}",
+                s.width, s.height, s.past, m.width, m.height, m.past
+            )));
+        }
+        if f {
+            s.flip();
+        }
+        for frame in s.history(m.past, m.static_context)? {
+            history.extend_from_slice(frame.dynamic());
+            if let Some(c) = frame.context() {
+                history.extend_from_slice(c);
+            }
+        }
+        for k in 0..m.future {
+            future.extend(s.future(k).iter().map(|&b| f32::from(b)));
+        }
+    }
+    Ok(Batch {
+        size: indices.len(),
+        history,
+        future,
+    })
+}
+
+/// What one step's batch is made of.
+#[derive(Clone, Debug)]
+pub struct BatchPlan {
+    pub step: u64,
+    pub indices: Vec<usize>,
+    pub flip: Vec<bool>,
+}
+
+/// Batches planned for steps `from..to`: indices from `step_indices`, flips from a ChaCha
+/// stream seeded by (seed, step).
+pub fn plan(seed: u64, from: u64, to: u64, batch: usize, n: usize, flip: bool) -> Vec<BatchPlan> {
+    (from..to)
+        .map(|step| {
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seed ^ step.wrapping_mul(0xD1B5_4A32_D192_ED03));
+            BatchPlan {
+                step,
+                indices: wayguard_vision::train::step_indices(seed, step, batch, n),
+                flip: (0..batch).map(|_| flip && rng.random::<bool>()).collect(),
+            }
+        })
+        .collect()
+}
+
+/// Builds batches on a worker thread, `depth` ahead of the consumer.
+pub struct Prefetcher {
+    rx: Option<Receiver<(u64, Result<Batch, ForecastError>)>>,
+    handle: Option<JoinHandle<()>>,
+}
+
+impl Prefetcher {
+    pub fn start(source: Source, plans: Vec<BatchPlan>, model: ModelConfig, depth: usize) -> Self {
+        let (tx, rx): (SyncSender<_>, _) = sync_channel(depth.max(1));
+        let handle = std::thread::spawn(move || {
+            for p in plans {
+                let b = make_batch(&source, &p.indices, &p.flip, &model);
+                if tx.send((p.step, b)).is_err() {
+                    return;
+                }
+            }
+        });
+        Self {
+            rx: Some(rx),
+            handle: Some(handle),
+        }
+    }
+
+    pub fn next_batch(&mut self) -> Option<(u64, Result<Batch, ForecastError>)> {
+        self.rx.as_ref()?.recv().ok()
+    }
+}
+
+impl Drop for Prefetcher {
+    fn drop(&mut self) {
+        // Dropping the receiver makes the worker's next send fail, so it ends.
+        self.rx.take();
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod testkit {
+    use super::*;
+
+    /// A synthetic `wayguard-seq-1` folder written with the simulator's own format: squares
+    /// of side `side` moving at constant velocity (per sequence), class 0 or 1.
+    pub fn moving_squares(
+        root: &Path,
+        sequences: usize,
+        past: usize,
+        future: usize,
+        w: usize,
+        h: usize,
+        seed: u64,
+    ) {
+        use safetensors::tensor::{Dtype, TensorView};
+        use std::collections::HashMap;
+        std::fs::create_dir_all(root).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let frames = past + future;
+        let mut files = Vec::new();
+        for s in 0..sequences {
+            let side = 3 + rng.random_range(0..3usize);
+            let vx = rng.random_range(-1i32..=1);
+            let vy = rng.random_range(-1i32..=1);
+            let class = rng.random_range(0..DYNAMIC_CHANNELS);
+            let x0 = rng.random_range(6..w as i32 - 6 - side as i32);
+            let y0 = rng.random_range(4..h as i32 - 4 - side as i32);
+            let mut bits = Vec::new();
+            for t in 0..frames as i32 {
+                let mut m = vec![0u8; DYNAMIC_CHANNELS * w * h];
+                let (x, y) = (
+                    x0 + vx * (t - past as i32 + 1),
+                    y0 + vy * (t - past as i32 + 1),
+                );
+                for yy in y..y + side as i32 {
+                    for xx in x..x + side as i32 {
+                        if (0..w as i32).contains(&xx) && (0..h as i32).contains(&yy) {
+                            m[(class * h + yy as usize) * w + xx as usize] = 1;
+                        }
+                    }
+                }
+                bits.extend(pack_bits(&m, DYNAMIC_CHANNELS, w, h));
+            }
+            let ego = vec![0u8; frames * 4 * 4];
+            let tensors = vec![
+                (
+                    "masks_bits".to_owned(),
+                    TensorView::new(
+                        Dtype::U8,
+                        vec![frames, DYNAMIC_CHANNELS, h, w.div_ceil(8)],
+                        &bits,
+                    )
+                    .unwrap(),
+                ),
+                (
+                    "ego".to_owned(),
+                    TensorView::new(Dtype::F32, vec![frames, 4], &ego).unwrap(),
+                ),
+            ];
+            let meta: HashMap<String, String> = [
+                ("format", FORMAT.to_owned()),
+                ("past", past.to_string()),
+                ("future", future.to_string()),
+                ("dt_s", "0.25".to_owned()),
+                ("width", w.to_string()),
+                ("height", h.to_string()),
+                ("scenario", "moving-squares".to_owned()),
+                ("episode_seed", s.to_string()),
+            ]
+            .into_iter()
+            .map(|(k, v)| (k.to_owned(), v))
+            .collect();
+            let name = format!("seq_{s:06}.safetensors");
+            std::fs::write(
+                root.join(&name),
+                safetensors::serialize(tensors, Some(meta)).unwrap(),
+            )
+            .unwrap();
+            files.push(name);
+        }
+        let index = SeqIndex {
+            format: FORMAT.into(),
+            past,
+            future,
+            width: w,
+            height: h,
+            dt_s: 0.25,
+            files,
+            skipped: 0,
+        };
+        std::fs::write(
+            root.join("index.json"),
+            serde_json::to_string(&index).unwrap(),
+        )
+        .unwrap();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("wayguard-fc-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn packing_round_trips_and_batches_have_the_model_shapes() {
+        let root = tmp("data");
+        testkit::moving_squares(&root, 3, 4, 3, 32, 16, 1);
+        let set = SeqSet::open(&root).unwrap();
+        let m = ModelConfig::tiny();
+        set.check_against(&m).unwrap();
+        let s = set.load(1).unwrap();
+        assert_eq!(s.pack().unpack(), s);
+        assert!(s.masks.contains(&1));
+        let b = make_batch(&Source::Files(set), &[0, 2], &[false, true], &m).unwrap();
+        assert_eq!(b.history.len(), 2 * 4 * 2 * 32 * 16);
+        assert_eq!(b.future.len(), 2 * 3 * 2 * 32 * 16);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn corrupt_and_mismatched_files_give_clear_errors() {
+        let root = tmp("corrupt");
+        testkit::moving_squares(&root, 2, 4, 3, 32, 16, 2);
+        let set = SeqSet::open(&root).unwrap();
+        // Truncated file.
+        let f = root.join(&set.index.files[0]);
+        let bytes = std::fs::read(&f).unwrap();
+        std::fs::write(&f, &bytes[..bytes.len() / 2]).unwrap();
+        let e = set.load(0).unwrap_err().to_string();
+        assert!(e.contains("seq_000000") && e.contains("safetensors"), "{e}");
+        // Not safetensors at all.
+        std::fs::write(&f, b"garbage").unwrap();
+        let e = set.load(0).unwrap_err().to_string();
+        assert!(e.contains("seq_000000"), "{e}");
+        // An index that claims another size than the files.
+        let mut wrong = set.clone();
+        wrong.index.width = 40;
+        let e = wrong.load(1).unwrap_err().to_string();
+        assert!(e.contains("metadata width"), "{e}");
+        // A model of another size or time step.
+        let mut m = ModelConfig::tiny();
+        m.width = 64;
+        assert!(
+            set.check_against(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("16 but the model takes 64")
+        );
+        let mut m = ModelConfig::tiny();
+        m.step_s = 0.1;
+        assert!(
+            set.check_against(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("step_s")
+        );
+        let mut m = ModelConfig::tiny();
+        m.past = 9;
+        assert!(
+            set.check_against(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("needs 9 + 3")
+        );
+        // No index.
+        let e = SeqSet::open(&root.join("nope")).unwrap_err().to_string();
+        assert!(e.contains("index.json"), "{e}");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn batch_plans_depend_only_on_seed_and_step() {
+        let a = plan(3, 5, 9, 4, 10, true);
+        let b = plan(3, 0, 9, 4, 10, true);
+        assert_eq!(
+            a.iter().map(|p| (&p.indices, &p.flip)).collect::<Vec<_>>(),
+            b[5..]
+                .iter()
+                .map(|p| (&p.indices, &p.flip))
+                .collect::<Vec<_>>()
+        );
+    }
+}

@@ -1,0 +1,210 @@
+//! The forecaster's losses (design.md section 4: Dice + Focal on the masks) and the
+//! calibration loss of the confidence head.
+//!
+//! * Soft Dice (Milletari et al. 2016) per future step and class over the whole batch ("batch
+//!   Dice", as nnU-Net uses for small structures), `1 - 2 Σ p y / (Σ p + Σ y)`, averaged over
+//!   steps and classes. Dice per sample and step instead (with the usual +1 smoothing)
+//!   rewards predicting nothing for every small or uncertain object: a misplaced 3-pixel
+//!   person scores 1 - 1/7 while an empty forecast scores 1 - 1/4, and training on the
+//!   simulator's 64x128 masks faded every forecast to nothing within a few hundred steps.
+//! * Focal loss (Lin et al. 2017) with `alpha` and `gamma` from the config, averaged over
+//!   pixels (the segmentation form). RetinaNet's division by the number of positives instead
+//!   made it the dominant term on masks covering a few percent of the image: it hedges every
+//!   uncertain pixel below 0.5, and validation IoU at the 0.5 threshold fell from 0.15 to 0.10
+//!   after 150 steps on the simulator's sequences. As a per-pixel mean it keeps Dice in charge
+//!   of the mask's shape and adds a gentle push toward calibrated probabilities.
+//! * Calibration: binary cross-entropy between the confidence c and whether the thresholded
+//!   prediction is right at that pixel: target 1 when, for every class, `p > 0.5` agrees with
+//!   the truth. The target is computed from the prediction with its gradient stopped, so this
+//!   term trains the confidence head only. A confidence trained this way estimates the
+//!   probability that the pixel's forecast is correct, which is what the reliability diagram
+//!   and the expected calibration error check.
+
+use burn::tensor::Tensor;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LossConfig {
+    #[serde(default = "one")]
+    pub dice_weight: f64,
+    #[serde(default = "one")]
+    pub focal_weight: f64,
+    /// Focal weight of positive pixels. 0.5 weighs both terms alike; RetinaNet's 0.25
+    /// down-weights positives, which on masks covering a few percent of the image slowed
+    /// learning markedly (moving-squares test: IoU 0.34 instead of 0.65 after 400 steps).
+    #[serde(default = "d_alpha")]
+    pub focal_alpha: f64,
+    /// Focal focusing exponent (RetinaNet: 2).
+    #[serde(default = "d_gamma")]
+    pub focal_gamma: f64,
+    #[serde(default = "d_cal")]
+    pub calibration_weight: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn d_alpha() -> f64 {
+    0.5
+}
+fn d_gamma() -> f64 {
+    2.0
+}
+fn d_cal() -> f64 {
+    0.5
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            dice_weight: one(),
+            focal_weight: one(),
+            focal_alpha: d_alpha(),
+            focal_gamma: d_gamma(),
+            calibration_weight: d_cal(),
+        }
+    }
+}
+
+impl LossConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("loss.dice_weight", self.dice_weight),
+            ("loss.focal_weight", self.focal_weight),
+            ("loss.focal_gamma", self.focal_gamma),
+            ("loss.calibration_weight", self.calibration_weight),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be finite and >= 0, got {v}"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.focal_alpha) {
+            return Err(format!(
+                "loss.focal_alpha must be in [0, 1], got {}",
+                self.focal_alpha
+            ));
+        }
+        if self.dice_weight + self.focal_weight == 0.0 {
+            return Err("loss: dice_weight and focal_weight cannot both be 0".into());
+        }
+        Ok(())
+    }
+}
+
+/// The weighted total and each unweighted term.
+pub struct LossTerms {
+    pub total: Tensor<1>,
+    pub dice: Tensor<1>,
+    pub focal: Tensor<1>,
+    pub calibration: Tensor<1>,
+}
+
+const EPS: f64 = 1e-6;
+
+/// Batch soft Dice loss of [N, P] rows (one row per step and class, the batch's pixels
+/// concatenated), averaged over rows; a row with nothing predicted and nothing there is 0.
+pub fn dice_loss(p: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
+    let inter = (p.clone() * y.clone()).sum_dim(1);
+    let total = p.sum_dim(1) + y.sum_dim(1);
+    let dice = (inter * 2.0 + EPS) / (total + EPS);
+    (-dice + 1.0).mean()
+}
+
+/// Focal loss on probabilities, averaged over elements.
+pub fn focal_loss<const D: usize>(p: Tensor<D>, y: Tensor<D>, alpha: f64, gamma: f64) -> Tensor<1> {
+    let p = p.clamp(EPS, 1.0 - EPS);
+    let pos = y.clone() * (-p.clone() + 1.0).powf_scalar(gamma) * p.clone().log() * alpha;
+    let neg = (-y + 1.0) * p.clone().powf_scalar(gamma) * (-p + 1.0).log() * (1.0 - alpha);
+    -(pos + neg).mean()
+}
+
+/// Binary cross-entropy on probabilities, averaged.
+pub fn bce<const D: usize>(p: Tensor<D>, target: Tensor<D>) -> Tensor<1> {
+    let p = p.clamp(EPS, 1.0 - EPS);
+    -(target.clone() * p.clone().log() + (-target + 1.0) * (-p + 1.0).log()).mean()
+}
+
+/// Whether the thresholded prediction is right at each pixel for every class: [B, K, 1, H, W]
+/// of 0/1 from masks [B, K, C, H, W]. No gradient flows through it.
+pub fn correctness(p: Tensor<5>, y: Tensor<5>) -> Tensor<5> {
+    let pb = p.detach().greater_elem(0.5).float();
+    let yb = y.greater_elem(0.5).float();
+    -(pb - yb).abs().max_dim(2) + 1.0
+}
+
+/// Masks [B, K, C, H, W] and confidence [B, K, 1, H, W] against the truth [B, K, C, H, W].
+pub fn forecast_loss(
+    masks: Tensor<5>,
+    confidence: Tensor<5>,
+    truth: Tensor<5>,
+    cfg: &LossConfig,
+) -> LossTerms {
+    let [b, k, c, h, w] = masks.dims();
+    // [B, K, C, H, W] -> [K, C, B, H, W]: one row per step and class over the batch.
+    let rows = |t: Tensor<5>| t.permute([1, 2, 0, 3, 4]).reshape([k * c, b * h * w]);
+    let dice = dice_loss(rows(masks.clone()), rows(truth.clone()));
+    let focal = focal_loss(
+        masks.clone(),
+        truth.clone(),
+        cfg.focal_alpha,
+        cfg.focal_gamma,
+    );
+    let calibration = bce(confidence, correctness(masks, truth));
+    let total = dice.clone() * cfg.dice_weight
+        + focal.clone() * cfg.focal_weight
+        + calibration.clone() * cfg.calibration_weight;
+    LossTerms {
+        total,
+        dice,
+        focal,
+        calibration,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Device, TensorData};
+
+    fn t<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> Tensor<D> {
+        Tensor::from_data(TensorData::new(v, shape), &Device::flex())
+    }
+    fn scalar(x: Tensor<1>) -> f64 {
+        x.into_scalar::<f32>() as f64
+    }
+
+    #[test]
+    fn dice_is_zero_for_a_perfect_mask_and_empty_rows_cost_nothing() {
+        let y = t(vec![1.0, 1.0, 0.0, 0.0], [1, 4]);
+        assert!(scalar(dice_loss(y.clone(), y.clone())).abs() < 1e-6);
+        // p = 0.5 everywhere: 1 - 2 * 1 / (2 + 2) = 0.5.
+        let p = t(vec![0.5; 4], [1, 4]);
+        assert!((scalar(dice_loss(p, y.clone())) - 0.5).abs() < 1e-6);
+        // Nothing predicted where nothing is: no loss; nothing predicted where something is:
+        // the full loss, however small the thing.
+        let z = t(vec![0.0; 4], [1, 4]);
+        assert!(scalar(dice_loss(z.clone(), z.clone())).abs() < 1e-6);
+        assert!((scalar(dice_loss(z, y)) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn focal_matches_the_formula_on_two_pixels() {
+        // One positive at p = 0.8, one negative at p = 0.3; alpha 0.25, gamma 2; two pixels.
+        let p = t(vec![0.8, 0.3], [2]);
+        let y = t(vec![1.0, 0.0], [2]);
+        let want =
+            -(0.25 * 0.2f64.powi(2) * 0.8f64.ln() + 0.75 * 0.3f64.powi(2) * 0.7f64.ln()) / 2.0;
+        let got = scalar(focal_loss(p, y, 0.25, 2.0));
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+    }
+
+    #[test]
+    fn calibration_target_is_whether_every_class_is_right() {
+        // Two classes, two pixels: pixel 0 right in both, pixel 1 wrong in class 1.
+        let p = t(vec![0.9, 0.1, 0.2, 0.7], [1, 1, 2, 1, 2]);
+        let y = t(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 1, 2]);
+        let c = correctness(p, y).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(c, vec![1.0, 0.0]);
+    }
+}
