@@ -1,7 +1,8 @@
 //! The panoptic losses with the design's weights (design.md section 2): semantic cross-entropy
 //! with label smoothing 0.05 and ignore label 255; the auxiliary P3 head's cross-entropy at
-//! weight 0.2; center heatmap BCE-with-logits with pos_weight 2 at weight 200; offset Smooth-L1
-//! on thing pixels, offsets divided by 20, at weight 0.01. Each term is kept for logging.
+//! weight 0.2; center heatmap BCE-with-logits with pos_weight 2 (at weight 200 by default, the
+//! design's; `configs/perception.toml` uses 10, see there why); offset Smooth-L1 on thing
+//! pixels, offsets divided by 20, at weight 0.01. Each term is kept for logging.
 
 use crate::model::NetOutput;
 use burn::tensor::activation::{log_sigmoid, log_softmax};
