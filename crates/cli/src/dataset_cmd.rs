@@ -94,9 +94,20 @@ pub struct GenSeqArgs {
     semantic: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// What the person does over the future frames: keep walking with the planner (moving),
+    /// or stand still from the last observed frame on (standing: the world's own motion from
+    /// a fixed camera, the forecaster's target).
+    #[arg(long, value_enum, default_value_t = FutureEgoArg::Moving)]
+    future_ego: FutureEgoArg,
     /// Output folder (created).
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum FutureEgoArg {
+    Moving,
+    Standing,
 }
 
 #[derive(Args)]
@@ -219,7 +230,7 @@ fn show_cmd(a: ShowArgs, json: bool) -> Result<()> {
 }
 
 fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
-    use wayguard_sim::sequences::{SeqSpec, generate as generate_sequences};
+    use wayguard_sim::sequences::{FutureEgo, SeqSpec, generate as generate_sequences};
     let scenario = Scenario::load(&a.scenario, a.config.as_deref())?;
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
     if a.sequences == 0 || a.past == 0 || a.future == 0 {
@@ -234,6 +245,10 @@ fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
         height,
         semantic: a.semantic,
         seed: a.seed,
+        future_ego: match a.future_ego {
+            FutureEgoArg::Moving => FutureEgo::Moving,
+            FutureEgoArg::Standing => FutureEgo::Standing,
+        },
     };
     let bar = indicatif::ProgressBar::new(a.sequences as u64);
     bar.set_style(

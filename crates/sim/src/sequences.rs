@@ -10,7 +10,7 @@
 //! * `semantic` (u8, shape [T, H, W], only with `--semantic`): Cityscapes label ids;
 //!
 //! and metadata `format`, `past`, `future`, `dt_s`, `width`, `height`, `scenario`,
-//! `episode_seed`. An `index.json` lists the files. Safetensors loads by memory map with no
+//! `episode_seed`, `future_ego` (`moving` or `standing`, see [`FutureEgo`]). An `index.json` lists the files. Safetensors loads by memory map with no
 //! parsing beyond its JSON header, so training code reads a sequence in microseconds.
 
 use crate::labels::id;
@@ -71,6 +71,31 @@ pub struct SeqSpec {
     pub height: usize,
     pub semantic: bool,
     pub seed: u64,
+    /// What the person does over the future frames (see [`FutureEgo`]).
+    pub future_ego: FutureEgo,
+}
+
+/// The person's motion over a sequence's future frames.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FutureEgo {
+    /// The planner keeps walking and turning: the future masks mix the traffic's motion with
+    /// the camera's (a 20-degree turn shifts a 128-pixel image by about 30 pixels).
+    Moving,
+    /// The person stands still from the last observed frame on, so the future masks are the
+    /// world's own motion seen from the camera at the split point: what the shield asks of a
+    /// forecast (its ground-truth futures also hold the person still, `futures.rs`) and what a
+    /// forecaster can learn from masks, since the person's next turns are not in them.
+    Standing,
+}
+
+impl FutureEgo {
+    pub fn name(self) -> &'static str {
+        match self {
+            FutureEgo::Moving => "moving",
+            FutureEgo::Standing => "standing",
+        }
+    }
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -149,7 +174,12 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
                 semantic.extend_from_slice(&frame.labels);
             }
             if t + 1 < t_total {
-                let step = env.step(policy.act(&obs, env.town()));
+                let action = if spec.future_ego == FutureEgo::Standing && t + 1 >= spec.past {
+                    crate::Action::Stop
+                } else {
+                    policy.act(&obs, env.town())
+                };
+                let step = env.step(action);
                 obs = step.obs;
                 if step.terminated || step.truncated {
                     complete = false;
@@ -222,6 +252,7 @@ fn write_sequence(
         ("height", spec.height.to_string()),
         ("scenario", scenario.to_owned()),
         ("episode_seed", episode_seed.to_string()),
+        ("future_ego", spec.future_ego.name().to_owned()),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_owned(), v))
@@ -294,6 +325,7 @@ mod tests {
             height: 20,
             semantic: true,
             seed: 1,
+            future_ego: FutureEgo::Standing,
         };
         let index = generate(&spec, &root, || {}).unwrap();
         assert_eq!(index.files.len(), 2);
@@ -304,6 +336,15 @@ mod tests {
         let s = read_sequence(&root.join(&index.files[0])).unwrap();
         assert_eq!((s.frames, s.width, s.height), (7, 40, 20));
         assert_eq!(s.ego.len(), 7 * 4);
+        // Standing from the last observed frame (t = 3) on: the pose no longer changes.
+        for t in 4..7 {
+            assert_eq!(
+                s.ego[t * 4..t * 4 + 3],
+                s.ego[3 * 4..3 * 4 + 3],
+                "frame {t}"
+            );
+            assert_eq!(s.ego[t * 4 + 3], 0.0, "frame {t} speed");
+        }
         let sem = s.semantic.as_ref().unwrap();
         // The masks are exactly the dynamic classes of the semantic maps.
         for t in 0..7 {
