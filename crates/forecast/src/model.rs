@@ -493,12 +493,17 @@ const MOTION_GRADIENT_SIGMA: f64 = 2.0;
 /// MOTION_GRADIENT_SIGMA-scale distances on both sides of every edge.
 pub fn motion(prev: Tensor<4>, flow: Tensor<4>) -> Tensor<4> {
     let max = ((1.0 - LOGIT_EPS) / LOGIT_EPS).ln();
+    let q = prev.clone().clamp(LOGIT_EPS, 1.0 - LOGIT_EPS);
+    let shifted = (q.clone() / (-q + 1.0)).log() + max;
+    if !flow.is_autodiff() {
+        // Inference (no autodiff): the straight-through term is zero in value; skip its warp
+        // and blur.
+        return sigmoid(warp(shifted, flow) - max);
+    }
     let soft = warp(
-        gaussian_blur(prev.clone().detach(), MOTION_GRADIENT_SIGMA),
+        gaussian_blur(prev.detach(), MOTION_GRADIENT_SIGMA),
         flow.clone(),
     );
-    let q = prev.clamp(LOGIT_EPS, 1.0 - LOGIT_EPS);
-    let shifted = (q.clone() / (-q + 1.0)).log() + max;
     let sharp = sigmoid(warp(shifted, flow.detach()) - max);
     sharp + soft.clone() - soft.detach()
 }

@@ -1,13 +1,16 @@
 //! Training data: Cityscapes-layout folders (the simulator's export and the real Cityscapes
-//! gtFine, read by `wayguard_sim::dataset`), the design's transforms (resize, horizontal flip
+//! gtFine, read by `wayguard_sim::dataset`) and Mapillary Vistas v2.0 folders
+//! ([`crate::vistas`]), the design's transforms (resize, horizontal flip
 //! p = 0.5, colour jitter, ImageNet normalisation; masks nearest-neighbour only), and a batch
 //! prefetcher that decodes and augments on a worker thread while the step runs (burn's
 //! `DataLoader` idea, without its trait machinery).
 
 use crate::targets::{self, Targets};
+use crate::vistas::{self, SkipList, VistasFrame};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, sync_channel};
 use std::thread::JoinHandle;
@@ -25,16 +28,80 @@ pub const CENTER_SIGMA_AT_260: f32 = 8.0;
 pub enum DataError {
     #[error("{0}")]
     Dataset(#[from] dataset::DatasetError),
+    #[error("{0}")]
+    Vistas(#[from] vistas::VistasError),
     #[error("{path}: no frames found (expected leftImg8bit/<split>/<city>/*_leftImg8bit.png)")]
     Empty { path: String },
     #[error("{path}: split `{split}` has no frames")]
     EmptySplit { path: String, split: String },
 }
 
-/// A list of frames from one or more Cityscapes-layout folders.
-#[derive(Clone, Debug)]
+/// How a dataset folder is laid out.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// `leftImg8bit/` + `gtFine/` (Cityscapes and the simulator's export).
+    #[default]
+    Cityscapes,
+    /// Mapillary Vistas v2.0 (`config_v2.0.json`, `{split}/images`, `{split}/v2.0/...`).
+    Vistas,
+}
+
+/// A list of frames from one or more dataset folders, of either layout. Cityscapes frames keep
+/// their `(root, name)` pairs, which other crates read directly; Vistas frames follow them in
+/// the index order.
+#[derive(Clone, Debug, Default)]
 pub struct FrameList {
     pub frames: Vec<(PathBuf, FrameName)>,
+    pub vistas: Vec<VistasFrame>,
+}
+
+/// One frame of a [`FrameList`].
+#[derive(Clone, Copy, Debug)]
+pub enum Frame<'a> {
+    Cityscapes(&'a Path, &'a FrameName),
+    Vistas(&'a VistasFrame),
+}
+
+impl Frame<'_> {
+    /// The name that skip-and-count reports.
+    pub fn stem(&self) -> String {
+        match self {
+            Self::Cityscapes(_, name) => name.stem(),
+            Self::Vistas(f) => f.key.clone(),
+        }
+    }
+
+    /// Decodes the frame's image, train ids and instance ids.
+    pub fn decode(&self) -> Result<Decoded, DataError> {
+        match *self {
+            Self::Cityscapes(root, name) => {
+                let s = dataset::load(root, name)?;
+                let table = targets::train_id_table();
+                Ok(Decoded {
+                    width: s.width,
+                    height: s.height,
+                    train_ids: s.labels.iter().map(|&l| table[l as usize]).collect(),
+                    rgb: s.rgb,
+                    instances: s.instances,
+                })
+            }
+            Self::Vistas(f) => Ok(vistas::load(f)?),
+        }
+    }
+}
+
+/// A frame decoded at its own size, whatever its layout: what [`prepare`] resizes and augments.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decoded {
+    pub width: usize,
+    pub height: usize,
+    /// Interleaved 8-bit RGB.
+    pub rgb: Vec<u8>,
+    /// Cityscapes train ids, 255 ignored.
+    pub train_ids: Vec<u8>,
+    /// Instance ids as [`targets::build`] reads them: >= 1000 for thing instances.
+    pub instances: Vec<u16>,
 }
 
 impl FrameList {
@@ -57,15 +124,49 @@ impl FrameList {
                 split: split.into(),
             });
         }
-        Ok(Self { frames })
+        Ok(Self {
+            frames,
+            vistas: Vec::new(),
+        })
+    }
+
+    /// Every frame of Vistas split `split` ("training", "validation") under `root` but those in
+    /// `skip`, and how many the skip list removed.
+    pub fn vistas(root: &Path, split: &str, skip: &SkipList) -> Result<(Self, usize), DataError> {
+        let (frames, skipped) = vistas::list_frames(root, split, skip)?;
+        if frames.is_empty() {
+            return Err(DataError::EmptySplit {
+                path: root.display().to_string(),
+                split: split.into(),
+            });
+        }
+        let list = Self {
+            frames: Vec::new(),
+            vistas: frames,
+        };
+        Ok((list, skipped))
+    }
+
+    /// Adds `other`'s frames after this list's (per layout).
+    pub fn append(&mut self, mut other: Self) {
+        self.frames.append(&mut other.frames);
+        self.vistas.append(&mut other.vistas);
+    }
+
+    /// Frame `i`, `i < len()`.
+    pub fn get(&self, i: usize) -> Frame<'_> {
+        match self.frames.get(i) {
+            Some((root, name)) => Frame::Cityscapes(root, name),
+            None => Frame::Vistas(&self.vistas[i - self.frames.len()]),
+        }
     }
 
     pub fn len(&self) -> usize {
-        self.frames.len()
+        self.frames.len() + self.vistas.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
+        self.len() == 0
     }
 }
 
@@ -190,18 +291,15 @@ fn jitter(rgb: &mut [f32], strength: f32, rng: &mut ChaCha8Rng) {
 
 /// Loads one frame, resizes it to `width` x `height`, augments it and builds its targets.
 pub fn prepare(
-    root: &Path,
-    name: &FrameName,
+    frame: Frame<'_>,
     width: usize,
     height: usize,
     augment: Augment,
     rng: &mut ChaCha8Rng,
 ) -> Result<Prepared, DataError> {
-    let s = dataset::load(root, name)?;
-    let table = targets::train_id_table();
-    let train_ids: Vec<u8> = s.labels.iter().map(|&l| table[l as usize]).collect();
+    let s = frame.decode()?;
     let mut rgb = resize_rgb_to_unit(&s.rgb, s.width, s.height, width, height);
-    let mut sem = resize_nearest(&train_ids, s.width, s.height, width, height, 1);
+    let mut sem = resize_nearest(&s.train_ids, s.width, s.height, width, height, 1);
     let mut inst = resize_nearest(&s.instances, s.width, s.height, width, height, 1);
     if augment.flip && rng.random_bool(0.5) {
         flip_rows(&mut rgb, width, 3);
@@ -235,9 +333,9 @@ pub fn make_batch(
     seed: u64,
 ) -> Result<Batch, DataError> {
     let load = |k: usize, i: usize| {
-        let (root, name) = &list.frames[i % list.len()];
+        let frame = list.get(i % list.len());
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9));
-        prepare(root, name, width, height, augment, &mut rng).map_err(|e| (name.stem(), e))
+        prepare(frame, width, height, augment, &mut rng).map_err(|e| (frame.stem(), e))
     };
     let results: Vec<Result<Prepared, (String, DataError)>> = indices
         .par_iter()

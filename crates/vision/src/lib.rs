@@ -18,6 +18,7 @@ pub mod postprocess;
 pub mod signal;
 pub mod targets;
 pub mod train;
+pub mod vistas;
 pub mod weights;
 
 pub use burn::tensor::Device;

@@ -12,7 +12,7 @@
 //!   an uninterrupted one.
 
 use crate::checkpoint::{self, ModelFileError};
-use crate::data::{Augment, Batch, BatchPlan, DataError, FrameList, Prefetcher};
+use crate::data::{Augment, Batch, BatchPlan, DataError, FrameList, Layout, Prefetcher};
 use crate::loss::{LossConfig, TargetTensors, panoptic_loss};
 use crate::model::{ModelConfig, PanopticNet};
 use burn::grad_clipping::GradientClippingConfig;
@@ -51,9 +51,18 @@ pub struct TrainConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataConfig {
-    /// Cityscapes-layout folders to train on (their `train` split).
+    /// Folders to train on, all in `layout`.
     pub train: Vec<PathBuf>,
-    /// Split name inside the training folders.
+    /// How the training folders are laid out: "cityscapes" (default; the simulator's export
+    /// too) or "vistas" (Mapillary Vistas v2.0). `val` is always read as Cityscapes layout:
+    /// the validator and `eval perception` read only that.
+    #[serde(default)]
+    pub layout: Layout,
+    /// Vistas frames to leave out, one key a line; omitted: `configs/vistas-skip.txt` as built
+    /// into wayguard. Only read when `layout = "vistas"`.
+    #[serde(default)]
+    pub vistas_skip: Option<PathBuf>,
+    /// Split name inside the training folders ("training" for Vistas).
     #[serde(default = "d_train_split")]
     pub train_split: String,
     /// Held-out Cityscapes-layout folder for validation.
@@ -505,15 +514,30 @@ pub fn train(
         git_commit,
     } = *job;
     std::fs::create_dir_all(&run.root).map_err(io_err(&run.root))?;
-    let lists: Vec<FrameList> = config
-        .data
-        .train
-        .iter()
-        .map(|p| FrameList::cityscapes(&expand_home(p), &config.data.train_split))
-        .collect::<Result<_, _>>()?;
-    let list = FrameList {
-        frames: lists.into_iter().flat_map(|l| l.frames).collect(),
+    let data = &config.data;
+    let skip = match data.layout {
+        Layout::Cityscapes => crate::vistas::SkipList::default(),
+        Layout::Vistas => {
+            crate::vistas::SkipList::load(data.vistas_skip.as_deref().map(expand_home).as_deref())
+                .map_err(DataError::from)?
+        }
     };
+    let mut list = FrameList::default();
+    for p in &data.train {
+        let root = expand_home(p);
+        list.append(match data.layout {
+            Layout::Cityscapes => FrameList::cityscapes(&root, &data.train_split)?,
+            Layout::Vistas => {
+                let (l, skipped) = FrameList::vistas(&root, &data.train_split, &skip)?;
+                tracing::info!(
+                    "{}: {} Vistas frames, {skipped} left out by the skip list",
+                    root.display(),
+                    l.len()
+                );
+                l
+            }
+        });
+    }
 
     let train_device = device.clone().autodiff();
     train_device.seed(config.seed);
