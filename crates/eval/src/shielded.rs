@@ -193,7 +193,8 @@ pub fn run_shielded_episode(
                     scenario: env.config().name.clone(),
                     episode: *episode,
                     step: env.stats().steps,
-                    time_s: world.time,
+                    // The clock sums 50 ms ticks; microseconds are all a reader needs.
+                    time_s: (world.time * 1e6).round() / 1e6,
                     ego: world.ego,
                     decision: decision.clone(),
                 }
