@@ -276,8 +276,9 @@ pub fn train(
         vex.count
     );
     let device = Device::flex().autodiff();
-    device.seed(seed);
-    let mut net = CentroidGruNet::new(cfg.hidden, spec.future, &device);
+    let mut net = wayguard_vision::train::seeded_init(&device, seed, || {
+        CentroidGruNet::new(cfg.hidden, spec.future, &device)
+    });
     let mut optim = AdamWConfig::new().init();
     let curves = out_dir.join("curves.csv");
     let mut csv = std::fs::File::create(&curves).map_err(io_err(&curves))?;
@@ -430,6 +431,7 @@ mod tests {
 
     #[test]
     fn learns_constant_motion_of_squares_and_round_trips() {
+        let _rng = crate::rng_test_lock();
         let root = std::env::temp_dir().join(format!("wayguard-fc-cgru-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         moving_squares(&root.join("train"), 24, 4, 3, 32, 16, 5);

@@ -134,6 +134,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let d = Device::flex();
         let cfg = ModelConfig::tiny();
+        let _rng = crate::rng_test_lock();
         let net = cfg.init(&d);
         let w = |n: &ForecastNet| {
             n.cells[0]

@@ -56,6 +56,16 @@ pub enum ForecastError {
     Run(#[from] wayguard_vision::train::TrainError),
 }
 
+/// Serialises this crate's tests that draw from burn's device generators: it is one per
+/// device and shared by every thread, so a test initialising a network unseeded while another
+/// seeds and initialises would change the other's weights (the resume test compares two runs
+/// bit for bit). Seeded initialisation in the library takes `device_rng_lock` as well.
+#[cfg(test)]
+pub(crate) fn rng_test_lock() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 pub(crate) fn io_err(path: &std::path::Path) -> impl Fn(std::io::Error) -> ForecastError + '_ {
     move |e| ForecastError::Io {
         path: path.display().to_string(),

@@ -849,6 +849,7 @@ mod tests {
         let d = Device::flex();
         let cfg = ModelConfig::tiny();
         cfg.validate().unwrap();
+        let _rng = crate::rng_test_lock();
         let net = cfg.init(&d);
         let (b, t) = (2, cfg.past);
         let frames = Tensor::<5>::zeros([b, t, cfg.in_channels(), cfg.height, cfg.width], &d);
@@ -892,6 +893,7 @@ mod tests {
     fn layer_wise_encoding_equals_step_by_step() {
         let d = Device::flex();
         let cfg = ModelConfig::tiny();
+        let _rng = crate::rng_test_lock();
         let net = cfg.init(&d);
         let frames = Tensor::<5>::random(
             [1, cfg.past, cfg.in_channels(), cfg.height, cfg.width],

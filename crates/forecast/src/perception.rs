@@ -181,6 +181,7 @@ mod tests {
         };
         wayguard_sim::dataset::generate(&spec, &root, || {}).unwrap();
         let d = Device::flex();
+        let _rng = crate::rng_test_lock();
         let net = ModelConfig::tiny().init(&d);
         let model = Panoptic::new(net, (32, 64), d);
         let ps = PerceptionSpec {

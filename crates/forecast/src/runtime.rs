@@ -224,6 +224,7 @@ mod tests {
     fn streaming_gives_the_batch_forecast_on_the_same_history() {
         let d = Device::flex();
         let cfg = ModelConfig::tiny();
+        let _rng = crate::rng_test_lock();
         let net = cfg.init(&d);
         let mut f = ConvGruForecaster::new(net, cfg.clone(), d);
         let history: Vec<MaskFrame> = (0..cfg.past as i64)
@@ -260,6 +261,7 @@ mod tests {
     fn wrong_histories_are_errors() {
         let d = Device::flex();
         let cfg = ModelConfig::tiny();
+        let _rng = crate::rng_test_lock();
         let mut f = ConvGruForecaster::new(cfg.init(&d), cfg.clone(), d);
         assert!(f.predict().unwrap_err().to_string().contains("no frame"));
         let frame = square_frame(cfg.width, cfg.height, 0, 1, 1, 2);

@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 pub use wayguard_vision::train::{
     CheckpointState, Decay, OptimConfig, RunDir, expand_home, load_resume_weights,
-    save_resume_state,
+    save_resume_state, seeded_init,
 };
 
 /// `configs/forecast.toml`.
@@ -320,8 +320,7 @@ pub fn train(
     let m = &config.model;
     std::fs::create_dir_all(&run.root).map_err(io_err(&run.root))?;
     let train_device = device.clone().autodiff();
-    train_device.seed(config.seed);
-    let mut net = m.init(&train_device);
+    let mut net = seeded_init(&train_device, config.seed, || m.init(&train_device));
     let mut optim = config.optim.adamw().init();
     let mut state = CheckpointState {
         step: 0,
@@ -622,6 +621,7 @@ teacher_forcing_start = 0.0
 
     #[test]
     fn a_tiny_run_on_moving_squares_learns_and_beats_copy_last() {
+        let _rng = crate::rng_test_lock();
         let root = std::env::temp_dir().join(format!("wayguard-fc-train-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         moving_squares(&root.join("train"), 64, 4, 3, 32, 16, 11);
@@ -672,6 +672,7 @@ teacher_forcing_start = 0.0
 
     #[test]
     fn a_resumed_run_equals_an_uninterrupted_one() {
+        let _rng = crate::rng_test_lock();
         let root = std::env::temp_dir().join(format!("wayguard-fc-resume-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         moving_squares(&root.join("train"), 16, 4, 3, 32, 16, 21);

@@ -281,8 +281,7 @@ pub fn train(
     mut on_step: impl FnMut(usize, f64),
 ) -> SignalNet {
     let d = device.clone().autodiff();
-    d.seed(seed);
-    let mut net = SignalNet::new(&d);
+    let mut net = crate::train::seeded_init(&d, seed, || SignalNet::new(&d));
     let mut optim = AdamWConfig::new().init();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut order: Vec<usize> = (0..s.len()).collect();

@@ -220,6 +220,23 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
     }
 }
 
+/// Holds the process's lock on burn's device generators. burn keeps one generator per device,
+/// shared by every thread, so two threads that seed and then initialise at once (parallel
+/// tests, or a program training two models) interleave their draws and neither result is
+/// reproducible. Every seeded initialisation takes it ([`seeded_init`]); code that draws
+/// from a device generator without seeding (tests) takes it around the draw.
+pub fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// Seeds `device` and runs `init` under [`device_rng_lock`].
+pub fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+    let _guard = device_rng_lock();
+    device.seed(seed);
+    init()
+}
+
 /// Expands a leading `~/` to `$HOME`, so configs can name the cache directory portably.
 pub fn expand_home(p: &Path) -> PathBuf {
     match (p.strip_prefix("~"), std::env::var_os("HOME")) {
@@ -540,8 +557,9 @@ pub fn train(
     }
 
     let train_device = device.clone().autodiff();
-    train_device.seed(config.seed);
-    let mut net = config.model.init(&train_device);
+    let mut net = seeded_init(&train_device, config.seed, || {
+        config.model.init(&train_device)
+    });
     if let Some(w) = &config.backbone_weights
         && !resume
     {
