@@ -124,7 +124,7 @@ impl GuideConfig {
             .validate()
             .map_err(|(field, message)| GuideError::Field {
                 origin,
-                field: field.to_owned(),
+                field,
                 message,
             })?;
         Ok(config)
@@ -240,33 +240,11 @@ impl GuideConfig {
     }
 }
 
-/// A field and what is wrong with it.
-pub type FieldError = (&'static str, String);
+pub use wayguard_sim::toml_config::FieldError;
+use wayguard_sim::toml_config::{check, merge, non_negative, positive, unit_interval};
 
-fn check(
-    ok: bool,
-    field: &'static str,
-    message: impl FnOnce() -> String,
-) -> Result<(), FieldError> {
-    if ok { Ok(()) } else { Err((field, message())) }
-}
-
-fn unit(v: f32, field: &'static str) -> Result<(), FieldError> {
-    check((0.0..=1.0).contains(&v), field, || {
-        format!("must lie in [0, 1], got {v}")
-    })
-}
-
-fn non_negative(v: f64, field: &'static str) -> Result<(), FieldError> {
-    check(v.is_finite() && v >= 0.0, field, || {
-        format!("must be >= 0, got {v}")
-    })
-}
-
-fn positive(v: f64, field: &'static str) -> Result<(), FieldError> {
-    check(v.is_finite() && v > 0.0, field, || {
-        format!("must be > 0, got {v}")
-    })
+fn unit(v: f32, field: &str) -> Result<(), FieldError> {
+    unit_interval(f64::from(v), field)
 }
 
 fn parse(text: &str, origin: &str) -> Result<toml::Table, GuideError> {
@@ -274,18 +252,6 @@ fn parse(text: &str, origin: &str) -> Result<toml::Table, GuideError> {
         origin: origin.to_owned(),
         message: e.to_string(),
     })
-}
-
-/// Recursively overwrites `base` with `over`; tables merge, everything else replaces.
-fn merge(base: &mut toml::Table, over: &toml::Table) {
-    for (key, value) in over {
-        match (base.get_mut(key), value) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            _ => {
-                base.insert(key.clone(), value.clone());
-            }
-        }
-    }
 }
 
 #[cfg(test)]

@@ -131,14 +131,14 @@ impl ShieldConfig {
             .validate()
             .map_err(|(field, message)| ShieldError::Field {
                 origin,
-                field: field.to_owned(),
+                field,
                 message,
             })?;
         Ok(config)
     }
 
     /// Checks every range; the error names the field.
-    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         let t = &self.thresholds;
         probability(t.static_block, "thresholds.static_block")?;
         probability(t.static_release, "thresholds.static_release")?;
@@ -188,32 +188,11 @@ impl ShieldConfig {
     }
 }
 
-type FieldError = (&'static str, String);
+use wayguard_sim::toml_config::{FieldError, check, merge, non_negative, positive, unit_interval};
 
-fn check(
-    ok: bool,
-    field: &'static str,
-    message: impl FnOnce() -> String,
-) -> Result<(), FieldError> {
-    if ok { Ok(()) } else { Err((field, message())) }
-}
-
-fn probability(v: f32, field: &'static str) -> Result<(), FieldError> {
-    check((0.0..=1.0).contains(&v), field, || {
-        format!("must be a probability in [0, 1], got {v}")
-    })
-}
-
-fn non_negative(v: f64, field: &'static str) -> Result<(), FieldError> {
-    check(v.is_finite() && v >= 0.0, field, || {
-        format!("must be >= 0, got {v}")
-    })
-}
-
-fn positive(v: f64, field: &'static str) -> Result<(), FieldError> {
-    check(v.is_finite() && v > 0.0, field, || {
-        format!("must be > 0, got {v}")
-    })
+/// A probability threshold.
+fn probability(v: f32, field: &str) -> Result<(), FieldError> {
+    unit_interval(f64::from(v), field)
 }
 
 fn parse(text: &str, origin: &str) -> Result<toml::Table, ShieldError> {
@@ -222,18 +201,6 @@ fn parse(text: &str, origin: &str) -> Result<toml::Table, ShieldError> {
             origin: origin.to_owned(),
             message: e.to_string(),
         })
-}
-
-/// Recursively overwrites `base` with `over`; tables merge, everything else replaces.
-fn merge(base: &mut toml::Table, over: &toml::Table) {
-    for (key, value) in over {
-        match (base.get_mut(key), value) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            _ => {
-                base.insert(key.clone(), value.clone());
-            }
-        }
-    }
 }
 
 #[cfg(test)]

@@ -122,7 +122,7 @@ impl Shield {
             .validate()
             .map_err(|(field, message)| ShieldError::Field {
                 origin: "shield config".into(),
-                field: field.into(),
+                field,
                 message,
             })?;
         Ok(Self {
@@ -148,7 +148,7 @@ fn check_input(config: &ShieldConfig, input: &DecisionInput) -> Result<(), Shiel
         .validate()
         .map_err(|(field, message)| ShieldError::Field {
             origin: "shield config".into(),
-            field: field.into(),
+            field,
             message,
         })?;
     if let Some((i, v)) = input

@@ -23,6 +23,7 @@ pub mod safety;
 pub mod scenario;
 pub mod sequences;
 pub mod signals;
+pub mod toml_config;
 pub mod topdown;
 pub mod town;
 pub mod traffic;

@@ -375,18 +375,6 @@ fn preset_table(name: &str) -> Result<toml::Table, ConfigError> {
     Ok(base)
 }
 
-/// Recursively overwrites `base` with `over`; tables merge, everything else replaces.
-fn merge(base: &mut toml::Table, over: &toml::Table) {
-    for (key, value) in over {
-        match (base.get_mut(key), value) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            _ => {
-                base.insert(key.clone(), value.clone());
-            }
-        }
-    }
-}
-
 fn deserialize(table: toml::Table, origin: &str) -> Result<SimConfig, ConfigError> {
     let value = toml::Value::Table(table);
     serde_path_to_error::deserialize(value).map_err(|e| {
@@ -399,27 +387,7 @@ fn deserialize(table: toml::Table, origin: &str) -> Result<SimConfig, ConfigErro
     })
 }
 
-type FieldError = (String, String);
-
-fn check(ok: bool, field: &str, message: impl FnOnce() -> String) -> Result<(), FieldError> {
-    if ok {
-        Ok(())
-    } else {
-        Err((field.to_owned(), message()))
-    }
-}
-
-fn positive(v: f64, field: &str) -> Result<(), FieldError> {
-    check(v.is_finite() && v > 0.0, field, || {
-        format!("must be > 0, got {v}")
-    })
-}
-
-fn non_negative(v: f64, field: &str) -> Result<(), FieldError> {
-    check(v.is_finite() && v >= 0.0, field, || {
-        format!("must be >= 0, got {v}")
-    })
-}
+use crate::toml_config::{FieldError, check, merge, non_negative, positive};
 
 fn probability(r: Range, field: &str) -> Result<(), FieldError> {
     check(r.lo >= 0.0 && r.hi <= 1.0, field, || {
