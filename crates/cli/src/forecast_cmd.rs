@@ -17,16 +17,8 @@ use wayguard_forecast::{ConvGruForecaster, Device, Forecaster, MaskFrame};
 const DEFAULT_CONFIG: &str = include_str!("../../../configs/forecast.toml");
 
 fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
-    let (name, text) = match path {
-        Some(p) => (
-            p.to_path_buf(),
-            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
-        ),
-        None => (
-            PathBuf::from("configs/forecast.toml"),
-            DEFAULT_CONFIG.to_owned(),
-        ),
-    };
+    let (name, text) =
+        crate::vision_cmd::config_text(path, "configs/forecast.toml", DEFAULT_CONFIG)?;
     Ok((TrainConfig::from_toml(&name, &text)?, text))
 }
 

@@ -56,17 +56,24 @@ pub struct TrainPerceptionArgs {
 }
 
 fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
-    let (name, text) = match path {
+    let (name, text) = config_text(path, "configs/perception.toml", DEFAULT_CONFIG)?;
+    Ok((TrainConfig::from_toml(&name, &text)?, text))
+}
+
+/// The text of a training config and the name its errors give: the user's file, or the
+/// built-in default.
+pub(crate) fn config_text(
+    path: Option<&Path>,
+    default_name: &str,
+    default_text: &str,
+) -> Result<(PathBuf, String)> {
+    Ok(match path {
         Some(p) => (
             p.to_path_buf(),
             std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
         ),
-        None => (
-            PathBuf::from("configs/perception.toml"),
-            DEFAULT_CONFIG.to_owned(),
-        ),
-    };
-    Ok((TrainConfig::from_toml(&name, &text)?, text))
+        None => (PathBuf::from(default_name), default_text.to_owned()),
+    })
 }
 
 pub fn run(cmd: VisionCommand, json: bool) -> Result<()> {

@@ -541,19 +541,7 @@ pub(crate) mod tests {
     use wayguard_shield::{ActionRisk, ShieldConfig};
 
     pub(crate) fn risk(action: Action) -> ActionRisk {
-        ActionRisk {
-            action,
-            dynamic: 0.0,
-            dynamic_class: None,
-            dynamic_step: None,
-            dynamic_confidence: 0.0,
-            vehicle: 0.0,
-            vehicle_step: None,
-            static_risk: 0.0,
-            static_kind: None,
-            static_distance_m: 0.0,
-            integrated: 0.0,
-        }
+        ActionRisk::clear(action)
     }
 
     /// A decision that executes `executed` (overriding `proposed` by the collision stage

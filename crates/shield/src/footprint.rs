@@ -70,6 +70,23 @@ pub struct ActionRisk {
 }
 
 impl ActionRisk {
+    /// An action that meets nothing.
+    pub fn clear(action: Action) -> Self {
+        ActionRisk {
+            action,
+            dynamic: 0.0,
+            dynamic_class: None,
+            dynamic_step: None,
+            dynamic_confidence: 0.0,
+            vehicle: 0.0,
+            vehicle_step: None,
+            static_risk: 0.0,
+            static_kind: None,
+            static_distance_m: 0.0,
+            integrated: 0.0,
+        }
+    }
+
     /// The larger of the two risks, for ranking actions.
     pub fn peak(&self) -> f32 {
         self.dynamic.max(self.static_risk)
@@ -145,19 +162,7 @@ fn action_risk(
         pos: Vec2::ZERO,
         heading: 0.0,
     };
-    let mut risk = ActionRisk {
-        action,
-        dynamic: 0.0,
-        dynamic_class: None,
-        dynamic_step: None,
-        dynamic_confidence: 0.0,
-        vehicle: 0.0,
-        vehicle_step: None,
-        static_risk: 0.0,
-        static_kind: None,
-        static_distance_m: 0.0,
-        integrated: 0.0,
-    };
+    let mut risk = ActionRisk::clear(action);
     let dt = field.step_s;
     let cell_area = (field.grid.cell * field.grid.cell) as f32;
     let held = |t: f64| motion_primitive(origin, action, t, ego);
