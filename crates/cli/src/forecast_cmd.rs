@@ -175,28 +175,15 @@ pub struct EvalForecastArgs {
     /// Folder for report.json, iou_per_horizon.png and reliability.png.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Before scoring, write the models as f16 into this folder (forecast.safetensors,
-    /// centroid_gru.safetensors) and score those; with --manifest-from, also manifest.json.
-    #[arg(long)]
-    ship: Option<PathBuf>,
-    /// Run directory whose run.json, config and checkpoint state go into the manifest.
-    #[arg(long, requires = "ship")]
-    manifest_from: Option<PathBuf>,
-    /// Text file with the exact commands that made the data (copied into the manifest).
-    #[arg(long, requires = "ship")]
-    recipe: Option<PathBuf>,
-}
-
-fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+    /// Ships forecast.safetensors (and centroid_gru.safetensors) as f16.
+    #[command(flatten)]
+    ship: crate::vision_cmd::ShipArgs,
 }
 
 pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
     let device = Device::flex();
     let (mut model, mut cgru) = (a.model.clone(), a.centroid_gru.clone());
-    if let Some(dir) = &a.ship {
+    if let Some(dir) = &a.ship.ship {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create", dir.display()))?;
         let (net, config) = wayguard_forecast::checkpoint::load(&model, &device)?;
@@ -242,38 +229,23 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         report.plot_per_horizon(&out.join("iou_per_horizon.png"))?;
         report.plot_reliability(&out.join("reliability.png"))?;
     }
-    if let Some(dir) = &a.ship {
-        let mut manifest = serde_json::json!({
-            "format": "wayguard-forecast-model-1",
-            "files": {
-                "forecast": "forecast.safetensors",
-                "centroid_gru": cgru.as_ref().map(|_| "centroid_gru.safetensors"),
-            },
-            "weights_dtype": "f16",
-            "config": wayguard_forecast::checkpoint::read_config(&model)?,
-            "evaluation": {
+    if let Some(dir) = &a.ship.ship {
+        a.ship.write_manifest(
+            dir,
+            serde_json::json!({
+                "format": "wayguard-forecast-model-1",
+                "files": {
+                    "forecast": "forecast.safetensors",
+                    "centroid_gru": cgru.as_ref().map(|_| "centroid_gru.safetensors"),
+                },
+                "weights_dtype": "f16",
+                "config": wayguard_forecast::checkpoint::read_config(&model)?,
+            }),
+            serde_json::json!({
                 "data": a.data,
-                "command": std::env::args().collect::<Vec<_>>().join(" "),
                 "mc_samples": a.mc_samples,
                 "metrics": value,
-            },
-        });
-        if let Some(run) = &a.manifest_from {
-            let run = expand_home(run);
-            manifest["run"] = read_json(&run.join("run.json"))?;
-            manifest["checkpoint_state"] = read_json(&run.join("checkpoint").join("state.json"))?;
-            manifest["training_config"] = std::fs::read_to_string(run.join("config.toml"))
-                .with_context(|| format!("{}: cannot read config.toml", run.display()))?
-                .into();
-        }
-        if let Some(r) = &a.recipe {
-            manifest["data_recipe"] = std::fs::read_to_string(r)
-                .with_context(|| format!("{}: cannot read", r.display()))?
-                .into();
-        }
-        std::fs::write(
-            dir.join("manifest.json"),
-            serde_json::to_string_pretty(&manifest)?,
+            }),
         )?;
     }
     let mut out = std::io::stdout().lock();

@@ -440,6 +440,61 @@ pub struct EvalPerceptionArgs {
     /// Also write the JSON report here.
     #[arg(long)]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    ship: ShipArgs,
+}
+
+/// Shipping a trained model: the f16 file that is scored, and its manifest.
+#[derive(Args)]
+pub struct ShipArgs {
+    /// Before scoring, write the model(s) as f16 into this folder and score those files; with
+    /// --manifest-from, also manifest.json (config, data recipe, seed, steps, wall time, git
+    /// commit, the metrics of this evaluation).
+    #[arg(long)]
+    pub ship: Option<PathBuf>,
+    /// Run directory whose run.json, config.toml and checkpoint state go into the manifest.
+    #[arg(long, requires = "ship")]
+    pub manifest_from: Option<PathBuf>,
+    /// Text file with the exact commands that made the data (copied into the manifest).
+    #[arg(long, requires = "ship")]
+    pub recipe: Option<PathBuf>,
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+impl ShipArgs {
+    /// Writes `dir/manifest.json`: `fields` (format, files, config, ...), the evaluation that
+    /// scored the shipped files, and what --manifest-from and --recipe name.
+    pub fn write_manifest(
+        &self,
+        dir: &Path,
+        mut fields: serde_json::Value,
+        evaluation: serde_json::Value,
+    ) -> Result<()> {
+        fields["evaluation"] = evaluation;
+        fields["evaluation"]["command"] = std::env::args().collect::<Vec<_>>().join(" ").into();
+        fields["shipped_at_commit"] = git_commit().into();
+        if let Some(run) = &self.manifest_from {
+            let run = expand_home(run);
+            fields["run"] = read_json(&run.join("run.json"))?;
+            fields["checkpoint_state"] = read_json(&run.join("checkpoint").join("state.json"))?;
+            fields["training_config"] = std::fs::read_to_string(run.join("config.toml"))
+                .with_context(|| format!("{}: cannot read config.toml", run.display()))?
+                .into();
+        }
+        if let Some(r) = &self.recipe {
+            fields["data_recipe"] = std::fs::read_to_string(r)
+                .with_context(|| format!("{}: cannot read", r.display()))?
+                .into();
+        }
+        let path = dir.join("manifest.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&fields)?)
+            .with_context(|| format!("{}: cannot write", path.display()))
+    }
 }
 
 pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
@@ -447,7 +502,17 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
     anyhow::ensure!(a.replicates > 0, "--replicates must be at least 1");
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
-    let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
+    let mut model_path = a.model.clone();
+    if let Some(dir) = &a.ship.ship {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let (net, config) = wayguard_vision::checkpoint::load(&model_path, &device)?;
+        let out = dir.join("perception.safetensors");
+        wayguard_vision::checkpoint::save(&net, &config, &out, true)?;
+        model_path = out;
+    }
+    let (net, config) = wayguard_vision::checkpoint::load(&model_path, &device)?;
+    let params = net.param_counts().params;
     let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
     let data = expand_home(&a.data);
     let total = a
@@ -477,6 +542,24 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
     let text = serde_json::to_string_pretty(&report)?;
     if let Some(out) = &a.out {
         std::fs::write(out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
+    }
+    if let Some(dir) = &a.ship.ship {
+        a.ship.write_manifest(
+            dir,
+            serde_json::json!({
+                "format": "wayguard-perception-model-1",
+                "files": { "perception": "perception.safetensors" },
+                "weights_dtype": "f16",
+                "params": params,
+                "config": config,
+            }),
+            serde_json::json!({
+                "data": a.data,
+                "split": a.split,
+                "size": a.size,
+                "metrics": serde_json::to_value(&report)?,
+            }),
+        )?;
     }
     if json {
         println!("{text}");

@@ -1,11 +1,13 @@
 //! Model files: safetensors weights that carry their architecture config in the header
 //! metadata (key `wayguard.model_config`), so a file can only be loaded into the network it was
-//! saved from. Saving is atomic (burn-store writes a scratch sibling and renames it).
+//! saved from. Saving is atomic (burn-store writes a scratch sibling and renames it). Training
+//! saves f32; the shipped model is f16 (half the size in git; loading converts back to f32, and
+//! `eval perception --ship` scores the f16 file itself).
 
 use crate::model::{ModelConfig, PanopticNet};
 use burn::module::Module;
-use burn::store::{ModuleSnapshot, SafetensorsStore};
-use burn::tensor::Device;
+use burn::store::{FloatCastAdapter, ModuleSnapshot, SafetensorsStore};
+use burn::tensor::{DType, Device};
 use std::path::Path;
 
 const CONFIG_KEY: &str = "wayguard.model_config";
@@ -63,8 +65,13 @@ pub fn read_config(path: &Path) -> Result<ModelConfig, ModelFileError> {
     Ok(config)
 }
 
-/// Saves the network with its config.
-pub fn save(net: &PanopticNet, config: &ModelConfig, path: &Path) -> Result<(), ModelFileError> {
+/// Saves the network with its config; `half` stores floats as f16.
+pub fn save(
+    net: &PanopticNet,
+    config: &ModelConfig,
+    path: &Path,
+    half: bool,
+) -> Result<(), ModelFileError> {
     let p = path.display().to_string();
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| ModelFileError::Write {
@@ -76,6 +83,9 @@ pub fn save(net: &PanopticNet, config: &ModelConfig, path: &Path) -> Result<(), 
     let mut store = SafetensorsStore::from_file(path)
         .overwrite(true)
         .metadata(CONFIG_KEY, json);
+    if half {
+        store = store.with_to_adapter(FloatCastAdapter::to(DType::F16));
+    }
     net.save_into(&mut store)
         .map_err(|e| ModelFileError::Write {
             path: p,
@@ -95,7 +105,9 @@ pub fn load(path: &Path, device: &Device) -> Result<(PanopticNet, ModelConfig), 
 /// Loads weights into an existing network of the right architecture.
 pub fn load_into(net: &mut PanopticNet, path: &Path) -> Result<(), ModelFileError> {
     let p = path.display().to_string();
-    let mut store = SafetensorsStore::from_file(path).allow_partial(true);
+    let mut store = SafetensorsStore::from_file(path)
+        .allow_partial(true)
+        .with_from_adapter(FloatCastAdapter::to(DType::F32));
     let result = net
         .load_from(&mut store)
         .map_err(|e| ModelFileError::Read {
@@ -161,12 +173,28 @@ mod tests {
         let config = ModelConfig::tiny();
         let net = config.init(&device);
         let path = dir.join("m.safetensors");
-        save(&net, &config, &path).unwrap();
+        save(&net, &config, &path, false).unwrap();
         let (loaded, c2) = load(&path, &device).unwrap();
         assert_eq!(c2, config);
         let a = net.backbone.stem.conv.weight.val().into_data();
         let b = loaded.backbone.stem.conv.weight.val().into_data();
         assert_eq!(a, b);
+
+        // f16: half the bytes, loads back as f32 within f16's rounding.
+        let half = dir.join("h.safetensors");
+        save(&net, &config, &half, true).unwrap();
+        let size = |p: &Path| std::fs::metadata(p).unwrap().len();
+        assert!(
+            size(&half) * 10 < size(&path) * 6,
+            "{} {}",
+            size(&half),
+            size(&path)
+        );
+        let (h, _) = load(&half, &device).unwrap();
+        let hb = h.backbone.stem.conv.weight.val().into_data();
+        for (x, y) in a.iter::<f32>().zip(hb.iter::<f32>()) {
+            assert!((x - y).abs() <= 1e-3 * x.abs().max(1e-2), "{x} {y}");
+        }
 
         // A file of another architecture: loading it into the default network fails by name.
         let mut other = ModelConfig::default().init(&device);
@@ -179,7 +207,7 @@ mod tests {
         let nan = w.clone().mask_fill(w.ones_like().equal_elem(1.0), f32::NAN);
         broken.backbone.stem.conv.weight = burn::module::Param::from_tensor(nan);
         let nan_path = dir.join("nan.safetensors");
-        save(&broken, &config, &nan_path).unwrap();
+        save(&broken, &config, &nan_path, false).unwrap();
         let err = load(&nan_path, &device).unwrap_err().to_string();
         assert!(
             err.contains("nan.safetensors") && err.contains("NaN"),

@@ -729,7 +729,7 @@ pub fn train(
                 && state.best_metric.is_none_or(|b| k > b)
             {
                 state.best_metric = Some(k);
-                checkpoint::save(&net.valid(), &config.model, &run.best_model())?;
+                checkpoint::save(&net.valid(), &config.model, &run.best_model(), false)?;
             }
         }
         if last || state.step.is_multiple_of(config.optim.checkpoint_every) {
@@ -747,7 +747,7 @@ fn save_checkpoint(
     model: &ModelConfig,
     state: &CheckpointState,
 ) -> Result<(), TrainError> {
-    checkpoint::save(&net.valid(), model, &run.checkpoint_model())?;
+    checkpoint::save(&net.valid(), model, &run.checkpoint_model(), false)?;
     save_resume_state(run, net, optim, state)
 }
 
