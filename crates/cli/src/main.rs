@@ -2,6 +2,7 @@
 //! human-readable text (or JSON with `--json`). It holds no logic of its own.
 
 mod dataset_cmd;
+mod demo_cmd;
 mod eval_cmd;
 mod forecast_cmd;
 mod shield_cmd;
@@ -21,6 +22,7 @@ use tracing_subscriber::EnvFilter;
                   and judged in its own deterministic pedestrian-world simulator.\n\n\
                   Start with:\n  wayguard sim run --scenario signalized-crossing --episodes 20\n  \
                   wayguard sim snapshot --scenario occluded-crossing --out map.png\n  \
+                  wayguard demo --scenario signalized-crossing --out demo-out\n  \
                   wayguard bench sim"
 )]
 struct Cli {
@@ -62,6 +64,10 @@ enum Command {
     /// Benchmarks (speed, not correctness).
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// One simulator episode through the guide's real-time pipeline (camera frame to cue):
+    /// annotated frames, the map, the spoken cues (JSON lines), the audio track and a summary
+    /// with per-stage latency.
+    Demo(demo_cmd::DemoArgs),
 }
 
 #[derive(Subcommand)]
@@ -91,6 +97,9 @@ enum BenchCommand {
     Perception(vision_cmd::BenchPerceptionArgs),
     /// Forecaster streaming step at 64x128: one encoder step, the rollout and MC passes.
     Forecast(forecast_cmd::BenchForecastArgs),
+    /// The guide's pipeline on simulator frames at 260x512: per-stage and end-to-end latency,
+    /// frames/s, peak memory.
+    Guide(demo_cmd::BenchGuideArgs),
 }
 
 fn main() {
@@ -125,6 +134,8 @@ fn main() {
         Command::Bench(BenchCommand::Forecast(args)) => {
             forecast_cmd::bench_forecast(args, cli.json)
         }
+        Command::Bench(BenchCommand::Guide(args)) => demo_cmd::bench(args, cli.json),
+        Command::Demo(args) => demo_cmd::demo(args, cli.json),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

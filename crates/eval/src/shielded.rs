@@ -24,7 +24,7 @@ use wayguard_sim::render::RendererCache;
 use wayguard_sim::render::shade::Appearance;
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::world::World;
-use wayguard_sim::{Action, EgoParams, Env, Pose, Scenario, SimError, derive_seed};
+use wayguard_sim::{EgoParams, Env, Pose, Scenario, SimError, derive_seed};
 
 /// The forecast the shield reads: 12 steps (3 s at 0.25 s decisions) of 128x64 masks, the
 /// forecaster's design (Algorithm 2) at its fast-learning resolution.
@@ -32,18 +32,9 @@ pub const FORECAST_STEPS: usize = 12;
 pub const FORECAST_WIDTH: usize = 128;
 pub const FORECAST_HEIGHT: usize = 64;
 
-/// A deterministic baseline has no logits; it is given 0 for its choice and this much less
-/// for every other action: a choice it is sure of (probability 0.95 after softmax), which
-/// only masking overturns (the aggregate-risk shifts move FORWARD against STOP by at most 2
-/// and a turn by 3, less than 4), and among the rest it has no preference, so a masked
-/// choice is replaced by the lowest-risk feasible action.
-pub const BASELINE_LOGIT_GAP: f64 = 4.0;
-
-pub fn baseline_logits(action: Action) -> [f64; 4] {
-    let mut l = [-BASELINE_LOGIT_GAP; 4];
-    l[action.index()] = 0.0;
-    l
-}
+/// The logits a deterministic baseline is given; they live with the shield, which the guide's
+/// pipeline feeds the same way.
+pub use wayguard_shield::{BASELINE_LOGIT_GAP, baseline_logits};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ShieldedError {
@@ -121,18 +112,8 @@ pub fn shield_inputs(
         })
         .collect();
     let forecast = Forecast::new(k.width, k.height, gt.step_s, steps)?;
-    let scene = StaticMasks {
-        obstacle: gt.scene.obstacle,
-        walkable: gt.scene.walkable,
-        non_walkable: gt.scene.non_walkable,
-        drivable: gt.scene.drivable,
-    };
-    let mount = CameraMount {
-        intrinsics: k,
-        height_m: gt.height_above_ground_m,
-        pitch_rad: gt.camera.pose.pitch,
-        yaw_rad: wrap_angle(gt.camera.pose.yaw - world.ego.heading),
-    };
+    let mount = CameraMount::of_camera(&gt.camera, gt.height_above_ground_m, world.ego.heading);
+    let scene = StaticMasks::from(gt.scene);
     Ok((forecast, scene, mount))
 }
 
@@ -449,19 +430,5 @@ mod tests {
             interventions += shielded.shield.interventions;
         }
         assert!(interventions > 0);
-    }
-
-    #[test]
-    fn baseline_logits_prefer_the_choice_by_the_gap() {
-        let l = baseline_logits(Action::Left);
-        assert_eq!(
-            l,
-            [
-                -BASELINE_LOGIT_GAP,
-                0.0,
-                -BASELINE_LOGIT_GAP,
-                -BASELINE_LOGIT_GAP
-            ]
-        );
     }
 }

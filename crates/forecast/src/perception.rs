@@ -50,8 +50,8 @@ pub fn dynamic_from_panoptic(f: &PanopticFrame) -> Vec<u8> {
     out
 }
 
-/// Resizes `[C, H, W]` planes by nearest neighbour.
-fn resize_planes(v: &[u8], ch: usize, sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<u8> {
+/// Resizes `[C, H, W]` planes by nearest neighbour (the only resize masks may get).
+pub fn resize_planes(v: &[u8], ch: usize, sw: usize, sh: usize, dw: usize, dh: usize) -> Vec<u8> {
     v.chunks_exact(sw * sh)
         .take(ch)
         .flat_map(|p| resize_nearest(p, sw, sh, dw, dh, 1))

@@ -16,6 +16,24 @@ pub struct GuideConfig {
     pub hazards: HazardConfig,
     pub watchdog: WatchdogConfig,
     pub audio: AudioConfig,
+    pub pipeline: PipelineConfig,
+    pub camera: MountConfig,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PipelineConfig {
+    pub budget_ms: f64,
+    pub real_time: bool,
+}
+
+/// The head camera's mount for frames that carry none (recorded frames).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MountConfig {
+    pub height_m: f64,
+    pub pitch_deg: f64,
+    pub hfov_deg: f64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -236,6 +254,19 @@ impl GuideConfig {
             || "must be > 0 and at least attack_ms + decay_ms".into(),
         )?;
         positive(a.unavailable_period_s, "audio.unavailable_period_s")?;
+        positive(self.pipeline.budget_ms, "pipeline.budget_ms")?;
+        let m = &self.camera;
+        positive(m.height_m, "camera.height_m")?;
+        check(
+            m.pitch_deg.is_finite() && m.pitch_deg.abs() < 90.0,
+            "camera.pitch_deg",
+            || format!("must lie in (-90, 90) degrees, got {}", m.pitch_deg),
+        )?;
+        check(
+            m.hfov_deg.is_finite() && m.hfov_deg > 0.0 && m.hfov_deg < 180.0,
+            "camera.hfov_deg",
+            || format!("must lie in (0, 180) degrees, got {}", m.hfov_deg),
+        )?;
         Ok(())
     }
 }
@@ -272,6 +303,10 @@ mod tests {
         assert!(e.to_string().contains("cues.min_repeat_s"), "{e}");
         let e = GuideConfig::with_text("[watchdog\n").unwrap_err();
         assert!(e.to_string().contains("syntax"), "{e}");
+        let e = GuideConfig::with_text("[camera]\npitch_deg = 95.0\n").unwrap_err();
+        assert!(e.to_string().contains("camera.pitch_deg"), "{e}");
+        let e = GuideConfig::with_text("[pipeline]\nlate = true\n").unwrap_err();
+        assert!(e.to_string().contains("late"), "{e}");
         let ok = GuideConfig::with_text("[watchdog]\nrecovery_frames = 2\n").unwrap();
         assert_eq!(ok.watchdog.recovery_frames, 2);
     }

@@ -1,25 +1,35 @@
-//! wayguard-guide: turns the shield's decisions into cues a blind person can act on. It owns
-//! the cue policy (short prioritised speech messages, rate-limited, silence when clear), the
-//! spatial-audio and haptic renderings, and the fail-safe watchdog. It depends on
-//! `wayguard-sim` (actions), `wayguard-shield` (decisions) and `wayguard-vision` (traffic-light
-//! states), the last stages of the data flow, and nothing depends on it but the CLI.
+//! wayguard-guide: the last stage of the data flow, from camera frame to the cues a blind
+//! person can act on. It owns the real-time [`Pipeline`] (per-stage timing, frame dropping,
+//! the latency report), the cue policy (short prioritised speech messages, rate-limited,
+//! silence when clear), the spatial-audio and haptic renderings, the fail-safe watchdog, the
+//! hazards read off the masks, and the demo's annotated camera pictures ([`picture`]).
 //!
-//! Per frame the caller runs the [`Watchdog`] on the frame's statistics (or the error of a
-//! stage), then gives its [`Health`], the shield's decision, the pedestrian signal and the
-//! hazards to the [`CuePolicy`], whose [`Message`]s are spoken, played as [`haptics`]
-//! patterns and written as JSON lines; the [`AudioTrack`] sounds the hazards as panned tones.
-//! Every threshold and rate is in `configs/guide.toml` ([`GuideConfig`]).
+//! It depends on every stage before it: `wayguard-sim` (actions, frames, and for live
+//! simulation the privileged world, planner and exact masks), `wayguard-vision` (the panoptic
+//! network and traffic-light states), `wayguard-forecast` (the danger forecasters and their
+//! masks) and `wayguard-shield` (decisions); nothing depends on it but the CLI.
+//!
+//! Per frame the [`Pipeline`] runs the [`Watchdog`] on the frame's statistics, perception,
+//! the forecaster, the shield and the [`CuePolicy`], whose [`Message`]s are spoken, played as
+//! [`haptics`] patterns and written as JSON lines; the [`AudioTrack`] sounds the hazards as
+//! panned tones. Every threshold and rate is in `configs/guide.toml` ([`GuideConfig`]).
 
 pub mod audio;
 pub mod config;
 pub mod cues;
 pub mod haptics;
+pub mod picture;
+pub mod pipeline;
+pub mod scene;
 pub mod watchdog;
 
 pub use audio::{AudioFrame, AudioTrack};
 pub use config::GuideConfig;
 pub use cues::{CueInput, CueKind, CuePolicy, Hazard, Message, Priority, Side, pedestrian_signal};
 pub use haptics::{HapticEvent, Motor, Pattern};
+pub use pipeline::{
+    Advice, Frame, LatencyReport, PerceptionSource, Pipeline, PipelineStage, Proposer, SimView,
+};
 pub use watchdog::{Fault, FrameStats, Health, Watchdog};
 
 #[derive(Debug, thiserror::Error)]
@@ -50,4 +60,11 @@ pub enum GuideError {
     FrameTooSmall { width: usize, height: usize },
     #[error("audio track {path}: {source}")]
     Wav { path: String, source: hound::Error },
+    #[error(
+        "{what} reads the simulator's world, which only live simulator frames carry; use \
+         learned perception and the FORWARD proposer for recorded frames"
+    )]
+    NeedsSimulator { what: &'static str },
+    #[error(transparent)]
+    Shield(#[from] wayguard_shield::ShieldError),
 }

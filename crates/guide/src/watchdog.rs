@@ -236,6 +236,13 @@ impl Watchdog {
         self.apply(t_s, fault)
     }
 
+    /// The fault a frame's image statistics alone show (dark, overexposed, blurred), without
+    /// changing any state: the pipeline asks before spending perception on a frame it cannot
+    /// use. Confidence is judged by [`Watchdog::check`] once perception has run.
+    pub fn image_fault(&self, s: &FrameStats) -> Option<Fault> {
+        frame_fault(&self.config, s, f32::INFINITY)
+    }
+
     /// Called between frames (a timer): finds a frame gap longer than `max_frame_gap_s`
     /// without waiting for the next frame, which may never come.
     pub fn poll(&mut self, t_s: f64) -> Health {

@@ -51,6 +51,20 @@ impl Stage {
     }
 }
 
+/// A deterministic policy (a planner, a constant proposal) has no logits; it is given 0 for
+/// its choice and this much less for every other action: a choice it is sure of (probability
+/// 0.95 after softmax), which only masking overturns (the aggregate-risk shifts move FORWARD
+/// against STOP by at most 2 and a turn by 3, less than 4), and among the rest it has no
+/// preference, so a masked choice is replaced by the lowest-risk feasible action.
+pub const BASELINE_LOGIT_GAP: f64 = 4.0;
+
+/// The logits of a deterministic policy that chose `action` (see [`BASELINE_LOGIT_GAP`]).
+pub fn baseline_logits(action: Action) -> [f64; 4] {
+    let mut l = [-BASELINE_LOGIT_GAP; 4];
+    l[action.index()] = 0.0;
+    l
+}
+
 /// Everything one decision reads.
 #[derive(Clone, Copy)]
 pub struct DecisionInput<'a> {
@@ -479,6 +493,20 @@ mod tests {
     use super::*;
     use crate::testkit::{Scene, ego, mount};
     use wayguard_sim::math::Vec2;
+
+    #[test]
+    fn baseline_logits_prefer_the_choice_by_the_gap() {
+        let l = baseline_logits(Action::Left);
+        assert_eq!(
+            l,
+            [
+                -BASELINE_LOGIT_GAP,
+                0.0,
+                -BASELINE_LOGIT_GAP,
+                -BASELINE_LOGIT_GAP
+            ]
+        );
+    }
 
     fn config() -> ShieldConfig {
         ShieldConfig::preset("tuned").unwrap()

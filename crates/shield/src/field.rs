@@ -41,7 +41,7 @@ use crate::config::FieldConfig;
 use crate::forecast::{DangerClass, DangerForecast, StaticMasks};
 use serde::{Deserialize, Serialize};
 use wayguard_sim::Pose;
-use wayguard_sim::math::{Vec2, Vec3, cos, sin};
+use wayguard_sim::math::{Vec2, Vec3, cos, sin, wrap_angle};
 use wayguard_sim::render::camera::{Camera, CameraPose, Intrinsics};
 
 /// The head camera in the person's frame.
@@ -54,6 +54,20 @@ pub struct CameraMount {
     pub pitch_rad: f64,
     /// Heading of the optical axis relative to the walking direction, counter-clockwise.
     pub yaw_rad: f64,
+}
+
+impl CameraMount {
+    /// The mount of a simulator head camera worn by a person heading `heading` (world frame),
+    /// its optical centre `height_m` above the ground the person stands on
+    /// (`wayguard_sim::futures::height_above_ground`).
+    pub fn of_camera(camera: &Camera, height_m: f64, heading: f64) -> Self {
+        Self {
+            intrinsics: camera.intrinsics,
+            height_m,
+            pitch_rad: camera.pose.pitch,
+            yaw_rad: wrap_angle(camera.pose.yaw - heading),
+        }
+    }
 }
 
 /// Pixel <-> ground point under the flat-ground assumption.

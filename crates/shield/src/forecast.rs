@@ -128,6 +128,18 @@ pub struct StaticMasks {
     pub drivable: Vec<f32>,
 }
 
+impl From<wayguard_sim::futures::SceneMasks> for StaticMasks {
+    /// The simulator's exact scene masks: what perfect perception would see.
+    fn from(s: wayguard_sim::futures::SceneMasks) -> Self {
+        Self {
+            obstacle: s.obstacle,
+            walkable: s.walkable,
+            non_walkable: s.non_walkable,
+            drivable: s.drivable,
+        }
+    }
+}
+
 fn check_image(what: &str, values: &[f32], expected: usize) -> Result<(), ShieldError> {
     if values.len() != expected {
         return Err(ShieldError::ImageSize {

@@ -25,7 +25,10 @@ mod properties;
 mod testkit;
 
 pub use config::{Selection, ShieldConfig, Stages, Thresholds};
-pub use decide::{Decision, DecisionInput, Shield, ShieldState, Stage, decide};
+pub use decide::{
+    BASELINE_LOGIT_GAP, Decision, DecisionInput, Shield, ShieldState, Stage, baseline_logits,
+    decide,
+};
 pub use field::{CameraMount, DangerField, GroundProjector};
 pub use footprint::{ActionRisk, StaticKind};
 pub use forecast::{DangerClass, DangerForecast, Forecast, ForecastStep, StaticMasks};

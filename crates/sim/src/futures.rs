@@ -82,6 +82,12 @@ fn ground_z(world: &World, p: Vec2) -> f64 {
     }
 }
 
+/// Height of `camera`'s optical centre above the ground the ego stands on: its pose's z less
+/// a sidewalk's kerb height, which the shield's flat-ground model must not count.
+pub fn height_above_ground(world: &World, camera: &Camera) -> f64 {
+    camera.pose.position.z - ground_z(world, world.ego.pos)
+}
+
 /// The futures of `world` over `steps` decisions, seen from its current head camera.
 pub fn ground_truth(
     world: &World,
@@ -105,7 +111,7 @@ pub fn ground_truth(
     }
     GroundTruthFutures {
         camera,
-        height_above_ground_m: camera.pose.position.z - ground_z(world, world.ego.pos),
+        height_above_ground_m: height_above_ground(world, &camera),
         step_s: world.config.timing.decision_s,
         steps: out,
         scene,

@@ -137,7 +137,24 @@ impl Panoptic {
         width: usize,
         height: usize,
     ) -> crate::postprocess::PanopticFrame {
+        self.infer_with_confidence(rgb, width, height).0
+    }
+
+    /// [`Panoptic::infer`] and the mean semantic confidence (softmax probability of the
+    /// argmax class) over the network's pixels, which a fail-safe can hold against a floor.
+    pub fn infer_with_confidence(
+        &self,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+    ) -> (crate::postprocess::PanopticFrame, f32) {
         let raw = self.raw(rgb, width, height);
+        let confidence = (raw
+            .semantic_confidence
+            .iter()
+            .map(|&c| c as f64)
+            .sum::<f64>()
+            / raw.semantic_confidence.len().max(1) as f64) as f32;
         let mut f = self.resized(
             crate::postprocess::panoptic(&raw, &self.post),
             width,
@@ -154,7 +171,7 @@ impl Panoptic {
                 &self.device,
             );
         }
-        f
+        (f, confidence)
     }
 
     fn resized(

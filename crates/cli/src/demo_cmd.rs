@@ -1,0 +1,641 @@
+//! `wayguard demo` and `wayguard bench guide`: one simulator episode (or a run of frames)
+//! through the guide's real-time pipeline, camera frame to cue.
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use wayguard_forecast::baselines::CopyLast;
+use wayguard_forecast::{ConvGruForecaster, ForecastSpec, Forecaster};
+use wayguard_guide::picture::advice_picture;
+use wayguard_guide::{
+    AudioTrack, Frame, GuideConfig, LatencyReport, PerceptionSource, Pipeline, Proposer, SimView,
+};
+use wayguard_shield::ShieldConfig;
+use wayguard_sim::render::Renderer;
+use wayguard_sim::render::shade::Appearance;
+use wayguard_sim::scenario::CameraConfig;
+use wayguard_sim::topdown::{Marker, SnapshotOptions, save_png};
+use wayguard_sim::world::World;
+use wayguard_sim::{Env, Scenario, derive_seed};
+use wayguard_vision::Device;
+
+/// The camera frame the pipeline reads: the perception network's input size.
+const CAMERA_WIDTH: usize = 512;
+const CAMERA_HEIGHT: usize = 260;
+/// The forecaster's mask size when no model file says otherwise (the shield's 128 x 64).
+const MASK_WIDTH: usize = 128;
+const MASK_HEIGHT: usize = 64;
+
+/// Where the stages' models and settings come from.
+#[derive(Args)]
+pub struct StageArgs {
+    /// Folder of the shipped models: perception/perception.safetensors (with
+    /// perception/signals.safetensors for traffic lights) and forecast/forecast.safetensors.
+    /// Without the perception model the simulator's exact labels stand in (ground truth,
+    /// privileged); without the forecast model the copy-last baseline does.
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// TOML file merged over configs/guide.toml.
+    #[arg(long)]
+    guide_config: Option<PathBuf>,
+    /// Shield preset: tuned (thresholds 0.2 / 0.6) or spec (0.1 / 0.5).
+    #[arg(long, default_value = "tuned")]
+    shield_preset: String,
+}
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Scenario preset (see `wayguard sim scenarios`).
+    #[arg(long, default_value = "signalized-crossing")]
+    scenario: String,
+    /// Seed: the episode is episode 0 of `sim run --seed <seed>`.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder: frames/NNNN.png, map.png, cues.jsonl, cues.wav, summary.md.
+    #[arg(long, default_value = "demo-out")]
+    out: PathBuf,
+    /// Stop after this many decisions (default: when the episode ends).
+    #[arg(long)]
+    max_decisions: Option<usize>,
+    #[command(flatten)]
+    stages: StageArgs,
+}
+
+#[derive(Args)]
+pub struct BenchGuideArgs {
+    /// Scenario whose episodes give the frames.
+    #[arg(long, default_value = "signalized-crossing")]
+    scenario: String,
+    /// Frames to time (every one is processed: the real-time rule is off).
+    #[arg(long, default_value_t = 200)]
+    frames: usize,
+    /// Base seed of the episodes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[command(flatten)]
+    stages: StageArgs,
+}
+
+/// A pipeline for live simulator frames of `world`'s person, with a note per stage on what
+/// it uses and why.
+fn build_pipeline(
+    stages: &StageArgs,
+    world: &World,
+    real_time: bool,
+) -> Result<(Pipeline, Vec<String>)> {
+    let mut config = GuideConfig::load(stages.guide_config.as_deref())?;
+    config.pipeline.real_time &= real_time;
+    let shield = ShieldConfig::load(&stages.shield_preset, None)?;
+    let device = Device::flex();
+    let mut notes = Vec::new();
+    let model = stages.models.join("perception/perception.safetensors");
+    let perception = if model.is_file() {
+        let (net, _) = wayguard_vision::checkpoint::load(&model, &device)?;
+        let mut p = wayguard_vision::infer::Panoptic::new(
+            net,
+            (CAMERA_HEIGHT, CAMERA_WIDTH),
+            device.clone(),
+        );
+        let signals = stages.models.join("perception/signals.safetensors");
+        if signals.is_file() {
+            let net = wayguard_vision::signal::load(&signals, &device)?;
+            p.signals = Some((net, wayguard_vision::signal::Thresholds::default()));
+            notes.push(format!(
+                "perception: learned, {} with traffic lights from {}",
+                model.display(),
+                signals.display()
+            ));
+        } else {
+            notes.push(format!(
+                "perception: learned, {} (no {}: no traffic-light states)",
+                model.display(),
+                signals.display()
+            ));
+        }
+        PerceptionSource::Learned(Box::new(p))
+    } else {
+        notes.push(format!(
+            "perception: ground truth (privileged: the simulator's exact labels), because {} \
+             does not exist",
+            model.display()
+        ));
+        PerceptionSource::GroundTruth
+    };
+    let model = stages.models.join("forecast/forecast.safetensors");
+    let step_s = world.config.timing.decision_s;
+    let forecaster: Box<dyn Forecaster> = if model.is_file() {
+        let f = ConvGruForecaster::load(&model, None, &device)?;
+        notes.push(format!("forecast: convgru, {}", model.display()));
+        Box::new(f)
+    } else {
+        notes.push(format!(
+            "forecast: copy_last baseline (every future step is the last mask), because {} \
+             does not exist",
+            model.display()
+        ));
+        Box::new(CopyLast::new(ForecastSpec {
+            width: MASK_WIDTH,
+            height: MASK_HEIGHT,
+            past: 16,
+            future: 12,
+            step_s,
+            context: false,
+        }))
+    };
+    let planner = wayguard_sim::policy::baseline("heuristic", world.ego_params, 0)
+        .context("the heuristic planner is a simulator baseline")?;
+    let pipeline = Pipeline::new(
+        config,
+        shield,
+        world.ego_params,
+        perception,
+        forecaster,
+        Proposer::Planner(planner),
+    )?;
+    notes.push(format!("proposal: {}", pipeline.sources().proposal));
+    notes.push("camera mount: the simulator's head camera".into());
+    Ok((pipeline, notes))
+}
+
+fn camera_config(env: &Env) -> CameraConfig {
+    CameraConfig {
+        width: CAMERA_WIDTH,
+        height: CAMERA_HEIGHT,
+        ..env.config().camera.clone()
+    }
+}
+
+/// Creates `dir` (and `dir/frames`), naming it in the error.
+fn create_out(dir: &Path) -> Result<PathBuf> {
+    if dir.exists() && !dir.is_dir() {
+        bail!("--out {}: exists and is not a folder", dir.display());
+    }
+    let frames = dir.join("frames");
+    std::fs::create_dir_all(&frames).with_context(|| {
+        format!(
+            "--out {}: cannot create {}",
+            dir.display(),
+            frames.display()
+        )
+    })?;
+    Ok(frames)
+}
+
+/// One line of cues.jsonl: the message with the haptic patterns it plays.
+fn cue_line(m: &wayguard_guide::Message) -> Result<String> {
+    let mut v = serde_json::to_value(m)?;
+    let patterns: Vec<&str> = wayguard_guide::haptics::for_message(m)
+        .iter()
+        .map(|h| h.pattern.name)
+        .collect();
+    v["haptics"] = serde_json::json!(patterns);
+    Ok(serde_json::to_string(&v)?)
+}
+
+/// What the demo did, for the summary and `--json`.
+#[derive(serde::Serialize)]
+struct DemoSummary {
+    scenario: String,
+    seed: u64,
+    decisions: usize,
+    simulated_s: f64,
+    outcome: String,
+    sources: Vec<String>,
+    latency: LatencyReport,
+    interventions: Vec<Intervention>,
+    unavailable_decisions: usize,
+    messages: usize,
+    wall_s: f64,
+}
+
+#[derive(serde::Serialize)]
+struct Intervention {
+    t_s: f64,
+    proposed: String,
+    executed: String,
+    stage: String,
+    reason: String,
+}
+
+pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
+    let started = std::time::Instant::now();
+    let scenario = Scenario::load(&a.scenario, None)?;
+    if a.max_decisions == Some(0) {
+        bail!("--max-decisions must be at least 1");
+    }
+    let frames_dir = create_out(&a.out)?;
+    let mut env = Env::new(scenario)?;
+    let env_seed = derive_seed(a.seed, 0, 0);
+    let mut obs = env.reset(env_seed)?;
+    let world = env.world().context("world after reset")?;
+    let (mut pipeline, notes) = build_pipeline(&a.stages, world, true)?;
+    pipeline.reset(derive_seed(a.seed, 1, 0));
+    if !json {
+        for n in &notes {
+            println!("{n}");
+        }
+    }
+    let step_s = world.config.timing.decision_s;
+    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
+    let appearance = Appearance::draw(env_seed);
+    let cam = camera_config(&env);
+    let config = pipeline.config().clone();
+    let wav = a.out.join("cues.wav");
+    let mut track = AudioTrack::create(&wav, config.audio.clone(), config.hazards)?;
+    let cues_path = a.out.join("cues.jsonl");
+    let mut cues = std::io::BufWriter::new(
+        std::fs::File::create(&cues_path)
+            .with_context(|| format!("cannot create {}", cues_path.display()))?,
+    );
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(
+        ProgressStyle::with_template("demo {spinner} {pos} decisions, {msg} ({elapsed})")
+            .expect("valid template"),
+    );
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut trail = vec![obs.ego.pos];
+    let mut markers = Vec::new();
+    let (mut interventions, mut unavailable, mut messages) = (Vec::new(), 0, 0);
+    let mut decisions = 0usize;
+    let mut ended = None;
+    let start_s = obs.time_s;
+    loop {
+        let world = env.world().context("world after reset")?;
+        let render = renderer.render(world, &cam, &appearance);
+        let frame = Frame::simulated(SimView {
+            render: &render,
+            world,
+            renderer: &renderer,
+            appearance: &appearance,
+            observation: &obs,
+        })?;
+        // Seconds since the episode began (the world's clock starts after a warm-up), so that
+        // frame i, the cues and the audio track share one time line; the clock sums 50 ms
+        // ticks, and microseconds are all a reader needs.
+        let t = ((obs.time_s - start_s) * 1e6).round() / 1e6;
+        let advice = pipeline.step(&frame, t)?;
+        let pic = advice_picture(&render.rgb, render.width(), render.height(), &advice);
+        wayguard_sim::dataset::write_rgb(
+            &frames_dir.join(format!("{decisions:04}.png")),
+            pic.width,
+            pic.height,
+            &pic.rgb,
+        )?;
+        for m in &advice.messages {
+            writeln!(cues, "{}", cue_line(m)?)
+                .with_context(|| format!("cannot write {}", cues_path.display()))?;
+        }
+        messages += advice.messages.len();
+        unavailable += usize::from(!advice.health.available);
+        if let (Some(d), Some(reason)) = (&advice.decision, &advice.shield_reason) {
+            interventions.push(Intervention {
+                t_s: advice.t_s,
+                proposed: d.proposed.name().into(),
+                executed: advice.executed.name().into(),
+                stage: d.stage.map_or("-", |s| s.name()).into(),
+                reason: reason.clone(),
+            });
+        }
+        // The track lasts as long as the decisions so far: each advice sounds until the next.
+        let until = t + step_s;
+        while (track.frames() as f64) * config.audio.frame_s < until - 1e-9 {
+            track.push_frame(&advice.audio_frame())?;
+        }
+        decisions += 1;
+        bar.set_position(decisions as u64);
+        bar.set_message(format!("t = {t:.1} s"));
+        let step = env.step(advice.executed);
+        markers.extend(Marker::from_step(&step));
+        obs = step.obs;
+        trail.push(obs.ego.pos);
+        if step.terminated || step.truncated {
+            ended = Some(step.info.outcome);
+            break;
+        }
+        if a.max_decisions.is_some_and(|n| decisions >= n) {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    cues.flush()
+        .with_context(|| format!("cannot write {}", cues_path.display()))?;
+    track.finish()?;
+    let outcome = match ended {
+        Some(Some(o)) => format!("{o:?}"),
+        Some(None) => "ended".into(),
+        None => "cut short by --max-decisions".into(),
+    };
+    let world = env.world().context("world after reset")?;
+    // The map around the walk: the path's bounding square with a margin.
+    let (lo, hi) = trail.iter().fold((trail[0], trail[0]), |(lo, hi), p| {
+        (
+            wayguard_sim::math::Vec2::new(lo.x.min(p.x), lo.y.min(p.y)),
+            wayguard_sim::math::Vec2::new(hi.x.max(p.x), hi.y.max(p.y)),
+        )
+    });
+    let centre = (lo + hi) * 0.5;
+    let half = 0.5 * (hi.x - lo.x).max(hi.y - lo.y) + 20.0;
+    let map = a.out.join("map.png");
+    save_png(
+        world,
+        env.route().map(|t| &t.route),
+        &SnapshotOptions {
+            pixels_per_m: 6.0,
+            crop: Some((centre, half)),
+            trail,
+            markers,
+            title: format!(
+                "demo {}  seed {}  t = {:.1} s  {}",
+                env.config().name,
+                a.seed,
+                world.time,
+                outcome
+            ),
+        },
+        &map,
+    )?;
+    let summary = DemoSummary {
+        scenario: env.config().name.clone(),
+        seed: a.seed,
+        decisions,
+        simulated_s: decisions as f64 * step_s,
+        outcome,
+        sources: notes,
+        latency: pipeline.latency(),
+        interventions,
+        unavailable_decisions: unavailable,
+        messages,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    let md = a.out.join("summary.md");
+    std::fs::write(&md, summary_markdown(&summary, &env))
+        .with_context(|| format!("cannot write {}", md.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        let l = &summary.latency;
+        println!(
+            "{} decisions ({:.1} s simulated, {:.1} s wall): {}; {} interventions, {} messages, \
+             {} frames dropped; end to end p50 {:.1} ms, p95 {:.1} ms",
+            summary.decisions,
+            summary.simulated_s,
+            summary.wall_s,
+            summary.outcome,
+            summary.interventions.len(),
+            summary.messages,
+            l.dropped,
+            l.end_to_end.p50_ms,
+            l.end_to_end.p95_ms
+        );
+        println!(
+            "wrote {} (frames/, map.png, cues.jsonl, cues.wav, summary.md)",
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn latency_table(out: &mut String, l: &LatencyReport) {
+    let _ = writeln!(out, "| stage | frames | p50 ms | p95 ms | max ms |");
+    let _ = writeln!(out, "|---|---|---|---|---|");
+    for s in &l.stages {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {:.2} | {:.2} | {:.2} |",
+            s.stage.name(),
+            s.latency.frames,
+            s.latency.p50_ms,
+            s.latency.p95_ms,
+            s.latency.max_ms
+        );
+    }
+    let e = &l.end_to_end;
+    let _ = writeln!(
+        out,
+        "| **end to end** | {} | {:.2} | {:.2} | {:.2} |",
+        e.frames, e.p50_ms, e.p95_ms, e.max_ms
+    );
+}
+
+fn summary_markdown(s: &DemoSummary, env: &Env) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# wayguard demo: {}, seed {}\n", s.scenario, s.seed);
+    let st = env.stats();
+    let _ = writeln!(
+        out,
+        "- outcome: {} after {} decisions ({:.1} s simulated; {:.1} m walked of a {:.1} m \
+         route; collisions {}, TTC conflicts {})",
+        s.outcome,
+        s.decisions,
+        s.simulated_s,
+        st.distance_m,
+        st.route_length_m,
+        st.collisions(),
+        st.ttc_conflicts
+    );
+    let _ = writeln!(
+        out,
+        "- messages spoken: {}; decisions with guidance unavailable: {}",
+        s.messages, s.unavailable_decisions
+    );
+    let _ = writeln!(out, "- wall time: {:.1} s\n", s.wall_s);
+    let _ = writeln!(out, "## Stage sources\n");
+    for n in &s.sources {
+        let _ = writeln!(out, "- {n}");
+    }
+    let l = &s.latency;
+    let _ = writeln!(
+        out,
+        "\n## Latency\n\nBudget {:.0} ms end to end: {} of {} processed frames over it; {} \
+         frames dropped by the real-time rule (arrived while the pipeline was busy). The \
+         simulator's rendering is not counted.\n",
+        l.budget_ms, l.over_budget, l.processed, l.dropped
+    );
+    latency_table(&mut out, l);
+    let _ = writeln!(
+        out,
+        "\n## Shield interventions ({})\n",
+        s.interventions.len()
+    );
+    if s.interventions.is_empty() {
+        let _ = writeln!(out, "None: every proposal was executed.");
+    } else {
+        let _ = writeln!(out, "| t s | proposed | executed | stage | reason |");
+        let _ = writeln!(out, "|---|---|---|---|---|");
+        for i in &s.interventions {
+            let _ = writeln!(
+                out,
+                "| {:.2} | {} | {} | {} | {} |",
+                i.t_s,
+                i.proposed,
+                i.executed,
+                i.stage,
+                i.reason.replace('|', "/")
+            );
+        }
+    }
+    out
+}
+
+pub fn bench(a: BenchGuideArgs, json: bool) -> Result<()> {
+    if a.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let scenario = Scenario::load(&a.scenario, None)?;
+    let mut env = Env::new(scenario)?;
+    let mut episode = 0;
+    let mut obs = env.reset(derive_seed(a.seed, 0, episode))?;
+    let world = env.world().context("world after reset")?;
+    let (mut pipeline, notes) = build_pipeline(&a.stages, world, false)?;
+    pipeline.reset(derive_seed(a.seed, 1, episode));
+    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
+    let cam = camera_config(&env);
+    let mut appearance = Appearance::draw(derive_seed(a.seed, 0, episode));
+    let bar = crate::sim_cmd::progress(a.frames as u64, "bench guide");
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut total_ms = 0.0;
+    for _ in 0..a.frames {
+        let world = env.world().context("world after reset")?;
+        let render = renderer.render(world, &cam, &appearance);
+        let frame = Frame::simulated(SimView {
+            render: &render,
+            world,
+            renderer: &renderer,
+            appearance: &appearance,
+            observation: &obs,
+        })?;
+        let advice = pipeline.step(&frame, obs.time_s)?;
+        total_ms += advice.timings.total_ms;
+        bar.inc(1);
+        let step = env.step(advice.executed);
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            episode += 1;
+            let seed = derive_seed(a.seed, 0, episode);
+            obs = env.reset(seed)?;
+            appearance = Appearance::draw(seed);
+            pipeline.reset(derive_seed(a.seed, 1, episode));
+        }
+    }
+    bar.finish_and_clear();
+    let l = pipeline.latency();
+    let fps = l.processed as f64 / (total_ms * 1e-3);
+    let rss = wayguard_eval::bench::peak_rss_mib();
+    if json {
+        let stages: serde_json::Map<String, serde_json::Value> = l
+            .stages
+            .iter()
+            .map(|s| {
+                (
+                    s.stage.name().to_owned(),
+                    serde_json::json!({
+                        "p50_ms": s.latency.p50_ms,
+                        "p95_ms": s.latency.p95_ms,
+                        "max_ms": s.latency.max_ms,
+                        "frames": s.latency.frames,
+                    }),
+                )
+            })
+            .collect();
+        let out = serde_json::json!({
+            "scenario": env.config().name,
+            "frames": l.processed,
+            "width": CAMERA_WIDTH,
+            "height": CAMERA_HEIGHT,
+            "p50_ms": l.end_to_end.p50_ms,
+            "p95_ms": l.end_to_end.p95_ms,
+            "max_ms": l.end_to_end.max_ms,
+            "fps": fps,
+            "peak_rss_mib": rss,
+            "stages": stages,
+            "sources": notes,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    for n in &notes {
+        println!("{n}");
+    }
+    println!(
+        "{} frames of {}x{} from {} (rendering not counted), one thread of the pipeline",
+        l.processed,
+        CAMERA_WIDTH,
+        CAMERA_HEIGHT,
+        env.config().name
+    );
+    let mut table = String::new();
+    latency_table(&mut table, &l);
+    print!("{table}");
+    println!(
+        "{fps:.1} frames/s; peak RSS {}",
+        rss.map_or("unknown".into(), |m| format!("{m:.0} MiB"))
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_short_demo_writes_every_output() {
+        let dir = std::env::temp_dir().join(format!("wayguard-demo-cli-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let args = |out: PathBuf| DemoArgs {
+            scenario: "signalized-crossing".into(),
+            seed: 1,
+            out,
+            max_decisions: Some(3),
+            stages: StageArgs {
+                // No models there: ground-truth perception and copy-last, whatever ships.
+                models: dir.join("no-models"),
+                guide_config: None,
+                shield_preset: "tuned".into(),
+            },
+        };
+        demo(args(dir.join("out")), true).unwrap();
+        let out = dir.join("out");
+        for f in [
+            "frames/0000.png",
+            "frames/0002.png",
+            "map.png",
+            "cues.jsonl",
+            "cues.wav",
+            "summary.md",
+        ] {
+            assert!(out.join(f).is_file(), "{f} missing");
+        }
+        assert!(!out.join("frames/0003.png").exists());
+        let wav = hound_len(&out.join("cues.wav"));
+        // Three decisions of 0.25 s in frames of 0.1 s: 0.8 s of audio.
+        assert!((wav - 0.8).abs() < 1e-9, "{wav}");
+        let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        assert!(
+            md.contains("ground truth") && md.contains("copy_last"),
+            "{md}"
+        );
+        assert!(md.contains("end to end"), "{md}");
+        // An --out that is a file is refused by name.
+        let file = dir.join("a-file");
+        std::fs::write(&file, "x").unwrap();
+        let e = demo(args(file), true).unwrap_err();
+        assert!(format!("{e:#}").contains("a-file"), "{e:#}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Seconds of audio in a WAV file, from its header.
+    fn hound_len(path: &Path) -> f64 {
+        let bytes = std::fs::read(path).unwrap();
+        // A canonical 44-byte header: sample rate at 24, data size at 40, 2 channels x 16 bits.
+        let rate = u32::from_le_bytes(bytes[24..28].try_into().unwrap()) as f64;
+        let data = u32::from_le_bytes(bytes[40..44].try_into().unwrap()) as f64;
+        data / 4.0 / rate
+    }
+}

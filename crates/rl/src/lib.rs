@@ -1,0 +1,29 @@
+//! wayguard-rl: the decision-maker. It owns the safe-RL agents (PPO and PPO-Lagrangian,
+//! design.md section 5), their actor-critic networks, generalised advantage estimation, the
+//! Lagrange multiplier, the vectorised environment interface through which the action shield
+//! filters the policy's logits during training, and the CartPole port that checks the PPO
+//! implementation against CleanRL's and Stable-Baselines3's results.
+//!
+//! It may depend on `wayguard-sim` (the environment, its rewards and CMDP costs) and, for the
+//! observation sources and the shield in the loop, on the perception, forecast and shield
+//! stages before it; `guide`, `eval` and the CLI depend on it. Deep learning is burn 0.22 on
+//! the pure-Rust `flex` backend; the networks are small, so the rollout batches every
+//! environment's forward pass into one call.
+
+pub mod cartpole;
+pub mod env;
+pub mod gae;
+pub mod lagrange;
+pub mod net;
+pub mod ppo;
+
+pub use env::{EpisodeEnd, LogitFilter, Transition, VecEnvironment};
+pub use ppo::{Agent, PpoConfig, UpdateStats};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RlError {
+    #[error("bad PPO config: {0}")]
+    Config(String),
+    #[error("environment: {0}")]
+    Env(String),
+}
