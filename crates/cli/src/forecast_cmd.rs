@@ -22,7 +22,7 @@ fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
     Ok((TrainConfig::from_toml(&name, &text)?, text))
 }
 
-fn bar(len: u64, template: &str, hidden: bool) -> ProgressBar {
+pub(crate) fn bar(len: u64, template: &str, hidden: bool) -> ProgressBar {
     let b = ProgressBar::new(len);
     b.set_style(
         ProgressStyle::with_template(template)

@@ -5,6 +5,7 @@ mod dataset_cmd;
 mod demo_cmd;
 mod eval_cmd;
 mod forecast_cmd;
+mod policy_cmd;
 mod shield_cmd;
 mod sim_cmd;
 mod vision_cmd;
@@ -85,6 +86,9 @@ enum TrainCommand {
     /// Train the ConvGRU danger forecaster (or, with --centroid-gru, its centroid-GRU
     /// baseline) on `dataset gen-seq` sequences (resumable).
     Forecast(forecast_cmd::TrainForecastArgs),
+    /// Train the decision policy (PPO or PPO-Lagrangian) on the simulator's vector state
+    /// (resumable).
+    Policy(policy_cmd::TrainPolicyArgs),
 }
 
 #[derive(Subcommand)]
@@ -122,6 +126,7 @@ fn main() {
         Command::Train(TrainCommand::Perception(args)) => vision_cmd::train_perception(args),
         Command::Train(TrainCommand::Signals(args)) => vision_cmd::train_signals(args, cli.json),
         Command::Train(TrainCommand::Forecast(args)) => forecast_cmd::train_forecast(args),
+        Command::Train(TrainCommand::Policy(args)) => policy_cmd::train_policy(args),
         Command::Plot(args) => vision_cmd::plot(args),
         Command::Infer(InferCommand::Perception(args)) => vision_cmd::infer_perception(args),
         Command::Eval(cmd) => eval_cmd::run(cmd, cli.json),

@@ -187,6 +187,7 @@ pub fn sim_run(
     json: bool,
 ) -> Result<()> {
     let config = shield.config()?;
+    let source = wayguard_eval::rollout::PolicySource::parse(policy)?;
     let bar = crate::sim_cmd::progress(
         episodes as u64,
         &format!("{} / {} + shield", scenario.name, policy),
@@ -196,7 +197,7 @@ pub fn sim_run(
     }
     let runs = run_shielded(
         scenario,
-        policy,
+        &source,
         &config,
         episodes,
         seed,
@@ -249,6 +250,7 @@ pub fn table(
         bail!("--audit works with `sim run` only");
     }
     let config = shield.config()?;
+    let source = wayguard_eval::rollout::PolicySource::parse(policy)?;
     let names = wayguard_sim::scenario::preset_names();
     let bar = crate::sim_cmd::progress(
         (names.len() * episodes) as u64,
@@ -260,7 +262,7 @@ pub fn table(
     let mut summaries = Vec::new();
     for name in names {
         let scenario = Scenario::load(name, None)?;
-        let runs = run_shielded(&scenario, policy, &config, episodes, seed, false, || {
+        let runs = run_shielded(&scenario, &source, &config, episodes, seed, false, || {
             bar.inc(1)
         })?;
         let eps: Vec<_> = runs.into_iter().map(|(e, _)| e).collect();

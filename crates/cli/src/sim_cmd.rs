@@ -5,7 +5,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use wayguard_eval::bench::{bench_camera, bench_sim};
-use wayguard_eval::rollout::{RolloutSummary, run_baseline, summarize};
+use wayguard_eval::rollout::{PolicySource, RolloutSummary, run_policy, summarize};
 use wayguard_sim::episode::Outcome;
 use wayguard_sim::policy::{BASELINES, baseline};
 use wayguard_sim::topdown::{Marker, SnapshotOptions, save_png};
@@ -112,7 +112,8 @@ pub struct RunArgs {
     /// Number of episodes.
     #[arg(long, default_value_t = 100)]
     episodes: usize,
-    /// Ego policy: random, straight, stop or heuristic (the classical reactive planner).
+    /// Ego policy: random, straight, stop, heuristic (the classical reactive planner), or a
+    /// trained policy file (`wayguard train policy`, *.safetensors; it acts greedily).
     #[arg(long, default_value = "heuristic")]
     policy: String,
     /// Base seed; episode e uses a seed derived from (seed, e).
@@ -244,9 +245,8 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let episodes = run_baseline(&scenario, &args.policy, args.episodes, args.seed, || {
-        bar.inc(1)
-    })?;
+    let source = PolicySource::parse(&args.policy)?;
+    let episodes = run_policy(&scenario, &source, args.episodes, args.seed, || bar.inc(1))?;
     bar.finish_and_clear();
     if let Some(path) = &args.per_episode {
         let mut text = String::new();
@@ -351,12 +351,11 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    let source = PolicySource::parse(&args.policy)?;
     let mut summaries = Vec::new();
     for name in names {
         let scenario = Scenario::load(name, None)?;
-        let episodes = run_baseline(&scenario, &args.policy, args.episodes, args.seed, || {
-            bar.inc(1)
-        })?;
+        let episodes = run_policy(&scenario, &source, args.episodes, args.seed, || bar.inc(1))?;
         summaries.push(summarize(&scenario, &args.policy, args.seed, &episodes));
     }
     bar.finish_and_clear();

@@ -15,8 +15,60 @@ use wayguard_sim::{EgoParams, Env, Scenario, SimError, derive_seed};
 pub enum RolloutError {
     #[error(transparent)]
     Sim(#[from] SimError),
-    #[error("unknown policy `{0}`; known policies: {known}", known = wayguard_sim::policy::BASELINES.join(", "))]
+    #[error("unknown policy `{0}`; known policies: {known}, or a trained policy file (*.safetensors)", known = wayguard_sim::policy::BASELINES.join(", "))]
     UnknownPolicy(String),
+    #[error(transparent)]
+    PolicyFile(#[from] wayguard_rl::policy::PolicyFileError),
+}
+
+/// The policy a rollout runs: a simulator baseline by name, or a trained policy file.
+pub enum PolicySource {
+    Baseline(String),
+    Learned {
+        path: String,
+        net: wayguard_rl::net::ActorCritic,
+    },
+}
+
+impl PolicySource {
+    /// A baseline name, or a path ending in `.safetensors` (a `wayguard train policy` file).
+    pub fn parse(text: &str) -> Result<Self, RolloutError> {
+        if text.ends_with(".safetensors") {
+            let (net, _) = wayguard_rl::policy::load(std::path::Path::new(text), &burn_device())?;
+            return Ok(Self::Learned {
+                path: text.to_owned(),
+                net,
+            });
+        }
+        if !wayguard_sim::policy::BASELINES.contains(&text) {
+            return Err(RolloutError::UnknownPolicy(text.to_owned()));
+        }
+        Ok(Self::Baseline(text.to_owned()))
+    }
+
+    pub fn name(&self) -> &str {
+        match self {
+            PolicySource::Baseline(n) => n,
+            PolicySource::Learned { path, .. } => path,
+        }
+    }
+
+    /// A fresh policy for a person of `params`.
+    pub fn make(&self, params: EgoParams) -> Box<dyn EgoPolicy> {
+        match self {
+            PolicySource::Baseline(n) => baseline(n, params, 0).expect("checked by parse"),
+            PolicySource::Learned { net, .. } => Box::new(wayguard_rl::LearnedPolicy::new(
+                net.clone(),
+                params,
+                burn_device(),
+            )),
+        }
+    }
+}
+
+/// The CPU device a trained policy runs on.
+fn burn_device() -> wayguard_vision::Device {
+    wayguard_vision::Device::flex()
 }
 
 /// Runs one episode to its end and returns its statistics.
@@ -43,27 +95,23 @@ fn ego_params(scenario: &Scenario) -> EgoParams {
     EgoParams::new(&c.ego, c.timing.decision_s)
 }
 
-/// Runs `episodes` episodes of the named baseline policy in parallel; `on_done` is called
-/// once per finished episode (for progress bars).
-pub fn run_baseline(
+/// Runs `episodes` episodes of a policy in parallel; `on_done` is called once per finished
+/// episode (for progress bars).
+pub fn run_policy(
     scenario: &Scenario,
-    policy: &str,
+    policy: &PolicySource,
     episodes: usize,
     seed: u64,
     on_done: impl Fn() + Sync,
 ) -> Result<Vec<EpisodeStats>, RolloutError> {
     let params = ego_params(scenario);
-    if baseline(policy, params, 0).is_none() {
-        return Err(RolloutError::UnknownPolicy(policy.to_owned()));
-    }
     Env::new(scenario.clone())?;
     (0..episodes)
         .into_par_iter()
         .map_init(
             || {
                 let env = Env::new(scenario.clone()).expect("checked above");
-                let policy = baseline(policy, params, 0).expect("checked above");
-                (env, policy)
+                (env, policy.make(params))
             },
             |(env, pol), e| {
                 let stats = run_episode(

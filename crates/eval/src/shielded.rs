@@ -6,7 +6,7 @@
 //! unshielded rollout (`derive_seed(K, 0, e)`, `derive_seed(K, 1, e)`), so the two runs are
 //! paired episode by episode until the shield first changes an action.
 
-use crate::rollout::{RolloutError, RolloutSummary, summarize};
+use crate::rollout::{PolicySource, RolloutError, RolloutSummary, summarize};
 use crate::stats::{Spread, spread};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -148,7 +148,10 @@ pub fn run_shielded_episode(
     // simulator's ego may have been stopped by a contact or turned on the spot).
     let mut previous: Option<Pose> = None;
     loop {
-        let proposal = policy.act(&obs, env.town());
+        let logits = match policy.logits(&obs, env.town()) {
+            Some(l) => l,
+            None => baseline_logits(policy.act(&obs, env.town())),
+        };
         let world = env.world().expect("reset");
         let renderer = renderers.get(env.town());
         let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
@@ -159,7 +162,7 @@ pub fn run_shielded_episode(
         });
         previous = Some(world.ego);
         let decision = shield.decide(&DecisionInput {
-            logits: baseline_logits(proposal),
+            logits,
             forecast: &forecast,
             scene: &scene,
             camera: mount,
@@ -182,6 +185,7 @@ pub fn run_shielded_episode(
                 .to_line(),
             );
         }
+        policy.executed(decision.executed);
         let step = env.step(decision.executed);
         obs = step.obs;
         if step.terminated || step.truncated {
@@ -198,11 +202,11 @@ fn ego_params(scenario: &Scenario) -> EgoParams {
     EgoParams::new(&c.ego, c.timing.decision_s)
 }
 
-/// Runs `episodes` shielded episodes of the named baseline policy in parallel. With
-/// `audit`, each episode's audit lines are returned as well (in episode order).
+/// Runs `episodes` shielded episodes of a policy in parallel. With `audit`, each episode's
+/// audit lines are returned as well (in episode order).
 pub fn run_shielded(
     scenario: &Scenario,
-    policy: &str,
+    policy: &PolicySource,
     config: &ShieldConfig,
     episodes: usize,
     seed: u64,
@@ -210,9 +214,6 @@ pub fn run_shielded(
     on_done: impl Fn() + Sync,
 ) -> Result<Vec<(ShieldedEpisode, Vec<String>)>, ShieldedError> {
     let params = ego_params(scenario);
-    if baseline(policy, params, 0).is_none() {
-        return Err(RolloutError::UnknownPolicy(policy.to_owned()).into());
-    }
     Env::new(scenario.clone())?;
     Shield::new(config.clone())?;
     (0..episodes)
@@ -220,7 +221,7 @@ pub fn run_shielded(
         .map_init(
             || {
                 let env = Env::new(scenario.clone()).expect("checked above");
-                let policy = baseline(policy, params, 0).expect("checked above");
+                let policy = policy.make(params);
                 let shield = Shield::new(config.clone()).expect("checked above");
                 (env, policy, shield, RendererCache::default())
             },

@@ -11,13 +11,17 @@
 //! environment's forward pass into one call.
 
 pub mod cartpole;
+pub mod config;
 pub mod env;
 pub mod gae;
 pub mod lagrange;
 pub mod net;
+pub mod policy;
 pub mod ppo;
+pub mod sim_env;
 
 pub use env::{EpisodeEnd, LogitFilter, Transition, VecEnvironment};
+pub use policy::{LearnedPolicy, PolicyMeta};
 pub use ppo::{Agent, PpoConfig, UpdateStats};
 
 #[derive(Debug, thiserror::Error)]

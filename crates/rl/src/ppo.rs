@@ -223,9 +223,7 @@ impl Agent {
         let net = ActorCritic::new(obs_dim, actions, &config.net, &mut rng, &train_device);
         Ok(Self {
             net,
-            optim: AdamConfig::new()
-                .with_epsilon(config.adam_eps as f32)
-                .init(),
+            optim: Self::fresh_optimizer(&config),
             lagrange: config.lagrangian.as_ref().map(Lagrange::new),
             config,
             obs_dim,
@@ -237,6 +235,26 @@ impl Agent {
 
     pub fn lambda(&self) -> f64 {
         self.lagrange.as_ref().map_or(0.0, |l| l.lambda)
+    }
+
+    /// The network for inference (no autodiff).
+    pub fn inference_net(&self) -> ActorCritic {
+        self.net.valid()
+    }
+
+    fn fresh_optimizer(config: &PpoConfig) -> ModuleOptimizer {
+        AdamConfig::new()
+            .with_epsilon(config.adam_eps as f32)
+            .init()
+    }
+
+    /// Restores the optimizer's moments from a checkpoint's `optim.bpk`.
+    pub fn load_optimizer(&mut self, path: &std::path::Path) -> Result<(), RlError> {
+        let fresh = Self::fresh_optimizer(&self.config);
+        self.optim = std::mem::replace(&mut self.optim, fresh)
+            .load(path)
+            .map_err(|e| RlError::Env(format!("{}: {e}", path.display())))?;
+        Ok(())
     }
 }
 
@@ -703,12 +721,18 @@ pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateSta
     stats
 }
 
+/// The generator of update `update`'s draws (sampling, shuffling): a function of the run's
+/// seed and the update, so that a resumed run draws what an uninterrupted one would have.
+pub fn update_rng(seed: u64, update: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(wayguard_sim::derive_seed(seed, 2000, update))
+}
+
 /// Trains until the configured number of updates, calling `on_update` after each (progress,
 /// logging, checkpoints); it may stop early by returning `false`.
 pub fn learn(
     agent: &mut Agent,
     env: &mut dyn VecEnvironment,
-    rng: &mut ChaCha8Rng,
+    seed: u64,
     mut on_update: impl FnMut(&Agent, &Rollout, &UpdateStats) -> Result<bool, RlError>,
 ) -> Result<(), RlError> {
     if env.obs_dim() != agent.obs_dim || env.num_actions() != agent.actions {
@@ -729,8 +753,9 @@ pub fn learn(
     }
     let mut obs = env.observe();
     while agent.updates < agent.config.updates() {
-        let rollout = collect(agent, env, &mut obs, rng)?;
-        let stats = update(agent, &rollout, rng);
+        let mut rng = update_rng(seed, agent.updates);
+        let rollout = collect(agent, env, &mut obs, &mut rng)?;
+        let stats = update(agent, &rollout, &mut rng);
         if !on_update(agent, &rollout, &stats)? {
             break;
         }

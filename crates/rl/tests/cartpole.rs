@@ -3,8 +3,6 @@
 //! tuned CartPole hyper-parameters (8 environments, 32 steps each, minibatch 256, 20 epochs,
 //! gamma 0.98, GAE 0.8, lr 1e-3 annealed linearly, no entropy bonus).
 
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use wayguard_rl::cartpole::{CartPole, CartPoleVec};
 use wayguard_rl::ppo::{Agent, PpoConfig, greedy_actions, learn};
 
@@ -44,9 +42,8 @@ fn ppo_solves_cartpole_within_100k_steps() {
     let config = rl_zoo_cartpole();
     let mut agent = Agent::new(config, 4, 2, 0, &device).unwrap();
     let mut env = CartPoleVec::new(8, 0);
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut last_returns = Vec::new();
-    learn(&mut agent, &mut env, &mut rng, |_, rollout, stats| {
+    learn(&mut agent, &mut env, 0, |_, rollout, stats| {
         assert!(stats.approx_kl.is_finite() && stats.value_loss.is_finite());
         last_returns.extend(rollout.episodes.iter().map(|e| e.reward));
         Ok(true)

@@ -22,6 +22,15 @@ pub trait EgoPolicy: Send {
     /// Called at the start of each episode with a seed for the policy's own randomness.
     fn reset(&mut self, _seed: u64) {}
     fn act(&mut self, obs: &Observation, town: &Town) -> Action;
+    /// The logits of FORWARD, LEFT, RIGHT, STOP, for a policy that has them (a learned one):
+    /// what the action shield reads; `None` for a deterministic baseline, which the shield
+    /// judges by its chosen action alone.
+    fn logits(&mut self, _obs: &Observation, _town: &Town) -> Option<[f64; 4]> {
+        None
+    }
+    /// The action executed for the last decision, which a shield may have changed; a policy
+    /// that reads its previous action keeps this one.
+    fn executed(&mut self, _action: Action) {}
 }
 
 /// Uniformly random actions.

@@ -1,0 +1,242 @@
+//! `wayguard train policy`: PPO or PPO-Lagrangian on the simulator's vector state, in the run
+//! directory layout of the other trainers (config, run.json, curves.csv, atomic checkpoints,
+//! `--resume`).
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+use wayguard_rl::config::PolicyTrainConfig;
+use wayguard_rl::policy::PolicyMeta;
+use wayguard_rl::ppo::{Agent, learn};
+use wayguard_rl::sim_env::{ACTIONS, SimVecEnv, VECTOR_OBS_DIM};
+use wayguard_sim::{Scenario, derive_seed};
+use wayguard_vision::train::{CheckpointState, RunDir, expand_home, save_resume_state};
+
+const DEFAULT_CONFIG: &str = include_str!("../../../configs/policy.toml");
+
+const CURVES_HEADER: &str = "update,env_steps,steps_per_s,episodes,mean_return,mean_cost,success_rate,mean_length,lambda,policy_loss,value_loss,cost_value_loss,entropy,approx_kl,clip_fraction,explained_variance,lr,shield_overrides\n";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Algo {
+    /// PPO on the reward alone.
+    Ppo,
+    /// PPO-Lagrangian: the reward under the config's cost limit.
+    PpoLag,
+}
+
+#[derive(Args)]
+pub struct TrainPolicyArgs {
+    #[arg(long, value_enum, default_value = "ppo-lag")]
+    algo: Algo,
+    /// Training config (default: the built-in configs/policy.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, default_value = "~/.cache/wayguard/runs/policy")]
+    run_dir: PathBuf,
+    /// Continue the run in --run-dir from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Stop after this many updates in this invocation (the run resumes later).
+    #[arg(long)]
+    max_updates: Option<u64>,
+}
+
+/// What a checkpoint keeps besides the weights and the optimizer.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct AgentState {
+    lagrange: Option<wayguard_rl::lagrange::Lagrange>,
+    env_steps: u64,
+}
+
+fn policy_meta(algo: Algo, config: &PolicyTrainConfig) -> PolicyMeta {
+    PolicyMeta {
+        algo: match algo {
+            Algo::Ppo => "ppo",
+            Algo::PpoLag => "ppo-lag",
+        }
+        .into(),
+        observation: "vector".into(),
+        obs_dim: VECTOR_OBS_DIM,
+        actions: ACTIONS.len(),
+        net: config.ppo.net.clone(),
+    }
+}
+
+pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
+    let (name, text) =
+        crate::vision_cmd::config_text(a.config.as_deref(), "configs/policy.toml", DEFAULT_CONFIG)?;
+    let mut config = PolicyTrainConfig::from_toml(&name, &text)?;
+    match a.algo {
+        Algo::Ppo => config.ppo.lagrangian = None,
+        Algo::PpoLag if config.ppo.lagrangian.is_none() => bail!(
+            "{}: --algo ppo-lag needs a [ppo.lagrangian] section with cost_limit",
+            name.display()
+        ),
+        Algo::PpoLag => {}
+    }
+    let scenario = Scenario::load(&config.scenario, None)
+        .with_context(|| format!("{}: field `scenario`", name.display()))?;
+    let run = RunDir {
+        root: expand_home(&a.run_dir),
+    };
+    std::fs::create_dir_all(&run.root)
+        .with_context(|| format!("{}: cannot create", run.root.display()))?;
+    let device = wayguard_vision::Device::flex();
+    let mut agent = Agent::new(
+        config.ppo.clone(),
+        VECTOR_OBS_DIM,
+        ACTIONS.len(),
+        config.seed,
+        &device,
+    )?;
+    let mut state = CheckpointState {
+        step: 0,
+        wall_s: 0.0,
+        skipped_total: 0,
+        best_metric: None,
+    };
+    let mut env_steps = 0u64;
+    let state_path = run.checkpoint_state();
+    let agent_path = run.root.join("checkpoint").join("agent.json");
+    if a.resume && state_path.exists() {
+        let read = |p: &std::path::Path| {
+            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))
+        };
+        state = serde_json::from_str(&read(&state_path)?)
+            .with_context(|| format!("{}: bad checkpoint state", state_path.display()))?;
+        let saved: AgentState = serde_json::from_str(&read(&agent_path)?)
+            .with_context(|| format!("{}: bad agent state", agent_path.display()))?;
+        wayguard_vision::train::load_resume_weights(&mut agent.net, &run.resume_weights())?;
+        agent.load_optimizer(&run.checkpoint_optim())?;
+        agent.lagrange = saved.lagrange;
+        agent.updates = state.step;
+        env_steps = saved.env_steps;
+        run.trim_logs_after(state.step)?;
+    } else {
+        run.start(
+            &text,
+            config.seed,
+            &crate::vision_cmd::git_commit(),
+            CURVES_HEADER,
+        )?;
+    }
+    let total = config.ppo.updates();
+    let stop_at = a
+        .max_updates
+        .map_or(total, |m| (agent.updates + m).min(total));
+    // A resumed run starts fresh episodes (environment state is not saved), from a seed
+    // stream of its own so that no episode repeats.
+    let mut env = SimVecEnv::new(
+        &scenario,
+        config.ppo.num_envs,
+        derive_seed(config.seed, 3000, agent.updates),
+    )?;
+    let meta = policy_meta(a.algo, &config);
+    let bar = crate::forecast_cmd::bar(
+        total,
+        "train policy {pos}/{len} updates [{bar:30}] ETA {eta} {msg}",
+        false,
+    );
+    bar.set_position(agent.updates);
+    let mut curves = std::fs::OpenOptions::new()
+        .append(true)
+        .open(run.curves())
+        .with_context(|| format!("{}: cannot append", run.curves().display()))?;
+    let started = Instant::now();
+    let wall_before = state.wall_s;
+    let per_update = (config.ppo.num_envs * config.ppo.rollout_steps) as u64;
+    let mut window = Instant::now();
+    learn(&mut agent, &mut env, config.seed, |agent, rollout, s| {
+        env_steps += per_update;
+        let steps_per_s = per_update as f64 / window.elapsed().as_secs_f64().max(1e-9);
+        window = Instant::now();
+        let eps = &rollout.episodes;
+        let n = eps.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&wayguard_rl::EpisodeEnd) -> f64| {
+            if eps.is_empty() {
+                f64::NAN
+            } else {
+                eps.iter().map(f).sum::<f64>() / n
+            }
+        };
+        let (ret, cost) = (mean(&|e| e.reward), mean(&|e| e.cost));
+        let success = mean(&|e| f64::from(u8::from(e.success)));
+        let length = mean(&|e| e.length as f64);
+        writeln!(
+            curves,
+            "{},{},{:.1},{},{:.4},{:.4},{:.4},{:.1},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.3e},{}",
+            agent.updates,
+            env_steps,
+            steps_per_s,
+            eps.len(),
+            ret,
+            cost,
+            success,
+            length,
+            s.lambda,
+            s.policy_loss,
+            s.value_loss,
+            s.cost_value_loss,
+            s.entropy,
+            s.approx_kl,
+            s.clip_fraction,
+            s.explained_variance,
+            s.lr,
+            rollout.overrides
+        )
+        .map_err(|e| wayguard_rl::RlError::Env(format!("curves.csv: {e}")))?;
+        bar.set_position(agent.updates);
+        bar.set_message(format!(
+            "{steps_per_s:.0} steps/s  return {ret:.1}  cost {cost:.1}  success {:.0}%  lambda {:.3}",
+            success * 100.0,
+            s.lambda
+        ));
+        let last = agent.updates >= stop_at;
+        if last || agent.updates.is_multiple_of(config.checkpoint_every) {
+            state.step = agent.updates;
+            state.wall_s = wall_before + started.elapsed().as_secs_f64();
+            checkpoint(&run, agent, &meta, &state, env_steps)
+                .map_err(|e| wayguard_rl::RlError::Env(format!("checkpoint: {e:#}")))?;
+        }
+        Ok(!last)
+    })?;
+    bar.finish();
+    let done = agent.updates;
+    if done >= total {
+        let out = run.root.join("policy.safetensors");
+        wayguard_rl::policy::save(&agent.inference_net(), &meta, &out)?;
+        println!(
+            "done: {done} updates, {env_steps} decisions; policy {}",
+            out.display()
+        );
+    } else {
+        println!("stopped at update {done} of {total}; resume with the same command and --resume");
+    }
+    Ok(())
+}
+
+fn checkpoint(
+    run: &RunDir,
+    agent: &Agent,
+    meta: &PolicyMeta,
+    state: &CheckpointState,
+    env_steps: u64,
+) -> Result<()> {
+    wayguard_rl::policy::save(
+        &agent.inference_net(),
+        meta,
+        &run.root.join("checkpoint").join("policy.safetensors"),
+    )?;
+    let agent_state = AgentState {
+        lagrange: agent.lagrange.clone(),
+        env_steps,
+    };
+    wayguard_vision::train::write_atomic(
+        &run.root.join("checkpoint").join("agent.json"),
+        serde_json::to_string_pretty(&agent_state)?.as_bytes(),
+    )?;
+    save_resume_state(run, &agent.net, &agent.optim, state)?;
+    Ok(())
+}

@@ -1,0 +1,63 @@
+//! The policy trainer's config file (`configs/policy.toml`): the run's seed, scenario,
+//! checkpoint cadence and the PPO hyper-parameters ([`PpoConfig`]); unknown fields are
+//! rejected and errors name the file and the field.
+
+use crate::RlError;
+use crate::ppo::PpoConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyTrainConfig {
+    /// Seeds the network's initialisation, every sampling and shuffling draw, and the
+    /// training episodes (a stream no evaluation uses: see `sim_env`).
+    pub seed: u64,
+    /// Scenario preset the episodes are drawn from (`wayguard sim scenarios`).
+    pub scenario: String,
+    /// Updates between checkpoints.
+    pub checkpoint_every: u64,
+    pub ppo: PpoConfig,
+}
+
+impl PolicyTrainConfig {
+    pub fn from_toml(path: &Path, text: &str) -> Result<Self, RlError> {
+        let p = path.display().to_string();
+        let de = toml::Deserializer::parse(text)
+            .map_err(|e| RlError::Config(format!("{p}: TOML syntax error: {e}")))?;
+        let cfg: Self = serde_path_to_error::deserialize(de)
+            .map_err(|e| RlError::Config(format!("{p}: field `{}`: {}", e.path(), e.inner())))?;
+        if cfg.checkpoint_every == 0 {
+            return Err(RlError::Config(format!(
+                "{p}: field `checkpoint_every` must be at least 1"
+            )));
+        }
+        cfg.ppo
+            .validate()
+            .map_err(|m| RlError::Config(format!("{p}: {m}")))?;
+        Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_config_parses_and_errors_name_the_field() {
+        let path = Path::new("configs/policy.toml");
+        let text = include_str!("../../../configs/policy.toml");
+        let c = PolicyTrainConfig::from_toml(path, text).unwrap();
+        assert!(c.ppo.lagrangian.is_some());
+        let bad = text.replace("epochs = 10", "epochs = 10\nepoch = 3");
+        let e = PolicyTrainConfig::from_toml(path, &bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("policy.toml") && e.contains("epoch"), "{e}");
+        let bad = text.replace("gamma = 0.99", "gamma = 1.5");
+        let e = PolicyTrainConfig::from_toml(path, &bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("gamma"), "{e}");
+    }
+}
