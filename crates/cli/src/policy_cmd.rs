@@ -7,9 +7,11 @@ use clap::{Args, ValueEnum};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
+use wayguard_rl::VecEnvironment;
 use wayguard_rl::config::PolicyTrainConfig;
 use wayguard_rl::policy::PolicyMeta;
 use wayguard_rl::ppo::{Agent, learn};
+use wayguard_rl::shielded_env::ShieldedSimVecEnv;
 use wayguard_rl::sim_env::{ACTIONS, SimVecEnv, VECTOR_OBS_DIM};
 use wayguard_sim::{Scenario, derive_seed};
 use wayguard_vision::train::{CheckpointState, RunDir, expand_home, save_resume_state};
@@ -26,10 +28,22 @@ pub enum Algo {
     PpoLag,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ShieldMode {
+    /// The policy acts alone.
+    Off,
+    /// The action shield filters every decision (the config's [shield] section).
+    On,
+}
+
 #[derive(Args)]
 pub struct TrainPolicyArgs {
     #[arg(long, value_enum, default_value = "ppo-lag")]
     algo: Algo,
+    /// The action shield in the training loop (its exact-futures oracle; about 8 ms of CPU per
+    /// decision).
+    #[arg(long, value_enum, default_value = "off")]
+    shield: ShieldMode,
     /// Training config (default: the built-in configs/policy.toml).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -50,13 +64,16 @@ struct AgentState {
     env_steps: u64,
 }
 
-fn policy_meta(algo: Algo, config: &PolicyTrainConfig) -> PolicyMeta {
+fn policy_meta(algo: Algo, shield: ShieldMode, config: &PolicyTrainConfig) -> PolicyMeta {
+    let name = match algo {
+        Algo::Ppo => "ppo",
+        Algo::PpoLag => "ppo-lag",
+    };
     PolicyMeta {
-        algo: match algo {
-            Algo::Ppo => "ppo",
-            Algo::PpoLag => "ppo-lag",
-        }
-        .into(),
+        algo: match shield {
+            ShieldMode::Off => name.to_owned(),
+            ShieldMode::On => format!("{name}+shield"),
+        },
         observation: "vector".into(),
         obs_dim: VECTOR_OBS_DIM,
         actions: ACTIONS.len(),
@@ -128,12 +145,24 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         .map_or(total, |m| (agent.updates + m).min(total));
     // A resumed run starts fresh episodes (environment state is not saved), from a seed
     // stream of its own so that no episode repeats.
-    let mut env = SimVecEnv::new(
+    let sim = SimVecEnv::new(
         &scenario,
         config.ppo.num_envs,
         derive_seed(config.seed, 3000, agent.updates),
     )?;
-    let meta = policy_meta(a.algo, &config);
+    let mut env: Box<dyn VecEnvironment> = match a.shield {
+        ShieldMode::Off => Box::new(sim),
+        ShieldMode::On => {
+            let shield = wayguard_shield::ShieldConfig::preset(&config.shield.preset)
+                .with_context(|| format!("{}: field `shield.preset`", name.display()))?;
+            Box::new(ShieldedSimVecEnv::new(
+                sim,
+                shield,
+                config.shield.override_cost,
+            )?)
+        }
+    };
+    let meta = policy_meta(a.algo, a.shield, &config);
     let bar = crate::forecast_cmd::bar(
         total,
         "train policy {pos}/{len} updates [{bar:30}] ETA {eta} {msg}",
@@ -148,23 +177,27 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
     let wall_before = state.wall_s;
     let per_update = (config.ppo.num_envs * config.ppo.rollout_steps) as u64;
     let mut window = Instant::now();
-    learn(&mut agent, &mut env, config.seed, |agent, rollout, s| {
-        env_steps += per_update;
-        let steps_per_s = per_update as f64 / window.elapsed().as_secs_f64().max(1e-9);
-        window = Instant::now();
-        let eps = &rollout.episodes;
-        let n = eps.len().max(1) as f64;
-        let mean = |f: &dyn Fn(&wayguard_rl::EpisodeEnd) -> f64| {
-            if eps.is_empty() {
-                f64::NAN
-            } else {
-                eps.iter().map(f).sum::<f64>() / n
-            }
-        };
-        let (ret, cost) = (mean(&|e| e.reward), mean(&|e| e.cost));
-        let success = mean(&|e| f64::from(u8::from(e.success)));
-        let length = mean(&|e| e.length as f64);
-        writeln!(
+    learn(
+        &mut agent,
+        env.as_mut(),
+        config.seed,
+        |agent, rollout, s| {
+            env_steps += per_update;
+            let steps_per_s = per_update as f64 / window.elapsed().as_secs_f64().max(1e-9);
+            window = Instant::now();
+            let eps = &rollout.episodes;
+            let n = eps.len().max(1) as f64;
+            let mean = |f: &dyn Fn(&wayguard_rl::EpisodeEnd) -> f64| {
+                if eps.is_empty() {
+                    f64::NAN
+                } else {
+                    eps.iter().map(f).sum::<f64>() / n
+                }
+            };
+            let (ret, cost) = (mean(&|e| e.reward), mean(&|e| e.cost));
+            let success = mean(&|e| f64::from(u8::from(e.success)));
+            let length = mean(&|e| e.length as f64);
+            writeln!(
             curves,
             "{},{},{:.1},{},{:.4},{:.4},{:.4},{:.1},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.3e},{}",
             agent.updates,
@@ -187,21 +220,22 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
             rollout.overrides
         )
         .map_err(|e| wayguard_rl::RlError::Env(format!("curves.csv: {e}")))?;
-        bar.set_position(agent.updates);
-        bar.set_message(format!(
+            bar.set_position(agent.updates);
+            bar.set_message(format!(
             "{steps_per_s:.0} steps/s  return {ret:.1}  cost {cost:.1}  success {:.0}%  lambda {:.3}",
             success * 100.0,
             s.lambda
         ));
-        let last = agent.updates >= stop_at;
-        if last || agent.updates.is_multiple_of(config.checkpoint_every) {
-            state.step = agent.updates;
-            state.wall_s = wall_before + started.elapsed().as_secs_f64();
-            checkpoint(&run, agent, &meta, &state, env_steps)
-                .map_err(|e| wayguard_rl::RlError::Env(format!("checkpoint: {e:#}")))?;
-        }
-        Ok(!last)
-    })?;
+            let last = agent.updates >= stop_at;
+            if last || agent.updates.is_multiple_of(config.checkpoint_every) {
+                state.step = agent.updates;
+                state.wall_s = wall_before + started.elapsed().as_secs_f64();
+                checkpoint(&run, agent, &meta, &state, env_steps)
+                    .map_err(|e| wayguard_rl::RlError::Env(format!("checkpoint: {e:#}")))?;
+            }
+            Ok(!last)
+        },
+    )?;
     bar.finish();
     let done = agent.updates;
     if done >= total {

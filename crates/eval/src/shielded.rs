@@ -12,25 +12,18 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use wayguard_shield::audit::AuditRecord;
-use wayguard_shield::{
-    CameraMount, DecisionInput, Forecast, ForecastStep, Shield, ShieldConfig, ShieldError, Stage,
-    StaticMasks,
-};
+use wayguard_shield::{DecisionInput, Shield, ShieldConfig, ShieldError, Stage};
 use wayguard_sim::episode::EpisodeStats;
-use wayguard_sim::futures::{GroundTruthFutures, ground_truth};
+use wayguard_sim::futures::ground_truth;
 use wayguard_sim::math::wrap_angle;
 use wayguard_sim::policy::{EgoPolicy, baseline};
 use wayguard_sim::render::RendererCache;
 use wayguard_sim::render::shade::Appearance;
-use wayguard_sim::scenario::CameraConfig;
-use wayguard_sim::world::World;
 use wayguard_sim::{EgoParams, Env, Pose, Scenario, SimError, derive_seed};
 
-/// The forecast the shield reads: 12 steps (3 s at 0.25 s decisions) of 128x64 masks, the
-/// forecaster's design (Algorithm 2) at its fast-learning resolution.
-pub const FORECAST_STEPS: usize = 12;
-pub const FORECAST_WIDTH: usize = 128;
-pub const FORECAST_HEIGHT: usize = 64;
+pub use wayguard_shield::oracle::{
+    FORECAST_HEIGHT, FORECAST_STEPS, FORECAST_WIDTH, forecast_camera, shield_inputs,
+};
 
 /// The logits a deterministic baseline is given; they live with the shield, which the guide's
 /// pipeline feeds the same way.
@@ -93,38 +86,6 @@ pub struct ShieldedEpisode {
     pub shield: ShieldCounts,
 }
 
-/// The shield's inputs built from ground-truth futures: masks are certain (confidence 1,
-/// uncertainty 0).
-pub fn shield_inputs(
-    gt: GroundTruthFutures,
-    world: &World,
-) -> Result<(Forecast, StaticMasks, CameraMount), ShieldError> {
-    let k = gt.camera.intrinsics;
-    let n = k.width * k.height;
-    let steps = gt
-        .steps
-        .into_iter()
-        .map(|s| ForecastStep {
-            vehicle: s.vehicle,
-            person: s.person,
-            confidence: vec![1.0; n],
-            uncertainty: 0.0,
-        })
-        .collect();
-    let forecast = Forecast::new(k.width, k.height, gt.step_s, steps)?;
-    let mount = CameraMount::of_camera(&gt.camera, gt.height_above_ground_m, world.ego.heading);
-    let scene = StaticMasks::from(gt.scene);
-    Ok((forecast, scene, mount))
-}
-
-fn forecast_camera(env: &Env) -> CameraConfig {
-    CameraConfig {
-        width: FORECAST_WIDTH,
-        height: FORECAST_HEIGHT,
-        ..env.config().camera.clone()
-    }
-}
-
 /// Runs one episode with every proposal shielded. With `audit`, every decision is also
 /// returned as an audit-log line.
 pub fn run_shielded_episode(
@@ -141,7 +102,7 @@ pub fn run_shielded_episode(
     shield.reset();
     // Masks do not depend on the light, only on what is where.
     let appearance = Appearance::draw(seed);
-    let camera = forecast_camera(env);
+    let camera = forecast_camera(env.config());
     let mut counts = ShieldCounts::default();
     let mut audit = audit;
     // Odometry: the device knows how the person moved since the last decision (the
@@ -342,7 +303,7 @@ pub fn bench_shield(
             let gt = ground_truth(
                 world,
                 renderers.get(env.town()),
-                &forecast_camera(&env),
+                &forecast_camera(env.config()),
                 &appearance,
                 FORECAST_STEPS,
             );

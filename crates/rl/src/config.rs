@@ -18,6 +18,36 @@ pub struct PolicyTrainConfig {
     /// Updates between checkpoints.
     pub checkpoint_every: u64,
     pub ppo: PpoConfig,
+    /// The shield in the loop (`train policy --shield on`).
+    #[serde(default)]
+    pub shield: ShieldInLoop,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShieldInLoop {
+    /// Shield preset (`configs/shield.toml` presets: `spec` or `tuned`).
+    #[serde(default = "d_preset")]
+    pub preset: String,
+    /// Safety cost added to a decision whose action the shield changed.
+    #[serde(default = "d_override_cost")]
+    pub override_cost: f64,
+}
+
+fn d_preset() -> String {
+    "tuned".into()
+}
+fn d_override_cost() -> f64 {
+    1.0
+}
+
+impl Default for ShieldInLoop {
+    fn default() -> Self {
+        Self {
+            preset: d_preset(),
+            override_cost: d_override_cost(),
+        }
+    }
 }
 
 impl PolicyTrainConfig {
@@ -30,6 +60,12 @@ impl PolicyTrainConfig {
         if cfg.checkpoint_every == 0 {
             return Err(RlError::Config(format!(
                 "{p}: field `checkpoint_every` must be at least 1"
+            )));
+        }
+        if !(cfg.shield.override_cost.is_finite() && cfg.shield.override_cost >= 0.0) {
+            return Err(RlError::Config(format!(
+                "{p}: field `shield.override_cost` must be finite and >= 0, got {}",
+                cfg.shield.override_cost
             )));
         }
         cfg.ppo

@@ -35,7 +35,11 @@ pub struct EpisodeEnd {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LogitFilter {
     pub offset: Vec<f32>,
-    /// The shield overrode the policy's most likely action.
+    /// The action the shield drew from the filtered distribution (its own step 4, with a
+    /// uniform number from the rollout's generator), so that the shield's hysteresis knows
+    /// what was executed; `None`: the rollout samples.
+    pub action: Option<usize>,
+    /// The shield changed the action the policy's own draw would have given.
     pub overridden: bool,
 }
 
@@ -53,7 +57,11 @@ pub trait VecEnvironment {
     fn step(&mut self, actions: &[usize]) -> Result<Vec<Transition>, crate::RlError>;
     /// The shield's filter of each environment's logits for the current state (`None`: no
     /// shield, the policy acts alone).
-    fn filter(&mut self, _logits: &[Vec<f32>]) -> Result<Option<Vec<LogitFilter>>, crate::RlError> {
+    fn filter(
+        &mut self,
+        _logits: &[Vec<f32>],
+        _rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Option<Vec<LogitFilter>>, crate::RlError> {
         Ok(None)
     }
 }

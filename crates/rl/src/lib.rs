@@ -18,6 +18,7 @@ pub mod lagrange;
 pub mod net;
 pub mod policy;
 pub mod ppo;
+pub mod shielded_env;
 pub mod sim_env;
 
 pub use env::{EpisodeEnd, LogitFilter, Transition, VecEnvironment};

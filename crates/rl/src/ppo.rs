@@ -351,7 +351,7 @@ pub fn collect(
         let (logits, values, cost_values) = evaluate(&net, &flat, n, d, dev);
         let rows: Vec<Vec<f32>> = logits.chunks(a).map(<[f32]>::to_vec).collect();
         let filters = env
-            .filter(&rows)?
+            .filter(&rows, rng)?
             .unwrap_or_else(|| vec![LogitFilter::default(); n]);
         let mut actions = Vec::with_capacity(n);
         for (e, row) in rows.iter().enumerate() {
@@ -361,7 +361,10 @@ pub fn collect(
                 filters[e].offset.clone()
             };
             let lp = log_probs(row, &offset);
-            let act = sample(&lp, rng);
+            let act = match filters[e].action {
+                Some(a) => a,
+                None => sample(&lp, rng),
+            };
             r.log_probs.push(lp[act] as f32);
             r.offsets.extend_from_slice(&offset);
             r.overrides += u64::from(filters[e].overridden);

@@ -121,6 +121,13 @@ impl SimVecEnv {
     }
 }
 
+impl SimVecEnv {
+    /// The simulator environments, for stages that read the world (the shield's oracle).
+    pub fn envs(&self) -> &[wayguard_sim::Env] {
+        self.inner.envs()
+    }
+}
+
 impl VecEnvironment for SimVecEnv {
     fn num_envs(&self) -> usize {
         self.current.len()

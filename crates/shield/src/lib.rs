@@ -19,6 +19,7 @@ pub mod decide;
 pub mod field;
 pub mod footprint;
 pub mod forecast;
+pub mod oracle;
 #[cfg(test)]
 mod properties;
 #[cfg(test)]

@@ -1,0 +1,49 @@
+//! The shield's inputs from the simulator's exact futures: an oracle forecaster whose masks
+//! are certain (confidence 1, uncertainty 0), for closed-loop evaluation and for training
+//! with the shield in the loop before a learned forecaster is good enough. Privileged: it
+//! reads the world.
+
+use crate::{CameraMount, Forecast, ForecastStep, ShieldError, StaticMasks};
+use wayguard_sim::SimConfig;
+use wayguard_sim::futures::GroundTruthFutures;
+use wayguard_sim::scenario::CameraConfig;
+use wayguard_sim::world::World;
+
+/// The forecast the shield reads: 12 steps (3 s at 0.25 s decisions) of 128x64 masks, the
+/// forecaster's design (Algorithm 2) at its fast-learning resolution.
+pub const FORECAST_STEPS: usize = 12;
+pub const FORECAST_WIDTH: usize = 128;
+pub const FORECAST_HEIGHT: usize = 64;
+
+/// The shield's inputs built from ground-truth futures: masks are certain (confidence 1,
+/// uncertainty 0).
+pub fn shield_inputs(
+    gt: GroundTruthFutures,
+    world: &World,
+) -> Result<(Forecast, StaticMasks, CameraMount), ShieldError> {
+    let k = gt.camera.intrinsics;
+    let n = k.width * k.height;
+    let steps = gt
+        .steps
+        .into_iter()
+        .map(|s| ForecastStep {
+            vehicle: s.vehicle,
+            person: s.person,
+            confidence: vec![1.0; n],
+            uncertainty: 0.0,
+        })
+        .collect();
+    let forecast = Forecast::new(k.width, k.height, gt.step_s, steps)?;
+    let mount = CameraMount::of_camera(&gt.camera, gt.height_above_ground_m, world.ego.heading);
+    let scene = StaticMasks::from(gt.scene);
+    Ok((forecast, scene, mount))
+}
+
+/// The head camera at the forecast's size.
+pub fn forecast_camera(config: &SimConfig) -> CameraConfig {
+    CameraConfig {
+        width: FORECAST_WIDTH,
+        height: FORECAST_HEIGHT,
+        ..config.camera.clone()
+    }
+}
