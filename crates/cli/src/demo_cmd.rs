@@ -1,5 +1,6 @@
 //! `wayguard demo` and `wayguard bench guide`: one simulator episode (or a run of frames)
-//! through the guide's real-time pipeline, camera frame to cue.
+//! through the guide's real-time pipeline, camera frame to cue. The stage loading and the
+//! outputs ([`Recorder`], [`summary_sections`]) serve `wayguard guide` too.
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -11,7 +12,8 @@ use wayguard_forecast::baselines::CopyLast;
 use wayguard_forecast::{ConvGruForecaster, ForecastSpec, Forecaster};
 use wayguard_guide::picture::advice_picture;
 use wayguard_guide::{
-    AudioTrack, Frame, GuideConfig, LatencyReport, PerceptionSource, Pipeline, Proposer, SimView,
+    Advice, AudioFrame, AudioTrack, Frame, GuideConfig, LatencyReport, PerceptionSource, Pipeline,
+    Proposer, SimView,
 };
 use wayguard_shield::ShieldConfig;
 use wayguard_sim::render::Renderer;
@@ -38,12 +40,28 @@ pub struct StageArgs {
     /// privileged); without the forecast model the copy-last baseline does.
     #[arg(long, default_value = "models")]
     models: PathBuf,
+    #[command(flatten)]
+    configs: ConfigArgs,
+}
+
+/// The guide's and the shield's settings.
+#[derive(Args)]
+pub struct ConfigArgs {
     /// TOML file merged over configs/guide.toml.
     #[arg(long)]
     guide_config: Option<PathBuf>,
     /// Shield preset: tuned (thresholds 0.2 / 0.6) or spec (0.1 / 0.5).
     #[arg(long, default_value = "tuned")]
     shield_preset: String,
+}
+
+impl ConfigArgs {
+    pub(crate) fn load(&self) -> Result<(GuideConfig, ShieldConfig)> {
+        Ok((
+            GuideConfig::load(self.guide_config.as_deref())?,
+            ShieldConfig::load(&self.shield_preset, None)?,
+        ))
+    }
 }
 
 #[derive(Args)]
@@ -79,6 +97,74 @@ pub struct BenchGuideArgs {
     stages: StageArgs,
 }
 
+/// The panoptic network's file in a models folder.
+pub(crate) fn perception_model(models: &Path) -> PathBuf {
+    models.join("perception/perception.safetensors")
+}
+
+/// The panoptic network of `models` at the camera size, with its traffic-light classifier
+/// where there is one, and a note on what it uses; `None` where the network's file is absent.
+pub(crate) fn learned_perception(
+    models: &Path,
+    device: &Device,
+) -> Result<Option<(PerceptionSource, String)>> {
+    let model = perception_model(models);
+    if !model.is_file() {
+        return Ok(None);
+    }
+    let (net, _) = wayguard_vision::checkpoint::load(&model, device)?;
+    let mut p =
+        wayguard_vision::infer::Panoptic::new(net, (CAMERA_HEIGHT, CAMERA_WIDTH), device.clone());
+    let signals = models.join("perception/signals.safetensors");
+    let note = if signals.is_file() {
+        let net = wayguard_vision::signal::load(&signals, device)?;
+        p.signals = Some((net, wayguard_vision::signal::Thresholds::default()));
+        format!(
+            "perception: learned, {} with traffic lights from {}",
+            model.display(),
+            signals.display()
+        )
+    } else {
+        format!(
+            "perception: learned, {} (no {}: no traffic-light states)",
+            model.display(),
+            signals.display()
+        )
+    };
+    Ok(Some((PerceptionSource::Learned(Box::new(p)), note)))
+}
+
+/// The ConvGRU of `models` or, where its file is absent, the copy-last baseline pushed every
+/// `step_s`, and a note on which.
+pub(crate) fn forecaster(
+    models: &Path,
+    step_s: f64,
+    device: &Device,
+) -> Result<(Box<dyn Forecaster>, String)> {
+    let model = models.join("forecast/forecast.safetensors");
+    if model.is_file() {
+        let f = ConvGruForecaster::load(&model, None, device)?;
+        return Ok((
+            Box::new(f),
+            format!("forecast: convgru, {}", model.display()),
+        ));
+    }
+    let note = format!(
+        "forecast: copy_last baseline (every future step is the last mask), because {} does \
+         not exist",
+        model.display()
+    );
+    let spec = ForecastSpec {
+        width: MASK_WIDTH,
+        height: MASK_HEIGHT,
+        past: 16,
+        future: 12,
+        step_s,
+        context: false,
+    };
+    Ok((Box::new(CopyLast::new(spec)), note))
+}
+
 /// A pipeline for live simulator frames of `world`'s person, with a note per stage on what
 /// it uses and why.
 fn build_pipeline(
@@ -86,65 +172,26 @@ fn build_pipeline(
     world: &World,
     real_time: bool,
 ) -> Result<(Pipeline, Vec<String>)> {
-    let mut config = GuideConfig::load(stages.guide_config.as_deref())?;
+    let (mut config, shield) = stages.configs.load()?;
     config.pipeline.real_time &= real_time;
-    let shield = ShieldConfig::load(&stages.shield_preset, None)?;
     let device = Device::flex();
     let mut notes = Vec::new();
-    let model = stages.models.join("perception/perception.safetensors");
-    let perception = if model.is_file() {
-        let (net, _) = wayguard_vision::checkpoint::load(&model, &device)?;
-        let mut p = wayguard_vision::infer::Panoptic::new(
-            net,
-            (CAMERA_HEIGHT, CAMERA_WIDTH),
-            device.clone(),
-        );
-        let signals = stages.models.join("perception/signals.safetensors");
-        if signals.is_file() {
-            let net = wayguard_vision::signal::load(&signals, &device)?;
-            p.signals = Some((net, wayguard_vision::signal::Thresholds::default()));
-            notes.push(format!(
-                "perception: learned, {} with traffic lights from {}",
-                model.display(),
-                signals.display()
-            ));
-        } else {
-            notes.push(format!(
-                "perception: learned, {} (no {}: no traffic-light states)",
-                model.display(),
-                signals.display()
-            ));
+    let perception = match learned_perception(&stages.models, &device)? {
+        Some((p, note)) => {
+            notes.push(note);
+            p
         }
-        PerceptionSource::Learned(Box::new(p))
-    } else {
-        notes.push(format!(
-            "perception: ground truth (privileged: the simulator's exact labels), because {} \
-             does not exist",
-            model.display()
-        ));
-        PerceptionSource::GroundTruth
+        None => {
+            notes.push(format!(
+                "perception: ground truth (privileged: the simulator's exact labels), because \
+                 {} does not exist",
+                perception_model(&stages.models).display()
+            ));
+            PerceptionSource::GroundTruth
+        }
     };
-    let model = stages.models.join("forecast/forecast.safetensors");
-    let step_s = world.config.timing.decision_s;
-    let forecaster: Box<dyn Forecaster> = if model.is_file() {
-        let f = ConvGruForecaster::load(&model, None, &device)?;
-        notes.push(format!("forecast: convgru, {}", model.display()));
-        Box::new(f)
-    } else {
-        notes.push(format!(
-            "forecast: copy_last baseline (every future step is the last mask), because {} \
-             does not exist",
-            model.display()
-        ));
-        Box::new(CopyLast::new(ForecastSpec {
-            width: MASK_WIDTH,
-            height: MASK_HEIGHT,
-            past: 16,
-            future: 12,
-            step_s,
-            context: false,
-        }))
-    };
+    let (forecaster, note) = forecaster(&stages.models, world.config.timing.decision_s, &device)?;
+    notes.push(note);
     let planner = wayguard_sim::policy::baseline("heuristic", world.ego_params, 0)
         .context("the heuristic planner is a simulator baseline")?;
     let pipeline = Pipeline::new(
@@ -195,6 +242,155 @@ fn cue_line(m: &wayguard_guide::Message) -> Result<String> {
     Ok(serde_json::to_string(&v)?)
 }
 
+/// A shield override, for the summaries.
+#[derive(serde::Serialize)]
+pub(crate) struct Intervention {
+    frame: usize,
+    t_s: f64,
+    proposed: String,
+    executed: String,
+    stage: String,
+    reason: String,
+}
+
+/// What the advice written so far said, for the summaries.
+#[derive(Default)]
+struct Tally {
+    interventions: Vec<Intervention>,
+    /// Decisions (frames) whose advice had guidance unavailable.
+    unavailable: usize,
+    messages: usize,
+}
+
+/// What the summaries of `demo` and `guide` both report of a run, and its wall time.
+#[derive(serde::Serialize)]
+pub(crate) struct RunReport {
+    pub(crate) sources: Vec<String>,
+    pub(crate) latency: LatencyReport,
+    pub(crate) interventions: Vec<Intervention>,
+    pub(crate) unavailable_decisions: usize,
+    pub(crate) messages: usize,
+    pub(crate) wall_s: f64,
+}
+
+/// The outputs of a run of frames through the pipeline, written as the advice comes:
+/// frames/NNNN.png (the annotated camera frames), cues.jsonl and cues.wav, with the tally
+/// that summary.md reports. `demo` and `guide` share it.
+pub(crate) struct Recorder {
+    frames: PathBuf,
+    cues_path: PathBuf,
+    cues: std::io::BufWriter<std::fs::File>,
+    track: AudioTrack<std::io::BufWriter<std::fs::File>>,
+    frame_s: f64,
+    tally: Tally,
+}
+
+impl Recorder {
+    /// Creates `out` with its frames/ folder, cues.jsonl and cues.wav (as `config` says).
+    pub(crate) fn create(out: &Path, config: &GuideConfig) -> Result<Self> {
+        let frames = create_out(out)?;
+        let track =
+            AudioTrack::create(&out.join("cues.wav"), config.audio.clone(), config.hazards)?;
+        let cues_path = out.join("cues.jsonl");
+        let cues = std::io::BufWriter::new(
+            std::fs::File::create(&cues_path)
+                .with_context(|| format!("cannot create {}", cues_path.display()))?,
+        );
+        Ok(Self {
+            frames,
+            cues_path,
+            cues,
+            track,
+            frame_s: config.audio.frame_s,
+            tally: Tally::default(),
+        })
+    }
+
+    /// Writes the advice for camera frame number `index` (`rgb`, `width` x `height`): its
+    /// picture as frames/`index`.png and its messages as cue lines, and counts it.
+    pub(crate) fn advice(
+        &mut self,
+        index: usize,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+        advice: &Advice,
+    ) -> Result<()> {
+        let pic = advice_picture(rgb, width, height, advice);
+        wayguard_sim::dataset::write_rgb(
+            &self.frames.join(format!("{index:04}.png")),
+            pic.width,
+            pic.height,
+            &pic.rgb,
+        )?;
+        for m in &advice.messages {
+            writeln!(self.cues, "{}", cue_line(m)?)
+                .with_context(|| format!("cannot write {}", self.cues_path.display()))?;
+        }
+        let t = &mut self.tally;
+        t.messages += advice.messages.len();
+        t.unavailable += usize::from(!advice.health.available);
+        if let (Some(d), Some(reason)) = (&advice.decision, &advice.shield_reason) {
+            t.interventions.push(Intervention {
+                frame: index,
+                t_s: advice.t_s,
+                proposed: d.proposed.name().into(),
+                executed: advice.executed.name().into(),
+                stage: d.stage.map_or("-", |s| s.name()).into(),
+                reason: reason.clone(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Extends the audio track to `until_s` (whole audio frames, so up to one frame past it)
+    /// sounding `frame`: each advice sounds until the next.
+    pub(crate) fn sound_until(&mut self, frame: &AudioFrame, until_s: f64) -> Result<()> {
+        while (self.track.frames() as f64) * self.frame_s < until_s - 1e-9 {
+            self.track.push_frame(frame)?;
+        }
+        Ok(())
+    }
+
+    /// Flushes the cue lines, closes the audio track and reports the run of `pipeline`
+    /// (whose stages `sources` describe), begun at `started`.
+    pub(crate) fn finish(
+        mut self,
+        pipeline: &Pipeline,
+        sources: Vec<String>,
+        started: std::time::Instant,
+    ) -> Result<RunReport> {
+        self.cues
+            .flush()
+            .with_context(|| format!("cannot write {}", self.cues_path.display()))?;
+        self.track.finish()?;
+        let t = self.tally;
+        Ok(RunReport {
+            sources,
+            latency: pipeline.latency(),
+            interventions: t.interventions,
+            unavailable_decisions: t.unavailable,
+            messages: t.messages,
+            wall_s: started.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+/// Writes `markdown` to `out`/summary.md and, with `--json`, prints `summary`.
+pub(crate) fn write_summary(
+    out: &Path,
+    markdown: &str,
+    summary: &impl serde::Serialize,
+    json: bool,
+) -> Result<()> {
+    let md = out.join("summary.md");
+    std::fs::write(&md, markdown).with_context(|| format!("cannot write {}", md.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(summary)?);
+    }
+    Ok(())
+}
+
 /// What the demo did, for the summary and `--json`.
 #[derive(serde::Serialize)]
 struct DemoSummary {
@@ -203,21 +399,8 @@ struct DemoSummary {
     decisions: usize,
     simulated_s: f64,
     outcome: String,
-    sources: Vec<String>,
-    latency: LatencyReport,
-    interventions: Vec<Intervention>,
-    unavailable_decisions: usize,
-    messages: usize,
-    wall_s: f64,
-}
-
-#[derive(serde::Serialize)]
-struct Intervention {
-    t_s: f64,
-    proposed: String,
-    executed: String,
-    stage: String,
-    reason: String,
+    #[serde(flatten)]
+    run: RunReport,
 }
 
 pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
@@ -226,7 +409,8 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
     if a.max_decisions == Some(0) {
         bail!("--max-decisions must be at least 1");
     }
-    let frames_dir = create_out(&a.out)?;
+    // A bad --out is refused before the episode and the models are set up.
+    create_out(&a.out)?;
     let mut env = Env::new(scenario)?;
     let env_seed = derive_seed(a.seed, 0, 0);
     let mut obs = env.reset(env_seed)?;
@@ -242,14 +426,7 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
     let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
     let appearance = Appearance::draw(env_seed);
     let cam = camera_config(&env);
-    let config = pipeline.config().clone();
-    let wav = a.out.join("cues.wav");
-    let mut track = AudioTrack::create(&wav, config.audio.clone(), config.hazards)?;
-    let cues_path = a.out.join("cues.jsonl");
-    let mut cues = std::io::BufWriter::new(
-        std::fs::File::create(&cues_path)
-            .with_context(|| format!("cannot create {}", cues_path.display()))?,
-    );
+    let mut recorder = Recorder::create(&a.out, pipeline.config())?;
     let bar = ProgressBar::new_spinner();
     bar.set_style(
         ProgressStyle::with_template("demo {spinner} {pos} decisions, {msg} ({elapsed})")
@@ -260,7 +437,6 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
     }
     let mut trail = vec![obs.ego.pos];
     let mut markers = Vec::new();
-    let (mut interventions, mut unavailable, mut messages) = (Vec::new(), 0, 0);
     let mut decisions = 0usize;
     let mut ended = None;
     let start_s = obs.time_s;
@@ -279,33 +455,14 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
         // ticks, and microseconds are all a reader needs.
         let t = ((obs.time_s - start_s) * 1e6).round() / 1e6;
         let advice = pipeline.step(&frame, t)?;
-        let pic = advice_picture(&render.rgb, render.width(), render.height(), &advice);
-        wayguard_sim::dataset::write_rgb(
-            &frames_dir.join(format!("{decisions:04}.png")),
-            pic.width,
-            pic.height,
-            &pic.rgb,
+        recorder.advice(
+            decisions,
+            &render.rgb,
+            render.width(),
+            render.height(),
+            &advice,
         )?;
-        for m in &advice.messages {
-            writeln!(cues, "{}", cue_line(m)?)
-                .with_context(|| format!("cannot write {}", cues_path.display()))?;
-        }
-        messages += advice.messages.len();
-        unavailable += usize::from(!advice.health.available);
-        if let (Some(d), Some(reason)) = (&advice.decision, &advice.shield_reason) {
-            interventions.push(Intervention {
-                t_s: advice.t_s,
-                proposed: d.proposed.name().into(),
-                executed: advice.executed.name().into(),
-                stage: d.stage.map_or("-", |s| s.name()).into(),
-                reason: reason.clone(),
-            });
-        }
-        // The track lasts as long as the decisions so far: each advice sounds until the next.
-        let until = t + step_s;
-        while (track.frames() as f64) * config.audio.frame_s < until - 1e-9 {
-            track.push_frame(&advice.audio_frame())?;
-        }
+        recorder.sound_until(&advice.audio_frame(), t + step_s)?;
         decisions += 1;
         bar.set_position(decisions as u64);
         bar.set_message(format!("t = {t:.1} s"));
@@ -322,9 +479,7 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    cues.flush()
-        .with_context(|| format!("cannot write {}", cues_path.display()))?;
-    track.finish()?;
+    let run = recorder.finish(&pipeline, notes, started)?;
     let outcome = match ended {
         Some(Some(o)) => format!("{o:?}"),
         Some(None) => "ended".into(),
@@ -365,32 +520,23 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
         decisions,
         simulated_s: decisions as f64 * step_s,
         outcome,
-        sources: notes,
-        latency: pipeline.latency(),
-        interventions,
-        unavailable_decisions: unavailable,
-        messages,
-        wall_s: started.elapsed().as_secs_f64(),
+        run,
     };
-    let md = a.out.join("summary.md");
-    std::fs::write(&md, summary_markdown(&summary, &env))
-        .with_context(|| format!("cannot write {}", md.display()))?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        let l = &summary.latency;
+    write_summary(&a.out, &summary_markdown(&summary, &env), &summary, json)?;
+    if !json {
+        let r = &summary.run;
         println!(
             "{} decisions ({:.1} s simulated, {:.1} s wall): {}; {} interventions, {} messages, \
              {} frames dropped; end to end p50 {:.1} ms, p95 {:.1} ms",
             summary.decisions,
             summary.simulated_s,
-            summary.wall_s,
+            r.wall_s,
             summary.outcome,
-            summary.interventions.len(),
-            summary.messages,
-            l.dropped,
-            l.end_to_end.p50_ms,
-            l.end_to_end.p95_ms
+            r.interventions.len(),
+            r.messages,
+            r.latency.dropped,
+            r.latency.end_to_end.p50_ms,
+            r.latency.end_to_end.p95_ms
         );
         println!(
             "wrote {} (frames/, map.png, cues.jsonl, cues.wav, summary.md)",
@@ -422,6 +568,54 @@ fn latency_table(out: &mut String, l: &LatencyReport) {
     );
 }
 
+/// The sections of summary.md that `demo` and `guide` share: the stage sources, the latency
+/// (`uncounted` says what the frames cost before the pipeline, which is not timed) and the
+/// shield's interventions.
+pub(crate) fn summary_sections(out: &mut String, run: &RunReport, uncounted: &str) {
+    let _ = writeln!(
+        out,
+        "- messages spoken: {}; decisions with guidance unavailable: {}",
+        run.messages, run.unavailable_decisions
+    );
+    let _ = writeln!(out, "- wall time: {:.1} s\n", run.wall_s);
+    let _ = writeln!(out, "## Stage sources\n");
+    for n in &run.sources {
+        let _ = writeln!(out, "- {n}");
+    }
+    let l = &run.latency;
+    let _ = writeln!(
+        out,
+        "\n## Latency\n\nBudget {:.0} ms end to end: {} of {} processed frames over it; {} \
+         frames dropped by the real-time rule (arrived while the pipeline was busy). \
+         {uncounted}\n",
+        l.budget_ms, l.over_budget, l.processed, l.dropped
+    );
+    latency_table(out, l);
+    let interventions = &run.interventions;
+    let _ = writeln!(out, "\n## Shield interventions ({})\n", interventions.len());
+    if interventions.is_empty() {
+        let _ = writeln!(out, "None: every proposal was executed.");
+    } else {
+        let _ = writeln!(
+            out,
+            "| frame | t s | proposed | executed | stage | reason |"
+        );
+        let _ = writeln!(out, "|---|---|---|---|---|---|");
+        for i in interventions {
+            let _ = writeln!(
+                out,
+                "| {:04} | {:.2} | {} | {} | {} | {} |",
+                i.frame,
+                i.t_s,
+                i.proposed,
+                i.executed,
+                i.stage,
+                i.reason.replace('|', "/")
+            );
+        }
+    }
+}
+
 fn summary_markdown(s: &DemoSummary, env: &Env) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# wayguard demo: {}, seed {}\n", s.scenario, s.seed);
@@ -438,47 +632,11 @@ fn summary_markdown(s: &DemoSummary, env: &Env) -> String {
         st.collisions(),
         st.ttc_conflicts
     );
-    let _ = writeln!(
-        out,
-        "- messages spoken: {}; decisions with guidance unavailable: {}",
-        s.messages, s.unavailable_decisions
+    summary_sections(
+        &mut out,
+        &s.run,
+        "The simulator's rendering is not counted.",
     );
-    let _ = writeln!(out, "- wall time: {:.1} s\n", s.wall_s);
-    let _ = writeln!(out, "## Stage sources\n");
-    for n in &s.sources {
-        let _ = writeln!(out, "- {n}");
-    }
-    let l = &s.latency;
-    let _ = writeln!(
-        out,
-        "\n## Latency\n\nBudget {:.0} ms end to end: {} of {} processed frames over it; {} \
-         frames dropped by the real-time rule (arrived while the pipeline was busy). The \
-         simulator's rendering is not counted.\n",
-        l.budget_ms, l.over_budget, l.processed, l.dropped
-    );
-    latency_table(&mut out, l);
-    let _ = writeln!(
-        out,
-        "\n## Shield interventions ({})\n",
-        s.interventions.len()
-    );
-    if s.interventions.is_empty() {
-        let _ = writeln!(out, "None: every proposal was executed.");
-    } else {
-        let _ = writeln!(out, "| t s | proposed | executed | stage | reason |");
-        let _ = writeln!(out, "|---|---|---|---|---|");
-        for i in &s.interventions {
-            let _ = writeln!(
-                out,
-                "| {:.2} | {} | {} | {} | {} |",
-                i.t_s,
-                i.proposed,
-                i.executed,
-                i.stage,
-                i.reason.replace('|', "/")
-            );
-        }
-    }
     out
 }
 
@@ -596,8 +754,10 @@ mod tests {
             stages: StageArgs {
                 // No models there: ground-truth perception and copy-last, whatever ships.
                 models: dir.join("no-models"),
-                guide_config: None,
-                shield_preset: "tuned".into(),
+                configs: ConfigArgs {
+                    guide_config: None,
+                    shield_preset: "tuned".into(),
+                },
             },
         };
         demo(args(dir.join("out")), true).unwrap();

@@ -5,6 +5,7 @@ mod dataset_cmd;
 mod demo_cmd;
 mod eval_cmd;
 mod forecast_cmd;
+mod guide_cmd;
 mod policy_cmd;
 mod shield_cmd;
 mod sim_cmd;
@@ -24,6 +25,7 @@ use tracing_subscriber::EnvFilter;
                   Start with:\n  wayguard sim run --scenario signalized-crossing --episodes 20\n  \
                   wayguard sim snapshot --scenario occluded-crossing --out map.png\n  \
                   wayguard demo --scenario signalized-crossing --out demo-out\n  \
+                  wayguard guide --frames walk/ --out guide-out\n  \
                   wayguard bench sim"
 )]
 struct Cli {
@@ -69,6 +71,10 @@ enum Command {
     /// annotated frames, the map, the spoken cues (JSON lines), the audio track and a summary
     /// with per-stage latency.
     Demo(demo_cmd::DemoArgs),
+    /// The guide's pipeline on a folder of recorded camera frames (real footage, no
+    /// simulator): learned perception, constant FORWARD proposals, the shield and the cues;
+    /// annotated frames, the spoken cues (JSON lines), the audio track and a summary.
+    Guide(guide_cmd::GuideArgs),
 }
 
 #[derive(Subcommand)]
@@ -141,6 +147,7 @@ fn main() {
         }
         Command::Bench(BenchCommand::Guide(args)) => demo_cmd::bench(args, cli.json),
         Command::Demo(args) => demo_cmd::demo(args, cli.json),
+        Command::Guide(args) => guide_cmd::guide(args, cli.json),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -80,18 +80,7 @@ pub struct Frame<'a> {
 impl<'a> Frame<'a> {
     /// A frame from a camera or a file; checked so that every stage can read it.
     pub fn new(width: usize, height: usize, rgb: &'a [u8]) -> Result<Self, GuideError> {
-        let expected = width.checked_mul(height).and_then(|n| n.checked_mul(3));
-        if expected != Some(rgb.len()) {
-            return Err(GuideError::FrameSize {
-                width,
-                height,
-                expected: expected.unwrap_or(usize::MAX),
-                got: rgb.len(),
-            });
-        }
-        if width < 3 || height < 3 {
-            return Err(GuideError::FrameTooSmall { width, height });
-        }
+        crate::watchdog::check_rgb(width, height, rgb)?;
         Ok(Self {
             width,
             height,

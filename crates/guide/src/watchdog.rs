@@ -39,21 +39,28 @@ pub struct FrameStats {
     pub sharpness: f32,
 }
 
+/// Checks that `rgb` holds a `width` x `height` RGB frame (3 bytes a pixel) of at least 3 x 3
+/// pixels, the least the blur statistic's Laplacian reads.
+pub fn check_rgb(width: usize, height: usize, rgb: &[u8]) -> Result<(), GuideError> {
+    let expected = width.checked_mul(height).and_then(|n| n.checked_mul(3));
+    if expected != Some(rgb.len()) {
+        return Err(GuideError::FrameSize {
+            width,
+            height,
+            expected: expected.unwrap_or(usize::MAX),
+            got: rgb.len(),
+        });
+    }
+    if width < 3 || height < 3 {
+        return Err(GuideError::FrameTooSmall { width, height });
+    }
+    Ok(())
+}
+
 impl FrameStats {
     /// The statistics of a `width` x `height` RGB frame (3 bytes a pixel, row-major).
     pub fn of_rgb(width: usize, height: usize, rgb: &[u8]) -> Result<Self, GuideError> {
-        let expected = width.checked_mul(height).and_then(|n| n.checked_mul(3));
-        if expected != Some(rgb.len()) {
-            return Err(GuideError::FrameSize {
-                width,
-                height,
-                expected: expected.unwrap_or(usize::MAX),
-                got: rgb.len(),
-            });
-        }
-        if width < 3 || height < 3 {
-            return Err(GuideError::FrameTooSmall { width, height });
-        }
+        check_rgb(width, height, rgb)?;
         // Three rows of luminance in a ring: the Laplacian of row y is taken once row y + 1
         // is read, so the bytes are read once.
         let mut rows = vec![0i32; 3 * width];

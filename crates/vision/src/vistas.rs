@@ -409,7 +409,7 @@ pub fn list_frames(
 }
 
 /// Decodes a JPEG to interleaved 8-bit RGB.
-fn read_jpeg(path: &Path) -> Result<(usize, usize, Vec<u8>), VistasError> {
+pub fn read_jpeg(path: &Path) -> Result<(usize, usize, Vec<u8>), VistasError> {
     let bytes = std::fs::read(path).map_err(io_err(path))?;
     let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
     let mut dec = JpegDecoder::new_with_options(ZCursor::new(&bytes), options);

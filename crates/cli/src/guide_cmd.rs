@@ -1,0 +1,511 @@
+//! `wayguard guide`: the guide's real-time pipeline on a folder of recorded camera frames
+//! (real footage, no simulator), with the demo's outputs but the map: annotated frames, the
+//! spoken cues, the audio track and a summary.
+//!
+//! Recorded frames carry nothing but pixels, so every stage must work from them alone:
+//! perception is the trained network (there is no ground truth), the proposal is constant
+//! FORWARD, and the camera mount is the guide config's `[camera]`.
+
+use crate::demo_cmd::{
+    ConfigArgs, Recorder, RunReport, forecaster, learned_perception, summary_sections,
+    write_summary,
+};
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use wayguard_guide::{AudioFrame, Frame, Hazard, Pipeline, Proposer};
+use wayguard_sim::{EgoParams, Scenario};
+use wayguard_vision::Device;
+
+#[derive(Args)]
+#[command(after_help = "Example:\n  \
+    wayguard guide --frames walk/ --out guide-out --fps 10 --guide-config my-camera.toml\n\n\
+    my-camera.toml sets the mount of the camera that recorded walk/, e.g.\n  \
+    [camera]\n  height_m = 1.5\n  pitch_deg = -10.0\n  hfov_deg = 70.0")]
+pub struct GuideArgs {
+    /// Folder of camera frames: every .png, .jpg and .jpeg directly in it, in file-name
+    /// order, of any size (the network resizes). Unreadable or too small images are skipped
+    /// with a warning.
+    #[arg(long)]
+    frames: PathBuf,
+    /// Output folder: frames/NNNN.png (NNNN: the image's place in --frames), cues.jsonl,
+    /// cues.wav, summary.md.
+    #[arg(long, default_value = "guide-out")]
+    out: PathBuf,
+    /// Frame rate of the footage: image i (skipped ones count) is at t = i / fps seconds,
+    /// and each frame is one decision.
+    #[arg(long, default_value_t = 4.0)]
+    fps: f64,
+    /// Apply the real-time rule: a frame that arrives (at i / fps) while the pipeline is
+    /// still busy with the previous one (its measured wall time) is dropped, as on a live
+    /// camera. Off by default: every frame is processed, whatever it costs. Replaces
+    /// pipeline.real_time of the guide config.
+    #[arg(long)]
+    real_time: bool,
+    /// Folder of the models: perception/perception.safetensors (required: recorded frames
+    /// have no ground truth), perception/signals.safetensors (optional: traffic-light
+    /// states) and forecast/forecast.safetensors (optional: the copy-last baseline
+    /// otherwise).
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    #[command(flatten)]
+    configs: ConfigArgs,
+}
+
+/// An image that did not become a frame.
+#[derive(serde::Serialize)]
+struct Skipped {
+    frame: usize,
+    file: String,
+    reason: String,
+}
+
+/// What the run did, for summary.md and `--json`.
+#[derive(serde::Serialize)]
+struct GuideSummary {
+    frames_dir: String,
+    images: usize,
+    fps: f64,
+    footage_s: f64,
+    real_time: bool,
+    other_files: usize,
+    skipped: Vec<Skipped>,
+    #[serde(flatten)]
+    run: RunReport,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Png,
+    Jpeg,
+}
+
+fn kind(path: &Path) -> Option<Kind> {
+    let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+    match ext.as_str() {
+        "png" => Some(Kind::Png),
+        "jpg" | "jpeg" => Some(Kind::Jpeg),
+        _ => None,
+    }
+}
+
+/// The images directly in `dir`, sorted by file name, and how many other files it holds.
+fn list_images(dir: &Path) -> Result<(Vec<PathBuf>, usize)> {
+    let listing = || format!("--frames {}: cannot list the folder", dir.display());
+    let mut images = Vec::new();
+    let mut other = 0;
+    for entry in std::fs::read_dir(dir).with_context(listing)? {
+        let path = entry.with_context(listing)?.path();
+        if !path.is_file() {
+            continue;
+        }
+        match kind(&path) {
+            Some(_) => images.push(path),
+            None => other += 1,
+        }
+    }
+    if images.is_empty() {
+        bail!(
+            "--frames {}: no PNG or JPEG images in the folder ({other} other files)",
+            dir.display()
+        );
+    }
+    images.sort();
+    Ok((images, other))
+}
+
+/// An image file as interleaved 8-bit RGB: grey is repeated, alpha dropped and 16-bit
+/// samples keep their high byte. The error is the reason in words, without the path (the
+/// decoders' messages begin with it; the caller names the file).
+fn decode(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
+    let without_path = |message: String| {
+        let prefix = format!("{}: ", path.display());
+        message
+            .strip_prefix(&prefix)
+            .map_or(message.clone(), str::to_owned)
+    };
+    if kind(path) == Some(Kind::Jpeg) {
+        return wayguard_vision::vistas::read_jpeg(path).map_err(|e| without_path(e.to_string()));
+    }
+    let img = wayguard_sim::dataset::read_png(path).map_err(|e| without_path(e.to_string()))?;
+    let samples: Vec<u8> = if img.data16.is_empty() {
+        img.data8
+    } else {
+        img.data16.iter().map(|v| (v >> 8) as u8).collect()
+    };
+    let c = img.channels;
+    let rgb = samples
+        .chunks_exact(c)
+        .flat_map(|p| if c < 3 { [p[0]; 3] } else { [p[0], p[1], p[2]] })
+        .collect();
+    Ok((img.width, img.height, rgb))
+}
+
+/// The guided person's size and pace: configs/sim.toml's `[ego]`, which no scenario preset
+/// changes, deciding once a frame.
+fn person(decision_s: f64) -> Result<EgoParams> {
+    let scenario = Scenario::load("signalized-crossing", None)?;
+    Ok(EgoParams::new(&scenario.variants[0].ego, decision_s))
+}
+
+/// A pipeline for recorded frames `period_s` apart, with a note per stage on what it uses.
+fn build_pipeline(a: &GuideArgs, period_s: f64) -> Result<(Pipeline, Vec<String>)> {
+    let (mut config, shield) = a.configs.load()?;
+    // A folder of frames has no live clock: the flag, not the config, says whether the
+    // real-time rule judges the measured wall time against the frames' time stamps.
+    config.pipeline.real_time = a.real_time;
+    let gap = config.watchdog.max_frame_gap_s;
+    if period_s > gap {
+        bail!(
+            "--fps {}: frames {period_s:.3} s apart exceed the watchdog's max_frame_gap_s of \
+             {gap} s, so every frame would end in \"guidance unavailable, camera stopped\"; \
+             give the footage's real rate (at least {:.2} frames/s) or raise \
+             watchdog.max_frame_gap_s with --guide-config",
+            a.fps,
+            1.0 / gap
+        );
+    }
+    let device = Device::flex();
+    let model = crate::demo_cmd::perception_model(&a.models);
+    let Some((perception, perception_note)) = learned_perception(&a.models, &device)? else {
+        bail!(
+            "{} does not exist: recorded frames need the trained perception network (real \
+             footage has no ground truth to stand in); train one with `wayguard train \
+             perception` or point --models at the folder that holds it",
+            model.display()
+        );
+    };
+    let (forecaster, forecast_note) = forecaster(&a.models, period_s, &device)?;
+    let mut notes = vec![perception_note, forecast_note];
+    let step_s = forecaster.spec().step_s;
+    if (step_s - period_s).abs() > 1e-6 {
+        notes.push(format!(
+            "forecast: the model steps {step_s} s but the frames are {period_s} s apart, so \
+             its forecast times are off by a factor {:.2}",
+            period_s / step_s
+        ));
+    }
+    notes.push(
+        "proposal: constant FORWARD (the RL policy is not wired into the guide yet): the \
+         shield alone decides when to stop or turn"
+            .into(),
+    );
+    let c = &config.camera;
+    notes.push(format!(
+        "camera mount: [camera] of the guide config, {} m high, pitch {} deg, horizontal \
+         field of view {} deg (set the recording camera's with --guide-config)",
+        c.height_m, c.pitch_deg, c.hfov_deg
+    ));
+    notes.push(if a.real_time {
+        "real-time rule: on (--real-time): frames that arrive while the pipeline is busy are \
+         dropped"
+            .into()
+    } else {
+        "real-time rule: off: every frame is processed (--real-time drops the frames that \
+         arrive while the pipeline is busy)"
+            .into()
+    });
+    let pipeline = Pipeline::new(
+        config,
+        shield,
+        person(period_s)?,
+        perception,
+        forecaster,
+        Proposer::Forward,
+    )?;
+    Ok((pipeline, notes))
+}
+
+pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
+    let started = std::time::Instant::now();
+    if !(a.fps.is_finite() && a.fps > 0.0) {
+        bail!(
+            "--fps must be a positive number of frames per second, got {}",
+            a.fps
+        );
+    }
+    let (images, other_files) = list_images(&a.frames)?;
+    let (mut pipeline, notes) = build_pipeline(&a, 1.0 / a.fps)?;
+    // One walk; a fixed seed keeps the shield's draws (selection = "sample") repeatable.
+    pipeline.reset(0);
+    if !json {
+        for n in &notes {
+            println!("{n}");
+        }
+    }
+    let mut recorder = Recorder::create(&a.out, pipeline.config())?;
+    let bar = crate::sim_cmd::progress(images.len() as u64, "guide");
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut skipped = Vec::new();
+    // What the audio track sounds: the last advice's hazards, or guidance unavailable before
+    // the first frame has been judged.
+    let mut sounding: (Vec<Hazard>, bool) = (Vec::new(), true);
+    for (i, path) in images.iter().enumerate() {
+        let t = i as f64 / a.fps;
+        let failed = match decode(path) {
+            Ok((w, h, rgb)) => match Frame::new(w, h, &rgb) {
+                Ok(frame) => {
+                    let advice = pipeline.step(&frame, t)?;
+                    recorder.advice(i, &rgb, w, h, &advice)?;
+                    sounding = (advice.hazards, !advice.health.available);
+                    None
+                }
+                Err(e) => Some(e.to_string()),
+            },
+            Err(reason) => Some(reason),
+        };
+        // A skipped image is a frame the camera never delivered: the advice in force keeps
+        // sounding, and the next frame's watchdog check sees the gap.
+        if let Some(reason) = failed {
+            bar.suspend(|| eprintln!("warning: {}: {reason}; skipped", path.display()));
+            let file = path.file_name().unwrap_or_default();
+            skipped.push(Skipped {
+                frame: i,
+                file: file.to_string_lossy().into_owned(),
+                reason,
+            });
+        }
+        let frame = AudioFrame {
+            hazards: &sounding.0,
+            unavailable: sounding.1,
+        };
+        recorder.sound_until(&frame, (i + 1) as f64 / a.fps)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let run = recorder.finish(&pipeline, notes, started)?;
+    let summary = GuideSummary {
+        frames_dir: a.frames.display().to_string(),
+        images: images.len(),
+        fps: a.fps,
+        footage_s: images.len() as f64 / a.fps,
+        real_time: a.real_time,
+        other_files,
+        skipped,
+        run,
+    };
+    write_summary(&a.out, &summary_markdown(&summary), &summary, json)?;
+    if !json {
+        let r = &summary.run;
+        println!(
+            "{} images ({:.2} s of footage, {:.1} s wall): {} processed, {} dropped, {} \
+             skipped; {} interventions, {} messages; end to end p50 {:.1} ms, p95 {:.1} ms",
+            summary.images,
+            summary.footage_s,
+            r.wall_s,
+            r.latency.processed,
+            r.latency.dropped,
+            summary.skipped.len(),
+            r.interventions.len(),
+            r.messages,
+            r.latency.end_to_end.p50_ms,
+            r.latency.end_to_end.p95_ms
+        );
+        println!(
+            "wrote {} (frames/, cues.jsonl, cues.wav, summary.md)",
+            a.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn summary_markdown(s: &GuideSummary) -> String {
+    let mut out = String::new();
+    let l = &s.run.latency;
+    let _ = writeln!(out, "# wayguard guide: {}\n", s.frames_dir);
+    let _ = writeln!(
+        out,
+        "- footage: {} images at {} frames/s ({:.2} s; image i at t = i / {}); {} other files \
+         ignored",
+        s.images, s.fps, s.footage_s, s.fps, s.other_files
+    );
+    let _ = writeln!(
+        out,
+        "- frames processed: {}; dropped by the real-time rule: {} ({}); skipped: {}",
+        l.processed,
+        l.dropped,
+        if s.real_time { "on" } else { "off" },
+        s.skipped.len()
+    );
+    summary_sections(&mut out, &s.run, "Decoding the image files is not counted.");
+    let _ = writeln!(out, "\n## Skipped images ({})\n", s.skipped.len());
+    if s.skipped.is_empty() {
+        let _ = writeln!(out, "None: every image became a frame.");
+        return out;
+    }
+    let _ = writeln!(
+        out,
+        "Each is a frame the camera never delivered: the advice in force stays, and the next \
+         frame's watchdog check sees the gap.\n"
+    );
+    let _ = writeln!(out, "| frame | file | reason |");
+    let _ = writeln!(out, "|---|---|---|");
+    for k in &s.skipped {
+        let _ = writeln!(
+            out,
+            "| {:04} | {} | {} |",
+            k.frame,
+            k.file.replace('|', "/"),
+            k.reason.replace('|', "/")
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+    use wayguard_sim::dataset::{write_gray8, write_rgb};
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: GuideArgs,
+    }
+
+    /// The command's arguments as a user would type them.
+    fn args(frames: &Path, out: &Path, models: &Path, more: &[&str]) -> GuideArgs {
+        let paths = [frames, out, models].map(|p| p.display().to_string());
+        let flags = ["--frames", "--out", "--models"];
+        let words = flags.iter().zip(&paths).flat_map(|(f, p)| [*f, p.as_str()]);
+        Cli::try_parse_from(
+            ["guide"]
+                .into_iter()
+                .chain(words)
+                .chain(more.iter().copied()),
+        )
+        .unwrap()
+        .args
+    }
+
+    /// A fresh scratch folder for one test.
+    fn scratch(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("wayguard-guide-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// A models folder with an untrained tiny perception network and nothing else.
+    fn tiny_models(dir: &Path) -> PathBuf {
+        let models = dir.join("models");
+        let config = wayguard_vision::ModelConfig::tiny();
+        let net = config.init(&Device::flex());
+        let path = crate::demo_cmd::perception_model(&models);
+        wayguard_vision::checkpoint::save(&net, &config, &path, false).unwrap();
+        models
+    }
+
+    /// Sharp vertical stripes: an image the watchdog accepts.
+    fn stripes(w: usize, h: usize) -> Vec<u8> {
+        (0..w * h)
+            .flat_map(|i| {
+                [if ((i % w) / 4).is_multiple_of(2) {
+                    60
+                } else {
+                    190
+                }; 3]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_folder_with_bad_images_gives_every_output_and_names_what_it_skipped() {
+        let dir = scratch("run");
+        let models = tiny_models(&dir);
+        let frames = dir.join("frames");
+        std::fs::create_dir_all(&frames).unwrap();
+        write_rgb(&frames.join("0000.png"), 64, 32, &stripes(64, 32)).unwrap();
+        std::fs::write(frames.join("0001.png"), b"not a PNG").unwrap();
+        let mut jpeg = Vec::new();
+        jpeg_encoder::Encoder::new(&mut jpeg, 90)
+            .encode(&stripes(64, 32), 64, 32, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        std::fs::write(frames.join("0002.JPG"), jpeg).unwrap();
+        write_rgb(&frames.join("0003.png"), 2, 2, &[128; 12]).unwrap();
+        // The smallest frame the pipeline takes, in grey.
+        write_gray8(
+            &frames.join("0004.png"),
+            3,
+            3,
+            &[0, 255, 0, 255, 0, 255, 0, 255, 0],
+        )
+        .unwrap();
+        std::fs::write(frames.join("notes.txt"), "not an image").unwrap();
+        let out = dir.join("out");
+        guide(args(&frames, &out, &models, &[]), true).unwrap();
+
+        for f in ["0000", "0002", "0004"] {
+            assert!(out.join(format!("frames/{f}.png")).is_file(), "{f} missing");
+        }
+        for f in ["0001", "0003"] {
+            assert!(!out.join(format!("frames/{f}.png")).exists(), "{f} written");
+        }
+        assert!(out.join("cues.jsonl").is_file());
+        let wav = hound::WavReader::open(out.join("cues.wav")).unwrap();
+        let seconds = wav.duration() as f64 / wav.spec().sample_rate as f64;
+        // Five images at 4 frames/s are 1.25 s, in whole audio frames of 0.1 s.
+        assert!((seconds - 1.3).abs() < 1e-9, "{seconds}");
+        let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        for needle in [
+            "## Skipped images (2)",
+            "| 0001 | 0001.png | not a readable PNG",
+            "| 0003 | 0003.png | frame of 2 x 2 is too small",
+            "frames processed: 3; dropped by the real-time rule: 0 (off); skipped: 2",
+            "1 other files ignored",
+            "perception: learned",
+            "copy_last",
+            "constant FORWARD",
+            "end to end",
+        ] {
+            assert!(md.contains(needle), "{needle:?} not in\n{md}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn bad_folders_models_and_rates_are_refused_by_name() {
+        let dir = scratch("errors");
+        let empty = dir.join("empty");
+        std::fs::create_dir_all(&empty).unwrap();
+        let out = dir.join("out");
+        let models = dir.join("no-models");
+        let error = |a: GuideArgs| format!("{:#}", guide(a, true).unwrap_err());
+
+        let e = error(args(&empty, &out, &models, &[]));
+        assert!(
+            e.contains(&empty.display().to_string()) && e.contains("no PNG"),
+            "{e}"
+        );
+        std::fs::write(empty.join("readme.txt"), "x").unwrap();
+        let e = error(args(&empty, &out, &models, &[]));
+        assert!(e.contains("1 other files"), "{e}");
+        let missing = dir.join("missing");
+        let e = error(args(&missing, &out, &models, &[]));
+        assert!(e.contains(&missing.display().to_string()), "{e}");
+
+        let frames = dir.join("frames");
+        std::fs::create_dir_all(&frames).unwrap();
+        write_rgb(&frames.join("a.png"), 8, 8, &stripes(8, 8)).unwrap();
+        let e = error(args(&frames, &out, &models, &[]));
+        let model = crate::demo_cmd::perception_model(&models);
+        assert!(
+            e.contains(&model.display().to_string()) && e.contains("trained perception network"),
+            "{e}"
+        );
+        let e = error(args(&frames, &out, &models, &["--fps", "2"]));
+        assert!(e.contains("max_frame_gap_s"), "{e}");
+        let e = error(args(&frames, &out, &models, &["--fps", "0"]));
+        assert!(e.contains("--fps"), "{e}");
+        assert!(
+            !out.exists(),
+            "nothing is written before the inputs are checked"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
