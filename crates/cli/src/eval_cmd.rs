@@ -32,6 +32,14 @@ pub enum EvalCommand {
         --data ~/.cache/wayguard/data/forecast/test --out eval-forecast"
     )]
     Forecast(crate::forecast_cmd::EvalForecastArgs),
+    /// Policies with and without the action shield at deployment on the same evaluation
+    /// episodes: success, collision episodes (Wilson 95 % intervals), collisions, cost,
+    /// reward, interventions and agreement (the reference's table 5.7).
+    #[command(after_help = "Example:
+  wayguard eval ablation --policy heuristic=heuristic \
+    --policy ppo-lag=~/.cache/wayguard/runs/policy-ppo-lag/policy.safetensors \
+    --scenario mixed --episodes 200 --seed 1 --out results/ablation.md")]
+    Ablation(crate::policy_cmd::AblationArgs),
 }
 
 #[derive(Args)]
@@ -61,6 +69,7 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
         EvalCommand::Panoptic(args) => panoptic(args, json),
         EvalCommand::Perception(args) => crate::vision_cmd::eval_perception(args, json),
         EvalCommand::Forecast(args) => crate::forecast_cmd::eval_forecast(args, json),
+        EvalCommand::Ablation(args) => crate::policy_cmd::ablation(args, json),
     }
 }
 

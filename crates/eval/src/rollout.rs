@@ -31,10 +31,12 @@ pub enum PolicySource {
 }
 
 impl PolicySource {
-    /// A baseline name, or a path ending in `.safetensors` (a `wayguard train policy` file).
+    /// A baseline name, or a path ending in `.safetensors` (a `wayguard train policy` file;
+    /// a leading `~/` is the home directory).
     pub fn parse(text: &str) -> Result<Self, RolloutError> {
         if text.ends_with(".safetensors") {
-            let (net, _) = wayguard_rl::policy::load(std::path::Path::new(text), &burn_device())?;
+            let path = wayguard_vision::train::expand_home(std::path::Path::new(text));
+            let (net, _) = wayguard_rl::policy::load(&path, &burn_device())?;
             return Ok(Self::Learned {
                 path: text.to_owned(),
                 net,
