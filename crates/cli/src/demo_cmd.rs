@@ -40,6 +40,11 @@ pub struct StageArgs {
     /// privileged); without the forecast model the copy-last baseline does.
     #[arg(long, default_value = "models")]
     models: PathBuf,
+    /// The proposal the shield judges: a simulator baseline (heuristic: the classical planner)
+    /// or a trained policy file (`wayguard train policy`), whose logits the shield reads. Both
+    /// read the simulator's state (privileged).
+    #[arg(long, default_value = "heuristic")]
+    policy: String,
     #[command(flatten)]
     configs: ConfigArgs,
 }
@@ -192,8 +197,8 @@ fn build_pipeline(
     };
     let (forecaster, note) = forecaster(&stages.models, world.config.timing.decision_s, &device)?;
     notes.push(note);
-    let planner = wayguard_sim::policy::baseline("heuristic", world.ego_params, 0)
-        .context("the heuristic planner is a simulator baseline")?;
+    let planner =
+        wayguard_eval::rollout::PolicySource::parse(&stages.policy)?.make(world.ego_params);
     let pipeline = Pipeline::new(
         config,
         shield,

@@ -131,12 +131,15 @@ impl PerceptionSource {
     }
 }
 
-/// Where the four logits the shield judges come from. The RL policy does not exist yet; until
-/// it does, these deterministic proposers stand in, each given the logits of
-/// [`baseline_logits`].
+/// Where the four logits the shield judges come from: a policy's own logits, or, for a
+/// deterministic proposer, [`baseline_logits`] of its choice. The trained policies read the
+/// simulator's vector state, so recorded frames get the constant FORWARD until an image
+/// policy exists.
 pub enum Proposer {
     /// A simulator baseline (`wayguard_sim::policy::baseline`, the heuristic planner in the
-    /// demo): privileged, it reads the world's exact state; live simulator frames only.
+    /// demo) or a trained policy on the simulator's vector state: privileged, it reads the
+    /// world's exact state; live simulator frames only. A policy with logits gives them to the
+    /// shield and is told the executed action.
     Planner(Box<dyn EgoPolicy>),
     /// FORWARD every frame, for recorded frames where nothing else can propose: the shield
     /// alone then decides when to stop or turn.
@@ -146,12 +149,16 @@ pub enum Proposer {
 impl Proposer {
     pub fn describe(&self) -> String {
         match self {
+            Proposer::Planner(p) if p.name() == "learned" => {
+                "trained policy on the simulator's vector state (privileged: reads the simulator's world)"
+                    .into()
+            }
             Proposer::Planner(p) => format!(
-                "{} planner (privileged: reads the simulator's world; the RL policy does not exist yet)",
+                "{} planner (privileged: reads the simulator's world; no trained policy is shipped yet)",
                 p.name()
             ),
             Proposer::Forward => {
-                "constant FORWARD (the RL policy does not exist yet; the shield decides)".into()
+                "constant FORWARD (no policy reads camera images yet; the shield decides)".into()
             }
         }
     }
@@ -347,6 +354,20 @@ pub struct Pipeline {
     /// The person's pose at the last processed live frame (odometry for the shield).
     previous_pose: Option<Pose>,
     log: LatencyLog,
+}
+
+/// The action with the largest logit (the first on ties, in FORWARD, LEFT, RIGHT, STOP order).
+fn argmax(logits: &[f64; 4]) -> Action {
+    Action::ALL
+        .into_iter()
+        .fold((Action::Stop, f64::NEG_INFINITY), |best, a| {
+            if logits[a.index()] > best.1 {
+                (a, logits[a.index()])
+            } else {
+                best
+            }
+        })
+        .0
 }
 
 fn ms(since: Instant) -> f64 {
@@ -626,12 +647,20 @@ impl Pipeline {
         times.ms[4] = Some(ms(s));
 
         let s = Instant::now();
-        let proposed = match (&mut self.proposer, &frame.sim) {
-            (Proposer::Planner(p), Some(v)) => p.act(v.observation, &v.world.town),
+        // A learned policy gives its logits; a deterministic one its choice, which the shield
+        // reads as `baseline_logits`.
+        let (proposed, logits) = match (&mut self.proposer, &frame.sim) {
+            (Proposer::Planner(p), Some(v)) => match p.logits(v.observation, &v.world.town) {
+                Some(l) => (argmax(&l), l),
+                None => {
+                    let a = p.act(v.observation, &v.world.town);
+                    (a, baseline_logits(a))
+                }
+            },
             (Proposer::Planner(_), None) => {
                 return Err("the simulator's planner needs a simulator frame".into());
             }
-            (Proposer::Forward, _) => Action::Forward,
+            (Proposer::Forward, _) => (Action::Forward, baseline_logits(Action::Forward)),
         };
         times.ms[5] = Some(ms(s));
 
@@ -640,7 +669,7 @@ impl Pipeline {
         let decision = self
             .shield
             .decide(&DecisionInput {
-                logits: baseline_logits(proposed),
+                logits,
                 forecast: &forecast,
                 scene: &scene,
                 camera: mount,
@@ -649,6 +678,9 @@ impl Pipeline {
                 motion,
             })
             .map_err(|e| format!("shield: {e}"))?;
+        if let Proposer::Planner(p) = &mut self.proposer {
+            p.executed(decision.executed);
+        }
         let projector = GroundProjector::new(&mount).map_err(|e| format!("camera mount: {e}"))?;
         times.ms[6] = Some(ms(s));
         Ok(Outputs {
