@@ -759,6 +759,7 @@ mod tests {
             stages: StageArgs {
                 // No models there: ground-truth perception and copy-last, whatever ships.
                 models: dir.join("no-models"),
+                policy: "heuristic".into(),
                 configs: ConfigArgs {
                     guide_config: None,
                     shield_preset: "tuned".into(),
