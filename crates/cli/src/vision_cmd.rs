@@ -364,7 +364,9 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
             .chunks_exact(img.channels)
             .flat_map(|p| [p[0], p[1], p[2]])
             .collect();
-        let frame = model.infer(&rgb, img.width, img.height);
+        let frame = model
+            .infer(&rgb, img.width, img.height)
+            .with_context(|| path.display().to_string())?;
         let stem = path
             .file_stem()
             .and_then(|s| s.to_str())

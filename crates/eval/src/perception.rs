@@ -28,6 +28,8 @@ pub enum PerceptionEvalError {
         frame: String,
         source: PanopticError,
     },
+    #[error("{frame}: {message}")]
+    Network { frame: String, message: String },
 }
 
 /// Scores `model` on every frame of `split` under `root` (or the first `limit`), at each
@@ -53,7 +55,13 @@ pub fn evaluate(
         let sample = dataset::load(dir, name)?;
         let (w, h) = (sample.width, sample.height);
         let gt_train: Vec<u8> = sample.labels.iter().map(|&l| table[l as usize]).collect();
-        let frame = model.infer(&sample.rgb, w, h);
+        let frame =
+            model
+                .infer(&sample.rgb, w, h)
+                .map_err(|e| PerceptionEvalError::Network {
+                    frame: name.stem(),
+                    message: e.to_string(),
+                })?;
         let wrap = |source| PerceptionEvalError::Panoptic {
             frame: name.stem(),
             source,

@@ -132,7 +132,12 @@ fn build_one(
             message: e.to_string(),
         })?;
         if t < spec.past {
-            let f = model.infer(&s.rgb, s.width, s.height);
+            let f = model
+                .infer(&s.rgb, s.width, s.height)
+                .map_err(|e| ForecastError::Data {
+                    path: name.image(spec.root).display().to_string(),
+                    message: e.to_string(),
+                })?;
             let d = dynamic_from_panoptic(&f);
             masks.extend(resize_planes(&d, DYNAMIC_CHANNELS, f.width, f.height, w, h));
             let c = context_from_train_ids(&f.semantic, f.width, f.height);

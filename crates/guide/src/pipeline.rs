@@ -600,7 +600,9 @@ impl Pipeline {
         let (w, h) = (frame.width, frame.height);
         let s = Instant::now();
         let (panoptic, confidence) = match (&self.perception, &frame.sim) {
-            (PerceptionSource::Learned(p), _) => p.infer_with_confidence(frame.rgb, w, h),
+            (PerceptionSource::Learned(p), _) => p
+                .infer_with_confidence(frame.rgb, w, h)
+                .map_err(|e| format!("perception: {e}"))?,
             (PerceptionSource::GroundTruth, Some(v)) => {
                 (scene::ground_truth_panoptic(v.render), 1.0)
             }

@@ -95,6 +95,8 @@ pub struct Panoptic {
     pub post: crate::postprocess::PostConfig,
     pub offset_scale: f32,
     pub device: Device,
+    /// The same network in ONNX Runtime ([`Panoptic::with_runtime`]); `None`: flex runs it.
+    onnx: Option<crate::onnx_runtime::OnnxNet>,
 }
 
 impl Panoptic {
@@ -106,11 +108,43 @@ impl Panoptic {
             post: crate::postprocess::PostConfig::default(),
             offset_scale: crate::loss::LossConfig::default().offset_scale as f32,
             device,
+            onnx: None,
         }
     }
 
-    /// The raw network output at the network input size.
-    pub fn raw(&self, rgb: &[u8], width: usize, height: usize) -> RawOutput {
+    /// Runs the network on `runtime` from now on; for ONNX Runtime the loaded network is
+    /// exported in memory at the input size and opened with `threads` intra-op threads (0: one
+    /// per core). Fails where ONNX Runtime cannot be loaded, naming what to install.
+    pub fn with_runtime(
+        mut self,
+        runtime: crate::onnx_runtime::Runtime,
+        threads: usize,
+    ) -> anyhow::Result<Self> {
+        self.onnx = match runtime {
+            crate::onnx_runtime::Runtime::Flex => None,
+            crate::onnx_runtime::Runtime::Onnx => {
+                let (h, w) = self.input;
+                Some(crate::onnx_runtime::OnnxNet::new(
+                    self.net.clone(),
+                    h,
+                    w,
+                    threads,
+                )?)
+            }
+        };
+        Ok(self)
+    }
+
+    /// The engine that runs the network.
+    pub fn runtime(&self) -> crate::onnx_runtime::Runtime {
+        match self.onnx {
+            Some(_) => crate::onnx_runtime::Runtime::Onnx,
+            None => crate::onnx_runtime::Runtime::Flex,
+        }
+    }
+
+    /// The raw network output at the network input size; only ONNX Runtime can fail.
+    pub fn raw(&self, rgb: &[u8], width: usize, height: usize) -> anyhow::Result<RawOutput> {
         let (h, w) = self.input;
         let resized = if (width, height) == (w, h) {
             normalise(rgb, w, h)
@@ -125,9 +159,14 @@ impl Panoptic {
             }
             out
         };
-        run_batch(&self.net, &[resized], w, h, self.offset_scale, &self.device)
-            .pop()
-            .expect("one image in, one out")
+        if let Some(onnx) = &self.onnx {
+            return onnx.run(&resized, self.offset_scale);
+        }
+        Ok(
+            run_batch(&self.net, &[resized], w, h, self.offset_scale, &self.device)
+                .pop()
+                .expect("one image in, one out"),
+        )
     }
 
     /// Panoptic frame at the image's own size.
@@ -136,8 +175,8 @@ impl Panoptic {
         rgb: &[u8],
         width: usize,
         height: usize,
-    ) -> crate::postprocess::PanopticFrame {
-        self.infer_with_confidence(rgb, width, height).0
+    ) -> anyhow::Result<crate::postprocess::PanopticFrame> {
+        Ok(self.infer_with_confidence(rgb, width, height)?.0)
     }
 
     /// [`Panoptic::infer`] and the mean semantic confidence (softmax probability of the
@@ -147,8 +186,8 @@ impl Panoptic {
         rgb: &[u8],
         width: usize,
         height: usize,
-    ) -> (crate::postprocess::PanopticFrame, f32) {
-        let raw = self.raw(rgb, width, height);
+    ) -> anyhow::Result<(crate::postprocess::PanopticFrame, f32)> {
+        let raw = self.raw(rgb, width, height)?;
         let confidence = (raw
             .semantic_confidence
             .iter()
@@ -171,7 +210,7 @@ impl Panoptic {
                 &self.device,
             );
         }
-        (f, confidence)
+        Ok((f, confidence))
     }
 
     fn resized(

@@ -13,6 +13,7 @@ pub mod infer;
 pub mod loss;
 pub mod model;
 pub mod onnx;
+pub mod onnx_runtime;
 pub mod overlay;
 pub mod postprocess;
 pub mod signal;
