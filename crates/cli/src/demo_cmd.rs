@@ -58,6 +58,11 @@ pub struct ConfigArgs {
     /// Shield preset: tuned (thresholds 0.2 / 0.6) or spec (0.1 / 0.5).
     #[arg(long, default_value = "tuned")]
     shield_preset: String,
+    /// Engine that runs the perception network: flex (burn, pure Rust) or onnx (the same
+    /// network exported in memory and run by ONNX Runtime, loaded from ORT_DYLIB_PATH or a
+    /// pip-installed onnxruntime; several times faster on a CPU).
+    #[arg(long, default_value = "flex")]
+    pub(crate) runtime: wayguard_vision::onnx_runtime::Runtime,
 }
 
 impl ConfigArgs {
@@ -111,6 +116,7 @@ pub(crate) fn perception_model(models: &Path) -> PathBuf {
 /// where there is one, and a note on what it uses; `None` where the network's file is absent.
 pub(crate) fn learned_perception(
     models: &Path,
+    runtime: wayguard_vision::onnx_runtime::Runtime,
     device: &Device,
 ) -> Result<Option<(PerceptionSource, String)>> {
     let model = perception_model(models);
@@ -119,20 +125,24 @@ pub(crate) fn learned_perception(
     }
     let (net, _) = wayguard_vision::checkpoint::load(&model, device)?;
     let mut p =
-        wayguard_vision::infer::Panoptic::new(net, (CAMERA_HEIGHT, CAMERA_WIDTH), device.clone());
+        wayguard_vision::infer::Panoptic::new(net, (CAMERA_HEIGHT, CAMERA_WIDTH), device.clone())
+            .with_runtime(runtime, 0)
+            .with_context(|| format!("{}: --runtime {}", model.display(), runtime.name()))?;
     let signals = models.join("perception/signals.safetensors");
     let note = if signals.is_file() {
         let net = wayguard_vision::signal::load(&signals, device)?;
         p.signals = Some((net, wayguard_vision::signal::Thresholds::default()));
         format!(
-            "perception: learned, {} with traffic lights from {}",
+            "perception: learned, {} on {} with traffic lights from {}",
             model.display(),
+            runtime.name(),
             signals.display()
         )
     } else {
         format!(
-            "perception: learned, {} (no {}: no traffic-light states)",
+            "perception: learned, {} on {} (no {}: no traffic-light states)",
             model.display(),
+            runtime.name(),
             signals.display()
         )
     };
@@ -181,7 +191,7 @@ fn build_pipeline(
     config.pipeline.real_time &= real_time;
     let device = Device::flex();
     let mut notes = Vec::new();
-    let perception = match learned_perception(&stages.models, &device)? {
+    let perception = match learned_perception(&stages.models, stages.configs.runtime, &device)? {
         Some((p, note)) => {
             notes.push(note);
             p
@@ -236,15 +246,20 @@ fn create_out(dir: &Path) -> Result<PathBuf> {
     Ok(frames)
 }
 
-/// One line of cues.jsonl: the message with the haptic patterns it plays.
-fn cue_line(m: &wayguard_guide::Message) -> Result<String> {
+/// A message as JSON with the haptic patterns it plays (`haptics`).
+pub(crate) fn message_json(m: &wayguard_guide::Message) -> Result<serde_json::Value> {
     let mut v = serde_json::to_value(m)?;
     let patterns: Vec<&str> = wayguard_guide::haptics::for_message(m)
         .iter()
         .map(|h| h.pattern.name)
         .collect();
     v["haptics"] = serde_json::json!(patterns);
-    Ok(serde_json::to_string(&v)?)
+    Ok(v)
+}
+
+/// One line of cues.jsonl: the message with the haptic patterns it plays.
+fn cue_line(m: &wayguard_guide::Message) -> Result<String> {
+    Ok(serde_json::to_string(&message_json(m)?)?)
 }
 
 /// A shield override, for the summaries.
@@ -763,6 +778,7 @@ mod tests {
                 configs: ConfigArgs {
                     guide_config: None,
                     shield_preset: "tuned".into(),
+                    runtime: wayguard_vision::onnx_runtime::Runtime::Flex,
                 },
             },
         };

@@ -19,16 +19,26 @@ use wayguard_sim::{EgoParams, Scenario};
 use wayguard_vision::Device;
 
 #[derive(Args)]
-#[command(after_help = "Example:\n  \
-    wayguard guide --frames walk/ --out guide-out --fps 10 --guide-config my-camera.toml\n\n\
+#[command(after_help = "Examples:\n  \
+    wayguard guide --frames walk/ --out guide-out --fps 10 --guide-config my-camera.toml\n  \
+    ffmpeg -i walk.mp4 -f rawvideo -pix_fmt rgb24 -s 512x260 - | \\\n    \
+    wayguard guide --stdin 512x260 --fps 25 > advice.jsonl\n\n\
     my-camera.toml sets the mount of the camera that recorded walk/, e.g.\n  \
     [camera]\n  height_m = 1.5\n  pitch_deg = -10.0\n  hfov_deg = 70.0")]
 pub struct GuideArgs {
     /// Folder of camera frames: every .png, .jpg and .jpeg directly in it, in file-name
     /// order, of any size (the network resizes). Unreadable or too small images are skipped
     /// with a warning.
-    #[arg(long)]
-    frames: PathBuf,
+    #[arg(long, required_unless_present = "stdin", conflicts_with = "stdin")]
+    frames: Option<PathBuf>,
+    /// Read raw frames from standard input instead, for embedding in another program: each
+    /// frame WIDTHxHEIGHT interleaved 8-bit RGB (width * height * 3 bytes, no header), until
+    /// end of input. One JSON line of advice per frame goes to standard output (frame, t_s,
+    /// executed, proposed, shield_reason, available, reason, messages with their haptic
+    /// patterns), written by a separate thread so that a slow reader never stalls the loop;
+    /// notes and the closing summary go to standard error; nothing is written to --out.
+    #[arg(long, value_name = "WIDTHxHEIGHT")]
+    stdin: Option<String>,
     /// Output folder: frames/NNNN.png (NNNN: the image's place in --frames), cues.jsonl,
     /// cues.wav, summary.md.
     #[arg(long, default_value = "guide-out")]
@@ -168,7 +178,9 @@ fn build_pipeline(a: &GuideArgs, period_s: f64) -> Result<(Pipeline, Vec<String>
     }
     let device = Device::flex();
     let model = crate::demo_cmd::perception_model(&a.models);
-    let Some((perception, perception_note)) = learned_perception(&a.models, &device)? else {
+    let Some((perception, perception_note)) =
+        learned_perception(&a.models, a.configs.runtime, &device)?
+    else {
         bail!(
             "{} does not exist: recorded frames need the trained perception network (real \
              footage has no ground truth to stand in); train one with `wayguard train \
@@ -225,7 +237,12 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
             a.fps
         );
     }
-    let (images, other_files) = list_images(&a.frames)?;
+    let frames_dir = match (&a.frames, &a.stdin) {
+        (_, Some(size)) => return guide_stdin(&a, size),
+        (Some(dir), None) => dir,
+        (None, None) => bail!("give --frames DIR or --stdin WIDTHxHEIGHT"),
+    };
+    let (images, other_files) = list_images(frames_dir)?;
     let (mut pipeline, notes) = build_pipeline(&a, 1.0 / a.fps)?;
     // One walk; a fixed seed keeps the shield's draws (selection = "sample") repeatable.
     pipeline.reset(0);
@@ -278,7 +295,7 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
     bar.finish_and_clear();
     let run = recorder.finish(&pipeline, notes, started)?;
     let summary = GuideSummary {
-        frames_dir: a.frames.display().to_string(),
+        frames_dir: frames_dir.display().to_string(),
         images: images.len(),
         fps: a.fps,
         footage_s: images.len() as f64 / a.fps,
@@ -310,6 +327,119 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// One line of `--stdin`'s advice stream.
+#[derive(serde::Serialize)]
+struct AdviceLine {
+    frame: usize,
+    t_s: f64,
+    dropped: bool,
+    executed: wayguard_sim::Action,
+    proposed: Option<wayguard_sim::Action>,
+    shield_reason: Option<String>,
+    available: bool,
+    reason: String,
+    messages: Vec<serde_json::Value>,
+}
+
+impl AdviceLine {
+    fn new(frame: usize, advice: &wayguard_guide::Advice) -> Result<Self> {
+        let messages = advice
+            .messages
+            .iter()
+            .map(crate::demo_cmd::message_json)
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            frame,
+            t_s: advice.t_s,
+            dropped: advice.dropped,
+            executed: advice.executed,
+            proposed: advice.proposed,
+            shield_reason: advice.shield_reason.clone(),
+            available: advice.health.available,
+            reason: advice.health.reason.clone(),
+            messages,
+        })
+    }
+}
+
+/// Reads exactly one frame into `buf`: `Ok(false)` at a clean end of input, an error for a
+/// frame cut short (the bytes it had are named).
+fn read_frame(input: &mut impl std::io::Read, buf: &mut [u8], index: usize) -> Result<bool> {
+    let mut filled = 0;
+    while filled < buf.len() {
+        match input.read(&mut buf[filled..]) {
+            Ok(0) if filled == 0 => return Ok(false),
+            Ok(0) => bail!(
+                "--stdin: frame {index} cut short at end of input: {filled} of {} bytes",
+                buf.len()
+            ),
+            Ok(n) => filled += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e).context("--stdin: cannot read"),
+        }
+    }
+    Ok(true)
+}
+
+/// `--stdin`: raw frames in, one JSON line of advice out per frame.
+fn guide_stdin(a: &GuideArgs, size: &str) -> Result<()> {
+    stream(a, size, std::io::stdin().lock(), std::io::stdout()).map(|_| ())
+}
+
+/// Raw frames from `input` through the pipeline, one JSON line of advice a frame to `output`
+/// from a writer thread; the number of frames.
+fn stream(
+    a: &GuideArgs,
+    size: &str,
+    mut input: impl std::io::Read,
+    output: impl std::io::Write + Send + 'static,
+) -> Result<usize> {
+    let (width, height) =
+        crate::sim_cmd::parse_size(size).with_context(|| format!("--stdin {size}"))?;
+    let (mut pipeline, notes) = build_pipeline(a, 1.0 / a.fps)?;
+    pipeline.reset(0);
+    for n in &notes {
+        eprintln!("{n}");
+    }
+    // The writer thread owns stdout: the loop hands each line over and goes on at once.
+    let (send, receive) = std::sync::mpsc::channel::<String>();
+    let writer = std::thread::spawn(move || -> std::io::Result<()> {
+        use std::io::Write as _;
+        let mut out = std::io::BufWriter::new(output);
+        for line in receive {
+            writeln!(out, "{line}")?;
+            out.flush()?;
+        }
+        Ok(())
+    });
+    let mut buf = vec![0u8; width * height * 3];
+    let mut frames = 0;
+    let outcome = (|| -> Result<()> {
+        while read_frame(&mut input, &mut buf, frames)? {
+            let frame = Frame::new(width, height, &buf)?;
+            let advice = pipeline.step(&frame, frames as f64 / a.fps)?;
+            let line = serde_json::to_string(&AdviceLine::new(frames, &advice)?)?;
+            if send.send(line).is_err() {
+                bail!("standard output closed");
+            }
+            frames += 1;
+        }
+        Ok(())
+    })();
+    drop(send);
+    let written = writer
+        .join()
+        .map_err(|_| anyhow::anyhow!("the advice writer thread panicked"))?;
+    outcome?;
+    written.context("cannot write the advice to standard output")?;
+    let l = pipeline.latency();
+    eprintln!(
+        "{frames} frames: {} processed, {} dropped; end to end p50 {:.1} ms, p95 {:.1} ms",
+        l.processed, l.dropped, l.end_to_end.p50_ms, l.end_to_end.p95_ms
+    );
+    Ok(frames)
 }
 
 fn summary_markdown(s: &GuideSummary) -> String {
@@ -465,6 +595,55 @@ mod tests {
         ] {
             assert!(md.contains(needle), "{needle:?} not in\n{md}");
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn raw_frames_on_stdin_give_one_advice_line_each_and_a_cut_frame_is_named() {
+        let dir = scratch("stdin");
+        let models = tiny_models(&dir);
+        let a = Cli::try_parse_from([
+            "guide",
+            "--stdin",
+            "64x32",
+            "--models",
+            &models.display().to_string(),
+        ])
+        .unwrap()
+        .args;
+        let frame = stripes(64, 32);
+        let three: Vec<u8> = frame.iter().chain(&frame).chain(&frame).copied().collect();
+        let lines = dir.join("advice.jsonl");
+        let out = || std::fs::File::create(&lines).unwrap();
+        assert_eq!(stream(&a, "64x32", three.as_slice(), out()).unwrap(), 3);
+        let text = std::fs::read_to_string(&lines).unwrap();
+        let parsed: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(parsed.len(), 3);
+        for (i, v) in parsed.iter().enumerate() {
+            assert_eq!(v["frame"], i);
+            assert!((v["t_s"].as_f64().unwrap() - i as f64 / 4.0).abs() < 1e-9);
+            for key in ["executed", "available", "reason", "messages"] {
+                assert!(v.get(key).is_some(), "{key} missing in {v}");
+            }
+        }
+        // An untrained network is unsure of everything: the fail-safe says STOP.
+        assert_eq!(parsed[0]["executed"], "stop");
+
+        let cut = &three[..2 * frame.len() + 100];
+        let e = format!("{:#}", stream(&a, "64x32", cut, out()).unwrap_err());
+        assert!(
+            e.contains("frame 2 cut short") && e.contains("100 of 6144"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read_to_string(&lines).unwrap().lines().count(), 2);
+        let e = format!(
+            "{:#}",
+            stream(&a, "64by32", three.as_slice(), out()).unwrap_err()
+        );
+        assert!(e.contains("--stdin 64by32"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

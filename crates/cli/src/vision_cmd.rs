@@ -211,6 +211,10 @@ pub struct BenchPerceptionArgs {
     /// Timed repeats after one warm-up pass.
     #[arg(long, default_value_t = 20)]
     repeats: usize,
+    /// Engine that runs the network: flex (burn, pure Rust) or onnx (ONNX Runtime, loaded
+    /// from ORT_DYLIB_PATH or a pip-installed onnxruntime).
+    #[arg(long, default_value = "flex")]
+    runtime: wayguard_vision::onnx_runtime::Runtime,
 }
 
 pub fn bench_perception(a: BenchPerceptionArgs, json: bool) -> Result<()> {
@@ -224,22 +228,17 @@ pub fn bench_perception(a: BenchPerceptionArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let offset_scale = wayguard_vision::loss::LossConfig::default().offset_scale as f32;
-    let b = wayguard_eval::bench::bench_perception(
-        net,
-        (height, width),
-        a.repeats,
-        offset_scale,
-        || bar.inc(1),
-    );
+    let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device)
+        .with_runtime(a.runtime, 0)?;
+    let b = wayguard_eval::bench::bench_perception(&model, a.repeats, || bar.inc(1))?;
     bar.finish_and_clear();
     if json {
         println!("{}", serde_json::to_string_pretty(&b)?);
         return Ok(());
     }
     println!(
-        "perception {}x{} batch 1, {} parameters, {} threads, {} repeats",
-        b.width, b.height, b.params, b.threads, b.repeats
+        "perception {}x{} batch 1, {} parameters, runtime {} ({} flex threads), {} repeats",
+        b.width, b.height, b.params, b.runtime, b.threads, b.repeats
     );
     let row = |name: &str, s: &wayguard_eval::stats::Spread| {
         println!(

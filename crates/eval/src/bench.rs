@@ -165,7 +165,10 @@ pub struct PerceptionBench {
     pub height: usize,
     pub params: usize,
     pub repeats: usize,
-    /// rayon threads available to the backend.
+    /// The engine that ran the network: "flex" (burn) or "onnx" (ONNX Runtime).
+    pub runtime: &'static str,
+    /// rayon threads available to the flex backend (ONNX Runtime sizes its own pool, one
+    /// thread per core by default).
     pub threads: usize,
     pub forward_ms: Spread,
     pub postprocess_ms: Spread,
@@ -181,54 +184,44 @@ pub fn peak_rss_mib() -> Option<f64> {
     Some(kib / 1024.0)
 }
 
-/// Times the deployment path: `net` (as trained) has its batch norms folded first.
+/// Times the deployment path: `model` (batch norms folded, on its runtime) on a fixed
+/// pseudo-random image at its input size, then the post-processing of each output.
 pub fn bench_perception(
-    net: wayguard_vision::PanopticNet,
-    (height, width): (usize, usize),
+    model: &wayguard_vision::infer::Panoptic,
     repeats: usize,
-    offset_scale: f32,
     mut progress: impl FnMut(),
-) -> PerceptionBench {
-    use wayguard_vision::infer::run_batch;
+) -> anyhow::Result<PerceptionBench> {
     use wayguard_vision::postprocess::{PostConfig, panoptic};
-    let device = wayguard_vision::Device::flex();
-    let params = net.param_counts().params;
-    let net = &net.fold_batch_norms();
+    let (height, width) = model.input;
+    let params = model.net.param_counts().params;
     // A fixed pseudo-random image: timings must not depend on a file.
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let image: Vec<f32> = (0..3 * width * height)
         .map(|_| rng.random_range(-2.0..2.0))
         .collect();
-    let images = vec![image];
     // Warm-up: the first pass allocates and sizes the backend's buffers.
-    std::hint::black_box(run_batch(
-        net,
-        &images,
-        width,
-        height,
-        offset_scale,
-        &device,
-    ));
+    std::hint::black_box(model.forward(&image)?);
     let cfg = PostConfig::default();
     let (mut fwd, mut post) = (Vec::new(), Vec::new());
     for _ in 0..repeats {
         let t = Instant::now();
-        let raw = run_batch(net, &images, width, height, offset_scale, &device);
+        let raw = model.forward(&image)?;
         fwd.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
-        let frame = panoptic(&raw[0], &cfg);
+        let frame = panoptic(&raw, &cfg);
         post.push(t.elapsed().as_secs_f64() * 1e3);
         std::hint::black_box(frame);
         progress();
     }
-    PerceptionBench {
+    Ok(PerceptionBench {
         width,
         height,
         params,
         repeats,
+        runtime: model.runtime().name(),
         threads: rayon::current_num_threads(),
         forward_ms: spread(&fwd),
         postprocess_ms: spread(&post),
         peak_rss_mib: peak_rss_mib(),
-    }
+    })
 }

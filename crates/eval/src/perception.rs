@@ -55,13 +55,12 @@ pub fn evaluate(
         let sample = dataset::load(dir, name)?;
         let (w, h) = (sample.width, sample.height);
         let gt_train: Vec<u8> = sample.labels.iter().map(|&l| table[l as usize]).collect();
-        let frame =
-            model
-                .infer(&sample.rgb, w, h)
-                .map_err(|e| PerceptionEvalError::Network {
-                    frame: name.stem(),
-                    message: e.to_string(),
-                })?;
+        let frame = model
+            .infer(&sample.rgb, w, h)
+            .map_err(|e| PerceptionEvalError::Network {
+                frame: name.stem(),
+                message: e.to_string(),
+            })?;
         let wrap = |source| PerceptionEvalError::Panoptic {
             frame: name.stem(),
             source,

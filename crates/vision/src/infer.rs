@@ -159,14 +159,32 @@ impl Panoptic {
             }
             out
         };
+        self.forward(&resized)
+    }
+
+    /// The raw output for one normalised CHW image at the network input size, on the runtime
+    /// in use.
+    pub fn forward(&self, image: &[f32]) -> anyhow::Result<RawOutput> {
         if let Some(onnx) = &self.onnx {
-            return onnx.run(&resized, self.offset_scale);
+            return onnx.run(image, self.offset_scale);
         }
-        Ok(
-            run_batch(&self.net, &[resized], w, h, self.offset_scale, &self.device)
-                .pop()
-                .expect("one image in, one out"),
+        let (h, w) = self.input;
+        if image.len() != 3 * h * w {
+            anyhow::bail!(
+                "network input: {} floats for a 3x{h}x{w} image",
+                image.len()
+            );
+        }
+        Ok(run_batch(
+            &self.net,
+            &[image.to_vec()],
+            w,
+            h,
+            self.offset_scale,
+            &self.device,
         )
+        .pop()
+        .expect("one image in, one out"))
     }
 
     /// Panoptic frame at the image's own size.
