@@ -82,7 +82,8 @@ pub struct DemoArgs {
     /// Seed: the episode is episode 0 of `sim run --seed <seed>`.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Output folder: frames/NNNN.png, map.png, cues.jsonl, cues.wav, summary.md.
+    /// Output folder: frames/NNNN.png, map.png, cues.jsonl, cues.wav, summary.md, and
+    /// speech.wav where espeak-ng is on PATH.
     #[arg(long, default_value = "demo-out")]
     out: PathBuf,
     /// Stop after this many decisions (default: when the episode ends).
@@ -285,6 +286,8 @@ struct Tally {
 /// What the summaries of `demo` and `guide` both report of a run, and its wall time.
 #[derive(serde::Serialize)]
 pub(crate) struct RunReport {
+    /// The spoken track (speech.wav); `None` without espeak-ng.
+    pub(crate) speech: Option<wayguard_guide::speech::SpeechTrack>,
     pub(crate) sources: Vec<String>,
     pub(crate) latency: LatencyReport,
     pub(crate) interventions: Vec<Intervention>,
@@ -303,6 +306,11 @@ pub(crate) struct Recorder {
     track: AudioTrack<std::io::BufWriter<std::fs::File>>,
     frame_s: f64,
     tally: Tally,
+    /// Every message so far, for the spoken track.
+    spoken: Vec<wayguard_guide::Message>,
+    speech_path: PathBuf,
+    sample_rate_hz: u32,
+    words_per_minute: u32,
 }
 
 impl Recorder {
@@ -323,6 +331,10 @@ impl Recorder {
             track,
             frame_s: config.audio.frame_s,
             tally: Tally::default(),
+            spoken: Vec::new(),
+            speech_path: out.join("speech.wav"),
+            sample_rate_hz: config.audio.sample_rate_hz,
+            words_per_minute: (config.cues.speech_words_per_s * 60.0).round() as u32,
         })
     }
 
@@ -347,6 +359,7 @@ impl Recorder {
             writeln!(self.cues, "{}", cue_line(m)?)
                 .with_context(|| format!("cannot write {}", self.cues_path.display()))?;
         }
+        self.spoken.extend(advice.messages.iter().cloned());
         let t = &mut self.tally;
         t.messages += advice.messages.len();
         t.unavailable += usize::from(!advice.health.available);
@@ -383,9 +396,18 @@ impl Recorder {
         self.cues
             .flush()
             .with_context(|| format!("cannot write {}", self.cues_path.display()))?;
+        let duration_s = self.track.frames() as f64 * self.frame_s;
         self.track.finish()?;
+        let speech = wayguard_guide::speech::write_track(
+            &self.spoken,
+            duration_s,
+            self.sample_rate_hz,
+            self.words_per_minute,
+            &self.speech_path,
+        )?;
         let t = self.tally;
         Ok(RunReport {
+            speech,
             sources,
             latency: pipeline.latency(),
             interventions: t.interventions,
@@ -559,7 +581,7 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
             r.latency.end_to_end.p95_ms
         );
         println!(
-            "wrote {} (frames/, map.png, cues.jsonl, cues.wav, summary.md)",
+            "wrote {} (frames/, map.png, cues.jsonl, cues.wav, speech.wav with espeak-ng, summary.md)",
             a.out.display()
         );
     }
@@ -597,6 +619,20 @@ pub(crate) fn summary_sections(out: &mut String, run: &RunReport, uncounted: &st
         "- messages spoken: {}; decisions with guidance unavailable: {}",
         run.messages, run.unavailable_decisions
     );
+    let _ = match &run.speech {
+        Some(s) => writeln!(
+            out,
+            "- speech.wav: the messages spoken by {} ({} cut by a more urgent one or the end)",
+            wayguard_guide::speech::ESPEAK,
+            s.cut
+        ),
+        None => writeln!(
+            out,
+            "- no speech.wav: {} is not on PATH (the messages' text and times are in \
+             cues.jsonl)",
+            wayguard_guide::speech::ESPEAK
+        ),
+    };
     let _ = writeln!(out, "- wall time: {:.1} s\n", run.wall_s);
     let _ = writeln!(out, "## Stage sources\n");
     for n in &run.sources {

@@ -40,7 +40,7 @@ pub struct GuideArgs {
     #[arg(long, value_name = "WIDTHxHEIGHT")]
     stdin: Option<String>,
     /// Output folder: frames/NNNN.png (NNNN: the image's place in --frames), cues.jsonl,
-    /// cues.wav, summary.md.
+    /// cues.wav, summary.md, and speech.wav where espeak-ng is on PATH.
     #[arg(long, default_value = "guide-out")]
     out: PathBuf,
     /// Frame rate of the footage: image i (skipped ones count) is at t = i / fps seconds,
@@ -322,7 +322,7 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
             r.latency.end_to_end.p95_ms
         );
         println!(
-            "wrote {} (frames/, cues.jsonl, cues.wav, summary.md)",
+            "wrote {} (frames/, cues.jsonl, cues.wav, speech.wav with espeak-ng, summary.md)",
             a.out.display()
         );
     }

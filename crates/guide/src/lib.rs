@@ -12,7 +12,8 @@
 //! Per frame the [`Pipeline`] runs the [`Watchdog`] on the frame's statistics, perception,
 //! the forecaster, the shield and the [`CuePolicy`], whose [`Message`]s are spoken, played as
 //! [`haptics`] patterns and written as JSON lines; the [`AudioTrack`] sounds the hazards as
-//! panned tones. Every threshold and rate is in `configs/guide.toml` ([`GuideConfig`]).
+//! panned tones and [`speech`] speaks the messages through espeak-ng where it is installed.
+//! Every threshold and rate is in `configs/guide.toml` ([`GuideConfig`]).
 
 pub mod audio;
 pub mod config;
@@ -21,6 +22,7 @@ pub mod haptics;
 pub mod picture;
 pub mod pipeline;
 pub mod scene;
+pub mod speech;
 pub mod watchdog;
 
 pub use audio::{AudioFrame, AudioTrack};
@@ -60,6 +62,8 @@ pub enum GuideError {
     FrameTooSmall { width: usize, height: usize },
     #[error("audio track {path}: {source}")]
     Wav { path: String, source: hound::Error },
+    #[error("speech: {message}")]
+    Speech { message: String },
     #[error(
         "{what} reads the simulator's world, which only live simulator frames carry; use \
          learned perception and the FORWARD proposer for recorded frames"
