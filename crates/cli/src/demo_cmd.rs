@@ -45,6 +45,11 @@ pub struct StageArgs {
     /// read the simulator's state (privileged).
     #[arg(long, default_value = "heuristic")]
     policy: String,
+    /// Perception: learned (the shipped network, where models/ has it) or ground-truth (the
+    /// simulator's exact labels, privileged: the other stages as they would run with perfect
+    /// perception).
+    #[arg(long, default_value = "learned", value_parser = ["learned", "ground-truth"])]
+    perception: String,
     #[command(flatten)]
     configs: ConfigArgs,
 }
@@ -58,10 +63,11 @@ pub struct ConfigArgs {
     /// Shield preset: tuned (thresholds 0.2 / 0.6) or spec (0.1 / 0.5).
     #[arg(long, default_value = "tuned")]
     shield_preset: String,
-    /// Engine that runs the perception network: flex (burn, pure Rust) or onnx (the same
+    /// Engine that runs the perception network: flex (burn, pure Rust), onnx (the same
     /// network exported in memory and run by ONNX Runtime, loaded from ORT_DYLIB_PATH or a
-    /// pip-installed onnxruntime; several times faster on a CPU).
-    #[arg(long, default_value = "flex")]
+    /// pip-installed onnxruntime; several times faster on a CPU), or auto (onnx where ONNX
+    /// Runtime loads, else flex).
+    #[arg(long, default_value = "auto")]
     pub(crate) runtime: wayguard_vision::onnx_runtime::Runtime,
 }
 
@@ -129,6 +135,7 @@ pub(crate) fn learned_perception(
         wayguard_vision::infer::Panoptic::new(net, (CAMERA_HEIGHT, CAMERA_WIDTH), device.clone())
             .with_runtime(runtime, 0)
             .with_context(|| format!("{}: --runtime {}", model.display(), runtime.name()))?;
+    let runtime = p.runtime();
     let signals = models.join("perception/signals.safetensors");
     let note = if signals.is_file() {
         let net = wayguard_vision::signal::load(&signals, device)?;
@@ -192,10 +199,22 @@ fn build_pipeline(
     config.pipeline.real_time &= real_time;
     let device = Device::flex();
     let mut notes = Vec::new();
-    let perception = match learned_perception(&stages.models, stages.configs.runtime, &device)? {
+    let learned = match stages.perception.as_str() {
+        "learned" => learned_perception(&stages.models, stages.configs.runtime, &device)?,
+        _ => None,
+    };
+    let perception = match learned {
         Some((p, note)) => {
             notes.push(note);
             p
+        }
+        None if stages.perception != "learned" => {
+            notes.push(
+                "perception: ground truth (privileged: the simulator's exact labels), as \
+                 --perception ground-truth asks"
+                    .into(),
+            );
+            PerceptionSource::GroundTruth
         }
         None => {
             notes.push(format!(
@@ -811,10 +830,11 @@ mod tests {
                 // No models there: ground-truth perception and copy-last, whatever ships.
                 models: dir.join("no-models"),
                 policy: "heuristic".into(),
+                perception: "learned".into(),
                 configs: ConfigArgs {
                     guide_config: None,
                     shield_preset: "tuned".into(),
-                    runtime: wayguard_vision::onnx_runtime::Runtime::Flex,
+                    runtime: wayguard_vision::onnx_runtime::Runtime::Auto,
                 },
             },
         };

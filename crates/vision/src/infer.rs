@@ -114,15 +114,18 @@ impl Panoptic {
 
     /// Runs the network on `runtime` from now on; for ONNX Runtime the loaded network is
     /// exported in memory at the input size and opened with `threads` intra-op threads (0: one
-    /// per core). Fails where ONNX Runtime cannot be loaded, naming what to install.
+    /// per core). `Onnx` fails where ONNX Runtime cannot be loaded, naming what to install;
+    /// `Auto` then falls back to flex.
     pub fn with_runtime(
         mut self,
         runtime: crate::onnx_runtime::Runtime,
         threads: usize,
     ) -> anyhow::Result<Self> {
+        use crate::onnx_runtime::{Runtime, available};
         self.onnx = match runtime {
-            crate::onnx_runtime::Runtime::Flex => None,
-            crate::onnx_runtime::Runtime::Onnx => {
+            Runtime::Flex => None,
+            Runtime::Auto if !available() => None,
+            Runtime::Onnx | Runtime::Auto => {
                 let (h, w) = self.input;
                 Some(crate::onnx_runtime::OnnxNet::new(
                     self.net.clone(),
@@ -135,7 +138,7 @@ impl Panoptic {
         Ok(self)
     }
 
-    /// The engine that runs the network.
+    /// The engine that runs the network (never `Auto`).
     pub fn runtime(&self) -> crate::onnx_runtime::Runtime {
         match self.onnx {
             Some(_) => crate::onnx_runtime::Runtime::Onnx,

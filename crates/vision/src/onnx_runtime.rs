@@ -26,6 +26,8 @@ pub enum Runtime {
     Flex,
     /// The exported graph in ONNX Runtime, loaded at run time.
     Onnx,
+    /// ONNX Runtime where it can be loaded, else flex.
+    Auto,
 }
 
 impl Runtime {
@@ -33,6 +35,7 @@ impl Runtime {
         match self {
             Runtime::Flex => "flex",
             Runtime::Onnx => "onnx",
+            Runtime::Auto => "auto",
         }
     }
 }
@@ -43,7 +46,8 @@ impl std::str::FromStr for Runtime {
         match s {
             "flex" => Ok(Runtime::Flex),
             "onnx" => Ok(Runtime::Onnx),
-            other => Err(format!("unknown runtime {other:?}: flex or onnx")),
+            "auto" => Ok(Runtime::Auto),
+            other => Err(format!("unknown runtime {other:?}: flex, onnx or auto")),
         }
     }
 }
@@ -233,7 +237,7 @@ mod tests {
 
     #[test]
     fn runtime_names_round_trip() {
-        for r in [Runtime::Flex, Runtime::Onnx] {
+        for r in [Runtime::Flex, Runtime::Onnx, Runtime::Auto] {
             assert_eq!(r.name().parse::<Runtime>(), Ok(r));
         }
         assert!("tch".parse::<Runtime>().is_err());
