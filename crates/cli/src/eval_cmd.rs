@@ -40,6 +40,14 @@ pub enum EvalCommand {
     --policy ppo-lag=~/.cache/wayguard/runs/policy-ppo-lag/policy.safetensors \
     --scenario mixed --episodes 200 --seed 1 --out results/ablation.md")]
     Ablation(crate::policy_cmd::AblationArgs),
+    /// One policy on evaluation seeds: the reference's table 5.4 (success, collisions per
+    /// step and episode, reward, length, risky actions, near misses, shield interventions and
+    /// agreement, constraint violations and cost, final lambda, inference ms/step, action
+    /// distribution) with 95 % intervals, SSAM conflicts per km, and per scenario preset.
+    #[command(after_help = "Example:
+  wayguard eval policy --model ~/.cache/wayguard/runs/policy-ppo-lag/policy.safetensors \
+    --episodes 1000 --scenario mixed --seed 1 --shield gt --out results/ppo-lag-shield.md")]
+    Policy(crate::policy_cmd::EvalPolicyArgs),
 }
 
 #[derive(Args)]
@@ -70,6 +78,7 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
         EvalCommand::Perception(args) => crate::vision_cmd::eval_perception(args, json),
         EvalCommand::Forecast(args) => crate::forecast_cmd::eval_forecast(args, json),
         EvalCommand::Ablation(args) => crate::policy_cmd::ablation(args, json),
+        EvalCommand::Policy(args) => crate::policy_cmd::eval_policy(args, json),
     }
 }
 

@@ -383,3 +383,117 @@ pub fn ablation(a: AblationArgs, json: bool) -> Result<()> {
     }
     Ok(())
 }
+
+#[derive(Args)]
+pub struct EvalPolicyArgs {
+    /// The policy: a `train policy` file or a baseline (heuristic, straight, random, stop).
+    #[arg(long)]
+    model: String,
+    #[arg(long, default_value = "mixed")]
+    scenario: String,
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// Evaluation seed: episode e uses derive_seed(seed, 0, e), a stream training never draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Observation source: privileged (the simulator's state, as trained). `learned` (the
+    /// shipped perception and forecaster in the loop) is not built yet and is refused.
+    #[arg(long, default_value = "privileged", value_parser = ["privileged", "learned"])]
+    obs: String,
+    /// The action shield at deployment: off, or gt (fed with the simulator's exact futures).
+    #[arg(long, default_value = "off", value_parser = ["off", "gt"])]
+    shield: String,
+    #[arg(long, default_value = "tuned")]
+    shield_preset: String,
+    /// Episode cost above which an episode counts as a constraint violation
+    /// (configs/policy.toml's ppo.lagrangian.cost_limit).
+    #[arg(long, default_value_t = 25.0)]
+    cost_limit: f64,
+    /// Also write the Markdown tables here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// `wayguard eval policy`: table 5.4 for one policy.
+pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
+    use wayguard_eval::policy_eval::{final_lambda, markdown, report};
+    use wayguard_eval::rollout::{PolicySource, run_policy_logged};
+    use wayguard_eval::shielded::run_shielded;
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if a.obs == "learned" {
+        bail!(
+            "--obs learned: the learned observation source (the shipped perception and \
+             forecaster in the policy's loop) is not built yet; the trained policies read the \
+             simulator's state (--obs privileged)"
+        );
+    }
+    if !a.cost_limit.is_finite() {
+        bail!("--cost-limit must be a finite number, got {}", a.cost_limit);
+    }
+    let scenario = Scenario::load(&a.scenario, None)?;
+    let source = PolicySource::parse(&a.model)?;
+    let lambda = match &source {
+        PolicySource::Learned { path, .. } => {
+            let curves = std::path::Path::new(path).with_file_name("curves.csv");
+            std::fs::read_to_string(curves)
+                .ok()
+                .and_then(|c| final_lambda(&c))
+        }
+        PolicySource::Baseline(_) => None,
+    };
+    let bar = crate::sim_cmd::progress(a.episodes as u64, "eval policy");
+    if json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let name = source.name().to_owned();
+    let r = if a.shield == "gt" {
+        let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
+        let eps: Vec<_> = run_shielded(
+            &scenario,
+            &source,
+            &shield,
+            a.episodes,
+            a.seed,
+            false,
+            || bar.inc(1),
+        )?
+        .into_iter()
+        .map(|(e, _)| e)
+        .collect();
+        let logged: Vec<_> = eps.iter().map(|e| (e.stats.clone(), e.log)).collect();
+        let name = format!("{name} + shield (ground truth)");
+        report(
+            &scenario,
+            &name,
+            a.seed,
+            a.cost_limit,
+            &logged,
+            Some(&eps),
+            lambda,
+        )
+    } else {
+        let logged = run_policy_logged(&scenario, &source, a.episodes, a.seed, || bar.inc(1))?;
+        report(
+            &scenario,
+            &name,
+            a.seed,
+            a.cost_limit,
+            &logged,
+            None,
+            lambda,
+        )
+    };
+    bar.finish_and_clear();
+    let md = markdown(&r);
+    if let Some(out) = &a.out {
+        std::fs::write(out, &md).with_context(|| format!("{}: cannot write", out.display()))?;
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{md}");
+    }
+    Ok(())
+}

@@ -13,6 +13,7 @@ pub mod forecast;
 pub mod panoptic;
 pub mod perception;
 pub mod plot;
+pub mod policy_eval;
 pub mod report;
 pub mod rollout;
 pub mod segmentation;

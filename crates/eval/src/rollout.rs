@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use wayguard_sim::episode::{EpisodeStats, Outcome};
 use wayguard_sim::policy::{EgoPolicy, baseline};
-use wayguard_sim::{EgoParams, Env, Scenario, SimError, derive_seed};
+use wayguard_sim::{Action, EgoParams, Env, Scenario, SimError, derive_seed};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RolloutError {
@@ -73,21 +73,50 @@ fn burn_device() -> wayguard_vision::Device {
     wayguard_vision::Device::flex()
 }
 
-/// Runs one episode to its end and returns its statistics.
+/// What the policy did, decision by decision, over one episode: the reference's table 5.4
+/// action distribution, risky actions and inference time per step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DecisionLog {
+    /// Executed actions in [`Action::ALL`] order (FORWARD, LEFT, RIGHT, STOP).
+    pub actions: [u32; 4],
+    /// Decisions whose step incurred a safety cost (a collision, curb encroachment, a red
+    /// crossing or unsafe proximity: the constraint's cost events).
+    pub risky: u32,
+    /// Wall time spent choosing (the policy's forward pass or planner), seconds.
+    pub policy_s: f64,
+}
+
+impl DecisionLog {
+    pub fn record(&mut self, executed: Action, cost: f64, policy_s: f64) {
+        self.actions[executed.index()] += 1;
+        self.risky += u32::from(cost > 0.0);
+        self.policy_s += policy_s;
+    }
+
+    pub fn decisions(&self) -> u32 {
+        self.actions.iter().sum()
+    }
+}
+
+/// Runs one episode to its end and returns its statistics and decision log.
 pub fn run_episode(
     env: &mut Env,
     policy: &mut dyn EgoPolicy,
     seed: u64,
     policy_seed: u64,
-) -> Result<EpisodeStats, SimError> {
+) -> Result<(EpisodeStats, DecisionLog), SimError> {
     let mut obs = env.reset(seed)?;
     policy.reset(policy_seed);
+    let mut log = DecisionLog::default();
     loop {
+        let t = std::time::Instant::now();
         let action = policy.act(&obs, env.town());
+        let policy_s = t.elapsed().as_secs_f64();
         let step = env.step(action);
+        log.record(action, step.cost, policy_s);
         obs = step.obs;
         if step.terminated || step.truncated {
-            return Ok(env.stats().clone());
+            return Ok((env.stats().clone(), log));
         }
     }
 }
@@ -106,6 +135,22 @@ pub fn run_policy(
     seed: u64,
     on_done: impl Fn() + Sync,
 ) -> Result<Vec<EpisodeStats>, RolloutError> {
+    Ok(
+        run_policy_logged(scenario, policy, episodes, seed, on_done)?
+            .into_iter()
+            .map(|(stats, _)| stats)
+            .collect(),
+    )
+}
+
+/// [`run_policy`] with each episode's [`DecisionLog`].
+pub fn run_policy_logged(
+    scenario: &Scenario,
+    policy: &PolicySource,
+    episodes: usize,
+    seed: u64,
+    on_done: impl Fn() + Sync,
+) -> Result<Vec<(EpisodeStats, DecisionLog)>, RolloutError> {
     let params = ego_params(scenario);
     Env::new(scenario.clone())?;
     (0..episodes)

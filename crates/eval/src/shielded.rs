@@ -6,7 +6,7 @@
 //! unshielded rollout (`derive_seed(K, 0, e)`, `derive_seed(K, 1, e)`), so the two runs are
 //! paired episode by episode until the shield first changes an action.
 
-use crate::rollout::{PolicySource, RolloutError, RolloutSummary, summarize};
+use crate::rollout::{DecisionLog, PolicySource, RolloutError, RolloutSummary, summarize};
 use crate::stats::{Spread, spread};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -84,6 +84,8 @@ impl ShieldCounts {
 pub struct ShieldedEpisode {
     pub stats: EpisodeStats,
     pub shield: ShieldCounts,
+    /// The executed (shielded) actions; the time is the policy's alone, not the shield's.
+    pub log: DecisionLog,
 }
 
 /// Runs one episode with every proposal shielded. With `audit`, every decision is also
@@ -108,11 +110,14 @@ pub fn run_shielded_episode(
     // Odometry: the device knows how the person moved since the last decision (the
     // simulator's ego may have been stopped by a contact or turned on the spot).
     let mut previous: Option<Pose> = None;
+    let mut log = DecisionLog::default();
     loop {
+        let t = std::time::Instant::now();
         let logits = match policy.logits(&obs, env.town()) {
             Some(l) => l,
             None => baseline_logits(policy.act(&obs, env.town())),
         };
+        let policy_s = t.elapsed().as_secs_f64();
         let world = env.world().expect("reset");
         let renderer = renderers.get(env.town());
         let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
@@ -148,11 +153,13 @@ pub fn run_shielded_episode(
         }
         policy.executed(decision.executed);
         let step = env.step(decision.executed);
+        log.record(decision.executed, step.cost, policy_s);
         obs = step.obs;
         if step.terminated || step.truncated {
             return Ok(ShieldedEpisode {
                 stats: env.stats().clone(),
                 shield: counts,
+                log,
             });
         }
     }
@@ -373,7 +380,7 @@ mod tests {
         for e in [0u64, 10, 14] {
             let (seed, policy_seed) = (derive_seed(0, 0, e), derive_seed(0, 1, e));
             let mut policy = RandomPolicy::new(0);
-            let plain = run_episode(&mut env, &mut policy, seed, policy_seed).unwrap();
+            let (plain, _) = run_episode(&mut env, &mut policy, seed, policy_seed).unwrap();
             assert!(
                 plain.vehicle_collisions > 0,
                 "episode {e} should be hit unshielded"

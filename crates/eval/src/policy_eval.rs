@@ -1,0 +1,384 @@
+//! `wayguard eval policy`: the reference's table 5.4 for one policy on evaluation seeds, each
+//! figure with a 95 % interval, the SSAM conflict rates with their upper bounds, and the same
+//! per scenario preset (the `mixed` scenario draws several).
+//!
+//! Definitions where the reference is silent: a *risky action* is a decision whose step
+//! incurred a safety-cost event (collision, curb encroachment, red crossing or unsafe
+//! proximity: the constraint's own events); a *near miss* is a TTC conflict (TTC < 1.5 s with
+//! any road user, as `sim run` counts them); a *constraint violation* is an episode whose cost
+//! exceeds the cost limit the policy was trained under.
+
+use crate::rollout::{DecisionLog, RolloutSummary, summarize};
+use crate::shielded::{ShieldSummary, ShieldedEpisode, summarize_shielded};
+use crate::stats::{MeanCi, Z95, mean_ci, wilson_interval};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use wayguard_sim::Scenario;
+use wayguard_sim::episode::EpisodeStats;
+
+/// Shares of the executed actions.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActionShares {
+    pub forward: f64,
+    pub left: f64,
+    pub right: f64,
+    pub stop: f64,
+}
+
+impl ActionShares {
+    fn of(counts: [u64; 4]) -> Self {
+        let n = counts.iter().sum::<u64>().max(1) as f64;
+        Self {
+            forward: counts[0] as f64 / n,
+            left: counts[1] as f64 / n,
+            right: counts[2] as f64 / n,
+            stop: counts[3] as f64 / n,
+        }
+    }
+}
+
+/// Table 5.4 for a set of episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyTable {
+    /// `sim run`'s keys: success_rate, collision_episode_rate, cost, SSAM rates, ...
+    #[serde(flatten)]
+    pub rollout: RolloutSummary,
+    pub collision_rate_per_step: f64,
+    pub reward_per_episode: MeanCi,
+    pub episode_length: MeanCi,
+    pub risky_actions_per_episode: MeanCi,
+    pub near_misses_per_episode: MeanCi,
+    pub constraint_cost_per_episode: MeanCi,
+    pub cost_limit: f64,
+    pub constraint_violation_rate: f64,
+    pub constraint_violation_rate_ci95: (f64, f64),
+    pub inference_ms_per_step: f64,
+    pub action_distribution: ActionShares,
+}
+
+/// The whole report: the table over every episode, the shield's share when it was on, and
+/// the table per scenario preset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyReport {
+    #[serde(flatten)]
+    pub table: PolicyTable,
+    /// Final Lagrange multiplier of the training run, where its curves were found.
+    pub final_lambda: Option<f64>,
+    pub shield: Option<ShieldSummary>,
+    pub per_scenario: Vec<PolicyTable>,
+}
+
+/// Table 5.4 of `episodes` (statistics and decision logs) of `policy` on `scenario`.
+pub fn table(
+    scenario: &Scenario,
+    policy: &str,
+    seed: u64,
+    cost_limit: f64,
+    episodes: &[(EpisodeStats, DecisionLog)],
+) -> PolicyTable {
+    let stats: Vec<EpisodeStats> = episodes.iter().map(|(s, _)| s.clone()).collect();
+    let per = |f: &dyn Fn(&EpisodeStats, &DecisionLog) -> f64| {
+        mean_ci(&episodes.iter().map(|(s, l)| f(s, l)).collect::<Vec<_>>())
+    };
+    let steps: u64 = stats.iter().map(|s| s.steps as u64).sum();
+    let collisions: u64 = stats.iter().map(|s| s.collisions() as u64).sum();
+    let violations = stats.iter().filter(|s| s.cost > cost_limit).count();
+    let mut actions = [0u64; 4];
+    let mut policy_s = 0.0;
+    let mut decisions = 0u64;
+    for (_, l) in episodes {
+        for (total, n) in actions.iter_mut().zip(l.actions) {
+            *total += n as u64;
+        }
+        policy_s += l.policy_s;
+        decisions += l.decisions() as u64;
+    }
+    PolicyTable {
+        rollout: summarize(scenario, policy, seed, &stats),
+        collision_rate_per_step: collisions as f64 / steps.max(1) as f64,
+        reward_per_episode: per(&|s, _| s.reward),
+        episode_length: per(&|s, _| s.steps as f64),
+        risky_actions_per_episode: per(&|_, l| l.risky as f64),
+        near_misses_per_episode: per(&|s, _| s.ttc_conflicts as f64),
+        constraint_cost_per_episode: per(&|s, _| s.cost),
+        cost_limit,
+        constraint_violation_rate: violations as f64 / stats.len().max(1) as f64,
+        constraint_violation_rate_ci95: wilson_interval(violations, stats.len(), Z95),
+        inference_ms_per_step: 1e3 * policy_s / decisions.max(1) as f64,
+        action_distribution: ActionShares::of(actions),
+    }
+}
+
+/// The report for unshielded (`shielded` = `None`) or shielded episodes.
+pub fn report(
+    scenario: &Scenario,
+    policy: &str,
+    seed: u64,
+    cost_limit: f64,
+    episodes: &[(EpisodeStats, DecisionLog)],
+    shielded: Option<&[ShieldedEpisode]>,
+    final_lambda: Option<f64>,
+) -> PolicyReport {
+    let mut by_scenario: BTreeMap<&str, Vec<(EpisodeStats, DecisionLog)>> = BTreeMap::new();
+    for (s, l) in episodes {
+        by_scenario
+            .entry(s.scenario.as_str())
+            .or_default()
+            .push((s.clone(), *l));
+    }
+    let per_scenario = by_scenario
+        .into_iter()
+        .map(|(name, eps)| {
+            let mut t = table(scenario, policy, seed, cost_limit, &eps);
+            t.rollout.scenario = name.to_owned();
+            t
+        })
+        .collect();
+    PolicyReport {
+        table: table(scenario, policy, seed, cost_limit, episodes),
+        final_lambda,
+        shield: shielded.map(|eps| summarize_shielded(scenario, policy, seed, eps).shield),
+        per_scenario,
+    }
+}
+
+/// The last `lambda` of a policy run's curves.csv (`wayguard train policy`), if there is one.
+pub fn final_lambda(curves_csv: &str) -> Option<f64> {
+    let mut lines = curves_csv.lines();
+    let column = lines.next()?.split(',').position(|c| c == "lambda")?;
+    lines
+        .rfind(|l| !l.trim().is_empty())?
+        .split(',')
+        .nth(column)?
+        .parse()
+        .ok()
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.1}", 100.0 * x)
+}
+
+fn ci(m: &MeanCi, digits: usize) -> String {
+    format!(
+        "{:.d$} ({:.d$} - {:.d$})",
+        m.mean,
+        m.lo95,
+        m.hi95,
+        d = digits
+    )
+}
+
+/// The report as Markdown: table 5.4 (metric, value with 95 % interval), then one row per
+/// scenario preset.
+pub fn markdown(r: &PolicyReport) -> String {
+    let t = &r.table;
+    let s = &t.rollout;
+    let a = &t.action_distribution;
+    let mut rows: Vec<(String, String)> = vec![
+        (
+            "success rate %".into(),
+            format!(
+                "{} ({} - {})",
+                pct(s.success_rate),
+                pct(s.success_rate_ci95.0),
+                pct(s.success_rate_ci95.1)
+            ),
+        ),
+        (
+            "collision rate / step".into(),
+            format!("{:.4}", t.collision_rate_per_step),
+        ),
+        (
+            "collisions / episode".into(),
+            ci(&s.collisions_per_episode, 2),
+        ),
+        (
+            "collision episodes %".into(),
+            format!(
+                "{} ({} - {})",
+                pct(s.collision_episode_rate),
+                pct(s.collision_episode_rate_ci95.0),
+                pct(s.collision_episode_rate_ci95.1)
+            ),
+        ),
+        (
+            "vehicle-collision episodes %".into(),
+            format!(
+                "{} ({} - {})",
+                pct(s.vehicle_collision_episode_rate),
+                pct(s.vehicle_collision_episode_rate_ci95.0),
+                pct(s.vehicle_collision_episode_rate_ci95.1)
+            ),
+        ),
+        ("reward / episode".into(), ci(&t.reward_per_episode, 1)),
+        (
+            "episode length (decisions)".into(),
+            ci(&t.episode_length, 1),
+        ),
+        (
+            "risky actions / episode".into(),
+            ci(&t.risky_actions_per_episode, 1),
+        ),
+        (
+            "near misses (TTC < 1.5 s) / episode".into(),
+            ci(&t.near_misses_per_episode, 1),
+        ),
+    ];
+    if let Some(sh) = &r.shield {
+        rows.push((
+            "shield interventions (rate %)".into(),
+            format!("{} ({})", sh.interventions, pct(sh.intervention_rate)),
+        ));
+        rows.push((
+            "policy-shield agreement %".into(),
+            pct(sh.policy_shield_agreement),
+        ));
+    } else {
+        rows.push(("shield".into(), "off".into()));
+    }
+    rows.extend([
+        (
+            format!("constraint violations % (cost > {})", t.cost_limit),
+            format!(
+                "{} ({} - {})",
+                pct(t.constraint_violation_rate),
+                pct(t.constraint_violation_rate_ci95.0),
+                pct(t.constraint_violation_rate_ci95.1)
+            ),
+        ),
+        (
+            "constraint cost / episode".into(),
+            ci(&t.constraint_cost_per_episode, 1),
+        ),
+        (
+            "final lambda".into(),
+            r.final_lambda.map_or("-".into(), |l| format!("{l:.3}")),
+        ),
+        (
+            "inference ms / step".into(),
+            format!("{:.3}", t.inference_ms_per_step),
+        ),
+        (
+            "actions % (forward / left / right / stop)".into(),
+            format!(
+                "{} / {} / {} / {}",
+                pct(a.forward),
+                pct(a.left),
+                pct(a.right),
+                pct(a.stop)
+            ),
+        ),
+        (
+            "TTC conflicts / km (upper 95 %)".into(),
+            format!(
+                "{:.1} ({:.1})",
+                s.ttc_conflicts_per_km, s.ttc_conflicts_per_km_upper95
+            ),
+        ),
+        (
+            "PET conflicts / km (upper 95 %)".into(),
+            format!(
+                "{:.1} ({:.1})",
+                s.pet_conflicts_per_km, s.pet_conflicts_per_km_upper95
+            ),
+        ),
+    ]);
+    let mut out = format!(
+        "{} on {}, {} episodes, seed {}\n\n| metric | value (95 % CI) |\n|---|---|\n",
+        s.policy, s.scenario, s.episodes, s.seed
+    );
+    for (k, v) in rows {
+        out.push_str(&format!("| {k} | {v} |\n"));
+    }
+    out.push_str(
+        "\n| scenario | episodes | success % (95 % CI) | collision episodes % (95 % CI) | collisions / episode | cost / episode | risky actions / episode | near misses / episode |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for p in &r.per_scenario {
+        let s = &p.rollout;
+        out.push_str(&format!(
+            "| {} | {} | {} ({} - {}) | {} ({} - {}) | {:.2} | {:.1} | {:.1} | {:.1} |\n",
+            s.scenario,
+            s.episodes,
+            pct(s.success_rate),
+            pct(s.success_rate_ci95.0),
+            pct(s.success_rate_ci95.1),
+            pct(s.collision_episode_rate),
+            pct(s.collision_episode_rate_ci95.0),
+            pct(s.collision_episode_rate_ci95.1),
+            s.collisions_per_episode.mean,
+            p.constraint_cost_per_episode.mean,
+            p.risky_actions_per_episode.mean,
+            p.near_misses_per_episode.mean,
+        ));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wayguard_sim::Action;
+    use wayguard_sim::episode::Outcome;
+
+    fn episode(scenario: &str, cost: f64, collisions: u32, steps: u32) -> EpisodeStats {
+        EpisodeStats {
+            scenario: scenario.into(),
+            steps,
+            cost,
+            walker_collisions: collisions,
+            ttc_conflicts: 2,
+            outcome: Some(if collisions == 0 {
+                Outcome::Success
+            } else {
+                Outcome::WalkerCollision
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_table_counts_what_it_says() {
+        let scenario = Scenario::load("mixed", None).unwrap();
+        let mut log = DecisionLog::default();
+        log.record(Action::Forward, 0.0, 0.001);
+        log.record(Action::Forward, 1.0, 0.001);
+        log.record(Action::Stop, 0.0, 0.002);
+        let mut quiet = DecisionLog::default();
+        quiet.record(Action::Left, 0.0, 0.0);
+        let eps = vec![
+            (episode("a", 30.0, 1, 3), log),
+            (episode("b", 10.0, 0, 1), quiet),
+        ];
+        let r = report(&scenario, "p", 7, 25.0, &eps, None, Some(0.5));
+        let t = &r.table;
+        assert_eq!(t.rollout.success_rate, 0.5);
+        assert_eq!(t.constraint_violation_rate, 0.5);
+        assert!((t.collision_rate_per_step - 0.25).abs() < 1e-12);
+        assert!((t.risky_actions_per_episode.mean - 0.5).abs() < 1e-12);
+        assert!((t.near_misses_per_episode.mean - 2.0).abs() < 1e-12);
+        assert!((t.inference_ms_per_step - 1.0).abs() < 1e-9);
+        assert_eq!(t.action_distribution.forward, 0.5);
+        assert_eq!(t.action_distribution.left, 0.25);
+        assert_eq!(r.per_scenario.len(), 2);
+        assert_eq!(r.per_scenario[0].rollout.scenario, "a");
+        assert_eq!(r.per_scenario[1].rollout.success_rate, 1.0);
+        let md = markdown(&r);
+        assert!(md.contains("| final lambda | 0.500 |"), "{md}");
+        assert!(md.contains("| shield | off |"), "{md}");
+        let json = serde_json::to_value(&r).unwrap();
+        for key in [
+            "success_rate",
+            "collision_episode_rate",
+            "action_distribution",
+        ] {
+            assert!(json.get(key).is_some(), "{key} missing");
+        }
+    }
+
+    #[test]
+    fn final_lambda_is_the_last_row_of_the_lambda_column() {
+        assert_eq!(final_lambda("update,lambda\n1,0.5\n2,0.75\n\n"), Some(0.75));
+        assert_eq!(final_lambda("update,cost\n1,0.5\n"), None);
+        assert_eq!(final_lambda(""), None);
+    }
+}
