@@ -158,6 +158,11 @@ fn pct(x: f64) -> String {
     format!("{:.1}", 100.0 * x)
 }
 
+/// A rate and its interval, in per cent.
+fn rate(x: f64, (lo, hi): (f64, f64)) -> String {
+    format!("{} ({} - {})", pct(x), pct(lo), pct(hi))
+}
+
 fn ci(m: &MeanCi, digits: usize) -> String {
     format!(
         "{:.d$} ({:.d$} - {:.d$})",
@@ -177,12 +182,7 @@ pub fn markdown(r: &PolicyReport) -> String {
     let mut rows: Vec<(String, String)> = vec![
         (
             "success rate %".into(),
-            format!(
-                "{} ({} - {})",
-                pct(s.success_rate),
-                pct(s.success_rate_ci95.0),
-                pct(s.success_rate_ci95.1)
-            ),
+            rate(s.success_rate, s.success_rate_ci95),
         ),
         (
             "collision rate / step".into(),
@@ -194,20 +194,13 @@ pub fn markdown(r: &PolicyReport) -> String {
         ),
         (
             "collision episodes %".into(),
-            format!(
-                "{} ({} - {})",
-                pct(s.collision_episode_rate),
-                pct(s.collision_episode_rate_ci95.0),
-                pct(s.collision_episode_rate_ci95.1)
-            ),
+            rate(s.collision_episode_rate, s.collision_episode_rate_ci95),
         ),
         (
             "vehicle-collision episodes %".into(),
-            format!(
-                "{} ({} - {})",
-                pct(s.vehicle_collision_episode_rate),
-                pct(s.vehicle_collision_episode_rate_ci95.0),
-                pct(s.vehicle_collision_episode_rate_ci95.1)
+            rate(
+                s.vehicle_collision_episode_rate,
+                s.vehicle_collision_episode_rate_ci95,
             ),
         ),
         ("reward / episode".into(), ci(&t.reward_per_episode, 1)),
@@ -239,11 +232,9 @@ pub fn markdown(r: &PolicyReport) -> String {
     rows.extend([
         (
             format!("constraint violations % (cost > {})", t.cost_limit),
-            format!(
-                "{} ({} - {})",
-                pct(t.constraint_violation_rate),
-                pct(t.constraint_violation_rate_ci95.0),
-                pct(t.constraint_violation_rate_ci95.1)
+            rate(
+                t.constraint_violation_rate,
+                t.constraint_violation_rate_ci95,
             ),
         ),
         (
