@@ -39,19 +39,24 @@ pub struct StageArgs {
     /// Without the perception model the simulator's exact labels stand in (ground truth,
     /// privileged); without the forecast model the copy-last baseline does.
     #[arg(long, default_value = "models")]
-    models: PathBuf,
+    pub(crate) models: PathBuf,
     /// The proposal the shield judges: a simulator baseline (heuristic: the classical planner)
     /// or a trained policy file (`wayguard train policy`), whose logits the shield reads. Both
     /// read the simulator's state (privileged).
     #[arg(long, default_value = "heuristic")]
-    policy: String,
+    pub(crate) policy: String,
+    /// What the policy reads: privileged (the simulator's state of every road user and
+    /// signal) or learned (the road users and signal perception sees, tracked between frames;
+    /// the route from navigation).
+    #[arg(long, default_value = "privileged", value_parser = ["privileged", "learned"])]
+    pub(crate) obs: String,
     /// Perception: learned (the shipped network, where models/ has it) or ground-truth (the
     /// simulator's exact labels, privileged: the other stages as they would run with perfect
     /// perception).
     #[arg(long, default_value = "learned", value_parser = ["learned", "ground-truth"])]
-    perception: String,
+    pub(crate) perception: String,
     #[command(flatten)]
-    configs: ConfigArgs,
+    pub(crate) configs: ConfigArgs,
 }
 
 /// The guide's and the shield's settings.
@@ -59,10 +64,10 @@ pub struct StageArgs {
 pub struct ConfigArgs {
     /// TOML file merged over configs/guide.toml.
     #[arg(long)]
-    guide_config: Option<PathBuf>,
+    pub(crate) guide_config: Option<PathBuf>,
     /// Shield preset: tuned (thresholds 0.2 / 0.6) or spec (0.1 / 0.5).
     #[arg(long, default_value = "tuned")]
-    shield_preset: String,
+    pub(crate) shield_preset: String,
     /// Engine that runs the perception network: flex (burn, pure Rust), onnx (the same
     /// network exported in memory and run by ONNX Runtime, loaded from ORT_DYLIB_PATH or a
     /// pip-installed onnxruntime; several times faster on a CPU), or auto (onnx where ONNX
@@ -190,7 +195,7 @@ pub(crate) fn forecaster(
 
 /// A pipeline for live simulator frames of `world`'s person, with a note per stage on what
 /// it uses and why.
-fn build_pipeline(
+pub(crate) fn build_pipeline(
     stages: &StageArgs,
     world: &World,
     real_time: bool,
@@ -229,20 +234,27 @@ fn build_pipeline(
     notes.push(note);
     let planner =
         wayguard_eval::rollout::PolicySource::parse(&stages.policy)?.make(world.ego_params);
+    let proposer = match stages.obs.as_str() {
+        "learned" => Proposer::Perceiving {
+            policy: planner,
+            tracker: Default::default(),
+        },
+        _ => Proposer::Planner(planner),
+    };
     let pipeline = Pipeline::new(
         config,
         shield,
         world.ego_params,
         perception,
         forecaster,
-        Proposer::Planner(planner),
+        proposer,
     )?;
     notes.push(format!("proposal: {}", pipeline.sources().proposal));
     notes.push("camera mount: the simulator's head camera".into());
     Ok((pipeline, notes))
 }
 
-fn camera_config(env: &Env) -> CameraConfig {
+pub(crate) fn camera_config(env: &Env) -> CameraConfig {
     CameraConfig {
         width: CAMERA_WIDTH,
         height: CAMERA_HEIGHT,
@@ -830,6 +842,7 @@ mod tests {
                 // No models there: ground-truth perception and copy-last, whatever ships.
                 models: dir.join("no-models"),
                 policy: "heuristic".into(),
+                obs: "privileged".into(),
                 perception: "learned".into(),
                 configs: ConfigArgs {
                     guide_config: None,

@@ -92,7 +92,7 @@ enum TrainCommand {
     /// Train the ConvGRU danger forecaster (or, with --centroid-gru, its centroid-GRU
     /// baseline) on `dataset gen-seq` sequences (resumable).
     Forecast(forecast_cmd::TrainForecastArgs),
-    /// Train the decision policy (PPO or PPO-Lagrangian) on the simulator's vector state
+    /// Train the decision policy (PPO, PPO-Lagrangian or CPO) on the simulator's vector state
     /// (resumable).
     Policy(policy_cmd::TrainPolicyArgs),
 }

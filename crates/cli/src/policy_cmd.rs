@@ -1,4 +1,4 @@
-//! `wayguard train policy`: PPO or PPO-Lagrangian on the simulator's vector state, in the run
+//! `wayguard train policy`: PPO, PPO-Lagrangian or CPO on the simulator's vector state, in the run
 //! directory layout of the other trainers (config, run.json, curves.csv, atomic checkpoints,
 //! `--resume`).
 
@@ -26,6 +26,8 @@ pub enum Algo {
     Ppo,
     /// PPO-Lagrangian: the reward under the config's cost limit.
     PpoLag,
+    /// CPO: trust-region steps under the linearised cost constraint (the config's [cpo]).
+    Cpo,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -55,6 +57,17 @@ pub struct TrainPolicyArgs {
     /// Stop after this many updates in this invocation (the run resumes later).
     #[arg(long)]
     max_updates: Option<u64>,
+    /// Start from a trained policy's weights (a `train policy` file with the same network)
+    /// instead of a fresh initialisation; PPO-Lagrangian also starts from the final lambda in
+    /// the `curves.csv` beside it. The optimiser and learning-rate schedule start afresh.
+    /// Used to train the shielded variants on top of their unshielded twins, since the
+    /// shield's oracle makes a decision ~10x dearer.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Decisions to train for, overriding the config's `ppo.total_steps` (recorded in the
+    /// run directory's command.txt).
+    #[arg(long)]
+    steps: Option<u64>,
 }
 
 /// What a checkpoint keeps besides the weights and the optimizer.
@@ -68,6 +81,7 @@ fn policy_meta(algo: Algo, shield: ShieldMode, config: &PolicyTrainConfig) -> Po
     let name = match algo {
         Algo::Ppo => "ppo",
         Algo::PpoLag => "ppo-lag",
+        Algo::Cpo => "cpo",
     };
     PolicyMeta {
         algo: match shield {
@@ -92,6 +106,22 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
             name.display()
         ),
         Algo::PpoLag => {}
+        Algo::Cpo => {
+            config.ppo.lagrangian = None;
+            config.ppo.cpo = Some(config.cpo.clone().with_context(|| {
+                format!(
+                    "{}: --algo cpo needs a [cpo] section with cost_limit",
+                    name.display()
+                )
+            })?);
+        }
+    }
+    if let Some(steps) = a.steps {
+        config.ppo.total_steps = steps;
+        config
+            .ppo
+            .validate()
+            .map_err(|m| anyhow::anyhow!("--steps {steps}: {m}"))?;
     }
     let scenario = Scenario::load(&config.scenario, None)
         .with_context(|| format!("{}: field `scenario`", name.display()))?;
@@ -132,11 +162,19 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         env_steps = saved.env_steps;
         run.trim_logs_after(state.step)?;
     } else {
+        if let Some(init) = &a.init {
+            init_from(&mut agent, init)?;
+        }
         run.start(
             &text,
             config.seed,
             &crate::vision_cmd::git_commit(),
             CURVES_HEADER,
+        )?;
+        let command: Vec<String> = std::env::args().collect();
+        wayguard_vision::train::write_atomic(
+            &run.root.join("command.txt"),
+            format!("{}\n", command.join(" ")).as_bytes(),
         )?;
     }
     let total = config.ppo.updates();
@@ -247,6 +285,37 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         );
     } else {
         println!("stopped at update {done} of {total}; resume with the same command and --resume");
+    }
+    Ok(())
+}
+
+/// `--init`: the weights of a trained policy and, for the Lagrangian, its run's final lambda.
+fn init_from(agent: &mut Agent, path: &std::path::Path) -> Result<()> {
+    let meta = wayguard_rl::policy::read_meta(path)?;
+    if meta.obs_dim != agent.obs_dim
+        || meta.actions != agent.actions
+        || meta.net != agent.config.net
+    {
+        bail!(
+            "{}: --init needs a policy with the configured network ({} observations, {} actions, {:?}); it has {}, {}, {:?}",
+            path.display(),
+            agent.obs_dim,
+            agent.actions,
+            agent.config.net,
+            meta.obs_dim,
+            meta.actions,
+            meta.net
+        );
+    }
+    wayguard_rl::policy::load_into(&mut agent.net, path)?;
+    if let Some(l) = agent.lagrange.as_mut() {
+        let curves = path.with_file_name("curves.csv");
+        if let Some(lambda) = std::fs::read_to_string(&curves)
+            .ok()
+            .and_then(|c| wayguard_eval::policy_eval::final_lambda(&c))
+        {
+            l.lambda = lambda.max(0.0);
+        }
     }
     Ok(())
 }
@@ -396,18 +465,29 @@ pub struct EvalPolicyArgs {
     /// Evaluation seed: episode e uses derive_seed(seed, 0, e), a stream training never draws.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Observation source: privileged (the simulator's state, as trained). `learned` (the
-    /// shipped perception and forecaster in the loop) is not built yet and is refused.
+    /// Observation source: privileged (the simulator's state, as trained) or learned (the
+    /// guide's whole pipeline on the rendered camera frames: the shipped perception network,
+    /// the road users and signal it sees tracked into the policy's observation, the forecast
+    /// and the shield on what the camera sees; needs --shield pipeline). Learned runs one
+    /// episode at a time, about 0.1 s per decision with ONNX Runtime.
     #[arg(long, default_value = "privileged", value_parser = ["privileged", "learned"])]
     obs: String,
-    /// The action shield at deployment: off, or gt (fed with the simulator's exact futures).
-    #[arg(long, default_value = "off", value_parser = ["off", "gt"])]
+    /// The action shield at deployment: off, gt (fed with the simulator's exact futures) or
+    /// pipeline (the deployed guide's, fed by perception and the forecast; --obs learned).
+    #[arg(long, default_value = "off", value_parser = ["off", "gt", "pipeline"])]
     shield: String,
     #[arg(long, default_value = "tuned")]
     shield_preset: String,
+    /// Shipped models for --obs learned (perception/perception.safetensors, and
+    /// forecast/forecast.safetensors where there is one; else the copy-last forecast).
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// Engine of the perception network for --obs learned: flex, onnx or auto.
+    #[arg(long, default_value = "auto")]
+    runtime: wayguard_vision::onnx_runtime::Runtime,
     /// Episode cost above which an episode counts as a constraint violation
     /// (configs/policy.toml's ppo.lagrangian.cost_limit).
-    #[arg(long, default_value_t = 25.0)]
+    #[arg(long, default_value_t = 50.0)]
     cost_limit: f64,
     /// Also write the Markdown tables here.
     #[arg(long)]
@@ -422,12 +502,16 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    if a.obs == "learned" {
-        bail!(
-            "--obs learned: the learned observation source (the shipped perception and \
-             forecaster in the policy's loop) is not built yet; the trained policies read the \
-             simulator's state (--obs privileged)"
-        );
+    match (a.obs.as_str(), a.shield.as_str()) {
+        ("learned", "pipeline") | ("privileged", "off" | "gt") => {}
+        ("learned", _) => bail!(
+            "--obs learned runs the deployed pipeline, whose shield judges every decision on \
+             what the camera sees: pass --shield pipeline"
+        ),
+        _ => bail!(
+            "--shield pipeline is the deployed pipeline's shield and needs --obs learned; with \
+             --obs privileged use --shield off or gt"
+        ),
     }
     if !a.cost_limit.is_finite() {
         bail!("--cost-limit must be a finite number, got {}", a.cost_limit);
@@ -448,7 +532,20 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let name = source.name().to_owned();
-    let r = if a.shield == "gt" {
+    let r = if a.obs == "learned" {
+        let eps = learned_episodes(&a, &scenario, || bar.inc(1))?;
+        let logged: Vec<_> = eps.iter().map(|e| (e.stats.clone(), e.log)).collect();
+        let name = format!("{name} (learned observation, pipeline shield)");
+        report(
+            &scenario,
+            &name,
+            a.seed,
+            a.cost_limit,
+            &logged,
+            Some(&eps),
+            lambda,
+        )
+    } else if a.shield == "gt" {
         let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
         let eps: Vec<_> = run_shielded(
             &scenario,
@@ -496,4 +593,82 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
         print!("{md}");
     }
     Ok(())
+}
+
+/// `eval policy --obs learned`: each evaluation episode through the guide's pipeline on the
+/// rendered head-camera frames (every frame processed, as if perception kept up), the policy
+/// reading the learned observation and the pipeline's shield judging each decision.
+fn learned_episodes(
+    a: &EvalPolicyArgs,
+    scenario: &Scenario,
+    progress: impl Fn(),
+) -> Result<Vec<wayguard_eval::shielded::ShieldedEpisode>> {
+    use crate::demo_cmd::{ConfigArgs, StageArgs, build_pipeline, camera_config};
+    use wayguard_eval::rollout::DecisionLog;
+    use wayguard_eval::shielded::{ShieldCounts, ShieldedEpisode};
+    use wayguard_guide::{Frame, SimView};
+    use wayguard_sim::render::Renderer;
+    use wayguard_sim::render::shade::Appearance;
+    let stages = StageArgs {
+        models: a.models.clone(),
+        policy: a.model.clone(),
+        obs: "learned".into(),
+        perception: "learned".into(),
+        configs: ConfigArgs {
+            guide_config: None,
+            shield_preset: a.shield_preset.clone(),
+            runtime: a.runtime,
+        },
+    };
+    let perception = crate::demo_cmd::perception_model(&a.models);
+    if !perception.exists() {
+        bail!(
+            "{}: --obs learned needs the shipped perception model",
+            perception.display()
+        );
+    }
+    let mut env = wayguard_sim::Env::new(scenario.clone())?;
+    let mut out = Vec::with_capacity(a.episodes);
+    for e in 0..a.episodes as u64 {
+        let seed = derive_seed(a.seed, 0, e);
+        let mut obs = env.reset(seed)?;
+        let world = env.world().context("world after reset")?;
+        // Built per episode: a mixed scenario's variants differ in the person and timing.
+        let (mut pipeline, _) = build_pipeline(&stages, world, false)?;
+        pipeline.reset(derive_seed(a.seed, 1, e));
+        let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
+        let appearance = Appearance::draw(seed);
+        let camera = camera_config(&env);
+        let (mut counts, mut log) = (ShieldCounts::default(), DecisionLog::default());
+        let start_s = obs.time_s;
+        loop {
+            let world = env.world().context("world after reset")?;
+            let render = renderer.render(world, &camera, &appearance);
+            let frame = Frame::simulated(SimView {
+                render: &render,
+                world,
+                renderer: &renderer,
+                appearance: &appearance,
+                observation: &obs,
+            })?;
+            let advice = pipeline.step(&frame, obs.time_s - start_s)?;
+            if let Some(d) = &advice.decision {
+                counts.add(d);
+            }
+            let policy_s = advice.timings.ms[5].unwrap_or(0.0) * 1e-3;
+            let step = env.step(advice.executed);
+            log.record(advice.executed, step.cost, policy_s);
+            obs = step.obs;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        out.push(ShieldedEpisode {
+            stats: env.stats().clone(),
+            shield: counts,
+            log,
+        });
+        progress();
+    }
+    Ok(out)
 }

@@ -56,7 +56,7 @@ pub struct ShieldCounts {
 }
 
 impl ShieldCounts {
-    fn add(&mut self, d: &wayguard_shield::Decision) {
+    pub fn add(&mut self, d: &wayguard_shield::Decision) {
         self.decisions += 1;
         if d.overridden {
             self.interventions += 1;

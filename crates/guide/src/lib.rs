@@ -19,6 +19,7 @@ pub mod audio;
 pub mod config;
 pub mod cues;
 pub mod haptics;
+pub mod perceived;
 pub mod picture;
 pub mod pipeline;
 pub mod scene;

@@ -29,6 +29,7 @@ use crate::audio::AudioFrame;
 use crate::config::GuideConfig;
 use crate::cues::{CueInput, CuePolicy, Hazard, Message, pedestrian_signal};
 use crate::haptics::{HapticEvent, SignalRhythm, for_message};
+use crate::perceived::ActorTracker;
 use crate::scene;
 use crate::watchdog::{FrameStats, Health, Watchdog};
 use rand::{Rng, SeedableRng};
@@ -141,12 +142,28 @@ pub enum Proposer {
     /// world's exact state; live simulator frames only. A policy with logits gives them to the
     /// shield and is told the executed action.
     Planner(Box<dyn EgoPolicy>),
+    /// A trained policy (or baseline) reading the learned observation source: the road users
+    /// and the signal come from this frame's perception, tracked between frames
+    /// ([`crate::perceived`]); the route and the person's own motion from navigation. Live
+    /// simulator frames only (the route comes from the simulator's map).
+    Perceiving {
+        policy: Box<dyn EgoPolicy>,
+        tracker: ActorTracker,
+    },
     /// FORWARD every frame, for recorded frames where nothing else can propose: the shield
     /// alone then decides when to stop or turn.
     Forward,
 }
 
 impl Proposer {
+    /// The simulator policy behind the proposals, if any.
+    fn policy_mut(&mut self) -> Option<&mut Box<dyn EgoPolicy>> {
+        match self {
+            Proposer::Planner(p) | Proposer::Perceiving { policy: p, .. } => Some(p),
+            Proposer::Forward => None,
+        }
+    }
+
     pub fn describe(&self) -> String {
         match self {
             Proposer::Planner(p) if p.name() == "learned" => {
@@ -154,8 +171,16 @@ impl Proposer {
                     .into()
             }
             Proposer::Planner(p) => format!(
-                "{} planner (privileged: reads the simulator's world; no trained policy is shipped yet)",
+                "{} planner (privileged: reads the simulator's world)",
                 p.name()
+            ),
+            Proposer::Perceiving { policy, .. } => format!(
+                "{} policy on the learned observation (road users and signal from perception, route from navigation)",
+                if policy.name() == "learned" {
+                    "trained"
+                } else {
+                    policy.name()
+                }
             ),
             Proposer::Forward => {
                 "constant FORWARD (no policy reads camera images yet; the shield decides)".into()
@@ -413,7 +438,10 @@ impl Pipeline {
         self.rhythm = SignalRhythm::default();
         self.forecaster.reset();
         self.shield.reset();
-        if let Proposer::Planner(p) = &mut self.proposer {
+        if let Proposer::Perceiving { tracker, .. } = &mut self.proposer {
+            tracker.reset();
+        }
+        if let Some(p) = self.proposer.policy_mut() {
             p.reset(seed);
         }
         self.rng = ChaCha8Rng::seed_from_u64(seed);
@@ -465,7 +493,7 @@ impl Pipeline {
                     what: "ground-truth perception",
                 });
             }
-            if matches!(self.proposer, Proposer::Planner(_)) {
+            if self.proposer.policy_mut().is_some() {
                 return Err(GuideError::NeedsSimulator {
                     what: "the simulator's planner",
                 });
@@ -651,18 +679,33 @@ impl Pipeline {
         let s = Instant::now();
         // A learned policy gives its logits; a deterministic one its choice, which the shield
         // reads as `baseline_logits`.
-        let (proposed, logits) = match (&mut self.proposer, &frame.sim) {
-            (Proposer::Planner(p), Some(v)) => match p.logits(v.observation, &v.world.town) {
+        let projector = GroundProjector::new(&mount).map_err(|e| format!("camera mount: {e}"))?;
+        let perceived;
+        let (policy, observation) = match (&mut self.proposer, &frame.sim) {
+            (Proposer::Planner(p), Some(v)) => (Some(p), Some(v.observation)),
+            (Proposer::Perceiving { policy, tracker }, Some(v)) => {
+                let privileged = v.observation;
+                let blobs = scene::ground_blobs(&mask, &projector);
+                let actors = tracker.update(&blobs, privileged.ego, privileged.time_s);
+                perceived = crate::perceived::perceived_observation(
+                    privileged,
+                    actors,
+                    pedestrian_signal(&panoptic.lights),
+                );
+                (Some(policy), Some(&perceived))
+            }
+            (Proposer::Forward, _) => (None, None),
+            (_, None) => return Err("the simulator's planner needs a simulator frame".into()),
+        };
+        let (proposed, logits) = match (policy, observation, &frame.sim) {
+            (Some(p), Some(obs), Some(v)) => match p.logits(obs, &v.world.town) {
                 Some(l) => (argmax(&l), l),
                 None => {
-                    let a = p.act(v.observation, &v.world.town);
+                    let a = p.act(obs, &v.world.town);
                     (a, baseline_logits(a))
                 }
             },
-            (Proposer::Planner(_), None) => {
-                return Err("the simulator's planner needs a simulator frame".into());
-            }
-            (Proposer::Forward, _) => (Action::Forward, baseline_logits(Action::Forward)),
+            _ => (Action::Forward, baseline_logits(Action::Forward)),
         };
         times.ms[5] = Some(ms(s));
 
@@ -680,10 +723,9 @@ impl Pipeline {
                 motion,
             })
             .map_err(|e| format!("shield: {e}"))?;
-        if let Proposer::Planner(p) = &mut self.proposer {
+        if let Some(p) = self.proposer.policy_mut() {
             p.executed(decision.executed);
         }
-        let projector = GroundProjector::new(&mount).map_err(|e| format!("camera mount: {e}"))?;
         times.ms[6] = Some(ms(s));
         Ok(Outputs {
             panoptic,
@@ -833,6 +875,86 @@ mod tests {
 
     fn offline() -> GuideConfig {
         GuideConfig::with_text("[pipeline]\nreal_time = false\n").unwrap()
+    }
+
+    /// Stops every time and keeps the road users it was shown.
+    struct Spy(std::sync::Arc<std::sync::Mutex<Vec<Vec<wayguard_sim::episode::ActorState>>>>);
+
+    impl EgoPolicy for Spy {
+        fn name(&self) -> &'static str {
+            "spy"
+        }
+        fn act(&mut self, obs: &wayguard_sim::Observation, _: &wayguard_sim::Town) -> Action {
+            self.0.lock().unwrap().push(obs.actors.clone());
+            Action::Stop
+        }
+    }
+
+    #[test]
+    fn the_learned_observation_places_the_people_the_camera_sees() {
+        let scenario = Scenario::load("crowded-sidewalk", None).unwrap();
+        let mut env = Env::new(scenario).unwrap();
+        let mut obs = env.reset(3).unwrap();
+        let world = env.world().unwrap();
+        let shown = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut p = Pipeline::new(
+            offline(),
+            ShieldConfig::preset("tuned").unwrap(),
+            world.ego_params,
+            PerceptionSource::GroundTruth,
+            copy_last(world.config.timing.decision_s),
+            Proposer::Perceiving {
+                policy: Box::new(Spy(shown.clone())),
+                tracker: ActorTracker::default(),
+            },
+        )
+        .unwrap();
+        p.reset(3);
+        let appearance = Appearance::draw(3);
+        let mut renderers = RendererCache::default();
+        let cam = env.config().camera.clone();
+        let mut truth = Vec::new();
+        for _ in 0..24 {
+            let world = env.world().unwrap();
+            let renderer = renderers.get(env.town());
+            let render = renderer.render(world, &cam, &appearance);
+            let frame = Frame::simulated(SimView {
+                render: &render,
+                world,
+                renderer,
+                appearance: &appearance,
+                observation: &obs,
+            })
+            .unwrap();
+            truth.push(obs.actors.clone());
+            p.step(&frame, obs.time_s).unwrap();
+            obs = env.step(Action::Stop).obs;
+        }
+        let shown = shown.lock().unwrap();
+        assert_eq!(shown.len(), truth.len());
+        // Each perceived walker within 12 m lies near some true one (placement under the
+        // flat-ground model, blobs of people in a row merged); the tracker gives the second
+        // sighting onwards a velocity.
+        let mut errors = Vec::new();
+        let mut moving = 0;
+        for (seen, real) in shown.iter().zip(&truth) {
+            for a in seen.iter().filter(|a| a.pos.distance(obs.ego.pos) < 12.0) {
+                let nearest = real
+                    .iter()
+                    .map(|r| r.pos.distance(a.pos))
+                    .fold(f64::INFINITY, f64::min);
+                errors.push(nearest);
+                moving += usize::from(a.vel.norm() > 0.1);
+            }
+        }
+        assert!(errors.len() >= 10, "only {} sightings", errors.len());
+        errors.sort_by(f64::total_cmp);
+        let median = errors[errors.len() / 2];
+        assert!(
+            median < 1.0,
+            "median placement error {median} m: {errors:?}"
+        );
+        assert!(moving > 0, "no perceived walker got a velocity");
     }
 
     #[test]

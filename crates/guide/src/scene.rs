@@ -135,29 +135,23 @@ const HOT: f32 = 0.5;
 /// 4 x 2 pixels of a 128 x 64 mask.
 const MIN_PIXELS: usize = 3;
 
-/// The moving things in the current masks as hazards, one per 8-connected blob of each
-/// class. A blob is placed where its lowest row meets the ground (the middle of that row's
-/// pixels, on their bottom edge): under the flat-ground model only a body's ground contact
-/// projects to its true place, its upper pixels land behind it. A blob whose lowest row lies
-/// above the horizon is too far to place and left out; one cut off by the image's bottom edge
-/// is placed at the nearest ground in view (about 2.6 m ahead), which is as near as the camera
-/// can tell.
-///
-/// The time to contact comes from the shield, not from the masks: the risk of the action the
-/// person is told (`told`) names the first forecast step at which its swept footprint meets a
-/// vehicle (or a person), with the shield's continuation of vehicles cut off by the image
-/// edge; above the shield's release threshold that step's time goes to the nearest blob of
-/// that class. Things the advice does not meet get no time to contact and are judged by their
-/// distance alone, which keeps the speech for what the advice runs into.
-pub fn hazards(
-    mask: &MaskFrame,
-    projector: &GroundProjector,
-    decision: &Decision,
-    told: Action,
-    step_s: f64,
-) -> Vec<Hazard> {
+/// A moving thing in the current masks: one 8-connected blob of a class, placed on the
+/// ground in the person's frame (x forward, y left, metres).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GroundBlob {
+    pub class: DangerClass,
+    pub ground: wayguard_sim::math::Vec2,
+}
+
+/// The blobs of the vehicle and person channels of `mask`, each placed where its lowest row
+/// meets the ground (the middle of that row's pixels, on their bottom edge): under the
+/// flat-ground model only a body's ground contact projects to its true place, its upper
+/// pixels land behind it. A blob whose lowest row lies above the horizon is too far to place
+/// and left out; one cut off by the image's bottom edge is placed at the nearest ground in
+/// view (about 2.6 m ahead), which is as near as the camera can tell.
+pub fn ground_blobs(mask: &MaskFrame, projector: &GroundProjector) -> Vec<GroundBlob> {
     let (w, h) = (mask.width(), mask.height());
-    let mut out: Vec<Hazard> = Vec::new();
+    let mut out = Vec::new();
     for (c, class) in [(0, DangerClass::Vehicle), (1, DangerClass::Person)] {
         let m = mask.channel(c);
         let mut seen = vec![false; w * h];
@@ -197,16 +191,38 @@ pub fn hazards(
                 continue;
             }
             let u = cols as f64 / at_lowest as f64 + 0.5;
-            if let Some(g) = projector.pixel_to_ground(u, lowest as f64 + 1.0) {
-                out.push(Hazard {
-                    class,
-                    bearing_rad: g.y.atan2(g.x),
-                    distance_m: g.norm(),
-                    ttc_s: None,
-                });
+            if let Some(ground) = projector.pixel_to_ground(u, lowest as f64 + 1.0) {
+                out.push(GroundBlob { class, ground });
             }
         }
     }
+    out
+}
+
+/// The moving things in the current masks as hazards, one per [`ground_blobs`] blob.
+///
+/// The time to contact comes from the shield, not from the masks: the risk of the action the
+/// person is told (`told`) names the first forecast step at which its swept footprint meets a
+/// vehicle (or a person), with the shield's continuation of vehicles cut off by the image
+/// edge; above the shield's release threshold that step's time goes to the nearest blob of
+/// that class. Things the advice does not meet get no time to contact and are judged by their
+/// distance alone, which keeps the speech for what the advice runs into.
+pub fn hazards(
+    mask: &MaskFrame,
+    projector: &GroundProjector,
+    decision: &Decision,
+    told: Action,
+    step_s: f64,
+) -> Vec<Hazard> {
+    let mut out: Vec<Hazard> = ground_blobs(mask, projector)
+        .into_iter()
+        .map(|b| Hazard {
+            class: b.class,
+            bearing_rad: b.ground.y.atan2(b.ground.x),
+            distance_m: b.ground.norm(),
+            ttc_s: None,
+        })
+        .collect();
     let r = &decision.risks_per_action[told.index()];
     let release = decision.thresholds.dynamic_release;
     let contacts = [

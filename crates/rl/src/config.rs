@@ -21,6 +21,10 @@ pub struct PolicyTrainConfig {
     /// The shield in the loop (`train policy --shield on`).
     #[serde(default)]
     pub shield: ShieldInLoop,
+    /// CPO's settings (`train policy --algo cpo` moves them into `ppo.cpo`; PPO and
+    /// PPO-Lagrangian ignore them).
+    #[serde(default)]
+    pub cpo: Option<crate::cpo::CpoConfig>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -67,6 +71,10 @@ impl PolicyTrainConfig {
                 "{p}: field `shield.override_cost` must be finite and >= 0, got {}",
                 cfg.shield.override_cost
             )));
+        }
+        if let Some(cpo) = &cfg.cpo {
+            cpo.validate()
+                .map_err(|m| RlError::Config(format!("{p}: {}", m.replace("ppo.cpo", "cpo"))))?;
         }
         cfg.ppo
             .validate()

@@ -1,4 +1,4 @@
-//! wayguard-rl: the decision-maker. It owns the safe-RL agents (PPO and PPO-Lagrangian,
+//! wayguard-rl: the decision-maker. It owns the safe-RL agents (PPO, PPO-Lagrangian and CPO,
 //! design.md section 5), their actor-critic networks, generalised advantage estimation, the
 //! Lagrange multiplier, the vectorised environment interface through which the action shield
 //! filters the policy's logits during training, and the CartPole port that checks the PPO
@@ -12,6 +12,7 @@
 
 pub mod cartpole;
 pub mod config;
+pub mod cpo;
 pub mod env;
 pub mod gae;
 pub mod lagrange;

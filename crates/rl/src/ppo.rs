@@ -80,6 +80,10 @@ pub struct PpoConfig {
     /// PPO-Lagrangian when present.
     #[serde(default)]
     pub lagrangian: Option<LagrangeConfig>,
+    /// CPO's settings (`train policy --algo cpo`); when present the update is CPO's, with
+    /// the rollout, critics and their settings above.
+    #[serde(default)]
+    pub cpo: Option<crate::cpo::CpoConfig>,
 }
 
 fn d_envs() -> usize {
@@ -138,6 +142,7 @@ impl PpoConfig {
             target_kl: None,
             net: NetConfig::default(),
             lagrangian: None,
+            cpo: None,
         }
     }
 
@@ -187,7 +192,22 @@ impl PpoConfig {
                 "ppo.lagrangian: cost_limit finite, lambda_lr > 0, lambda_init >= 0".into(),
             );
         }
+        if let Some(cpo) = &self.cpo {
+            if self.lagrangian.is_some() {
+                return Err("ppo.cpo and ppo.lagrangian exclude each other: pick one".into());
+            }
+            cpo.validate()?;
+        }
         Ok(())
+    }
+
+    /// The learning rate of update `update` (linearly annealed to 0 when configured).
+    pub fn lr_at(&self, update: u64) -> f64 {
+        if self.anneal_lr {
+            self.lr * (1.0 - update as f64 / self.updates().max(1) as f64)
+        } else {
+            self.lr
+        }
     }
 
     pub fn updates(&self) -> u64 {
@@ -437,14 +457,14 @@ pub struct UpdateStats {
     pub epochs_run: usize,
 }
 
-fn mean_std(v: &[f32]) -> (f32, f32) {
+pub(crate) fn mean_std(v: &[f32]) -> (f32, f32) {
     let n = v.len() as f64;
     let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
     let var = v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n;
     (mean as f32, var.sqrt() as f32)
 }
 
-fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+pub(crate) fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
     let (_, sr) = mean_std(returns);
     let diff: Vec<f32> = returns.iter().zip(values).map(|(r, v)| r - v).collect();
     let (_, sd) = mean_std(&diff);
@@ -523,7 +543,12 @@ pub struct Minibatch {
     pub old_cost_values: Tensor<1>,
 }
 
-fn value_loss(new: Tensor<1>, old: Tensor<1>, ret: Tensor<1>, clip: Option<f64>) -> Tensor<1> {
+pub(crate) fn value_loss(
+    new: Tensor<1>,
+    old: Tensor<1>,
+    ret: Tensor<1>,
+    clip: Option<f64>,
+) -> Tensor<1> {
     let unclipped = (new.clone() - ret.clone()).powi_scalar(2);
     match clip {
         Some(c) => {
@@ -582,9 +607,12 @@ pub fn minibatch_loss(net: &ActorCritic, mb: &Minibatch, config: &PpoConfig) -> 
 }
 
 /// One PPO update on a rollout: advantages, then `epochs` of shuffled minibatches; then the
-/// multiplier's dual step.
+/// multiplier's dual step. With a `[cpo]` section, CPO's update instead ([`crate::cpo`]).
 pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateStats {
     let c = agent.config.clone();
+    if let Some(cpo) = &c.cpo {
+        return crate::cpo::update(agent, r, rng, cpo);
+    }
     let (n, d, a) = (c.num_envs, agent.obs_dim, agent.actions);
     let (gamma, lam) = (c.gamma as f32, c.gae_lambda as f32);
     let (adv_r, ret_r) = crate::gae::advantages(
@@ -621,11 +649,7 @@ pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateSta
         })
         .collect();
     let total = r.actions.len();
-    let lr = if c.anneal_lr {
-        c.lr * (1.0 - agent.updates as f64 / c.updates().max(1) as f64)
-    } else {
-        c.lr
-    };
+    let lr = c.lr_at(agent.updates);
     let dev = agent.device.clone().autodiff();
     let gather = |src: &[f32], idx: &[usize], width: usize| -> Vec<f32> {
         idx.iter()
