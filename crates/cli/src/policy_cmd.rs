@@ -492,6 +492,35 @@ pub struct EvalPolicyArgs {
     /// Also write the Markdown tables here.
     #[arg(long)]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    ship: crate::vision_cmd::ShipArgs,
+}
+
+/// `eval policy --ship DIR`: the policy file copied into DIR (the copy is what is scored) and,
+/// with --manifest-from, the manifest's fields.
+fn ship_policy(a: &EvalPolicyArgs) -> Result<Option<(PathBuf, serde_json::Value)>> {
+    let Some(dir) = &a.ship.ship else {
+        return Ok(None);
+    };
+    let from = expand_home(std::path::Path::new(&a.model));
+    let meta = wayguard_rl::policy::read_meta(&from)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let to = dir.join("policy.safetensors");
+    std::fs::copy(&from, &to)
+        .with_context(|| format!("{} -> {}: cannot copy", from.display(), to.display()))?;
+    let mut fields = serde_json::json!({
+        "format": "safetensors, f32, with the policy meta in the header (key wayguard.policy)",
+        "files": ["policy.safetensors"],
+        "policy": meta,
+        "shipped_from": from.display().to_string(),
+    });
+    if let Some(run) = &a.ship.manifest_from {
+        let command = expand_home(run).join("command.txt");
+        if let Ok(text) = std::fs::read_to_string(&command) {
+            fields["training_command"] = text.trim().into();
+        }
+    }
+    Ok(Some((to, fields)))
 }
 
 /// `wayguard eval policy`: table 5.4 for one policy.
@@ -517,23 +546,28 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
         bail!("--cost-limit must be a finite number, got {}", a.cost_limit);
     }
     let scenario = Scenario::load(&a.scenario, None)?;
-    let source = PolicySource::parse(&a.model)?;
-    let lambda = match &source {
+    let lambda = match PolicySource::parse(&a.model)? {
         PolicySource::Learned { path, .. } => {
-            let curves = std::path::Path::new(path).with_file_name("curves.csv");
+            let curves = std::path::Path::new(&path).with_file_name("curves.csv");
             std::fs::read_to_string(curves)
                 .ok()
                 .and_then(|c| final_lambda(&c))
         }
         PolicySource::Baseline(_) => None,
     };
+    let shipped = ship_policy(&a)?;
+    let model = match &shipped {
+        Some((path, _)) => path.display().to_string(),
+        None => a.model.clone(),
+    };
+    let source = PolicySource::parse(&model)?;
     let bar = crate::sim_cmd::progress(a.episodes as u64, "eval policy");
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let name = source.name().to_owned();
     let r = if a.obs == "learned" {
-        let eps = learned_episodes(&a, &scenario, || bar.inc(1))?;
+        let eps = learned_episodes(&a, &model, &scenario, || bar.inc(1))?;
         let logged: Vec<_> = eps.iter().map(|e| (e.stats.clone(), e.log)).collect();
         let name = format!("{name} (learned observation, pipeline shield)");
         report(
@@ -587,6 +621,11 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     if let Some(out) = &a.out {
         std::fs::write(out, &md).with_context(|| format!("{}: cannot write", out.display()))?;
     }
+    if let (Some((path, fields)), Some(dir)) = (shipped, &a.ship.ship) {
+        a.ship
+            .write_manifest(dir, fields, serde_json::to_value(&r)?)
+            .with_context(|| format!("{}: manifest", path.display()))?;
+    }
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
@@ -600,6 +639,7 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
 /// reading the learned observation and the pipeline's shield judging each decision.
 fn learned_episodes(
     a: &EvalPolicyArgs,
+    model: &str,
     scenario: &Scenario,
     progress: impl Fn(),
 ) -> Result<Vec<wayguard_eval::shielded::ShieldedEpisode>> {
@@ -611,7 +651,7 @@ fn learned_episodes(
     use wayguard_sim::render::shade::Appearance;
     let stages = StageArgs {
         models: a.models.clone(),
-        policy: a.model.clone(),
+        policy: model.to_owned(),
         obs: "learned".into(),
         perception: "learned".into(),
         configs: ConfigArgs {

@@ -12,9 +12,11 @@
 //! recovery step that only lowers the cost), exactly OmniSafe's five cases.
 //!
 //! Choices, where the paper leaves room or OmniSafe differs:
-//! * `c = (1 - gamma) (J_c - d)`, the paper's linearisation `J_c(pi') ~ J_c(pi) +
-//!   E[A_c ratio] / (1 - gamma)` in the units of the cost surrogate; OmniSafe uses `J_c - d`
-//!   unscaled, which makes almost every step a recovery step for episode costs in the tens.
+//! * `c = (J_c - d) / H`, the paper's linearisation `J_c(pi') ~ J_c(pi) + H E[A_c ratio]`
+//!   in the units of the per-step cost surrogate, with `H = 1 / (1 - gamma_c)` (the paper) or,
+//!   for undiscounted costs, the mean episode length ([`cost_horizon`]); OmniSafe uses
+//!   `J_c - d` unscaled, which makes almost every step a recovery step for episode costs in
+//!   the tens.
 //!   `J_c` is the mean cost of the episodes that ended in the rollout; when none did, the actor
 //!   keeps its weights for that update (the critics still learn).
 //! * Reward advantages are standardised; cost advantages are centred, not scaled, since `b`
@@ -459,7 +461,7 @@ pub fn update(
         &r.next_cost_values,
         &r.ends,
         n,
-        gamma,
+        c.cost_gamma() as f32,
         lam,
     );
     let (mr, sr) = mean_std(&adv_r);
@@ -474,7 +476,7 @@ pub fn update(
         .then(|| r.episodes.iter().map(|e| e.cost).sum::<f64>() / r.episodes.len() as f64);
     stats.mean_episode_cost = mean_episode_cost;
     if let Some(cost) = mean_episode_cost {
-        let constraint = (1.0 - c.gamma) * (cost - cpo.cost_limit);
+        let constraint = (cost - cpo.cost_limit) / cost_horizon(r, c.cost_gamma());
         let (actor, step) = actor_step(agent, r, &adv_r, &adv_c, constraint, cpo);
         agent.net.actor = actor;
         stats.policy_loss = -step.reward_gain;
@@ -485,6 +487,17 @@ pub fn update(
     critic_epochs(agent, r, &ret_r, &ret_c, rng, &mut stats);
     agent.updates += 1;
     stats
+}
+
+/// The number of steps over which a change in the mean per-step cost surrogate adds up to
+/// a change in the episode cost: `1 / (1 - gamma_c)` for discounted costs (the paper's
+/// factor), at most the mean length of the rollout's finished episodes (undiscounted costs
+/// over finite episodes).
+fn cost_horizon(r: &Rollout, cost_gamma: f64) -> f64 {
+    let discounted = 1.0 / (1.0 - cost_gamma).max(1e-9);
+    let length = r.episodes.iter().map(|e| e.length as f64).sum::<f64>()
+        / r.episodes.len().max(1) as f64;
+    discounted.min(length.max(1.0))
 }
 
 /// What the actor's step did.

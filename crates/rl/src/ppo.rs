@@ -57,6 +57,12 @@ pub struct PpoConfig {
     pub gamma: f64,
     #[serde(default = "d_gae")]
     pub gae_lambda: f64,
+    /// Discount of the cost critic and cost advantages (OmniSafe's `cost_gamma`); `gamma`
+    /// when absent. The constraint bounds the undiscounted episode cost, and episodes here end
+    /// at the goal or a time limit, so 1 makes the cost advantage count what an action adds
+    /// to that sum; under 0.99, dawdling through a crowd looks cheaper than it is.
+    #[serde(default)]
+    pub cost_gamma: Option<f64>,
     /// Ratio clip of the surrogate.
     #[serde(default = "d_clip")]
     pub clip: f64,
@@ -133,6 +139,7 @@ impl PpoConfig {
             anneal_lr: false,
             gamma: d_gamma(),
             gae_lambda: d_gae(),
+            cost_gamma: None,
             clip: d_clip(),
             clip_value: None,
             entropy_coef: 0.0,
@@ -168,6 +175,7 @@ impl PpoConfig {
         for (name, v, lo, hi) in [
             ("lr", self.lr, 0.0, 1.0),
             ("gamma", self.gamma, 0.0, 1.0),
+            ("cost_gamma", self.cost_gamma(), 0.0, 1.0),
             ("gae_lambda", self.gae_lambda, 0.0, 1.0),
             ("clip", self.clip, 0.0, 1.0),
         ] {
@@ -199,6 +207,11 @@ impl PpoConfig {
             cpo.validate()?;
         }
         Ok(())
+    }
+
+    /// The cost discount: `cost_gamma`, else `gamma`.
+    pub fn cost_gamma(&self) -> f64 {
+        self.cost_gamma.unwrap_or(self.gamma)
     }
 
     /// The learning rate of update `update` (linearly annealed to 0 when configured).
@@ -630,7 +643,7 @@ pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateSta
         &r.next_cost_values,
         &r.ends,
         n,
-        gamma,
+        c.cost_gamma() as f32,
         lam,
     );
     let lambda = agent.lambda() as f32;
