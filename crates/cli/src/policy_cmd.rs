@@ -565,20 +565,10 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let name = source.name().to_owned();
-    let r = if a.obs == "learned" {
+    let (name, shielded) = if a.obs == "learned" {
         let eps = learned_episodes(&a, &model, &scenario, || bar.inc(1))?;
-        let logged: Vec<_> = eps.iter().map(|e| (e.stats.clone(), e.log)).collect();
-        let name = format!("{name} (learned observation, pipeline shield)");
-        report(
-            &scenario,
-            &name,
-            a.seed,
-            a.cost_limit,
-            &logged,
-            Some(&eps),
-            lambda,
-        )
+        let name = format!("{} (learned observation, pipeline shield)", source.name());
+        (name, Some(eps))
     } else if a.shield == "gt" {
         let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
         let eps: Vec<_> = run_shielded(
@@ -593,29 +583,26 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
         .into_iter()
         .map(|(e, _)| e)
         .collect();
-        let logged: Vec<_> = eps.iter().map(|e| (e.stats.clone(), e.log)).collect();
-        let name = format!("{name} + shield (ground truth)");
-        report(
-            &scenario,
-            &name,
-            a.seed,
-            a.cost_limit,
-            &logged,
-            Some(&eps),
-            lambda,
+        (
+            format!("{} + shield (ground truth)", source.name()),
+            Some(eps),
         )
     } else {
-        let logged = run_policy_logged(&scenario, &source, a.episodes, a.seed, || bar.inc(1))?;
-        report(
-            &scenario,
-            &name,
-            a.seed,
-            a.cost_limit,
-            &logged,
-            None,
-            lambda,
-        )
+        (source.name().to_owned(), None)
     };
+    let logged = match &shielded {
+        Some(eps) => eps.iter().map(|e| (e.stats.clone(), e.log)).collect(),
+        None => run_policy_logged(&scenario, &source, a.episodes, a.seed, || bar.inc(1))?,
+    };
+    let r = report(
+        &scenario,
+        &name,
+        a.seed,
+        a.cost_limit,
+        &logged,
+        shielded.as_deref(),
+        lambda,
+    );
     bar.finish_and_clear();
     let md = markdown(&r);
     if let Some(out) = &a.out {

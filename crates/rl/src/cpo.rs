@@ -28,7 +28,9 @@
 //!   drawn from, so masked actions carry no curvature.
 
 use crate::net::Mlp;
-use crate::ppo::{Agent, Rollout, UpdateStats, clip_global_norm, explained_variance, mean_std};
+use crate::ppo::{
+    Agent, Rollout, UpdateStats, clip_global_norm, explained_variance, mean_std, rollout_advantages,
+};
 use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_softmax, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -444,26 +446,7 @@ pub fn update(
     cpo: &CpoConfig,
 ) -> UpdateStats {
     let c = agent.config.clone();
-    let n = c.num_envs;
-    let (gamma, lam) = (c.gamma as f32, c.gae_lambda as f32);
-    let (adv_r, ret_r) = crate::gae::advantages(
-        &r.rewards,
-        &r.values,
-        &r.next_values,
-        &r.ends,
-        n,
-        gamma,
-        lam,
-    );
-    let (adv_c, ret_c) = crate::gae::advantages(
-        &r.costs,
-        &r.cost_values,
-        &r.next_cost_values,
-        &r.ends,
-        n,
-        c.cost_gamma() as f32,
-        lam,
-    );
+    let ((adv_r, ret_r), (adv_c, ret_c)) = rollout_advantages(r, &c);
     let (mr, sr) = mean_std(&adv_r);
     let (mc, _) = mean_std(&adv_c);
     let adv_r: Vec<f32> = adv_r.iter().map(|x| (x - mr) / (sr + 1e-8)).collect();
@@ -495,8 +478,8 @@ pub fn update(
 /// over finite episodes).
 fn cost_horizon(r: &Rollout, cost_gamma: f64) -> f64 {
     let discounted = 1.0 / (1.0 - cost_gamma).max(1e-9);
-    let length = r.episodes.iter().map(|e| e.length as f64).sum::<f64>()
-        / r.episodes.len().max(1) as f64;
+    let length =
+        r.episodes.iter().map(|e| e.length as f64).sum::<f64>() / r.episodes.len().max(1) as f64;
     discounted.min(length.max(1.0))
 }
 

@@ -619,6 +619,36 @@ pub fn minibatch_loss(net: &ActorCritic, mb: &Minibatch, config: &PpoConfig) -> 
     }
 }
 
+/// GAE advantages and returns of the rollout's rewards and of its costs (the latter with the
+/// cost discount).
+pub(crate) type AdvantagesAndReturns = (Vec<f32>, Vec<f32>);
+
+pub(crate) fn rollout_advantages(
+    r: &Rollout,
+    c: &PpoConfig,
+) -> (AdvantagesAndReturns, AdvantagesAndReturns) {
+    let lam = c.gae_lambda as f32;
+    let reward = crate::gae::advantages(
+        &r.rewards,
+        &r.values,
+        &r.next_values,
+        &r.ends,
+        c.num_envs,
+        c.gamma as f32,
+        lam,
+    );
+    let cost = crate::gae::advantages(
+        &r.costs,
+        &r.cost_values,
+        &r.next_cost_values,
+        &r.ends,
+        c.num_envs,
+        c.cost_gamma() as f32,
+        lam,
+    );
+    (reward, cost)
+}
+
 /// One PPO update on a rollout: advantages, then `epochs` of shuffled minibatches; then the
 /// multiplier's dual step. With a `[cpo]` section, CPO's update instead ([`crate::cpo`]).
 pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateStats {
@@ -626,26 +656,8 @@ pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateSta
     if let Some(cpo) = &c.cpo {
         return crate::cpo::update(agent, r, rng, cpo);
     }
-    let (n, d, a) = (c.num_envs, agent.obs_dim, agent.actions);
-    let (gamma, lam) = (c.gamma as f32, c.gae_lambda as f32);
-    let (adv_r, ret_r) = crate::gae::advantages(
-        &r.rewards,
-        &r.values,
-        &r.next_values,
-        &r.ends,
-        n,
-        gamma,
-        lam,
-    );
-    let (adv_c, ret_c) = crate::gae::advantages(
-        &r.costs,
-        &r.cost_values,
-        &r.next_cost_values,
-        &r.ends,
-        n,
-        c.cost_gamma() as f32,
-        lam,
-    );
+    let (d, a) = (agent.obs_dim, agent.actions);
+    let ((adv_r, ret_r), (adv_c, ret_c)) = rollout_advantages(r, &c);
     let lambda = agent.lambda() as f32;
     let (mr, sr) = mean_std(&adv_r);
     let (mc, _) = mean_std(&adv_c);
