@@ -5,15 +5,25 @@
 # learned observations through the deployed pipeline), all on evaluation seed 1, which no
 # training run draws from. Also ships the policy (models/policy/ with its manifest).
 #
-# RUNS holds the run directories of `wayguard train policy` (README: training recipe).
+# RUNS holds the run directories of `wayguard train policy` (README: training recipe); each
+# run's curves (CSV and PNG), config, command and run.json are kept in results/policy-runs/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WAYGUARD=${WAYGUARD:-target/release/wayguard}
 RUNS=${RUNS:-$HOME/.cache/wayguard/runs}
 ABLATION_EPISODES=${ABLATION_EPISODES:-100}
-POLICY_EPISODES=${POLICY_EPISODES:-500}
-LEARNED_EPISODES=${LEARNED_EPISODES:-20}
+POLICY_EPISODES=${POLICY_EPISODES:-300}
+LEARNED_EPISODES=${LEARNED_EPISODES:-12}
 mkdir -p results
+for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
+    policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099; do
+    [ -d "$RUNS/$run" ] || continue
+    "$WAYGUARD" plot "$RUNS/$run" > /dev/null
+    mkdir -p "results/policy-runs/$run"
+    for f in curves.csv curves.png config.toml command.txt run.json; do
+        if [ -f "$RUNS/$run/$f" ]; then cp "$RUNS/$run/$f" "results/policy-runs/$run/"; fi
+    done
+done
 "$WAYGUARD" eval ablation --scenario mixed --episodes "$ABLATION_EPISODES" --seed 1 \
     --policy heuristic=heuristic \
     --policy ppo="$RUNS/policy-ppo/policy.safetensors" \

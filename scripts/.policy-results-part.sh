@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# The safe-RL results in results/: table 5.7 (every trained variant, the heuristic planner and
+# CPO, each with and without the shield at deployment) and table 5.4 for the shipped
+# PPO-Lagrangian + shield policy (privileged observations with the ground-truth shield, and
+# learned observations through the deployed pipeline), all on evaluation seed 1, which no
+# training run draws from. Also ships the policy (models/policy/ with its manifest).
+#
+# RUNS holds the run directories of `wayguard train policy` (README: training recipe); each
+# run's curves (CSV and PNG), config, command and run.json are kept in results/policy-runs/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WAYGUARD=${WAYGUARD:-target/release/wayguard}
+RUNS=${RUNS:-$HOME/.cache/wayguard/runs}
+ABLATION_EPISODES=${ABLATION_EPISODES:-100}
+POLICY_EPISODES=${POLICY_EPISODES:-300}
+LEARNED_EPISODES=${LEARNED_EPISODES:-12}
+mkdir -p results
+for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
+    policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099; do
+    [ -d "$RUNS/$run" ] || continue
+    "$WAYGUARD" plot "$RUNS/$run" > /dev/null
+    mkdir -p "results/policy-runs/$run"
+    for f in curves.csv curves.png config.toml command.txt run.json; do
+        if [ -f "$RUNS/$run/$f" ]; then cp "$RUNS/$run/$f" "results/policy-runs/$run/"; fi
+    done
+done
+"$WAYGUARD" eval ablation --scenario mixed --episodes "$ABLATION_EPISODES" --seed 1 \
+    --policy heuristic=heuristic \
+    --policy ppo="$RUNS/policy-ppo/policy.safetensors" \
+    --policy ppo-lag="$RUNS/policy-ppo-lag/policy.safetensors" \
+    --policy ppo+shield="$RUNS/policy-ppo-shield/policy.safetensors" \
+    --policy ppo-lag+shield="$RUNS/policy-ppo-lag-shield/policy.safetensors" \
+    --policy cpo="$RUNS/policy-cpo/policy.safetensors" \
+    --out results/ablation.md
+"$WAYGUARD" eval policy --model "$RUNS/policy-ppo-lag-shield/policy.safetensors" \
+    --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
+    --ship models/policy --manifest-from "$RUNS/policy-ppo-lag-shield" \
+    --out results/policy-privileged.md
+"$WAYGUARD" eval policy --model models/policy/policy.safetensors \
+    --episodes "$LEARNED_EPISODES" --seed 1 --obs learned --shield pipeline \
+    --out results/policy-learned.md
