@@ -13,7 +13,7 @@ WAYGUARD=${WAYGUARD:-target/release/wayguard}
 RUNS=${RUNS:-$HOME/.cache/wayguard/runs}
 ABLATION_EPISODES=${ABLATION_EPISODES:-100}
 POLICY_EPISODES=${POLICY_EPISODES:-300}
-LEARNED_EPISODES=${LEARNED_EPISODES:-12}
+LEARNED_EPISODES=${LEARNED_EPISODES:-6}
 mkdir -p results
 for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
     policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099; do
