@@ -254,6 +254,30 @@ pub(crate) fn build_pipeline(
     Ok((pipeline, notes))
 }
 
+/// The head camera's view of `env`'s world now, and the pipeline's advice for it at `t`
+/// (seconds on the camera's clock).
+pub(crate) fn advise_live(
+    pipeline: &mut Pipeline,
+    env: &Env,
+    renderer: &Renderer,
+    camera: &CameraConfig,
+    appearance: &Appearance,
+    obs: &wayguard_sim::Observation,
+    t: f64,
+) -> Result<(Advice, wayguard_sim::render::Frame)> {
+    let world = env.world().context("world after reset")?;
+    let render = renderer.render(world, camera, appearance);
+    let frame = Frame::simulated(SimView {
+        render: &render,
+        world,
+        renderer,
+        appearance,
+        observation: obs,
+    })?;
+    let advice = pipeline.step(&frame, t)?;
+    Ok((advice, render))
+}
+
 pub(crate) fn camera_config(env: &Env) -> CameraConfig {
     CameraConfig {
         width: CAMERA_WIDTH,
@@ -514,20 +538,12 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
     let mut ended = None;
     let start_s = obs.time_s;
     loop {
-        let world = env.world().context("world after reset")?;
-        let render = renderer.render(world, &cam, &appearance);
-        let frame = Frame::simulated(SimView {
-            render: &render,
-            world,
-            renderer: &renderer,
-            appearance: &appearance,
-            observation: &obs,
-        })?;
         // Seconds since the episode began (the world's clock starts after a warm-up), so that
         // frame i, the cues and the audio track share one time line; the clock sums 50 ms
         // ticks, and microseconds are all a reader needs.
         let t = ((obs.time_s - start_s) * 1e6).round() / 1e6;
-        let advice = pipeline.step(&frame, t)?;
+        let (advice, render) =
+            advise_live(&mut pipeline, &env, &renderer, &cam, &appearance, &obs, t)?;
         recorder.advice(
             decisions,
             &render.rgb,
@@ -747,16 +763,15 @@ pub fn bench(a: BenchGuideArgs, json: bool) -> Result<()> {
     }
     let mut total_ms = 0.0;
     for _ in 0..a.frames {
-        let world = env.world().context("world after reset")?;
-        let render = renderer.render(world, &cam, &appearance);
-        let frame = Frame::simulated(SimView {
-            render: &render,
-            world,
-            renderer: &renderer,
-            appearance: &appearance,
-            observation: &obs,
-        })?;
-        let advice = pipeline.step(&frame, obs.time_s)?;
+        let (advice, _) = advise_live(
+            &mut pipeline,
+            &env,
+            &renderer,
+            &cam,
+            &appearance,
+            &obs,
+            obs.time_s,
+        )?;
         total_ms += advice.timings.total_ms;
         bar.inc(1);
         let step = env.step(advice.executed);

@@ -630,10 +630,9 @@ fn learned_episodes(
     scenario: &Scenario,
     progress: impl Fn(),
 ) -> Result<Vec<wayguard_eval::shielded::ShieldedEpisode>> {
-    use crate::demo_cmd::{ConfigArgs, StageArgs, build_pipeline, camera_config};
+    use crate::demo_cmd::{ConfigArgs, StageArgs, advise_live, build_pipeline, camera_config};
     use wayguard_eval::rollout::DecisionLog;
     use wayguard_eval::shielded::{ShieldCounts, ShieldedEpisode};
-    use wayguard_guide::{Frame, SimView};
     use wayguard_sim::render::Renderer;
     use wayguard_sim::render::shade::Appearance;
     let stages = StageArgs {
@@ -669,16 +668,15 @@ fn learned_episodes(
         let (mut counts, mut log) = (ShieldCounts::default(), DecisionLog::default());
         let start_s = obs.time_s;
         loop {
-            let world = env.world().context("world after reset")?;
-            let render = renderer.render(world, &camera, &appearance);
-            let frame = Frame::simulated(SimView {
-                render: &render,
-                world,
-                renderer: &renderer,
-                appearance: &appearance,
-                observation: &obs,
-            })?;
-            let advice = pipeline.step(&frame, obs.time_s - start_s)?;
+            let (advice, _) = advise_live(
+                &mut pipeline,
+                &env,
+                &renderer,
+                &camera,
+                &appearance,
+                &obs,
+                obs.time_s - start_s,
+            )?;
             if let Some(d) = &advice.decision {
                 counts.add(d);
             }
