@@ -14,4 +14,4 @@ common=(dataset gen-seq --scenario mixed --past 16 --future 12 --size 128x64 --s
 "$G" "${common[@]}" --sequences 200 --seed 1 --out "$OUT/val"
 "$G" "${common[@]}" --sequences 500 --seed 2 --out "$OUT/test"
 "$G" "${common[@]}" --sequences 500 --seed 3 --config configs/heldout-towns.toml --out "$OUT/test-towns"
-"$G" "${common[@]}" --sequences 8000 --seed 0 --out "$OUT/train"
+"$G" "${common[@]}" --instances --sequences 8000 --seed 0 --out "$OUT/train"

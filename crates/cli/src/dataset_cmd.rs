@@ -92,6 +92,9 @@ pub struct GenSeqArgs {
     /// Also store the Cityscapes label map of every frame.
     #[arg(long)]
     semantic: bool,
+    /// Also store each masked pixel's instance value (the forecaster's motion targets).
+    #[arg(long)]
+    instances: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// What the person does over the future frames: keep walking with the planner (moving),
@@ -244,6 +247,7 @@ fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
         width,
         height,
         semantic: a.semantic,
+        instances: a.instances,
         seed: a.seed,
         future_ego: match a.future_ego {
             FutureEgoArg::Moving => FutureEgo::Moving,

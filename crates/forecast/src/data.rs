@@ -14,6 +14,7 @@ use crate::model::ModelConfig;
 use crate::{CONTEXT_CHANNELS, DYNAMIC_CHANNELS, ForecastError, MaskFrame};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
@@ -71,7 +72,37 @@ pub struct SeqData {
     pub masks: Vec<u8>,
     /// [T, CONTEXT_CHANNELS, H, W] when the source has semantic maps.
     pub context: Option<Vec<u8>>,
+    /// [T, H, W] instance values of masked pixels (0 elsewhere) when the source has them:
+    /// what [`SeqData::motion_target`] is made from.
+    pub instances: Option<Vec<u16>>,
 }
+
+/// Two frames' instance values [H, W] (0: nothing): each instance's pixel count, centroid
+/// and whether its box touches the image border.
+fn instance_stats(values: &[u16], width: usize) -> BTreeMap<u16, (f64, f64, f64, bool)> {
+    let height = values.len() / width;
+    let mut stats: BTreeMap<u16, (f64, f64, f64, bool)> = BTreeMap::new();
+    for (i, &v) in values.iter().enumerate() {
+        if v == 0 {
+            continue;
+        }
+        let (x, y) = (i % width, i / width);
+        let e = stats.entry(v).or_insert((0.0, 0.0, 0.0, false));
+        e.0 += 1.0;
+        e.1 += x as f64;
+        e.2 += y as f64;
+        e.3 |= x == 0 || y == 0 || x + 1 == width || y + 1 == height;
+    }
+    for e in stats.values_mut() {
+        e.1 /= e.0;
+        e.2 /= e.0;
+    }
+    stats
+}
+
+/// Smallest ratio of an instance's pixel counts in two consecutive frames for its centroid
+/// shift to count as its motion: below it, occlusion or leaving the view moved the centroid.
+const MIN_AREA_RATIO: f64 = 0.5;
 
 impl SeqData {
     fn frame_len(&self) -> usize {
@@ -115,17 +146,61 @@ impl SeqData {
         &self.masks[t * n..(t + 1) * n]
     }
 
+    /// The motion target of future step `k` (0-based), from the instance values: for every
+    /// pixel of the truth frame on a thing also seen in the frame before, the backward flow
+    /// (dx, dy) [2, H, W] that fetches it from there, the thing's centroid shift; and a weight
+    /// [H, W], 1 / the thing's pixel count, so every thing counts alike, 0 where no target
+    /// is defined (nothing there, a thing new to the view, touching the border or changing
+    /// its pixel count by more than 1 / MIN_AREA_RATIO, where the centroid shift is not its
+    /// motion). `None` without instance values.
+    ///
+    /// Why: the mask losses reach the flow only through the warp's local derivative, a weak
+    /// and noisy signal on small masks; the simulator knows every thing's motion, and most
+    /// things (parked cars, people waiting) do not move once the person stands, which the
+    /// masks alone teach slowly (supervised flow as in flow-based video prediction, e.g.
+    /// Liu et al. 2017's deep voxel flow uses it where it is known).
+    pub fn motion_target(&self, k: usize) -> Option<(Vec<f32>, Vec<f32>)> {
+        let inst = self.instances.as_ref()?;
+        let n = self.width * self.height;
+        let (a, b) = (self.past + k - 1, self.past + k);
+        let before = instance_stats(&inst[a * n..(a + 1) * n], self.width);
+        let now_values = &inst[b * n..(b + 1) * n];
+        let now = instance_stats(now_values, self.width);
+        let mut flow = vec![0.0f32; 2 * n];
+        let mut weight = vec![0.0f32; n];
+        for (i, &v) in now_values.iter().enumerate() {
+            if v == 0 {
+                continue;
+            }
+            let (Some(&(area_a, xa, ya, edge_a)), Some(&(area_b, xb, yb, edge_b))) =
+                (before.get(&v), now.get(&v))
+            else {
+                continue;
+            };
+            if edge_a || edge_b || area_a.min(area_b) < MIN_AREA_RATIO * area_a.max(area_b) {
+                continue;
+            }
+            flow[i] = (xa - xb) as f32;
+            flow[n + i] = (ya - yb) as f32;
+            weight[i] = (1.0 / area_b) as f32;
+        }
+        Some((flow, weight))
+    }
+
     /// Mirrors every frame left-right.
     pub fn flip(&mut self) {
         let (w, h) = (self.width, self.height);
-        let flip_rows = |v: &mut [u8]| {
+        fn flip_rows<T>(v: &mut [T], w: usize) {
             for row in v.chunks_exact_mut(w) {
                 row.reverse();
             }
-        };
-        flip_rows(&mut self.masks);
+        }
+        flip_rows(&mut self.masks, w);
         if let Some(c) = &mut self.context {
-            flip_rows(c);
+            flip_rows(c, w);
+        }
+        if let Some(i) = &mut self.instances {
+            flip_rows(i, w);
         }
         debug_assert_eq!(self.masks.len() % (w * h), 0);
     }
@@ -144,6 +219,7 @@ impl SeqData {
             frames: self.frames,
             masks: per(&self.masks, DYNAMIC_CHANNELS),
             context: self.context.as_ref().map(|c| per(c, CONTEXT_CHANNELS)),
+            instances: self.instances.clone(),
         }
     }
 }
@@ -157,6 +233,7 @@ pub struct PackedSeq {
     pub frames: usize,
     masks: Vec<u8>,
     context: Option<Vec<u8>>,
+    instances: Option<Vec<u16>>,
 }
 
 impl PackedSeq {
@@ -176,6 +253,7 @@ impl PackedSeq {
             frames: self.frames,
             masks: per(&self.masks, DYNAMIC_CHANNELS),
             context: self.context.as_ref().map(|c| per(c, CONTEXT_CHANNELS)),
+            instances: self.instances.clone(),
         }
     }
 }
@@ -351,6 +429,7 @@ pub fn load_file(path: &Path, index: &SeqIndex) -> Result<SeqData, ForecastError
         frames,
         masks: seq.masks,
         context,
+        instances: seq.instances,
     })
 }
 
@@ -394,6 +473,9 @@ pub struct Batch {
     pub history: Vec<f32>,
     /// [B, future, C, H, W].
     pub future: Vec<f32>,
+    /// Motion targets when every sample has instance values: flow [B, future, 2, H, W] and
+    /// weight [B, future, 1, H, W] (see [`SeqData::motion_target`]).
+    pub motion: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// Assembles a batch from sequence indices; `flip[i]` mirrors sample i.
@@ -407,6 +489,7 @@ pub fn make_batch(
     let n = m.width * m.height;
     let mut history = Vec::with_capacity(indices.len() * m.past * cin * n);
     let mut future = Vec::with_capacity(indices.len() * m.future * DYNAMIC_CHANNELS * n);
+    let mut motion = Some((Vec::new(), Vec::new()));
     for (&i, &f) in indices.iter().zip(flip) {
         let mut s = source.get(i)?;
         if (s.width, s.height) != (m.width, m.height) || s.past < m.past {
@@ -426,12 +509,19 @@ pub fn make_batch(
         }
         for k in 0..m.future {
             future.extend(s.future(k).iter().map(|&b| f32::from(b)));
+            motion = motion.and_then(|(mut flows, mut weights)| {
+                let (flow, weight) = s.motion_target(k)?;
+                flows.extend(flow);
+                weights.extend(weight);
+                Some((flows, weights))
+            });
         }
     }
     Ok(Batch {
         size: indices.len(),
         history,
         future,
+        motion,
     })
 }
 
@@ -604,6 +694,56 @@ mod tests {
         let d = std::env::temp_dir().join(format!("wayguard-fc-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         d
+    }
+
+    #[test]
+    fn motion_targets_are_each_things_centroid_shift() {
+        // 12x8, two frames (past 1, future 1): thing 7 (2x2) moves by (+2, +1), thing 9 (1x1)
+        // stays, thing 5 touches the border and gets no target.
+        let (w, h) = (12usize, 8usize);
+        let mut inst = vec![0u16; 2 * w * h];
+        let mut put = |t: usize, x: usize, y: usize, v: u16| inst[(t * h + y) * w + x] = v;
+        for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            put(0, 3 + dx, 2 + dy, 7);
+            put(1, 5 + dx, 3 + dy, 7);
+        }
+        put(0, 9, 5, 9);
+        put(1, 9, 5, 9);
+        put(0, 0, 4, 5);
+        put(1, 1, 4, 5);
+        let seq = SeqData {
+            width: w,
+            height: h,
+            past: 1,
+            frames: 2,
+            masks: vec![0; 2 * DYNAMIC_CHANNELS * w * h],
+            context: None,
+            instances: Some(inst),
+        };
+        let (flow, weight) = seq.motion_target(0).unwrap();
+        let n = w * h;
+        let at = |x: usize, y: usize| y * w + x;
+        for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+            let i = at(5 + dx, 3 + dy);
+            assert_eq!((flow[i], flow[n + i], weight[i]), (-2.0, -1.0, 0.25));
+        }
+        assert_eq!(
+            (flow[at(9, 5)], flow[n + at(9, 5)], weight[at(9, 5)]),
+            (0.0, 0.0, 1.0)
+        );
+        assert_eq!(weight[at(1, 4)], 0.0, "a thing on the border has no target");
+        assert_eq!(weight.iter().filter(|&&v| v > 0.0).count(), 5);
+        // Mirrored, the shift's x turns round.
+        let mut flipped = seq.clone();
+        flipped.flip();
+        let (flow, _) = flipped.motion_target(0).unwrap();
+        let i = at(w - 1 - 5, 3);
+        assert_eq!((flow[i], flow[n + i]), (2.0, -1.0));
+        let without = SeqData {
+            instances: None,
+            ..seq
+        };
+        assert!(without.motion_target(0).is_none());
     }
 
     #[test]

@@ -19,6 +19,10 @@
 //!   term trains the confidence head only. A confidence trained this way estimates the
 //!   probability that the pixel's forecast is correct, which is what the reliability diagram
 //!   and the expected calibration error check.
+//! * Motion (where the data has instance values, `gen-seq --instances`): the Huber loss
+//!   (delta 1 pixel) between the decoder's backward flow and each thing's true centroid shift
+//!   (`SeqData::motion_target`), every thing weighted alike. It supervises the flow directly,
+//!   where the mask losses reach it only through the warp's local derivative.
 
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
@@ -40,6 +44,10 @@ pub struct LossConfig {
     pub focal_gamma: f64,
     #[serde(default = "d_cal")]
     pub calibration_weight: f64,
+    /// Weight of the motion loss (pixels of flow error); 0 or data without instance values:
+    /// off.
+    #[serde(default)]
+    pub motion_weight: f64,
 }
 
 fn one() -> f64 {
@@ -63,6 +71,7 @@ impl Default for LossConfig {
             focal_alpha: d_alpha(),
             focal_gamma: d_gamma(),
             calibration_weight: d_cal(),
+            motion_weight: 0.0,
         }
     }
 }
@@ -74,6 +83,7 @@ impl LossConfig {
             ("loss.focal_weight", self.focal_weight),
             ("loss.focal_gamma", self.focal_gamma),
             ("loss.calibration_weight", self.calibration_weight),
+            ("loss.motion_weight", self.motion_weight),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be finite and >= 0, got {v}"));
@@ -98,6 +108,8 @@ pub struct LossTerms {
     pub dice: Tensor<1>,
     pub focal: Tensor<1>,
     pub calibration: Tensor<1>,
+    /// Zero without motion targets.
+    pub motion: Tensor<1>,
 }
 
 const EPS: f64 = 1e-6;
@@ -119,6 +131,15 @@ pub fn focal_loss<const D: usize>(p: Tensor<D>, y: Tensor<D>, alpha: f64, gamma:
     -(pos + neg).mean()
 }
 
+/// Huber loss (delta 1) of a flow [B, K, 2, H, W] against its target, weighted per pixel by
+/// `weight` [B, K, 1, H, W] and normalised by the total weight.
+pub fn motion_loss(flow: Tensor<5>, target: Tensor<5>, weight: Tensor<5>) -> Tensor<1> {
+    let e = (flow - target).abs();
+    let huber = e.clone().clamp_max(1.0).powi_scalar(2) * 0.5 + (e - 1.0).clamp_min(0.0);
+    let per_pixel = huber.sum_dim(2);
+    (per_pixel * weight.clone()).sum() / (weight.sum() + EPS)
+}
+
 /// Binary cross-entropy on probabilities, averaged.
 pub fn bce<const D: usize>(p: Tensor<D>, target: Tensor<D>) -> Tensor<1> {
     let p = p.clamp(EPS, 1.0 - EPS);
@@ -133,11 +154,20 @@ pub fn correctness(p: Tensor<5>, y: Tensor<5>) -> Tensor<5> {
     -(pb - yb).abs().max_dim(2) + 1.0
 }
 
+/// The motion part of a step's loss: the rollout's flows [B, K, 2, H, W], their targets and
+/// weights (see [`motion_loss`]).
+pub struct MotionTerms {
+    pub flow: Tensor<5>,
+    pub target: Tensor<5>,
+    pub weight: Tensor<5>,
+}
+
 /// Masks [B, K, C, H, W] and confidence [B, K, 1, H, W] against the truth [B, K, C, H, W].
 pub fn forecast_loss(
     masks: Tensor<5>,
     confidence: Tensor<5>,
     truth: Tensor<5>,
+    motion: Option<MotionTerms>,
     cfg: &LossConfig,
 ) -> LossTerms {
     let [b, k, c, h, w] = masks.dims();
@@ -150,15 +180,22 @@ pub fn forecast_loss(
         cfg.focal_alpha,
         cfg.focal_gamma,
     );
+    let device = masks.device();
     let calibration = bce(confidence, correctness(masks, truth));
+    let motion = match motion {
+        Some(m) if cfg.motion_weight > 0.0 => motion_loss(m.flow, m.target, m.weight),
+        _ => Tensor::zeros([1], &device),
+    };
     let total = dice.clone() * cfg.dice_weight
         + focal.clone() * cfg.focal_weight
-        + calibration.clone() * cfg.calibration_weight;
+        + calibration.clone() * cfg.calibration_weight
+        + motion.clone() * cfg.motion_weight;
     LossTerms {
         total,
         dice,
         focal,
         calibration,
+        motion,
     }
 }
 
@@ -197,6 +234,22 @@ mod tests {
             -(0.25 * 0.2f64.powi(2) * 0.8f64.ln() + 0.75 * 0.3f64.powi(2) * 0.7f64.ln()) / 2.0;
         let got = scalar(focal_loss(p, y, 0.25, 2.0));
         assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+    }
+
+    #[test]
+    fn motion_loss_is_huber_weighted_by_pixel() {
+        // One sample, one step, two pixels: errors (0.5, 0) and (3, -2); weights 1 and 3.
+        let flow = t(vec![0.5, 3.0, 0.0, -2.0], [1, 1, 2, 1, 2]);
+        let target = t(vec![0.0; 4], [1, 1, 2, 1, 2]);
+        let weight = t(vec![1.0, 3.0], [1, 1, 1, 1, 2]);
+        let first = 0.5 * 0.25;
+        let second = (0.5 + 2.0) + (0.5 + 1.0);
+        let want = (first + 3.0 * second) / 4.0;
+        let got = scalar(motion_loss(flow.clone(), target.clone(), weight));
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+        // No weight anywhere: nothing to learn from, no loss.
+        let none = t(vec![0.0; 2], [1, 1, 1, 1, 2]);
+        assert!(scalar(motion_loss(flow, target, none)).abs() < 1e-6);
     }
 
     #[test]

@@ -462,14 +462,22 @@ impl Decoder {
     /// Probabilities at input resolution: [B, C, H, W] for the mask decoder (given the
     /// previous frame's dynamic masks), [B, 1, H, W] for the confidence decoder.
     pub fn forward(&self, h: Tensor<4>, previous: Option<Tensor<4>>) -> Tensor<4> {
-        let y = self.shuffled(h);
-        match (self.kind, previous) {
-            (DecoderKind::Mask { classes: c }, Some(prev)) => {
-                let flow = y.clone().narrow(1, 0, 2) * flow_scale(self.upscale);
-                motion(prev, flow) * sigmoid(y.narrow(1, 2, c))
+        match previous {
+            Some(prev) if matches!(self.kind, DecoderKind::Mask { .. }) => {
+                self.masks_and_flow(h, prev).0
             }
-            _ => sigmoid(y),
+            _ => sigmoid(self.shuffled(h)),
         }
+    }
+
+    /// The mask decoder's probabilities [B, C, H, W] and the backward flow [B, 2, H, W] (in
+    /// pixels) that moved `prev` to them.
+    pub fn masks_and_flow(&self, h: Tensor<4>, prev: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        let y = self.shuffled(h);
+        let [_, outputs, _, _] = y.dims();
+        let flow = y.clone().narrow(1, 0, 2) * flow_scale(self.upscale);
+        let masks = motion(prev, flow.clone()) * sigmoid(y.narrow(1, 2, outputs - 2));
+        (masks, flow)
     }
 }
 
@@ -594,6 +602,8 @@ pub struct Rollout {
     pub confidence: Vec<Tensor<4>>,
     /// [B, 1, H, W] MC variance of the masks, the larger of the channels (`Mc` only).
     pub variance: Option<Vec<Tensor<4>>>,
+    /// [B, 2, H, W] backward flow of each step in pixels (not under `Mc`: empty).
+    pub flows: Vec<Tensor<4>>,
 }
 
 /// Draws `count` dropout masks of `shape` (0 or 1 / keep) from `rng`.
@@ -712,6 +722,7 @@ impl ForecastNet {
         let mut masks = Vec::with_capacity(steps);
         let mut confidence = Vec::with_capacity(steps);
         let mut variance = Vec::with_capacity(steps);
+        let mut flows = Vec::with_capacity(steps);
         for k in 0..steps {
             let x = match &context {
                 Some(c) => Tensor::cat(vec![y.clone(), c.clone()], 1),
@@ -720,16 +731,14 @@ impl ForecastNet {
             states = self.step(x, states);
             let h3 = states.last().expect("at least one layer").clone();
             let (p, c) = match dropout {
-                DecoderDropout::Off => (
-                    self.mask_decoder.forward(h3.clone(), Some(y.clone())),
-                    self.confidence_decoder.forward(h3, None),
-                ),
-                DecoderDropout::Single(m) => {
-                    let hd = h3 * m[k].clone();
-                    (
-                        self.mask_decoder.forward(hd.clone(), Some(y.clone())),
-                        self.confidence_decoder.forward(hd, None),
-                    )
+                DecoderDropout::Off | DecoderDropout::Single(_) => {
+                    let hd = match dropout {
+                        DecoderDropout::Single(m) => h3 * m[k].clone(),
+                        _ => h3,
+                    };
+                    let (p, flow) = self.mask_decoder.masks_and_flow(hd.clone(), y.clone());
+                    flows.push(flow);
+                    (p, self.confidence_decoder.forward(hd, None))
                 }
                 DecoderDropout::Mc(m) => {
                     let [b, hid, gh, gw] = h3.dims();
@@ -782,6 +791,7 @@ impl ForecastNet {
             masks,
             confidence,
             variance: matches!(dropout, DecoderDropout::Mc(_)).then_some(variance),
+            flows,
         }
     }
 

@@ -162,6 +162,7 @@ fn build_one(
         frames: names.len(),
         masks,
         context: spec.context.then_some(context),
+        instances: None,
     })
 }
 

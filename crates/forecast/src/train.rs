@@ -15,7 +15,7 @@
 
 use crate::centroid_gru::CentroidGruConfig;
 use crate::data::{BatchPlan, Prefetcher, SeqSet, Source, plan};
-use crate::loss::{LossConfig, forecast_loss};
+use crate::loss::{LossConfig, MotionTerms, forecast_loss};
 use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Teacher, dropout_masks};
 use crate::{DYNAMIC_CHANNELS, ForecastError, io_err};
 use burn::module::Module;
@@ -298,8 +298,7 @@ pub struct TrainJob<'a> {
     pub max_steps: Option<u64>,
 }
 
-const CURVES_HEADER: &str =
-    "step,lr,teacher_forcing,loss_total,loss_dice,loss_focal,loss_calibration,steps_per_s\n";
+const CURVES_HEADER: &str = "step,lr,teacher_forcing,loss_total,loss_dice,loss_focal,loss_calibration,loss_motion,steps_per_s\n";
 
 /// Trains (or resumes) a run on `train`; `on_step` sees every step.
 pub fn train(
@@ -434,13 +433,25 @@ pub fn train(
         );
         let masks = Tensor::stack::<5>(out.masks, 1);
         let confidence = Tensor::stack::<5>(out.confidence, 1);
-        let terms = forecast_loss(masks, confidence, future, &config.loss);
+        let motion = batch.motion.map(|(target, weight)| MotionTerms {
+            flow: Tensor::stack::<5>(out.flows, 1),
+            target: Tensor::from_data(
+                TensorData::new(target, [b, m.future, 2, h, w]),
+                &train_device,
+            ),
+            weight: Tensor::from_data(
+                TensorData::new(weight, [b, m.future, 1, h, w]),
+                &train_device,
+            ),
+        });
+        let terms = forecast_loss(masks, confidence, future, motion, &config.loss);
         let mut losses = BTreeMap::new();
         let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
         losses.insert("total", scalar(&terms.total));
         losses.insert("dice", scalar(&terms.dice));
         losses.insert("focal", scalar(&terms.focal));
         losses.insert("calibration", scalar(&terms.calibration));
+        losses.insert("motion", scalar(&terms.motion));
         if let Some((what, _)) = losses.iter().find(|(_, v)| !v.is_finite()) {
             return Err(ForecastError::Diverged {
                 step,
@@ -461,7 +472,7 @@ pub fn train(
         if state.step.is_multiple_of(config.optim.log_every) {
             writeln!(
                 curves,
-                "{},{:.6e},{:.4},{:.5},{:.5},{:.5},{:.5},{:.4}",
+                "{},{:.6e},{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.4}",
                 state.step,
                 lr,
                 tf,
@@ -469,6 +480,7 @@ pub fn train(
                 losses["dice"],
                 losses["focal"],
                 losses["calibration"],
+                losses["motion"],
                 steps_per_s
             )
             .map_err(io_err(&run.curves()))?;

@@ -8,6 +8,9 @@
 //!   row-major, least significant bit first within a byte;
 //! * `ego` (f32, shape [T, 4]): x, y, heading, speed of the ego at each frame;
 //! * `semantic` (u8, shape [T, H, W], only with `--semantic`): Cityscapes label ids;
+//! * `instances` (u16, shape [T, H, W], only with `--instances`): the Cityscapes instance
+//!   value (`label * 1000 + k`, k the world's id of the thing, the same in every frame) of
+//!   each masked pixel, 0 elsewhere: what the forecaster's motion targets are made from;
 //!
 //! and metadata `format`, `past`, `future`, `dt_s`, `width`, `height`, `scenario`,
 //! `episode_seed`, `future_ego` (`moving` or `standing`, see [`FutureEgo`]). An `index.json` lists the files. Safetensors loads by memory map with no
@@ -70,6 +73,8 @@ pub struct SeqSpec {
     pub width: usize,
     pub height: usize,
     pub semantic: bool,
+    /// Also store each masked pixel's instance value (`instances`).
+    pub instances: bool,
     pub seed: u64,
     /// What the person does over the future frames (see [`FutureEgo`]).
     pub future_ego: FutureEgo,
@@ -118,6 +123,8 @@ pub struct Sequence {
     pub masks: Vec<u8>,
     pub ego: Vec<f32>,
     pub semantic: Option<Vec<u8>>,
+    /// [T, H, W] instance values of masked pixels, 0 elsewhere.
+    pub instances: Option<Vec<u16>>,
     pub frames: usize,
     pub width: usize,
     pub height: usize,
@@ -158,7 +165,8 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
             ..env.config().camera.clone()
         };
         let mut policy = HeuristicPolicy::new(env.world().expect("reset").ego_params);
-        let (mut masks, mut ego, mut semantic) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut masks, mut ego, mut semantic, mut instances) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut complete = true;
         for t in 0..t_total {
             let world = env.world().expect("reset");
@@ -172,6 +180,17 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
             ]);
             if spec.semantic {
                 semantic.extend_from_slice(&frame.labels);
+            }
+            if spec.instances {
+                instances.extend(frame.labels.iter().zip(&frame.instances).map(
+                    |(&label, &value)| {
+                        if channel_of(label).is_some() {
+                            value
+                        } else {
+                            0
+                        }
+                    },
+                ));
             }
             if t + 1 < t_total {
                 let action = if spec.future_ego == FutureEgo::Standing && t + 1 >= spec.past {
@@ -202,6 +221,7 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
             &masks,
             &ego,
             spec.semantic.then_some(&semantic[..]),
+            spec.instances.then_some(&instances[..]),
         )?;
         index.files.push(name);
         on_sequence();
@@ -223,9 +243,12 @@ fn write_sequence(
     masks: &[u8],
     ego: &[f32],
     semantic: Option<&[u8]>,
+    instances: Option<&[u16]>,
 ) -> Result<(), Error> {
     use safetensors::tensor::{Dtype, TensorView};
     let ego_bytes: Vec<u8> = ego.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let instance_bytes: Option<Vec<u8>> =
+        instances.map(|v| v.iter().flat_map(|i| i.to_le_bytes()).collect());
     let row = spec.width.div_ceil(8);
     let mut tensors = vec![
         (
@@ -241,6 +264,12 @@ fn write_sequence(
         tensors.push((
             "semantic".to_owned(),
             TensorView::new(Dtype::U8, vec![frames, spec.height, spec.width], s)?,
+        ));
+    }
+    if let Some(b) = &instance_bytes {
+        tensors.push((
+            "instances".to_owned(),
+            TensorView::new(Dtype::U16, vec![frames, spec.height, spec.width], b)?,
         ));
     }
     let meta: HashMap<String, String> = [
@@ -298,10 +327,30 @@ pub fn read_sequence(path: &Path) -> Result<Sequence, Error> {
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect();
     let semantic = st.tensor("semantic").ok().map(|s| s.data().to_vec());
+    let instances = match st.tensor("instances") {
+        Ok(t) if t.dtype() != safetensors::Dtype::U16 || t.shape() != [frames, height, width] => {
+            return Err(format!(
+                "{}: instances is {:?} {:?}, expected U16 {:?}",
+                path.display(),
+                t.dtype(),
+                t.shape(),
+                [frames, height, width]
+            )
+            .into());
+        }
+        Ok(t) => Some(
+            t.data()
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect(),
+        ),
+        Err(_) => None,
+    };
     Ok(Sequence {
         masks,
         ego,
         semantic,
+        instances,
         frames,
         width,
         height,
@@ -324,6 +373,7 @@ mod tests {
             width: 40,
             height: 20,
             semantic: true,
+            instances: true,
             seed: 1,
             future_ego: FutureEgo::Standing,
         };
@@ -359,6 +409,25 @@ mod tests {
             }
         }
         assert!(s.masks.contains(&1), "a crowded sidewalk shows people");
+        // Instance values sit exactly on the masked pixels and keep their id across frames.
+        let inst = s.instances.as_ref().unwrap();
+        for t in 0..7 {
+            for p in 0..20 * 40 {
+                let masked = (0..CHANNELS).any(|c| s.masks[(t * CHANNELS + c) * 800 + p] == 1);
+                assert_eq!(inst[t * 800 + p] != 0, masked, "frame {t} pixel {p}");
+            }
+        }
+        let ids = |t: usize| -> std::collections::BTreeSet<u16> {
+            inst[t * 800..(t + 1) * 800]
+                .iter()
+                .copied()
+                .filter(|&v| v != 0)
+                .collect()
+        };
+        assert!(
+            ids(5).intersection(&ids(6)).count() > 0,
+            "a person seen in two consecutive frames keeps its instance value"
+        );
         let _ = std::fs::remove_dir_all(&root);
     }
 }
