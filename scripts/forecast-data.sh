@@ -3,7 +3,9 @@
 # validation (seed 1), held-out seeds (seed 2) and held-out towns (seed 3, town_seed 1007 for
 # every preset of `mixed`). The person stands still over the 12 future frames
 # (`--future-ego standing`): the targets are the world's motion from the camera at the split
-# point, as the shield uses a forecast. About 40 minutes on 2 cores, 2.5 GB.
+# point, as the shield uses a forecast. The training set also stores every masked pixel's
+# instance value (`--instances`), from which the forecaster's motion targets are made. About
+# 30 minutes on 2 cores (gen-seq uses one), 6 GB.
 # Usage: scripts/forecast-data.sh [OUT_DIR]   (default ~/.cache/wayguard/data/forecast-standing)
 set -euo pipefail
 cd "$(dirname "$0")/.."
