@@ -5,7 +5,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use wayguard_eval::forecast::{ForecastValidator, bench_streaming, evaluate};
+use wayguard_eval::forecast::{ForecastValidator, bench_streaming, evaluate, tune_threshold};
 use wayguard_forecast::baselines::{ConstantVelocity, CopyLast};
 use wayguard_forecast::centroid_gru::CentroidGru;
 use wayguard_forecast::data::{SeqSet, Source};
@@ -175,6 +175,11 @@ pub struct EvalForecastArgs {
     /// Folder for report.json, iou_per_horizon.png and reliability.png.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Before scoring, choose the ConvGRU's mask threshold on this validation folder (never a
+    /// test folder): the candidate 0.05, 0.10, ..., 0.95 of the highest mean IoU; scored
+    /// and shipped with it. Without: the model file's threshold.
+    #[arg(long)]
+    tune_threshold: Option<PathBuf>,
     /// Ships forecast.safetensors (and centroid_gru.safetensors) as f16.
     #[command(flatten)]
     ship: crate::vision_cmd::ShipArgs,
@@ -183,10 +188,30 @@ pub struct EvalForecastArgs {
 pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
     let device = Device::flex();
     let (mut model, mut cgru) = (a.model.clone(), a.centroid_gru.clone());
+    let sweep = match &a.tune_threshold {
+        Some(val) => {
+            let mut convgru = ConvGruForecaster::load(&model, a.mc_samples, &device)?;
+            let set = SeqSet::open(&expand_home(val))?;
+            let b = bar(
+                set.len() as u64,
+                "tune threshold [{bar:30}] {pos}/{len} validation sequences ({eta} left)",
+                json,
+            );
+            let sweep = tune_threshold(&mut convgru, &Source::Files(set), None, &mut |i| {
+                b.set_position(i as u64)
+            })?;
+            b.finish_and_clear();
+            Some(sweep)
+        }
+        None => None,
+    };
     if let Some(dir) = &a.ship.ship {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create", dir.display()))?;
-        let (net, config) = wayguard_forecast::checkpoint::load(&model, &device)?;
+        let (net, mut config) = wayguard_forecast::checkpoint::load(&model, &device)?;
+        if let Some(s) = &sweep {
+            config.threshold = s.best;
+        }
         let out = dir.join("forecast.safetensors");
         wayguard_forecast::checkpoint::save(&net, &config, &out, true)?;
         model = out;
@@ -196,7 +221,10 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
             cgru = Some(out);
         }
     }
-    let convgru = ConvGruForecaster::load(&model, a.mc_samples, &device)?;
+    let mut convgru = ConvGruForecaster::load(&model, a.mc_samples, &device)?;
+    if let Some(s) = &sweep {
+        convgru.set_threshold(s.best);
+    }
     let spec = convgru.spec().clone();
     let mut methods: Vec<Box<dyn Forecaster>> = vec![
         Box::new(convgru),
@@ -218,7 +246,10 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         b.set_position(i as u64)
     })?;
     b.finish_and_clear();
-    let value = report.to_json();
+    let mut value = report.to_json();
+    if let (Some(s), Some(val)) = (&sweep, &a.tune_threshold) {
+        value["threshold_sweep"] = serde_json::json!({ "data": val, "sweep": s });
+    }
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out)
             .with_context(|| format!("{}: cannot create", out.display()))?;
@@ -252,6 +283,18 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
     if json {
         writeln!(out, "{}", serde_json::to_string_pretty(&value)?)?;
     } else {
+        if let (Some(s), Some(val)) = (&sweep, &a.tune_threshold) {
+            writeln!(
+                out,
+                "ConvGRU mask threshold {:.2}, chosen on {} ({} sequences): mean IoU {:.4} \
+                 there, {:.4} at 0.5\n",
+                s.best,
+                val.display(),
+                s.sequences,
+                s.best_mean_iou,
+                s.mean_iou_at_half
+            )?;
+        }
         write!(out, "{}", report.markdown())?;
     }
     Ok(())

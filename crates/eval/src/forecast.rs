@@ -5,7 +5,8 @@
 //! Definitions (thesis eq. 5.10-5.14; where the thesis leaves a choice, the one taken):
 //! * Per sequence and future step, pixels are counted over both dynamic classes (a pixel
 //!   predicted as a vehicle where a person walks is a false positive and a false negative),
-//!   with the forecast thresholded at 0.5: TP, FP, FN.
+//!   with the forecast thresholded at the forecaster's threshold (0.5, or the ConvGRU's
+//!   `model.threshold` chosen on the validation set by [`tune_threshold`]): TP, FP, FN.
 //! * IoU = TP / (TP + FP + FN), Dice = F1 = 2 TP / (2 TP + FP + FN) (eq. 5.10 = 5.12),
 //!   precision TP / (TP + FP), recall TP / (TP + FN); a ratio with a zero denominator (nothing
 //!   there and nothing predicted) is undefined and left out, as cityscapesScripts leaves out
@@ -145,6 +146,7 @@ impl Calibration {
 pub fn score(
     f: &Forecast,
     truth: &[&[u8]],
+    threshold: f32,
     all: &mut Calibration,
     dynamic: &mut Calibration,
 ) -> SequenceScores {
@@ -164,7 +166,7 @@ pub fn score(
             let mut right = true;
             let (mut any_p, mut any_y) = (false, false);
             for ch in 0..DYNAMIC_CHANNELS {
-                let (pp, yy) = (p[ch * n + i] > 0.5, y[ch * n + i] != 0);
+                let (pp, yy) = (p[ch * n + i] > threshold, y[ch * n + i] != 0);
                 match (pp, yy) {
                     (true, true) => c.tp += 1,
                     (true, false) => c.fp += 1,
@@ -247,6 +249,8 @@ fn stat(v: impl Iterator<Item = Option<f64>>) -> Stat {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct MethodReport {
     pub method: String,
+    /// Probability above which a pixel was scored as occupied.
+    pub threshold: f64,
     pub sequences: usize,
     pub mean_iou: f64,
     pub mean_iou_std: f64,
@@ -279,6 +283,7 @@ pub struct MethodReport {
 impl MethodReport {
     fn new(
         method: &str,
+        threshold: f32,
         scores: Vec<SequenceScores>,
         all: &Calibration,
         dynamic: &Calibration,
@@ -298,6 +303,7 @@ impl MethodReport {
             .collect();
         Self {
             method: method.to_owned(),
+            threshold: (f64::from(threshold) * 1e4).round() / 1e4,
             sequences: s.len(),
             mean_iou: iou.mean,
             mean_iou_std: iou.std,
@@ -415,7 +421,8 @@ pub fn evaluate(
         let truth: Vec<&[u8]> = (0..first.future).map(|k| s.future(k)).collect();
         for (m, f) in forecasters.iter_mut().enumerate() {
             let fc = f.forecast(&history)?;
-            scores[m].push(score(&fc, &truth, &mut cal_all[m], &mut cal_dyn[m]));
+            let t = f.threshold();
+            scores[m].push(score(&fc, &truth, t, &mut cal_all[m], &mut cal_dyn[m]));
         }
         on_sequence(i + 1);
     }
@@ -423,7 +430,7 @@ pub fn evaluate(
         .iter()
         .zip(scores)
         .zip(cal_all.iter().zip(&cal_dyn))
-        .map(|((f, s), (a, d))| MethodReport::new(f.name(), s, a, d))
+        .map(|((f, s), (a, d))| MethodReport::new(f.name(), f.threshold(), s, a, d))
         .collect();
     let mut margins = Vec::new();
     if let Some(learned) = methods.iter().find(|m| m.method == "convgru") {
@@ -448,6 +455,72 @@ pub fn evaluate(
         step_s: first.step_s,
         methods,
         margins,
+    })
+}
+
+/// Mean IoU over sequences at each candidate mask threshold, and the best.
+#[derive(Clone, Debug, Serialize)]
+pub struct ThresholdSweep {
+    pub sequences: usize,
+    pub thresholds: Vec<f64>,
+    pub mean_iou: Vec<f64>,
+    /// The threshold of the highest mean IoU (the lower one on a tie).
+    pub best: f64,
+    pub best_mean_iou: f64,
+    /// Mean IoU at 0.5, for comparison.
+    pub mean_iou_at_half: f64,
+}
+
+/// Candidate thresholds 0.05, 0.10, ..., 0.95 (0.5 among them).
+pub fn threshold_grid() -> Vec<f32> {
+    (1..20).map(|k| k as f32 / 20.0).collect()
+}
+
+/// Chooses a forecaster's mask threshold on `source` (a validation set, never a test set):
+/// the candidate of [`threshold_grid`] with the highest mean IoU over sequences, each
+/// sequence forecast once and scored at every candidate.
+pub fn tune_threshold(
+    forecaster: &mut dyn Forecaster,
+    source: &Source,
+    limit: Option<usize>,
+    on_sequence: &mut dyn FnMut(usize),
+) -> Result<ThresholdSweep, ForecastError> {
+    let spec = forecaster.spec().clone();
+    let grid = threshold_grid();
+    let n = limit.unwrap_or(usize::MAX).min(source.len());
+    let mut per: Vec<Vec<SequenceScores>> = vec![Vec::with_capacity(n); grid.len()];
+    let (mut all, mut dynamic) = (Calibration::default(), Calibration::default());
+    for i in 0..n {
+        let s: SeqData = source.get(i)?;
+        let history = s.history(spec.past, spec.context)?;
+        let truth: Vec<&[u8]> = (0..spec.future).map(|k| s.future(k)).collect();
+        let fc = forecaster.forecast(&history)?;
+        for (scores, &t) in per.iter_mut().zip(&grid) {
+            scores.push(score(&fc, &truth, t, &mut all, &mut dynamic));
+        }
+        on_sequence(i + 1);
+    }
+    let mean_iou: Vec<f64> = per
+        .iter()
+        .map(|scores| stat(scores.iter().map(|x| x.iou)).mean)
+        .collect();
+    let (best, best_iou) =
+        grid.iter()
+            .zip(&mean_iou)
+            .fold((0.5f32, f64::NEG_INFINITY), |acc, (&t, &v)| {
+                if v > acc.1 { (t, v) } else { acc }
+            });
+    let half = grid
+        .iter()
+        .position(|&t| t == 0.5)
+        .map_or(f64::NAN, |i| mean_iou[i]);
+    Ok(ThresholdSweep {
+        sequences: n,
+        thresholds: grid.iter().map(|&t| f64::from(t)).collect(),
+        mean_iou,
+        best: f64::from(best),
+        best_mean_iou: best_iou,
+        mean_iou_at_half: half,
     })
 }
 
@@ -500,6 +573,14 @@ impl ForecastReport {
             self.methods
                 .iter()
                 .map(|m| m.sequences.to_string())
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
+        s += &format!(
+            "| Mask threshold | {} |\n",
+            self.methods
+                .iter()
+                .map(|m| format!("{:.2}", m.threshold))
                 .collect::<Vec<_>>()
                 .join(" | ")
         );
@@ -643,7 +724,9 @@ impl ForecastReport {
 }
 
 /// Validation during training: deterministic forecasts (no MC dropout) of the first
-/// `limit` sequences; metrics `mean_iou` (the key) and `last_step_iou`.
+/// `limit` sequences; metrics `tuned_mean_iou` (the key: the mean IoU at the best threshold
+/// of [`threshold_grid`], see [`tune_threshold`]), `tuned_threshold`, and at the model's own
+/// threshold `mean_iou`, `last_step_iou` and `mean_dice`.
 pub struct ForecastValidator {
     pub source: Source,
     pub limit: usize,
@@ -664,8 +747,11 @@ impl Validator for ForecastValidator {
             wayguard_forecast::Device::flex(),
         ))];
         let r = evaluate(&mut f, &self.source, Some(self.limit), &mut |_| {})?;
+        let sweep = tune_threshold(f[0].as_mut(), &self.source, Some(self.limit), &mut |_| {})?;
         let m = &r.methods[0];
         Ok(BTreeMap::from([
+            ("tuned_mean_iou".to_owned(), sweep.best_mean_iou),
+            ("tuned_threshold".to_owned(), sweep.best),
             ("mean_iou".to_owned(), m.mean_iou),
             (
                 "last_step_iou".to_owned(),
@@ -675,7 +761,7 @@ impl Validator for ForecastValidator {
         ]))
     }
     fn key_metric(&self) -> &str {
-        "mean_iou"
+        "tuned_mean_iou"
     }
 }
 
@@ -747,7 +833,7 @@ mod tests {
         let f = forecast_of(vec![1.0, 1.0, 0.0, 0.0], 2, 1, 0.8);
         let truth: Vec<u8> = vec![1, 0, 0, 1];
         let (mut a, mut d) = (Calibration::default(), Calibration::default());
-        let s = score(&f, &[&truth], &mut a, &mut d);
+        let s = score(&f, &[&truth], 0.5, &mut a, &mut d);
         assert!((s.iou.unwrap() - 1.0 / 3.0).abs() < 1e-12);
         assert!((s.dice.unwrap() - 0.5).abs() < 1e-12);
         assert_eq!(s.precision, Some(0.5));
@@ -766,12 +852,86 @@ mod tests {
         let t0: Vec<u8> = vec![0; 4];
         let t1: Vec<u8> = vec![1, 0, 0, 0];
         let (mut a, mut d) = (Calibration::default(), Calibration::default());
-        let s = score(&f, &[&t0, &t1], &mut a, &mut d);
+        let s = score(&f, &[&t0, &t1], 0.5, &mut a, &mut d);
         assert_eq!(s.iou_per_step, vec![Some(0.0), Some(0.5)]);
         assert_eq!(s.temporal_consistency, Some(0.5));
         let nothing = forecast_of(vec![0.0; 4], 2, 1, 1.0);
-        let s = score(&nothing, &[&t0], &mut a, &mut d);
+        let s = score(&nothing, &[&t0], 0.5, &mut a, &mut d);
         assert_eq!((s.iou, s.precision, s.recall), (None, None, None));
+    }
+
+    /// Forecasts the last frame at probability 0.3 for every step.
+    struct Unsure {
+        spec: wayguard_forecast::ForecastSpec,
+        last: Option<MaskFrame>,
+    }
+
+    impl Forecaster for Unsure {
+        fn name(&self) -> &'static str {
+            "unsure"
+        }
+        fn spec(&self) -> &wayguard_forecast::ForecastSpec {
+            &self.spec
+        }
+        fn reset(&mut self) {
+            self.last = None;
+        }
+        fn observe(&mut self, frame: &MaskFrame) -> Result<(), ForecastError> {
+            self.last = Some(frame.clone());
+            Ok(())
+        }
+        fn predict(&mut self) -> Result<Forecast, ForecastError> {
+            let (w, h, k) = (self.spec.width, self.spec.height, self.spec.future);
+            let last = self.last.as_ref().expect("observed");
+            let masks: Vec<f32> = (0..k)
+                .flat_map(|_| last.dynamic().iter().map(|v| 0.3 * v))
+                .collect();
+            Forecast::new(
+                w,
+                h,
+                0.25,
+                masks,
+                vec![1.0; k * w * h],
+                vec![0.0; k * w * h],
+            )
+        }
+    }
+
+    #[test]
+    fn the_tuned_threshold_keeps_what_an_unsure_forecaster_gets_right() {
+        // Still things: the truth is the last frame, forecast at 0.3. At 0.5 nothing is
+        // predicted (IoU 0); below 0.3 everything is right (IoU 1).
+        let (w, h, past, future) = (8usize, 4usize, 2usize, 2usize);
+        let mut masks = vec![0u8; (past + future) * DYNAMIC_CHANNELS * w * h];
+        for t in 0..past + future {
+            masks[t * DYNAMIC_CHANNELS * w * h + 9] = 1;
+        }
+        let seq = SeqData {
+            width: w,
+            height: h,
+            past,
+            frames: past + future,
+            masks,
+            context: None,
+            instances: None,
+        };
+        let source = Source::Memory(std::sync::Arc::new(vec![seq.pack()]));
+        let mut f = Unsure {
+            spec: wayguard_forecast::ForecastSpec {
+                width: w,
+                height: h,
+                past,
+                future,
+                step_s: 0.25,
+                context: false,
+            },
+            last: None,
+        };
+        let sweep = tune_threshold(&mut f, &source, None, &mut |_| {}).unwrap();
+        assert_eq!(sweep.thresholds.len(), 19);
+        assert_eq!(sweep.mean_iou_at_half, 0.0);
+        assert_eq!(sweep.best_mean_iou, 1.0);
+        assert!(sweep.best < 0.3, "{}", sweep.best);
     }
 
     #[test]

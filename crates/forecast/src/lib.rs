@@ -361,6 +361,11 @@ pub trait Forecaster {
     /// The method's name in reports: `convgru`, `copy_last`, `const_velocity`, `centroid_gru`.
     fn name(&self) -> &'static str;
     fn spec(&self) -> &ForecastSpec;
+    /// Probability above which a forecast pixel counts as occupied when it is scored as a
+    /// mask; the baselines forecast 0 or 1.
+    fn threshold(&self) -> f32 {
+        0.5
+    }
     /// Forgets every frame seen so far.
     fn reset(&mut self);
     /// Takes the next frame into the state without forecasting.

@@ -44,8 +44,8 @@ use burn::module::{Module, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::{relu, sigmoid, tanh};
-use burn::tensor::module::conv2d;
-use burn::tensor::ops::ConvOptions;
+use burn::tensor::module::{conv2d, interpolate};
+use burn::tensor::ops::{ConvOptions, InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -89,6 +89,9 @@ pub struct ModelConfig {
     /// Channels of the mask decoder's 3x3 conv (the confidence decoder uses half).
     #[serde(default = "d_decoder_channels")]
     pub decoder_channels: usize,
+    /// Where the mask decoder's flow is predicted (see [`FlowResolution`]).
+    #[serde(default)]
+    pub flow_resolution: FlowResolution,
     /// Dropout probability on h3 before the decoders, in training and for MC dropout.
     #[serde(default = "d_dropout")]
     pub dropout: f64,
@@ -98,6 +101,31 @@ pub struct ModelConfig {
     /// Seed of the MC dropout masks (drawn once; see `runtime`).
     #[serde(default)]
     pub mc_seed: u64,
+    /// Probability above which a pixel counts as occupied when the forecast is read as a mask
+    /// (IoU, Dice, precision, recall). Chosen after training on the validation set
+    /// (`wayguard eval forecast --tune-threshold VAL`), never on the test sets: for calibrated
+    /// probabilities the F1-optimal threshold is half the best F1 (Lipton, Elkan and
+    /// Naryanaswamy 2014), far below 0.5 for 3-second forecasts, so a calibrated forecaster
+    /// read at 0.5 drops every thing it is unsure of while copy-last keeps them all. The
+    /// shield reads the probabilities with its own thresholds.
+    #[serde(default = "d_threshold")]
+    pub threshold: f64,
+}
+
+/// Resolution of the mask decoder's flow.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FlowResolution {
+    /// One flow per pixel from the sub-pixel convolution, like the fade gates: each of the
+    /// r² sub-pixel positions of a cell has its own output weights, which learn only from
+    /// the things that happen to cover that position.
+    #[default]
+    Pixel,
+    /// One flow per recurrent cell (a 1x1 conv on the decoder's features), bilinearly
+    /// upsampled to the pixels: every pixel of a thing trains the same weights and a thing's
+    /// pixels move together, as in coarse-flow video predictors. A person at 64x128 fits in
+    /// one 8x8 cell.
+    Grid,
 }
 
 fn d_height() -> usize {
@@ -139,6 +167,9 @@ fn d_dropout() -> f64 {
 fn d_mc_samples() -> usize {
     8
 }
+fn d_threshold() -> f64 {
+    0.5
+}
 
 impl Default for ModelConfig {
     fn default() -> Self {
@@ -155,9 +186,11 @@ impl Default for ModelConfig {
             layers: d_layers(),
             kernel: d_kernel(),
             decoder_channels: d_decoder_channels(),
+            flow_resolution: FlowResolution::default(),
             dropout: d_dropout(),
             mc_samples: d_mc_samples(),
             mc_seed: 0,
+            threshold: d_threshold(),
         }
     }
 }
@@ -241,6 +274,12 @@ impl ModelConfig {
         if self.mc_samples > 1 && self.dropout == 0.0 {
             return Err("model.mc_samples > 1 needs model.dropout > 0".into());
         }
+        if !(self.threshold > 0.0 && self.threshold < 1.0) {
+            return Err(format!(
+                "model.threshold must be in (0, 1), got {}",
+                self.threshold
+            ));
+        }
         if !(self.step_s.is_finite() && self.step_s > 0.0) {
             return Err(format!(
                 "model.step_s must be positive, got {}",
@@ -275,6 +314,7 @@ impl ModelConfig {
             r,
             DecoderKind::Mask {
                 classes: DYNAMIC_CHANNELS,
+                flow: self.flow_resolution,
             },
             device,
         );
@@ -367,7 +407,10 @@ pub enum DecoderKind {
     /// One sigmoid output per pixel.
     Confidence,
     /// Per pixel a flow (dx, dy) that warps the previous frame, and per class a fade gate.
-    Mask { classes: usize },
+    Mask {
+        classes: usize,
+        flow: FlowResolution,
+    },
 }
 
 /// Initial bias of the fade gates: σ(4) = 0.982, so an untrained rollout keeps a thing above
@@ -388,6 +431,8 @@ fn flow_scale(upscale: usize) -> f64 {
 pub struct Decoder {
     pub conv: Conv2d,
     pub out: Conv2d,
+    /// The flow's 1x1 conv at grid resolution (`FlowResolution::Grid` only).
+    pub grid_flow: Option<Conv2d>,
     #[module(skip)]
     pub upscale: usize,
     #[module(skip)]
@@ -405,12 +450,33 @@ impl Decoder {
         let conv = Conv2dConfig::new([input, channels], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(device);
+        // Sub-pixel flow rows come first in `out`; a grid flow has its own conv instead.
+        let pixel_flow = match kind {
+            DecoderKind::Mask {
+                flow: FlowResolution::Pixel,
+                ..
+            } => 2,
+            _ => 0,
+        };
         let outputs = match kind {
             DecoderKind::Confidence => 1,
-            DecoderKind::Mask { classes } => 2 + classes,
+            DecoderKind::Mask { classes, .. } => pixel_flow + classes,
         };
         let per = upscale * upscale;
         let mut out = Conv2dConfig::new([channels, outputs * per], [1, 1]).init(device);
+        let grid_flow = match kind {
+            DecoderKind::Mask {
+                flow: FlowResolution::Grid,
+                ..
+            } => {
+                // Zero weights and bias: no motion at the start.
+                let mut conv = Conv2dConfig::new([channels, 2], [1, 1]).init(device);
+                conv.weight = Param::from_tensor(Tensor::zeros([2, channels, 1, 1], device));
+                conv.bias = Some(Param::from_tensor(Tensor::zeros([2], device)));
+                Some(conv)
+            }
+            _ => None,
+        };
         if let DecoderKind::Mask { .. } = kind {
             // Flow rows start at zero (no motion) and the fade gates at GATE_BIAS, so training
             // starts from a copy-last forecast, not from noise.
@@ -425,7 +491,7 @@ impl Decoder {
                 .chunks_exact(channels)
                 .enumerate()
                 .flat_map(|(row, r)| {
-                    let is_gate = row >= 2 * per;
+                    let is_gate = row >= pixel_flow * per;
                     r.iter().map(move |&v| if is_gate { v } else { 0.0 })
                 })
                 .collect();
@@ -434,7 +500,13 @@ impl Decoder {
                 device,
             ));
             let bias: Vec<f32> = (0..outputs * per)
-                .map(|i| if i >= 2 * per { GATE_BIAS } else { 0.0 })
+                .map(|i| {
+                    if i >= pixel_flow * per {
+                        GATE_BIAS
+                    } else {
+                        0.0
+                    }
+                })
                 .collect();
             out.bias = Some(Param::from_tensor(Tensor::from_data(
                 TensorData::new(bias, [outputs * per]),
@@ -444,13 +516,17 @@ impl Decoder {
         Self {
             conv,
             out,
+            grid_flow,
             upscale,
             kind,
         }
     }
 
     fn shuffled(&self, h: Tensor<4>) -> Tensor<4> {
-        let y = self.out.forward(relu(self.conv.forward(h)));
+        self.shuffle(self.out.forward(relu(self.conv.forward(h))))
+    }
+
+    fn shuffle(&self, y: Tensor<4>) -> Tensor<4> {
         let [b, c, gh, gw] = y.dims();
         let r = self.upscale;
         let o = c / (r * r);
@@ -473,10 +549,21 @@ impl Decoder {
     /// The mask decoder's probabilities [B, C, H, W] and the backward flow [B, 2, H, W] (in
     /// pixels) that moved `prev` to them.
     pub fn masks_and_flow(&self, h: Tensor<4>, prev: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
-        let y = self.shuffled(h);
-        let [_, outputs, _, _] = y.dims();
-        let flow = y.clone().narrow(1, 0, 2) * flow_scale(self.upscale);
-        let masks = motion(prev, flow.clone()) * sigmoid(y.narrow(1, 2, outputs - 2));
+        let features = relu(self.conv.forward(h));
+        let y = self.shuffle(self.out.forward(features.clone()));
+        let [_, outputs, height, width] = y.dims();
+        let (flow, gates) = match &self.grid_flow {
+            Some(conv) => {
+                let coarse = conv.forward(features);
+                let options = InterpolateOptions::new(InterpolateMode::Bilinear)
+                    .with_align_corners(false)
+                    .with_output_size([height, width]);
+                (interpolate(coarse, options), y)
+            }
+            None => (y.clone().narrow(1, 0, 2), y.narrow(1, 2, outputs - 2)),
+        };
+        let flow = flow * flow_scale(self.upscale);
+        let masks = motion(prev, flow.clone()) * sigmoid(gates);
         (masks, flow)
     }
 }
@@ -896,6 +983,47 @@ mod tests {
             assert!(data(v).iter().all(|&x| (0.0..=0.25).contains(&x)));
             let p = data(out.masks[k].clone());
             assert!(p.iter().all(|&x| (0.0..=1.0).contains(&x)));
+        }
+    }
+
+    #[test]
+    fn an_untrained_network_is_copy_last_at_either_flow_resolution() {
+        let d = Device::flex();
+        let _rng = crate::rng_test_lock();
+        for flow_resolution in [FlowResolution::Pixel, FlowResolution::Grid] {
+            let cfg = ModelConfig {
+                flow_resolution,
+                ..ModelConfig::tiny()
+            };
+            let net = cfg.init(&d);
+            let (w, h) = (cfg.width, cfg.height);
+            let mut last = vec![0.0f32; DYNAMIC_CHANNELS * w * h];
+            for y in 5..9 {
+                for x in 10..14 {
+                    last[y * w + x] = 1.0;
+                }
+            }
+            let frames = Tensor::<5>::zeros([1, cfg.past - 1, cfg.in_channels(), h, w], &d);
+            let states = net.encode(frames);
+            let last = Tensor::<4>::from_data(
+                TensorData::new(last.clone(), [1, DYNAMIC_CHANNELS, h, w]),
+                &d,
+            );
+            let out = net.rollout(states, last.clone(), None, 2, &DecoderDropout::Off, None);
+            assert_eq!(out.flows.len(), 2);
+            for (k, flow) in out.flows.iter().enumerate() {
+                assert_eq!(flow.dims(), [1, 2, h, w]);
+                assert!(
+                    data(flow.clone()).iter().all(|&f| f == 0.0),
+                    "{flow_resolution:?}"
+                );
+                let moved: Vec<bool> = data(out.masks[k].clone())
+                    .iter()
+                    .map(|&p| p > 0.5)
+                    .collect();
+                let want: Vec<bool> = data(last.clone()).iter().map(|&p| p > 0.5).collect();
+                assert_eq!(moved, want, "{flow_resolution:?} step {k}");
+            }
         }
     }
 

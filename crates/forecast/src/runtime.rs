@@ -94,6 +94,11 @@ impl ConvGruForecaster {
         &self.config
     }
 
+    /// Sets the mask threshold (see [`ModelConfig::threshold`]).
+    pub fn set_threshold(&mut self, threshold: f64) {
+        self.config.threshold = threshold;
+    }
+
     fn input(&self, f: &MaskFrame) -> Tensor<4> {
         let (w, h) = (self.spec.width, self.spec.height);
         let mut v = f.dynamic().to_vec();
@@ -158,6 +163,9 @@ impl Forecaster for ConvGruForecaster {
     }
     fn spec(&self) -> &ForecastSpec {
         &self.spec
+    }
+    fn threshold(&self) -> f32 {
+        self.config.threshold as f32
     }
     fn reset(&mut self) {
         self.states = None;
