@@ -825,7 +825,11 @@ impl ForecastNet {
                     };
                     let (p, flow) = self.mask_decoder.masks_and_flow(hd.clone(), y.clone());
                     flows.push(flow);
-                    (p, self.confidence_decoder.forward(hd, None))
+                    // The calibration loss trains the confidence head only (see `loss`): its
+                    // input is detached, so it cannot pull the shared recurrence away from the
+                    // masks (measured before: on the same unseen training batches the trunk
+                    // traded Dice 0.426 -> 0.449 for a better confidence).
+                    (p, self.confidence_decoder.forward(hd.detach(), None))
                 }
                 DecoderDropout::Mc(m) => {
                     let [b, hid, gh, gw] = h3.dims();
