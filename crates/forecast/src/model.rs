@@ -1032,6 +1032,32 @@ mod tests {
     }
 
     #[test]
+    fn the_confidence_loss_trains_the_confidence_head_only() {
+        let d = Device::flex().autodiff();
+        let cfg = ModelConfig::tiny();
+        let _rng = crate::rng_test_lock();
+        let net = cfg.init(&d);
+        let (w, h) = (cfg.width, cfg.height);
+        let frames = Tensor::<5>::ones([1, cfg.past - 1, cfg.in_channels(), h, w], &d);
+        let states = net.encode(frames);
+        let last = Tensor::<4>::ones([1, DYNAMIC_CHANNELS, h, w], &d);
+        let out = net.rollout(states, last, None, 2, &DecoderDropout::Off, None);
+        let confidence = Tensor::stack::<5>(out.confidence, 1);
+        let loss = (-confidence + 1.0).powi_scalar(2).mean();
+        let grads = loss.backward();
+        let head = net.confidence_decoder.out.weight.grad(&grads);
+        assert!(head.is_some_and(|g| data(g).iter().any(|&v| v != 0.0)));
+        assert!(
+            net.stem.patch.weight.grad(&grads).is_none(),
+            "the stem got a gradient"
+        );
+        assert!(
+            net.cells[2].w.weight.grad(&grads).is_none(),
+            "the recurrence got a gradient"
+        );
+    }
+
+    #[test]
     fn layer_wise_encoding_equals_step_by_step() {
         let d = Device::flex();
         let cfg = ModelConfig::tiny();
