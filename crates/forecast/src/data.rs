@@ -77,7 +77,7 @@ pub struct SeqData {
     pub instances: Option<Vec<u16>>,
 }
 
-/// Two frames' instance values [H, W] (0: nothing): each instance's pixel count, centroid
+/// One frame's instance values [H, W] (0: nothing): each instance's pixel count, centroid
 /// and whether its box touches the image border.
 fn instance_stats(values: &[u16], width: usize) -> BTreeMap<u16, (f64, f64, f64, bool)> {
     let height = values.len() / width;

@@ -433,17 +433,21 @@ pub fn train(
         );
         let masks = Tensor::stack::<5>(out.masks, 1);
         let confidence = Tensor::stack::<5>(out.confidence, 1);
-        let motion = batch.motion.map(|(target, weight)| MotionTerms {
-            flow: Tensor::stack::<5>(out.flows, 1),
-            target: Tensor::from_data(
-                TensorData::new(target, [b, m.future, 2, h, w]),
-                &train_device,
-            ),
-            weight: Tensor::from_data(
-                TensorData::new(weight, [b, m.future, 1, h, w]),
-                &train_device,
-            ),
-        });
+        // Without a motion weight the targets are not read: no tensors for them.
+        let motion = batch
+            .motion
+            .filter(|_| config.loss.motion_weight > 0.0)
+            .map(|(target, weight)| MotionTerms {
+                flow: Tensor::stack::<5>(out.flows, 1),
+                target: Tensor::from_data(
+                    TensorData::new(target, [b, m.future, 2, h, w]),
+                    &train_device,
+                ),
+                weight: Tensor::from_data(
+                    TensorData::new(weight, [b, m.future, 1, h, w]),
+                    &train_device,
+                ),
+            });
         let terms = forecast_loss(masks, confidence, future, motion, &config.loss);
         let mut losses = BTreeMap::new();
         let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
