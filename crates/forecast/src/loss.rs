@@ -48,10 +48,21 @@ pub struct LossConfig {
     /// off.
     #[serde(default)]
     pub motion_weight: f64,
+    /// Whether the mask losses also train the flow, through the warp's straight-through
+    /// gradient (true), or only the motion loss does (false; needs `motion_weight` > 0 and
+    /// instance values). False keeps the flow a regression of each thing's motion: trained
+    /// jointly, the mask losses used the warp to hedge (pulling pixels from wherever lowers
+    /// Dice on this batch) and the motion loss rose from its zero-flow value (0.35 to 0.70
+    /// within 400 steps at lr 3e-4) instead of falling.
+    #[serde(default = "yes")]
+    pub flow_from_masks: bool,
 }
 
 fn one() -> f64 {
     1.0
+}
+fn yes() -> bool {
+    true
 }
 fn d_alpha() -> f64 {
     0.5
@@ -72,6 +83,7 @@ impl Default for LossConfig {
             focal_gamma: d_gamma(),
             calibration_weight: d_cal(),
             motion_weight: 0.0,
+            flow_from_masks: yes(),
         }
     }
 }
@@ -94,6 +106,12 @@ impl LossConfig {
                 "loss.focal_alpha must be in [0, 1], got {}",
                 self.focal_alpha
             ));
+        }
+        if !self.flow_from_masks && self.motion_weight == 0.0 {
+            return Err(
+                "loss.flow_from_masks = false needs loss.motion_weight > 0: nothing would train the flow"
+                    .into(),
+            );
         }
         if self.dice_weight + self.focal_weight == 0.0 {
             return Err("loss: dice_weight and focal_weight cannot both be 0".into());

@@ -437,6 +437,10 @@ pub struct Decoder {
     pub upscale: usize,
     #[module(skip)]
     pub kind: DecoderKind,
+    /// Whether gradients of the masks reach the flow through the warp (training only; see
+    /// `LossConfig::flow_from_masks`). Not saved: the trainer sets it from its config.
+    #[module(skip)]
+    pub flow_from_masks: bool,
 }
 
 impl Decoder {
@@ -519,6 +523,7 @@ impl Decoder {
             grid_flow,
             upscale,
             kind,
+            flow_from_masks: true,
         }
     }
 
@@ -563,8 +568,12 @@ impl Decoder {
             None => (y.clone().narrow(1, 0, 2), y.narrow(1, 2, outputs - 2)),
         };
         let flow = flow * flow_scale(self.upscale);
-        let masks = motion(prev, flow.clone()) * sigmoid(gates);
-        (masks, flow)
+        let moved = if self.flow_from_masks {
+            motion(prev, flow.clone())
+        } else {
+            sharp_motion(prev, flow.clone().detach())
+        };
+        (moved * sigmoid(gates), flow)
     }
 }
 
@@ -587,20 +596,25 @@ const MOTION_GRADIENT_SIGMA: f64 = 2.0;
 /// sharp warp; the gradient also comes from warping a blurred copy of the frame, which reaches
 /// MOTION_GRADIENT_SIGMA-scale distances on both sides of every edge.
 pub fn motion(prev: Tensor<4>, flow: Tensor<4>) -> Tensor<4> {
-    let max = ((1.0 - LOGIT_EPS) / LOGIT_EPS).ln();
-    let q = prev.clone().clamp(LOGIT_EPS, 1.0 - LOGIT_EPS);
-    let shifted = (q.clone() / (-q + 1.0)).log() + max;
     if !flow.is_autodiff() {
         // Inference (no autodiff): the straight-through term is zero in value; skip its warp
         // and blur.
-        return sigmoid(warp(shifted, flow) - max);
+        return sharp_motion(prev, flow);
     }
     let soft = warp(
-        gaussian_blur(prev.detach(), MOTION_GRADIENT_SIGMA),
+        gaussian_blur(prev.clone().detach(), MOTION_GRADIENT_SIGMA),
         flow.clone(),
     );
-    let sharp = sigmoid(warp(shifted, flow.detach()) - max);
-    sharp + soft.clone() - soft.detach()
+    sharp_motion(prev, flow.detach()) + soft.clone() - soft.detach()
+}
+
+/// The forward value of [`motion`]: `prev` warped in logit space, no gradient path of its own
+/// to the flow beyond the bilinear sampling's.
+fn sharp_motion(prev: Tensor<4>, flow: Tensor<4>) -> Tensor<4> {
+    let max = ((1.0 - LOGIT_EPS) / LOGIT_EPS).ln();
+    let q = prev.clamp(LOGIT_EPS, 1.0 - LOGIT_EPS);
+    let shifted = (q.clone() / (-q + 1.0)).log() + max;
+    sigmoid(warp(shifted, flow) - max)
 }
 
 /// Separable Gaussian blur of each channel, zero padding.
@@ -1055,6 +1069,50 @@ mod tests {
             net.cells[2].w.weight.grad(&grads).is_none(),
             "the recurrence got a gradient"
         );
+    }
+
+    /// With `flow_from_masks` off the masks' loss trains the fade gates but not the flow (the
+    /// grid flow's own conv), which then answers to the motion loss alone.
+    #[test]
+    fn the_mask_loss_reaches_the_flow_only_when_asked() {
+        let d = Device::flex().autodiff();
+        let _rng = crate::rng_test_lock();
+        for flow_from_masks in [true, false] {
+            let cfg = ModelConfig {
+                flow_resolution: FlowResolution::Grid,
+                ..ModelConfig::tiny()
+            };
+            let mut net = cfg.init(&d);
+            net.mask_decoder.flow_from_masks = flow_from_masks;
+            let (w, h) = (cfg.width, cfg.height);
+            let frames = Tensor::<5>::random(
+                [1, cfg.past - 1, cfg.in_channels(), h, w],
+                burn::tensor::Distribution::Uniform(0.0, 1.0),
+                &d,
+            );
+            let states = net.encode(frames);
+            let mut last = vec![0.0f32; DYNAMIC_CHANNELS * w * h];
+            for y in 2..6 {
+                for x in 3..7 {
+                    last[y * w + x] = 1.0;
+                }
+            }
+            let last =
+                Tensor::<4>::from_data(TensorData::new(last, [1, DYNAMIC_CHANNELS, h, w]), &d);
+            let out = net.rollout(states, last.clone(), None, 1, &DecoderDropout::Off, None);
+            let loss = (out.masks[0].clone() - last.roll_dim(3, 1))
+                .powi_scalar(2)
+                .sum();
+            let grads = loss.backward();
+            let flow_conv = net.mask_decoder.grid_flow.as_ref().expect("grid flow");
+            let flow_grad = flow_conv
+                .weight
+                .grad(&grads)
+                .is_some_and(|g| data(g).iter().any(|&v| v != 0.0));
+            assert_eq!(flow_grad, flow_from_masks);
+            let gates = net.mask_decoder.out.weight.grad(&grads);
+            assert!(gates.is_some_and(|g| data(g).iter().any(|&v| v != 0.0)));
+        }
     }
 
     #[test]

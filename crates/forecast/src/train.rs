@@ -345,6 +345,7 @@ pub fn train(
     } else {
         run.start(config_text, config.seed, git_commit, CURVES_HEADER)?;
     }
+    net.mask_decoder.flow_from_masks = config.loss.flow_from_masks;
     let end = max_steps.map_or(config.optim.steps, |n| {
         (state.step + n).min(config.optim.steps)
     });
