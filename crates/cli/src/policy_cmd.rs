@@ -8,11 +8,11 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 use wayguard_rl::VecEnvironment;
-use wayguard_rl::config::PolicyTrainConfig;
+use wayguard_rl::config::{ObservationKind, PolicyTrainConfig};
+use wayguard_rl::oracle_env::{InLoopShield, OracleSimVecEnv};
 use wayguard_rl::policy::PolicyMeta;
 use wayguard_rl::ppo::{Agent, learn};
-use wayguard_rl::shielded_env::ShieldedSimVecEnv;
-use wayguard_rl::sim_env::{ACTIONS, SimVecEnv, VECTOR_OBS_DIM};
+use wayguard_rl::sim_env::{ACTIONS, SimVecEnv};
 use wayguard_sim::{Scenario, derive_seed};
 use wayguard_vision::train::{CheckpointState, RunDir, expand_home, save_resume_state};
 
@@ -68,6 +68,17 @@ pub struct TrainPolicyArgs {
     /// run directory's command.txt).
     #[arg(long)]
     steps: Option<u64>,
+    /// What the policy observes, overriding the config's `observation`: `vector` (the
+    /// 50-number state) or `raster` (the multi-input state: a top-down raster of the danger
+    /// field and a 10-number vector; each decision renders the simulator's futures).
+    #[arg(long, value_enum)]
+    observation: Option<ObservationArg>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ObservationArg {
+    Vector,
+    Raster,
 }
 
 /// What a checkpoint keeps besides the weights and the optimizer.
@@ -88,8 +99,8 @@ fn policy_meta(algo: Algo, shield: ShieldMode, config: &PolicyTrainConfig) -> Po
             ShieldMode::Off => name.to_owned(),
             ShieldMode::On => format!("{name}+shield"),
         },
-        observation: "vector".into(),
-        obs_dim: VECTOR_OBS_DIM,
+        observation: config.observation.name().into(),
+        obs_dim: config.observation.dim(),
         actions: ACTIONS.len(),
         net: config.ppo.net.clone(),
     }
@@ -116,6 +127,15 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
             })?);
         }
     }
+    if let Some(o) = a.observation {
+        let kind = match o {
+            ObservationArg::Vector => ObservationKind::Vector,
+            ObservationArg::Raster => ObservationKind::Raster,
+        };
+        config
+            .set_observation(kind)
+            .map_err(|m| anyhow::anyhow!("--observation: {}: {m}", name.display()))?;
+    }
     if let Some(steps) = a.steps {
         config.ppo.total_steps = steps;
         config
@@ -133,7 +153,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
     let device = wayguard_vision::Device::flex();
     let mut agent = Agent::new(
         config.ppo.clone(),
-        VECTOR_OBS_DIM,
+        config.observation.dim(),
         ACTIONS.len(),
         config.seed,
         &device,
@@ -188,17 +208,25 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         config.ppo.num_envs,
         derive_seed(config.seed, 3000, agent.updates),
     )?;
-    let mut env: Box<dyn VecEnvironment> = match a.shield {
-        ShieldMode::Off => Box::new(sim),
-        ShieldMode::On => {
-            let shield = wayguard_shield::ShieldConfig::preset(&config.shield.preset)
-                .with_context(|| format!("{}: field `shield.preset`", name.display()))?;
-            Box::new(ShieldedSimVecEnv::new(
-                sim,
-                shield,
-                config.shield.override_cost,
-            )?)
-        }
+    let shield_config = || {
+        wayguard_shield::ShieldConfig::preset(&config.shield.preset)
+            .with_context(|| format!("{}: field `shield.preset`", name.display()))
+    };
+    let in_loop = match a.shield {
+        ShieldMode::Off => None,
+        ShieldMode::On => Some(InLoopShield {
+            config: shield_config()?,
+            override_cost: config.shield.override_cost,
+        }),
+    };
+    let raster_field = match config.observation {
+        ObservationKind::Vector => None,
+        ObservationKind::Raster => Some(shield_config()?.field),
+    };
+    let mut env: Box<dyn VecEnvironment> = if in_loop.is_none() && raster_field.is_none() {
+        Box::new(sim)
+    } else {
+        Box::new(OracleSimVecEnv::new(sim, in_loop, raster_field)?)
     };
     let meta = policy_meta(a.algo, a.shield, &config);
     let bar = crate::forecast_cmd::bar(

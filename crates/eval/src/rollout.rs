@@ -26,7 +26,8 @@ pub enum PolicySource {
     Baseline(String),
     Learned {
         path: String,
-        net: wayguard_rl::net::ActorCritic,
+        /// Boxed: the network is much larger than a baseline's name.
+        net: Box<wayguard_rl::net::ActorCritic>,
     },
 }
 
@@ -39,7 +40,7 @@ impl PolicySource {
             let (net, _) = wayguard_rl::policy::load(&path, &burn_device())?;
             return Ok(Self::Learned {
                 path: text.to_owned(),
-                net,
+                net: Box::new(net),
             });
         }
         if !wayguard_sim::policy::BASELINES.contains(&text) {
@@ -60,7 +61,7 @@ impl PolicySource {
         match self {
             PolicySource::Baseline(n) => baseline(n, params, 0).expect("checked by parse"),
             PolicySource::Learned { net, .. } => Box::new(wayguard_rl::LearnedPolicy::new(
-                net.clone(),
+                (**net).clone(),
                 params,
                 burn_device(),
             )),

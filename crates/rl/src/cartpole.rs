@@ -99,8 +99,8 @@ impl VecEnvironment for CartPoleVec {
     fn num_actions(&self) -> usize {
         2
     }
-    fn observe(&mut self) -> Vec<Vec<f32>> {
-        self.envs.iter().map(CartPole::obs).collect()
+    fn observe(&mut self) -> Result<Vec<Vec<f32>>, crate::RlError> {
+        Ok(self.envs.iter().map(CartPole::obs).collect())
     }
     fn step(&mut self, actions: &[usize]) -> Result<Vec<Transition>, crate::RlError> {
         Ok(self

@@ -17,6 +17,11 @@ pub struct PolicyTrainConfig {
     pub scenario: String,
     /// Updates between checkpoints.
     pub checkpoint_every: u64,
+    /// What the policy observes: `vector` (the 50-number state, `sim_env`) or `raster` (the
+    /// multi-input state: a top-down raster of the oracle's danger field and a 10-number
+    /// vector, `raster`; its CNN is `ppo.net.raster`, SB3-like defaults when absent).
+    #[serde(default)]
+    pub observation: ObservationKind,
     pub ppo: PpoConfig,
     /// The shield in the loop (`train policy --shield on`).
     #[serde(default)]
@@ -25,6 +30,31 @@ pub struct PolicyTrainConfig {
     /// PPO-Lagrangian ignore them).
     #[serde(default)]
     pub cpo: Option<crate::cpo::CpoConfig>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObservationKind {
+    #[default]
+    Vector,
+    Raster,
+}
+
+impl ObservationKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Vector => "vector",
+            Self::Raster => "raster",
+        }
+    }
+
+    /// Numbers in one observation.
+    pub fn dim(self) -> usize {
+        match self {
+            Self::Vector => crate::sim_env::VECTOR_OBS_DIM,
+            Self::Raster => crate::raster::RASTER_OBS_DIM,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -59,8 +89,10 @@ impl PolicyTrainConfig {
         let p = path.display().to_string();
         let de = toml::Deserializer::parse(text)
             .map_err(|e| RlError::Config(format!("{p}: TOML syntax error: {e}")))?;
-        let cfg: Self = serde_path_to_error::deserialize(de)
+        let mut cfg: Self = serde_path_to_error::deserialize(de)
             .map_err(|e| RlError::Config(format!("{p}: field `{}`: {}", e.path(), e.inner())))?;
+        cfg.set_observation(cfg.observation)
+            .map_err(|m| RlError::Config(format!("{p}: {m}")))?;
         if cfg.checkpoint_every == 0 {
             return Err(RlError::Config(format!(
                 "{p}: field `checkpoint_every` must be at least 1"
@@ -80,6 +112,25 @@ impl PolicyTrainConfig {
             .validate()
             .map_err(|m| RlError::Config(format!("{p}: {m}")))?;
         Ok(cfg)
+    }
+}
+
+impl PolicyTrainConfig {
+    /// Chooses the observation (`train policy --observation` overrides the file's): the raster
+    /// needs the CNN (SB3-like defaults when `ppo.net.raster` is absent), the vector refuses
+    /// one.
+    pub fn set_observation(&mut self, kind: ObservationKind) -> Result<(), String> {
+        self.observation = kind;
+        match (kind, &self.ppo.net.raster) {
+            (ObservationKind::Raster, None) => {
+                self.ppo.net.raster = Some(crate::net::RasterNetConfig::default());
+            }
+            (ObservationKind::Vector, Some(_)) => {
+                return Err("field `ppo.net.raster` needs `observation = \"raster\"`".into());
+            }
+            _ => {}
+        }
+        self.ppo.validate()
     }
 }
 
@@ -103,5 +154,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gamma"), "{e}");
+        let raster = text.replace("scenario = ", "observation = \"raster\"\nscenario = ");
+        let c = PolicyTrainConfig::from_toml(path, &raster).unwrap();
+        assert_eq!(c.observation, ObservationKind::Raster);
+        assert!(c.ppo.net.raster.is_some(), "the CNN's defaults fill in");
+        let bad = text.replace("[ppo.net]", "[ppo.net.raster]\n[ppo.net]");
+        let e = PolicyTrainConfig::from_toml(path, &bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("observation"), "{e}");
     }
 }

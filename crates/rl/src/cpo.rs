@@ -650,7 +650,10 @@ mod tests {
 
     fn tiny_actor(device: &Device) -> Mlp {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let config = NetConfig { hidden: vec![5] };
+        let config = NetConfig {
+            hidden: vec![5],
+            ..NetConfig::default()
+        };
         crate::net::ActorCritic::new(3, 3, &config, &mut rng, device).actor
     }
 

@@ -52,7 +52,7 @@ pub trait VecEnvironment {
     fn obs_dim(&self) -> usize;
     fn num_actions(&self) -> usize;
     /// The current observation of every environment.
-    fn observe(&mut self) -> Vec<Vec<f32>>;
+    fn observe(&mut self) -> Result<Vec<Vec<f32>>, crate::RlError>;
     /// Steps every environment with its action; finished episodes restart by themselves.
     fn step(&mut self, actions: &[usize]) -> Result<Vec<Transition>, crate::RlError>;
     /// The shield's filter of each environment's logits for the current state (`None`: no

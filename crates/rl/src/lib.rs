@@ -17,9 +17,10 @@ pub mod env;
 pub mod gae;
 pub mod lagrange;
 pub mod net;
+pub mod oracle_env;
 pub mod policy;
 pub mod ppo;
-pub mod shielded_env;
+pub mod raster;
 pub mod sim_env;
 
 pub use env::{EpisodeEnd, LogitFilter, Transition, VecEnvironment};

@@ -4,13 +4,21 @@
 //! layers, 0.01 on the action logits and 1 on the values, zero biases (Engstrom et al. 2020,
 //! "Implementation matters").
 //!
+//! The multi-input form (observation `raster`, [`crate::raster`]) follows Stable-Baselines3's
+//! `MultiInputPolicy`: one features extractor shared by the three heads, a small CNN over the
+//! raster (NatureCNN's pattern, Mnih et al. 2015: strided convolutions with ReLU, flattened,
+//! then a ReLU linear layer; orthogonal gain sqrt(2), as CleanRL's Atari PPO) whose features
+//! are concatenated with the vector state, then the same tanh MLP heads. Three stride-2 3x3
+//! convolutions take the 35 x 35 raster to 5 x 5, i.e. 1 m cells that each see about 3 m.
+//!
 //! Initialisation draws from a ChaCha generator seeded by the caller, not from burn's device
 //! generator, so that a network is a pure function of its seed whatever else runs at the same
 //! time.
 
 use burn::module::{Module, Param};
-use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::tanh;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -22,6 +30,10 @@ pub struct NetConfig {
     /// Hidden layer widths of each MLP (SB3 and CleanRL: 64, 64).
     #[serde(default = "d_hidden")]
     pub hidden: Vec<usize>,
+    /// The raster's CNN, for the multi-input observation (`observation = "raster"`); absent
+    /// for the vector state.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub raster: Option<RasterNetConfig>,
 }
 
 fn d_hidden() -> Vec<usize> {
@@ -30,7 +42,50 @@ fn d_hidden() -> Vec<usize> {
 
 impl Default for NetConfig {
     fn default() -> Self {
-        Self { hidden: d_hidden() }
+        Self {
+            hidden: d_hidden(),
+            raster: None,
+        }
+    }
+}
+
+/// The raster features extractor.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RasterNetConfig {
+    /// Output channels of each 3x3 stride-2 convolution.
+    #[serde(default = "d_conv_channels")]
+    pub channels: Vec<usize>,
+    /// Width of the linear layer after them (the raster's features).
+    #[serde(default = "d_features")]
+    pub features: usize,
+}
+
+fn d_conv_channels() -> Vec<usize> {
+    vec![16, 32, 32]
+}
+fn d_features() -> usize {
+    128
+}
+
+impl Default for RasterNetConfig {
+    fn default() -> Self {
+        Self {
+            channels: d_conv_channels(),
+            features: d_features(),
+        }
+    }
+}
+
+impl RasterNetConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.channels.is_empty() || self.channels.contains(&0) || self.features == 0 {
+            return Err(format!(
+                "ppo.net.raster: channels must be a non-empty list of positive widths and features positive, got {:?} and {}",
+                self.channels, self.features
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -91,6 +146,67 @@ fn linear(input: usize, output: usize, gain: f64, rng: &mut ChaCha8Rng, device: 
     layer
 }
 
+/// A 3x3 stride-2 convolution (padding 1) with orthogonal weights of `gain` (PyTorch's
+/// `orthogonal_` on the weight viewed as [out, in * 3 * 3]) and zero bias.
+fn conv(input: usize, output: usize, gain: f64, rng: &mut ChaCha8Rng, device: &Device) -> Conv2d {
+    let mut layer = Conv2dConfig::new([input, output], [3, 3])
+        .with_stride([2, 2])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .init(device);
+    let w: Vec<f32> = orthogonal(output, input * 9, gain, rng)
+        .into_iter()
+        .map(|v| v as f32)
+        .collect();
+    layer.weight = Param::from_tensor(Tensor::from_data(
+        TensorData::new(w, [output, input, 3, 3]),
+        device,
+    ));
+    layer.bias = Some(Param::from_tensor(Tensor::zeros([output], device)));
+    layer
+}
+
+/// The raster's CNN: strided convolutions with ReLU, flattened, a ReLU linear layer.
+#[derive(Module, Debug)]
+pub struct RasterEncoder {
+    pub convs: Vec<Conv2d>,
+    pub linear: Linear,
+    #[module(skip)]
+    pub shape: [usize; 3],
+}
+
+impl RasterEncoder {
+    fn new(
+        shape: [usize; 3],
+        config: &RasterNetConfig,
+        rng: &mut ChaCha8Rng,
+        device: &Device,
+    ) -> Self {
+        let [mut c, mut h, mut w] = shape;
+        let mut convs = Vec::with_capacity(config.channels.len());
+        for &out in &config.channels {
+            convs.push(conv(c, out, 2f64.sqrt(), rng, device));
+            (c, h, w) = (out, h.div_ceil(2), w.div_ceil(2));
+        }
+        Self {
+            convs,
+            linear: linear(c * h * w, config.features, 2f64.sqrt(), rng, device),
+            shape,
+        }
+    }
+
+    /// Features [B, F] of rasters [B, C * H * W] (flattened row-major).
+    pub fn forward(&self, raster: Tensor<2>) -> Tensor<2> {
+        let [b, _] = raster.dims();
+        let [c, h, w] = self.shape;
+        let mut x = raster.reshape([b, c, h, w]);
+        for layer in &self.convs {
+            x = relu(layer.forward(x));
+        }
+        let [_, c, h, w] = x.dims();
+        relu(self.linear.forward(x.reshape([b, c * h * w])))
+    }
+}
+
 /// Tanh MLP; no activation after the last layer.
 #[derive(Module, Debug)]
 pub struct Mlp {
@@ -128,9 +244,11 @@ impl Mlp {
     }
 }
 
-/// Actor, reward critic and cost critic over a vector observation.
+/// Actor, reward critic and cost critic over a vector observation, or over the raster
+/// features and the vector state of a multi-input one.
 #[derive(Module, Debug)]
 pub struct ActorCritic {
+    pub raster: Option<RasterEncoder>,
     pub actor: Mlp,
     pub critic: Mlp,
     pub cost_critic: Mlp,
@@ -157,15 +275,42 @@ impl ActorCritic {
         device: &Device,
     ) -> Self {
         let h = &config.hidden;
+        // A multi-input observation is [vector | raster]; the heads read the vector state and
+        // the raster's features.
+        let raster = config.raster.as_ref().map(|r| {
+            let shape = crate::raster::RASTER_SHAPE;
+            assert!(
+                obs_dim > shape.iter().product::<usize>(),
+                "a raster observation has more than {} numbers, got {obs_dim}",
+                shape.iter().product::<usize>()
+            );
+            RasterEncoder::new(shape, r, rng, device)
+        });
+        let head_input = match (&raster, &config.raster) {
+            (Some(_), Some(r)) => {
+                obs_dim - crate::raster::RASTER_SHAPE.iter().product::<usize>() + r.features
+            }
+            _ => obs_dim,
+        };
         Self {
-            actor: Mlp::new(obs_dim, h, actions, 0.01, rng, device),
-            critic: Mlp::new(obs_dim, h, 1, 1.0, rng, device),
-            cost_critic: Mlp::new(obs_dim, h, 1, 1.0, rng, device),
+            raster,
+            actor: Mlp::new(head_input, h, actions, 0.01, rng, device),
+            critic: Mlp::new(head_input, h, 1, 1.0, rng, device),
+            cost_critic: Mlp::new(head_input, h, 1, 1.0, rng, device),
         }
     }
 
     pub fn forward(&self, obs: Tensor<2>, with_cost: bool) -> Heads {
-        let [b, _] = obs.dims();
+        let [b, dim] = obs.dims();
+        let obs = match &self.raster {
+            Some(encoder) => {
+                let pixels: usize = encoder.shape.iter().product();
+                let vector = obs.clone().narrow(1, 0, dim - pixels);
+                let features = encoder.forward(obs.narrow(1, dim - pixels, pixels));
+                Tensor::cat(vec![vector, features], 1)
+            }
+            None => obs,
+        };
         Heads {
             logits: self.actor.forward(obs.clone()),
             value: self.critic.forward(obs.clone()).reshape([b]),
@@ -220,5 +365,44 @@ mod tests {
         let out = |n: &ActorCritic| n.forward(x.clone(), false).logits.into_data();
         assert_eq!(out(&make(1)), out(&make(1)));
         assert_ne!(out(&make(1)), out(&make(2)));
+    }
+
+    /// The multi-input network reads both parts of `[vector | raster]`: changing either
+    /// changes the logits, and every head has one output per observation.
+    #[test]
+    fn the_multi_input_network_reads_the_vector_and_the_raster() {
+        use crate::raster::{RASTER_OBS_DIM, RASTER_VECTOR_DIM};
+        let device = Device::flex();
+        let config = NetConfig {
+            raster: Some(RasterNetConfig::default()),
+            ..NetConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let net = ActorCritic::new(RASTER_OBS_DIM, 4, &config, &mut rng, &device);
+        let base: Vec<f32> = (0..RASTER_OBS_DIM)
+            .map(|i| ((i * 13) % 7) as f32 / 7.0)
+            .collect();
+        let mut vector_changed = base.clone();
+        vector_changed[2] += 1.0;
+        let mut raster_changed = base.clone();
+        for v in &mut raster_changed[RASTER_VECTOR_DIM..RASTER_VECTOR_DIM + 200] {
+            *v = 1.0 - *v;
+        }
+        let batch: Vec<f32> = [base, vector_changed, raster_changed].concat();
+        let x = Tensor::<2>::from_data(TensorData::new(batch, [3, RASTER_OBS_DIM]), &device);
+        let heads = net.forward(x, true);
+        assert_eq!(heads.logits.dims(), [3, 4]);
+        assert_eq!(heads.value.dims(), [3]);
+        assert_eq!(heads.cost_value.expect("asked for").dims(), [3]);
+        let l = heads.logits.into_data().try_to_vec::<f32>().unwrap();
+        let (a, b, c) = (&l[0..4], &l[4..8], &l[8..12]);
+        assert!(
+            a.iter().zip(b).any(|(x, y)| x != y),
+            "the vector is ignored"
+        );
+        assert!(
+            a.iter().zip(c).any(|(x, y)| x != y),
+            "the raster is ignored"
+        );
     }
 }

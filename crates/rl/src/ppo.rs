@@ -165,6 +165,9 @@ impl PpoConfig {
                 return Err(format!("ppo.{name} must be at least 1"));
             }
         }
+        if let Some(r) = &self.net.raster {
+            r.validate()?;
+        }
         if self.minibatch_size > self.num_envs * self.rollout_steps {
             return Err(format!(
                 "ppo.minibatch_size {} exceeds a rollout's {} transitions",
@@ -203,6 +206,14 @@ impl PpoConfig {
         if let Some(cpo) = &self.cpo {
             if self.lagrangian.is_some() {
                 return Err("ppo.cpo and ppo.lagrangian exclude each other: pick one".into());
+            }
+            if self.net.raster.is_some() {
+                // CPO's trust-region step flattens the actor MLP alone; with the multi-input
+                // network the shared CNN in front of it would change outside the trust region.
+                return Err(
+                    "CPO works on the vector observation only (its trust region covers the actor MLP, not the shared raster CNN)"
+                        .into(),
+                );
             }
             cpo.validate()?;
         }
@@ -803,7 +814,7 @@ pub fn learn(
             agent.config.num_envs
         )));
     }
-    let mut obs = env.observe();
+    let mut obs = env.observe()?;
     while agent.updates < agent.config.updates() {
         let mut rng = update_rng(seed, agent.updates);
         let rollout = collect(agent, env, &mut obs, &mut rng)?;

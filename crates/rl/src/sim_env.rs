@@ -138,12 +138,13 @@ impl VecEnvironment for SimVecEnv {
     fn num_actions(&self) -> usize {
         ACTIONS.len()
     }
-    fn observe(&mut self) -> Vec<Vec<f32>> {
-        self.current
+    fn observe(&mut self) -> Result<Vec<Vec<f32>>, RlError> {
+        Ok(self
+            .current
             .iter()
             .zip(&self.previous)
             .map(|(o, p)| vector_obs(o, *p, &self.params))
-            .collect()
+            .collect())
     }
     fn step(&mut self, actions: &[usize]) -> Result<Vec<Transition>, RlError> {
         let acts: Vec<Action> = actions.iter().map(|&a| ACTIONS[a]).collect();
@@ -196,11 +197,11 @@ mod tests {
     fn the_vector_state_has_fifty_bounded_numbers_and_episodes_restart() {
         let scenario = Scenario::load("signalized-crossing", None).unwrap();
         let mut env = SimVecEnv::new(&scenario, 2, 0).unwrap();
-        let obs = env.observe();
+        let obs = env.observe().unwrap();
         assert_eq!(obs.len(), 2);
         let mut ended = 0;
         for _ in 0..600 {
-            for o in env.observe() {
+            for o in env.observe().unwrap() {
                 assert_eq!(o.len(), VECTOR_OBS_DIM);
                 assert!(o.iter().all(|v| v.is_finite() && v.abs() <= 2.0), "{o:?}");
             }

@@ -43,8 +43,8 @@ impl VecEnvironment for HurryOrWait {
     fn num_actions(&self) -> usize {
         2
     }
-    fn observe(&mut self) -> Vec<Vec<f32>> {
-        self.step.iter().map(|&s| Self::obs(s)).collect()
+    fn observe(&mut self) -> Result<Vec<Vec<f32>>, RlError> {
+        Ok(self.step.iter().map(|&s| Self::obs(s)).collect())
     }
     fn step(&mut self, actions: &[usize]) -> Result<Vec<Transition>, RlError> {
         let mut out = Vec::with_capacity(actions.len());
