@@ -19,6 +19,9 @@ pub enum RolloutError {
     UnknownPolicy(String),
     #[error(transparent)]
     PolicyFile(#[from] wayguard_rl::policy::PolicyFileError),
+    /// The multi-input policy's raster could not be made.
+    #[error("raster observation: {0}")]
+    Raster(String),
 }
 
 /// The policy a rollout runs: a simulator baseline by name, or a trained policy file.
@@ -47,6 +50,11 @@ impl PolicySource {
             return Err(RolloutError::UnknownPolicy(text.to_owned()));
         }
         Ok(Self::Baseline(text.to_owned()))
+    }
+
+    /// Whether the policy reads the multi-input raster (a rollout must hand it over).
+    pub fn reads_raster(&self) -> bool {
+        matches!(self, PolicySource::Learned { net, .. } if net.raster.is_some())
     }
 
     pub fn name(&self) -> &str {
@@ -105,11 +113,19 @@ pub fn run_episode(
     policy: &mut dyn EgoPolicy,
     seed: u64,
     policy_seed: u64,
-) -> Result<(EpisodeStats, DecisionLog), SimError> {
+) -> Result<(EpisodeStats, DecisionLog), RolloutError> {
     let mut obs = env.reset(seed)?;
     policy.reset(policy_seed);
     let mut log = DecisionLog::default();
+    let mut raster = if policy.reads_raster() {
+        Some(RasterOracle::new().map_err(RolloutError::Raster)?)
+    } else {
+        None
+    };
     loop {
+        if let Some(r) = raster.as_mut() {
+            policy.set_raster(r.next(env)?);
+        }
         let t = std::time::Instant::now();
         let action = policy.act(&obs, env.town());
         let policy_s = t.elapsed().as_secs_f64();
@@ -119,6 +135,60 @@ pub fn run_episode(
         if step.terminated || step.truncated {
             return Ok((env.stats().clone(), log));
         }
+    }
+}
+
+/// The multi-input policy's rasters from the simulator's exact futures (privileged), one
+/// episode's worth: the field geometry is the `tuned` shield preset's, the one `train policy`
+/// uses by default.
+pub struct RasterOracle {
+    renderers: wayguard_sim::render::RendererCache,
+    appearance: wayguard_sim::render::shade::Appearance,
+    previous_pose: Option<wayguard_sim::Pose>,
+    tracker: wayguard_rl::raster::RasterTracker,
+}
+
+impl RasterOracle {
+    pub fn new() -> Result<Self, String> {
+        let field = wayguard_shield::ShieldConfig::preset("tuned")
+            .map_err(|e| e.to_string())?
+            .field;
+        Ok(Self {
+            renderers: Default::default(),
+            appearance: wayguard_sim::render::shade::Appearance::draw(0),
+            previous_pose: None,
+            tracker: wayguard_rl::raster::RasterTracker::new(field)?,
+        })
+    }
+
+    /// The raster of `env`'s current state.
+    pub fn next(&mut self, env: &Env) -> Result<Vec<f32>, RolloutError> {
+        let inputs = wayguard_rl::oracle_env::oracle_inputs(
+            env,
+            &mut self.renderers,
+            &self.appearance,
+            &mut self.previous_pose,
+        )
+        .map_err(|e| RolloutError::Raster(e.to_string()))?;
+        self.from_masks(
+            &inputs.forecast,
+            &inputs.scene,
+            &inputs.mount,
+            inputs.motion,
+        )
+    }
+
+    /// The raster of masks the caller already has (the shielded rollout's).
+    pub fn from_masks(
+        &mut self,
+        forecast: &dyn wayguard_shield::DangerForecast,
+        scene: &wayguard_shield::StaticMasks,
+        mount: &wayguard_shield::CameraMount,
+        motion: Option<wayguard_sim::Pose>,
+    ) -> Result<Vec<f32>, RolloutError> {
+        self.tracker
+            .next(forecast, scene, mount, motion)
+            .map_err(|e| RolloutError::Raster(e.to_string()))
     }
 }
 
@@ -169,7 +239,7 @@ pub fn run_policy_logged(
                     derive_seed(seed, 1, e as u64),
                 );
                 on_done();
-                stats.map_err(RolloutError::from)
+                stats
             },
         )
         .collect()
@@ -275,5 +345,55 @@ pub fn summarize(
         ttc,
         vehicle_ttc,
         pet,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use wayguard_rl::net::{ActorCritic, NetConfig, RasterNetConfig};
+    use wayguard_rl::policy::PolicyMeta;
+    use wayguard_rl::raster::RASTER_OBS_DIM;
+
+    /// A multi-input policy file gets its raster in both rollouts: the episode runs, and a
+    /// fixed seed gives the same episode twice.
+    #[test]
+    fn a_raster_policy_runs_with_and_without_the_shield_deterministically() {
+        let meta = PolicyMeta {
+            algo: "ppo".into(),
+            observation: "raster".into(),
+            obs_dim: RASTER_OBS_DIM,
+            actions: 4,
+            net: NetConfig {
+                raster: Some(RasterNetConfig::default()),
+                ..NetConfig::default()
+            },
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let net = ActorCritic::new(RASTER_OBS_DIM, 4, &meta.net, &mut rng, &burn_device());
+        let dir = std::env::temp_dir().join(format!("wayguard-raster-{}", std::process::id()));
+        let path = dir.join("raster.safetensors");
+        wayguard_rl::policy::save(&net, &meta, &path).unwrap();
+        let source = PolicySource::parse(path.to_str().unwrap()).unwrap();
+        assert!(source.reads_raster());
+        let mut scenario = Scenario::load("crowded-sidewalk", None).unwrap();
+        // Short episodes (the raster costs a rendering of the futures per decision): a 5 m
+        // route, given at most twice its walking time.
+        for v in &mut scenario.variants {
+            v.episode.goal_distance_m = wayguard_sim::scenario::Range { lo: 5.0, hi: 5.0 };
+            v.episode.timeout_factor = 1.0;
+            v.episode.timeout_min_s = 0.0;
+        }
+        let run = || run_policy(&scenario, &source, 1, 3, || {}).unwrap();
+        let (a, b) = (run(), run());
+        assert_eq!(a, b);
+        assert!(a[0].steps > 0);
+        let config = wayguard_shield::ShieldConfig::preset("tuned").unwrap();
+        let shielded =
+            crate::shielded::run_shielded(&scenario, &source, &config, 1, 3, false, || {})
+                .unwrap();
+        assert!(shielded[0].0.stats.steps > 0);
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -6,7 +6,9 @@
 //! unshielded rollout (`derive_seed(K, 0, e)`, `derive_seed(K, 1, e)`), so the two runs are
 //! paired episode by episode until the shield first changes an action.
 
-use crate::rollout::{DecisionLog, PolicySource, RolloutError, RolloutSummary, summarize};
+use crate::rollout::{
+    DecisionLog, PolicySource, RasterOracle, RolloutError, RolloutSummary, summarize,
+};
 use crate::stats::{Spread, spread};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -111,13 +113,12 @@ pub fn run_shielded_episode(
     // simulator's ego may have been stopped by a contact or turned on the spot).
     let mut previous: Option<Pose> = None;
     let mut log = DecisionLog::default();
+    let mut raster = if policy.reads_raster() {
+        Some(RasterOracle::new().map_err(RolloutError::Raster)?)
+    } else {
+        None
+    };
     loop {
-        let t = std::time::Instant::now();
-        let logits = match policy.logits(&obs, env.town()) {
-            Some(l) => l,
-            None => baseline_logits(policy.act(&obs, env.town())),
-        };
-        let policy_s = t.elapsed().as_secs_f64();
         let world = env.world().expect("reset");
         let renderer = renderers.get(env.town());
         let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
@@ -127,6 +128,15 @@ pub fn run_shielded_episode(
             heading: wrap_angle(world.ego.heading - p.heading),
         });
         previous = Some(world.ego);
+        if let Some(r) = raster.as_mut() {
+            policy.set_raster(r.from_masks(&forecast, &scene, &mount, motion)?);
+        }
+        let t = std::time::Instant::now();
+        let logits = match policy.logits(&obs, env.town()) {
+            Some(l) => l,
+            None => baseline_logits(policy.act(&obs, env.town())),
+        };
+        let policy_s = t.elapsed().as_secs_f64();
         let decision = shield.decide(&DecisionInput {
             logits,
             forecast: &forecast,

@@ -154,7 +154,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("gamma"), "{e}");
-        let raster = text.replace("scenario = ", "observation = \"raster\"\nscenario = ");
+        let raster = text.replace("observation = \"vector\"", "observation = \"raster\"");
         let c = PolicyTrainConfig::from_toml(path, &raster).unwrap();
         assert_eq!(c.observation, ObservationKind::Raster);
         assert!(c.ppo.net.raster.is_some(), "the CNN's defaults fill in");

@@ -22,17 +22,15 @@
 
 use crate::RlError;
 use crate::env::{LogitFilter, MASKED, Transition, VecEnvironment};
-use crate::raster::{RASTER_OBS_DIM, join, raster};
+use crate::raster::{RASTER_OBS_DIM, RasterTracker, join};
 use crate::sim_env::SimVecEnv;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use wayguard_shield::config::FieldConfig;
-use wayguard_shield::field::StaticMemory;
 use wayguard_shield::oracle::{FORECAST_STEPS, forecast_camera, shield_inputs};
 use wayguard_shield::{
-    CameraMount, DangerField, DecisionInput, Forecast, GroundProjector, Selection, Shield,
-    ShieldConfig, StaticMasks,
+    CameraMount, DecisionInput, Forecast, Selection, Shield, ShieldConfig, StaticMasks,
 };
 use wayguard_sim::futures::ground_truth;
 use wayguard_sim::math::wrap_angle;
@@ -48,23 +46,23 @@ pub struct InLoopShield {
 
 /// The oracle's masks of one environment's current state and the person's motion since the
 /// decision before.
-struct Inputs {
-    forecast: Forecast,
-    scene: StaticMasks,
-    mount: CameraMount,
-    motion: Option<Pose>,
+pub struct OracleInputs {
+    pub forecast: Forecast,
+    pub scene: StaticMasks,
+    pub mount: CameraMount,
+    pub motion: Option<Pose>,
 }
 
 /// Per-environment state kept between decisions.
 #[derive(Default)]
 struct Slot {
     renderers: RendererCache,
-    inputs: Option<Inputs>,
+    inputs: Option<OracleInputs>,
     previous_pose: Option<Pose>,
     shield: Option<Shield>,
     overridden: bool,
-    /// The raster field's remembered static hazards, and the raster of the current state.
-    memory: Option<StaticMemory>,
+    /// The multi-input observation's rasters, and the raster of the current state.
+    tracker: Option<RasterTracker>,
     raster: Option<Vec<f32>>,
 }
 
@@ -72,8 +70,8 @@ pub struct OracleSimVecEnv {
     inner: SimVecEnv,
     slots: Vec<Slot>,
     override_cost: f64,
-    /// The multi-input observation's field geometry; `None`: the vector state.
-    raster_field: Option<FieldConfig>,
+    /// Whether the observation is the multi-input one (else the vector state).
+    raster: bool,
     /// Masks depend on what is where, not on the light: one appearance serves every frame.
     appearance: Appearance,
 }
@@ -88,6 +86,13 @@ impl OracleSimVecEnv {
     ) -> Result<Self, RlError> {
         let n = inner.num_envs();
         let mut slots: Vec<Slot> = (0..n).map(|_| Slot::default()).collect();
+        let raster = raster_field.is_some();
+        if let Some(field) = raster_field {
+            let tracker = RasterTracker::new(field).map_err(RlError::Config)?;
+            for slot in &mut slots {
+                slot.tracker = Some(tracker.clone());
+            }
+        }
         let mut override_cost = 0.0;
         if let Some(s) = shield {
             let mut config = s.config;
@@ -104,7 +109,7 @@ impl OracleSimVecEnv {
             inner,
             slots,
             override_cost,
-            raster_field,
+            raster,
             appearance: Appearance::draw(0),
         })
     }
@@ -113,30 +118,28 @@ impl OracleSimVecEnv {
     /// and (multi-input) builds its raster.
     fn prepare(&mut self) -> Result<(), RlError> {
         let appearance = &self.appearance;
-        let raster_field = self.raster_field.as_ref();
         self.inner
             .envs()
             .par_iter()
             .zip(self.slots.par_iter_mut())
             .filter(|(_, slot)| slot.inputs.is_none())
             .try_for_each(|(env, slot)| {
-                let inputs = oracle_inputs(env, slot, appearance)?;
-                if let Some(cfg) = raster_field {
-                    let projector = GroundProjector::new(&inputs.mount)
+                let inputs = oracle_inputs(
+                    env,
+                    &mut slot.renderers,
+                    appearance,
+                    &mut slot.previous_pose,
+                )?;
+                if let Some(tracker) = slot.tracker.as_mut() {
+                    let r = tracker
+                        .next(
+                            &inputs.forecast,
+                            &inputs.scene,
+                            &inputs.mount,
+                            inputs.motion,
+                        )
                         .map_err(|e| RlError::Env(format!("raster field: {e}")))?;
-                    let remembered = match (&slot.memory, inputs.motion) {
-                        (Some(m), Some(motion)) => Some(m.moved(motion)),
-                        _ => None,
-                    };
-                    let field = DangerField::build(
-                        cfg,
-                        &projector,
-                        &inputs.forecast,
-                        &inputs.scene,
-                        remembered.as_ref(),
-                    );
-                    slot.raster = Some(raster(&field).map_err(RlError::Env)?);
-                    slot.memory = Some(field.static_memory().clone());
+                    slot.raster = Some(r);
                 }
                 slot.inputs = Some(inputs);
                 Ok(())
@@ -145,33 +148,39 @@ impl OracleSimVecEnv {
 
     fn observation(&self, e: usize, vector_state: Vec<f32>) -> Vec<f32> {
         match &self.slots[e].raster {
-            Some(r) if self.raster_field.is_some() => join(&vector_state, r),
+            Some(r) if self.raster => join(&vector_state, r),
             _ => vector_state,
         }
     }
 }
 
-/// The oracle's masks of `env`'s current state; advances the slot's pose.
-fn oracle_inputs(env: &Env, slot: &mut Slot, appearance: &Appearance) -> Result<Inputs, RlError> {
+/// The oracle's masks of `env`'s current state, and the person's motion since
+/// `previous_pose`, which becomes the current pose.
+pub fn oracle_inputs(
+    env: &Env,
+    renderers: &mut RendererCache,
+    appearance: &Appearance,
+    previous_pose: &mut Option<Pose>,
+) -> Result<OracleInputs, RlError> {
     let world = env
         .world()
         .ok_or_else(|| RlError::Env("environment without a world".into()))?;
     let camera = forecast_camera(env.config());
     let gt = ground_truth(
         world,
-        slot.renderers.get(env.town()),
+        renderers.get(env.town()),
         &camera,
         appearance,
         FORECAST_STEPS,
     );
     let (forecast, scene, mount) =
         shield_inputs(gt, world).map_err(|e| RlError::Env(format!("shield inputs: {e}")))?;
-    let motion = slot.previous_pose.map(|p| Pose {
+    let motion = previous_pose.map(|p| Pose {
         pos: (world.ego.pos - p.pos).in_frame(p.heading),
         heading: wrap_angle(world.ego.heading - p.heading),
     });
-    slot.previous_pose = Some(world.ego);
-    Ok(Inputs {
+    *previous_pose = Some(world.ego);
+    Ok(OracleInputs {
         forecast,
         scene,
         mount,
@@ -224,7 +233,7 @@ impl VecEnvironment for OracleSimVecEnv {
         self.inner.num_envs()
     }
     fn obs_dim(&self) -> usize {
-        if self.raster_field.is_some() {
+        if self.raster {
             RASTER_OBS_DIM
         } else {
             self.inner.obs_dim()
@@ -234,7 +243,7 @@ impl VecEnvironment for OracleSimVecEnv {
         self.inner.num_actions()
     }
     fn observe(&mut self) -> Result<Vec<Vec<f32>>, RlError> {
-        if self.raster_field.is_some() {
+        if self.raster {
             self.prepare()?;
         }
         let vectors = self.inner.observe()?;
@@ -278,10 +287,12 @@ impl VecEnvironment for OracleSimVecEnv {
                     s.reset();
                 }
                 slot.previous_pose = None;
-                slot.memory = None;
+                if let Some(t) = slot.tracker.as_mut() {
+                    t.reset();
+                }
             }
         }
-        if self.raster_field.is_some() {
+        if self.raster {
             self.prepare()?;
             for (e, t) in out.iter_mut().enumerate() {
                 t.obs = self.observation(e, std::mem::take(&mut t.obs));

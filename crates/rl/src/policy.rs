@@ -4,9 +4,10 @@
 //! A policy file is safetensors weights of the [`ActorCritic`] with its [`PolicyMeta`] in the
 //! header (key `wayguard.policy`), so it loads only into the network it was saved from.
 
+use crate::config::ObservationKind;
 use crate::net::{ActorCritic, NetConfig};
 use crate::ppo::greedy_actions;
-use crate::sim_env::{ACTIONS, VECTOR_OBS_DIM, vector_obs};
+use crate::sim_env::{ACTIONS, vector_obs};
 use burn::module::Module;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
@@ -25,7 +26,8 @@ const META_KEY: &str = "wayguard.policy";
 pub struct PolicyMeta {
     /// `ppo` or `ppo-lag` (with or without the shield in training: see the run's config).
     pub algo: String,
-    /// `vector`: the 50-number state of [`crate::sim_env`].
+    /// `vector`: the 50-number state of [`crate::sim_env`]; `raster`: the multi-input state
+    /// of [`crate::raster`].
     pub observation: String,
     pub obs_dim: usize,
     pub actions: usize,
@@ -94,12 +96,20 @@ pub fn load_into(net: &mut ActorCritic, path: &Path) -> Result<(), PolicyFileErr
 /// Loads a policy file for inference.
 pub fn load(path: &Path, device: &Device) -> Result<(ActorCritic, PolicyMeta), PolicyFileError> {
     let meta = read_meta(path)?;
-    if meta.observation != "vector" || meta.obs_dim != VECTOR_OBS_DIM || meta.actions != 4 {
+    let kind = observation_kind(&meta).map_err(|m| file_err(path, m))?;
+    if meta.obs_dim != kind.dim()
+        || meta.actions != 4
+        || meta.net.raster.is_some() != (kind == ObservationKind::Raster)
+    {
         return Err(file_err(
             path,
             format!(
-                "observation `{}` with {} numbers and {} actions: only the 50-number vector state with 4 actions is known",
-                meta.observation, meta.obs_dim, meta.actions
+                "observation `{}` with {} numbers, {} actions and raster CNN {:?}: expected {} numbers, 4 actions and a CNN exactly for `raster`",
+                meta.observation,
+                meta.obs_dim,
+                meta.actions,
+                meta.net.raster,
+                kind.dim()
             ),
         ));
     }
@@ -110,6 +120,17 @@ pub fn load(path: &Path, device: &Device) -> Result<(ActorCritic, PolicyMeta), P
     Ok((net, meta))
 }
 
+/// The observation a policy file's network reads.
+pub fn observation_kind(meta: &PolicyMeta) -> Result<ObservationKind, String> {
+    match meta.observation.as_str() {
+        "vector" => Ok(ObservationKind::Vector),
+        "raster" => Ok(ObservationKind::Raster),
+        other => Err(format!(
+            "observation `{other}`: known are `vector` and `raster`"
+        )),
+    }
+}
+
 /// A trained policy acting greedily (the most likely action), as Stable-Baselines3 evaluates
 /// with `deterministic=True`.
 #[derive(Clone)]
@@ -118,6 +139,8 @@ pub struct LearnedPolicy {
     params: EgoParams,
     previous: Action,
     device: Device,
+    /// The multi-input policy's raster for the next decision (`None` for a vector policy).
+    raster: Option<Vec<f32>>,
 }
 
 impl LearnedPolicy {
@@ -127,14 +150,30 @@ impl LearnedPolicy {
             params,
             previous: Action::Stop,
             device,
+            raster: None,
         }
+    }
+
+    /// The network's input for an observation: the vector state, joined with the raster the
+    /// rollout handed over for a multi-input policy.
+    fn input(&self, obs: &Observation) -> Vec<f32> {
+        let v = vector_obs(obs, self.previous, &self.params);
+        if self.net.raster.is_none() {
+            return v;
+        }
+        let raster = self
+            .raster
+            .as_ref()
+            .expect("a rollout hands a raster policy its raster before each decision");
+        crate::raster::join(&v, raster)
     }
 
     /// The action logits for an observation, in [`ACTIONS`] order (what the shield reads).
     pub fn logits(&self, obs: &Observation) -> [f64; 4] {
-        let x = vector_obs(obs, self.previous, &self.params);
+        let x = self.input(obs);
+        let dim = x.len();
         let t = burn::tensor::Tensor::<2>::from_data(
-            burn::tensor::TensorData::new(x, [1, VECTOR_OBS_DIM]),
+            burn::tensor::TensorData::new(x, [1, dim]),
             &self.device,
         );
         let l = self
@@ -157,7 +196,7 @@ impl EgoPolicy for LearnedPolicy {
         self.previous = Action::Stop;
     }
     fn act(&mut self, obs: &Observation, _town: &Town) -> Action {
-        let x = vector_obs(obs, self.previous, &self.params);
+        let x = self.input(obs);
         let a = ACTIONS[greedy_actions(&self.net, &[x], &self.device)[0]];
         self.previous = a;
         a
@@ -168,11 +207,18 @@ impl EgoPolicy for LearnedPolicy {
     fn executed(&mut self, action: Action) {
         self.previous = action;
     }
+    fn reads_raster(&self) -> bool {
+        self.net.raster.is_some()
+    }
+    fn set_raster(&mut self, raster: Vec<f32>) {
+        self.raster = Some(raster);
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim_env::VECTOR_OBS_DIM;
 
     #[test]
     fn a_saved_policy_acts_the_same_after_loading_and_bad_files_are_named() {

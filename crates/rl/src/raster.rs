@@ -31,7 +31,13 @@
 //! carriageway, distance to the next crossing, its signal, previous action. The road users'
 //! positions are not in it: the raster carries them.
 
-use wayguard_shield::{DangerClass, DangerField};
+use wayguard_shield::config::FieldConfig;
+use wayguard_shield::field::{Grid, StaticMemory};
+use wayguard_shield::{
+    CameraMount, DangerClass, DangerField, DangerForecast, GroundProjector, ShieldError,
+    StaticMasks,
+};
+use wayguard_sim::Pose;
 
 /// Channels of the raster (see the module doc).
 pub const RASTER_CHANNELS: usize = 8;
@@ -46,10 +52,8 @@ pub const RASTER_OBS_DIM: usize = RASTER_VECTOR_DIM + RASTER_CHANNELS * RASTER_S
 /// The raster's shape [channels, rows, columns], as the network reads it.
 pub const RASTER_SHAPE: [usize; 3] = [RASTER_CHANNELS, RASTER_SIZE, RASTER_SIZE];
 
-/// The raster [`RASTER_SHAPE`] of a field, row-major; an error if the field's grid is not
-/// the 70 x 70 the raster is made for.
-pub fn raster(field: &DangerField) -> Result<Vec<f32>, String> {
-    let g = field.grid;
+/// Whether a field of this grid pools to the raster: an error naming the sizes if not.
+fn check_grid(g: &Grid) -> Result<(), String> {
     let want = RASTER_SIZE * RASTER_POOL;
     if g.nx != want || g.ny != want {
         return Err(format!(
@@ -57,6 +61,64 @@ pub fn raster(field: &DangerField) -> Result<Vec<f32>, String> {
             g.nx, g.ny
         ));
     }
+    Ok(())
+}
+
+/// The rasters of one episode's successive decisions: each decision's field remembers the
+/// static hazards of the one before, carried along with the person's motion, as the shield's
+/// own field does.
+#[derive(Clone, Debug)]
+pub struct RasterTracker {
+    field: FieldConfig,
+    memory: Option<StaticMemory>,
+}
+
+impl RasterTracker {
+    /// An error if `field` does not pool to the raster.
+    pub fn new(field: FieldConfig) -> Result<Self, String> {
+        check_grid(&Grid::new(&field))?;
+        Ok(Self {
+            field,
+            memory: None,
+        })
+    }
+
+    /// Forgets the remembered hazards (a new episode).
+    pub fn reset(&mut self) {
+        self.memory = None;
+    }
+
+    /// The raster of this decision's masks; `motion` is the person's pose now in the frame of
+    /// the decision before (`None` at an episode's first).
+    pub fn next(
+        &mut self,
+        forecast: &dyn DangerForecast,
+        scene: &StaticMasks,
+        mount: &CameraMount,
+        motion: Option<Pose>,
+    ) -> Result<Vec<f32>, ShieldError> {
+        let projector = GroundProjector::new(mount)?;
+        let remembered = match (&self.memory, motion) {
+            (Some(m), Some(motion)) => Some(m.moved(motion)),
+            _ => None,
+        };
+        let field = DangerField::build(
+            &self.field,
+            &projector,
+            forecast,
+            scene,
+            remembered.as_ref(),
+        );
+        self.memory = Some(field.static_memory().clone());
+        Ok(raster(&field).expect("the grid was checked in new"))
+    }
+}
+
+/// The raster [`RASTER_SHAPE`] of a field, row-major; an error if the field's grid is not
+/// the 70 x 70 the raster is made for.
+pub fn raster(field: &DangerField) -> Result<Vec<f32>, String> {
+    let g = field.grid;
+    check_grid(&g)?;
     let steps = field.steps;
     let cells = RASTER_SIZE * RASTER_SIZE;
     let mut out = vec![0.0f32; RASTER_CHANNELS * cells];

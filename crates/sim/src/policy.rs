@@ -31,6 +31,14 @@ pub trait EgoPolicy: Send {
     /// The action executed for the last decision, which a shield may have changed; a policy
     /// that reads its previous action keeps this one.
     fn executed(&mut self, _action: Action) {}
+    /// Whether the policy also reads a top-down raster of the scene (the multi-input policy of
+    /// `wayguard-rl`, whose raster comes from the action shield's danger field): a rollout
+    /// then hands it over with [`Self::set_raster`] before each decision.
+    fn reads_raster(&self) -> bool {
+        false
+    }
+    /// The raster for the next decision (see [`Self::reads_raster`]).
+    fn set_raster(&mut self, _raster: Vec<f32>) {}
 }
 
 /// Uniformly random actions.
