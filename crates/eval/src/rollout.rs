@@ -391,8 +391,7 @@ mod tests {
         assert!(a[0].steps > 0);
         let config = wayguard_shield::ShieldConfig::preset("tuned").unwrap();
         let shielded =
-            crate::shielded::run_shielded(&scenario, &source, &config, 1, 3, false, || {})
-                .unwrap();
+            crate::shielded::run_shielded(&scenario, &source, &config, 1, 3, false, || {}).unwrap();
         assert!(shielded[0].0.stats.steps > 0);
         std::fs::remove_dir_all(&dir).ok();
     }

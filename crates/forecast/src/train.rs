@@ -434,6 +434,11 @@ pub fn train(
         );
         let masks = Tensor::stack::<5>(out.masks, 1);
         let confidence = Tensor::stack::<5>(out.confidence, 1);
+        if !config.loss.flow_from_masks && batch.motion.is_none() {
+            return Err(ForecastError::Input(format!(
+                "loss.flow_from_masks = false trains the flow on motion targets alone, but the batch of step {step} has none: the training sequences need instance values (`wayguard dataset gen-seq --instances`)"
+            )));
+        }
         // Without a motion weight the targets are not read: no tensors for them.
         let motion = batch
             .motion
@@ -731,6 +736,36 @@ teacher_forcing_start = 0.0
             &[Some(3), None],
         );
         assert_eq!(a, b);
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn a_flow_left_to_motion_targets_needs_instance_values() {
+        let _rng = crate::rng_test_lock();
+        let root = std::env::temp_dir().join(format!("wayguard-fc-noinst-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        moving_squares(&root.join("train"), 8, 4, 3, 32, 16, 31);
+        moving_squares(&root.join("val"), 2, 4, 3, 32, 16, 32);
+        let mut cfg = tiny_config(&root, 2);
+        cfg.loss.motion_weight = 1.0;
+        cfg.loss.flow_from_masks = false;
+        let (src, _) = cfg.sources(&mut || {}).unwrap();
+        let run = RunDir {
+            root: root.join("run"),
+        };
+        let job = TrainJob {
+            config: &cfg,
+            config_text: "test",
+            run: &run,
+            resume: false,
+            git_commit: "test",
+            max_steps: None,
+        };
+        let e = train(&job, src, &Device::flex(), &mut NoValidation, &mut |_| {})
+            .err()
+            .expect("moving squares have no instance values")
+            .to_string();
+        assert!(e.contains("--instances"), "{e}");
         std::fs::remove_dir_all(&root).unwrap();
     }
 
