@@ -762,8 +762,7 @@ teacher_forcing_start = 0.0
             max_steps: None,
         };
         let e = train(&job, src, &Device::flex(), &mut NoValidation, &mut |_| {})
-            .err()
-            .expect("moving squares have no instance values")
+            .expect_err("moving squares have no instance values")
             .to_string();
         assert!(e.contains("--instances"), "{e}");
         std::fs::remove_dir_all(&root).unwrap();
