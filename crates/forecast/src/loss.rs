@@ -48,21 +48,30 @@ pub struct LossConfig {
     /// off.
     #[serde(default)]
     pub motion_weight: f64,
-    /// Whether the mask losses also train the flow, through the warp's straight-through
-    /// gradient (true), or only the motion loss does (false; needs `motion_weight` > 0 and
-    /// instance values). False keeps the flow a regression of each thing's motion: trained
+    /// What the mask losses (Dice, focal) train in the mask decoder's warp `σ(g)·warp(y, f)`:
+    /// `flow-and-gates` (both, through the warp's straight-through gradient), `gates` (the
+    /// fade gates; the flow answers to the motion loss alone) or `none` (the forecast is the
+    /// motion loss's flow applied to the frame, with the gates as initialised). Trained
     /// jointly, the mask losses used the warp to hedge (pulling pixels from wherever lowers
     /// Dice on this batch) and the motion loss rose from its zero-flow value (0.35 to 0.70
-    /// within 400 steps at lr 3e-4) instead of falling.
-    #[serde(default = "yes")]
-    pub flow_from_masks: bool,
+    /// within 400 steps at lr 3e-4) instead of falling. Anything but `flow-and-gates` needs
+    /// `motion_weight` > 0 and training data with instance values.
+    #[serde(default)]
+    pub mask_gradient: MaskGradient,
+}
+
+/// See [`LossConfig::mask_gradient`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MaskGradient {
+    #[default]
+    FlowAndGates,
+    Gates,
+    None,
 }
 
 fn one() -> f64 {
     1.0
-}
-fn yes() -> bool {
-    true
 }
 fn d_alpha() -> f64 {
     0.5
@@ -83,7 +92,7 @@ impl Default for LossConfig {
             focal_gamma: d_gamma(),
             calibration_weight: d_cal(),
             motion_weight: 0.0,
-            flow_from_masks: yes(),
+            mask_gradient: MaskGradient::default(),
         }
     }
 }
@@ -107,11 +116,11 @@ impl LossConfig {
                 self.focal_alpha
             ));
         }
-        if !self.flow_from_masks && self.motion_weight == 0.0 {
-            return Err(
-                "loss.flow_from_masks = false needs loss.motion_weight > 0: nothing would train the flow"
-                    .into(),
-            );
+        if self.mask_gradient != MaskGradient::FlowAndGates && self.motion_weight == 0.0 {
+            return Err(format!(
+                "loss.mask_gradient = {:?} needs loss.motion_weight > 0: nothing would train the flow",
+                self.mask_gradient
+            ));
         }
         if self.dice_weight + self.focal_weight == 0.0 {
             return Err("loss: dice_weight and focal_weight cannot both be 0".into());

@@ -39,6 +39,7 @@
 //!
 //! Everything is fully convolutional; the configured size is the one trained and checked.
 
+use crate::loss::MaskGradient;
 use crate::{CONTEXT_CHANNELS, DYNAMIC_CHANNELS};
 use burn::module::{Module, Param};
 use burn::nn::PaddingConfig2d;
@@ -437,10 +438,10 @@ pub struct Decoder {
     pub upscale: usize,
     #[module(skip)]
     pub kind: DecoderKind,
-    /// Whether gradients of the masks reach the flow through the warp (training only; see
-    /// `LossConfig::flow_from_masks`). Not saved: the trainer sets it from its config.
+    /// What gradients of the masks reach (training only; see `LossConfig::mask_gradient`).
+    /// Not saved: the trainer sets it from its config.
     #[module(skip)]
-    pub flow_from_masks: bool,
+    pub mask_gradient: MaskGradient,
 }
 
 impl Decoder {
@@ -523,7 +524,7 @@ impl Decoder {
             grid_flow,
             upscale,
             kind,
-            flow_from_masks: true,
+            mask_gradient: MaskGradient::FlowAndGates,
         }
     }
 
@@ -568,12 +569,14 @@ impl Decoder {
             None => (y.clone().narrow(1, 0, 2), y.narrow(1, 2, outputs - 2)),
         };
         let flow = flow * flow_scale(self.upscale);
-        let moved = if self.flow_from_masks {
-            motion(prev, flow.clone())
-        } else {
-            sharp_motion(prev, flow.clone().detach())
+        let masks = match self.mask_gradient {
+            MaskGradient::FlowAndGates => motion(prev, flow.clone()) * sigmoid(gates),
+            MaskGradient::Gates => sharp_motion(prev, flow.clone().detach()) * sigmoid(gates),
+            MaskGradient::None => {
+                (sharp_motion(prev, flow.clone().detach()) * sigmoid(gates)).detach()
+            }
         };
-        (moved * sigmoid(gates), flow)
+        (masks, flow)
     }
 }
 
@@ -1071,19 +1074,23 @@ mod tests {
         );
     }
 
-    /// With `flow_from_masks` off the masks' loss trains the fade gates but not the flow (the
-    /// grid flow's own conv), which then answers to the motion loss alone.
+    /// What the masks' loss trains follows `mask_gradient`: the flow (the grid flow's own conv)
+    /// only under `flow-and-gates`, the fade gates under all but `none`.
     #[test]
     fn the_mask_loss_reaches_the_flow_only_when_asked() {
         let d = Device::flex().autodiff();
         let _rng = crate::rng_test_lock();
-        for flow_from_masks in [true, false] {
+        for mask_gradient in [
+            MaskGradient::FlowAndGates,
+            MaskGradient::Gates,
+            MaskGradient::None,
+        ] {
             let cfg = ModelConfig {
                 flow_resolution: FlowResolution::Grid,
                 ..ModelConfig::tiny()
             };
             let mut net = cfg.init(&d);
-            net.mask_decoder.flow_from_masks = flow_from_masks;
+            net.mask_decoder.mask_gradient = mask_gradient;
             let (w, h) = (cfg.width, cfg.height);
             let frames = Tensor::<5>::random(
                 [1, cfg.past - 1, cfg.in_channels(), h, w],
@@ -1100,18 +1107,25 @@ mod tests {
             let last =
                 Tensor::<4>::from_data(TensorData::new(last, [1, DYNAMIC_CHANNELS, h, w]), &d);
             let out = net.rollout(states, last.clone(), None, 1, &DecoderDropout::Off, None);
+            // The flow's zero-weighted term keeps the loss tracked when the masks are not.
             let loss = (out.masks[0].clone() - last.roll_dim(3, 1))
                 .powi_scalar(2)
-                .sum();
+                .sum()
+                + out.flows[0].clone().sum() * 0.0;
             let grads = loss.backward();
             let flow_conv = net.mask_decoder.grid_flow.as_ref().expect("grid flow");
             let flow_grad = flow_conv
                 .weight
                 .grad(&grads)
                 .is_some_and(|g| data(g).iter().any(|&v| v != 0.0));
-            assert_eq!(flow_grad, flow_from_masks);
-            let gates = net.mask_decoder.out.weight.grad(&grads);
-            assert!(gates.is_some_and(|g| data(g).iter().any(|&v| v != 0.0)));
+            assert_eq!(flow_grad, mask_gradient == MaskGradient::FlowAndGates);
+            let gates = net
+                .mask_decoder
+                .out
+                .weight
+                .grad(&grads)
+                .is_some_and(|g| data(g).iter().any(|&v| v != 0.0));
+            assert_eq!(gates, mask_gradient != MaskGradient::None);
         }
     }
 

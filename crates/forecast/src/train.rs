@@ -15,7 +15,7 @@
 
 use crate::centroid_gru::CentroidGruConfig;
 use crate::data::{BatchPlan, Prefetcher, SeqSet, Source, plan};
-use crate::loss::{LossConfig, MotionTerms, forecast_loss};
+use crate::loss::{LossConfig, MaskGradient, MotionTerms, forecast_loss};
 use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Teacher, dropout_masks};
 use crate::{DYNAMIC_CHANNELS, ForecastError, io_err};
 use burn::module::Module;
@@ -345,7 +345,7 @@ pub fn train(
     } else {
         run.start(config_text, config.seed, git_commit, CURVES_HEADER)?;
     }
-    net.mask_decoder.flow_from_masks = config.loss.flow_from_masks;
+    net.mask_decoder.mask_gradient = config.loss.mask_gradient;
     let end = max_steps.map_or(config.optim.steps, |n| {
         (state.step + n).min(config.optim.steps)
     });
@@ -434,9 +434,10 @@ pub fn train(
         );
         let masks = Tensor::stack::<5>(out.masks, 1);
         let confidence = Tensor::stack::<5>(out.confidence, 1);
-        if !config.loss.flow_from_masks && batch.motion.is_none() {
+        if config.loss.mask_gradient != MaskGradient::FlowAndGates && batch.motion.is_none() {
             return Err(ForecastError::Input(format!(
-                "loss.flow_from_masks = false trains the flow on motion targets alone, but the batch of step {step} has none: the training sequences need instance values (`wayguard dataset gen-seq --instances`)"
+                "loss.mask_gradient = {:?} trains the flow on motion targets alone, but the batch of step {step} has none: the training sequences need instance values (`wayguard dataset gen-seq --instances`)",
+                config.loss.mask_gradient
             )));
         }
         // Without a motion weight the targets are not read: no tensors for them.
@@ -748,7 +749,7 @@ teacher_forcing_start = 0.0
         moving_squares(&root.join("val"), 2, 4, 3, 32, 16, 32);
         let mut cfg = tiny_config(&root, 2);
         cfg.loss.motion_weight = 1.0;
-        cfg.loss.flow_from_masks = false;
+        cfg.loss.mask_gradient = MaskGradient::Gates;
         let (src, _) = cfg.sources(&mut || {}).unwrap();
         let run = RunDir {
             root: root.join("run"),
