@@ -232,16 +232,8 @@ pub(crate) fn build_pipeline(
     };
     let (forecaster, note) = forecaster(&stages.models, world.config.timing.decision_s, &device)?;
     notes.push(note);
-    let source = wayguard_eval::rollout::PolicySource::parse(&stages.policy)?;
-    if source.reads_raster() {
-        bail!(
-            "{}: a multi-input (raster) policy runs on privileged observations only so far \
-             (`sim run`, `eval policy --obs privileged`): the guide's pipeline does not build \
-             its raster yet",
-            stages.policy
-        );
-    }
-    let planner = source.make(world.ego_params);
+    let planner =
+        wayguard_eval::rollout::PolicySource::parse(&stages.policy)?.make(world.ego_params);
     let proposer = match stages.obs.as_str() {
         "learned" => Proposer::Perceiving {
             policy: planner,

@@ -7,7 +7,8 @@
 //! It depends on every stage before it: `wayguard-sim` (actions, frames, and for live
 //! simulation the privileged world, planner and exact masks), `wayguard-vision` (the panoptic
 //! network and traffic-light states), `wayguard-forecast` (the danger forecasters and their
-//! masks) and `wayguard-shield` (decisions); nothing depends on it but the CLI.
+//! masks), `wayguard-shield` (decisions) and `wayguard-rl` (the multi-input policy's raster,
+//! built here from what the pipeline sees); nothing depends on it but the CLI.
 //!
 //! Per frame the [`Pipeline`] runs the [`Watchdog`] on the frame's statistics, perception,
 //! the forecaster, the shield and the [`CuePolicy`], whose [`Message`]s are spoken, played as
@@ -72,4 +73,6 @@ pub enum GuideError {
     NeedsSimulator { what: &'static str },
     #[error(transparent)]
     Shield(#[from] wayguard_shield::ShieldError),
+    #[error("the proposer's raster: {0}")]
+    Raster(String),
 }

@@ -378,6 +378,9 @@ pub struct Pipeline {
     hazards: Vec<Hazard>,
     /// The person's pose at the last processed live frame (odometry for the shield).
     previous_pose: Option<Pose>,
+    /// A multi-input policy's rasters, built from the danger field of what the pipeline
+    /// sees (its forecast and static masks, the shield's own inputs).
+    raster: Option<wayguard_rl::raster::RasterTracker>,
     log: LatencyLog,
 }
 
@@ -410,8 +413,21 @@ impl Pipeline {
         forecaster: Box<dyn Forecaster>,
         proposer: Proposer,
     ) -> Result<Self, GuideError> {
+        let reads_raster = match &proposer {
+            Proposer::Planner(p) | Proposer::Perceiving { policy: p, .. } => p.reads_raster(),
+            Proposer::Forward => false,
+        };
+        let raster = if reads_raster {
+            Some(
+                wayguard_rl::raster::RasterTracker::new(shield.field)
+                    .map_err(GuideError::Raster)?,
+            )
+        } else {
+            None
+        };
         Ok(Self {
             selection: shield.selection,
+            raster,
             shield: Shield::new(shield)?,
             watchdog: Watchdog::new(config.watchdog),
             cues: CuePolicy::new(config.cues, config.hazards),
@@ -440,6 +456,9 @@ impl Pipeline {
         self.shield.reset();
         if let Proposer::Perceiving { tracker, .. } = &mut self.proposer {
             tracker.reset();
+        }
+        if let Some(r) = &mut self.raster {
+            r.reset();
         }
         if let Some(p) = self.proposer.policy_mut() {
             p.reset(seed);
@@ -681,7 +700,7 @@ impl Pipeline {
         // reads as `baseline_logits`.
         let projector = GroundProjector::new(&mount).map_err(|e| format!("camera mount: {e}"))?;
         let perceived;
-        let (policy, observation) = match (&mut self.proposer, &frame.sim) {
+        let (mut policy, observation) = match (&mut self.proposer, &frame.sim) {
             (Proposer::Planner(p), Some(v)) => (Some(p), Some(v.observation)),
             (Proposer::Perceiving { policy, tracker }, Some(v)) => {
                 let privileged = v.observation;
@@ -697,6 +716,12 @@ impl Pipeline {
             (Proposer::Forward, _) => (None, None),
             (_, None) => return Err("the simulator's planner needs a simulator frame".into()),
         };
+        if let (Some(p), Some(tracker)) = (policy.as_deref_mut(), self.raster.as_mut()) {
+            let r = tracker
+                .next(&forecast, &scene, &mount, motion)
+                .map_err(|e| format!("raster: {e}"))?;
+            p.set_raster(r);
+        }
         let (proposed, logits) = match (policy, observation, &frame.sim) {
             (Some(p), Some(obs), Some(v)) => match p.logits(obs, &v.world.town) {
                 Some(l) => (argmax(&l), l),
@@ -888,6 +913,87 @@ mod tests {
             self.0.lock().unwrap().push(obs.actors.clone());
             Action::Stop
         }
+    }
+
+    /// Stops every time and keeps each raster it was handed, marking any act without a new one.
+    struct RasterSpy {
+        seen: std::sync::Arc<std::sync::Mutex<Vec<Option<Vec<f32>>>>>,
+        pending: Option<Vec<f32>>,
+    }
+
+    impl EgoPolicy for RasterSpy {
+        fn name(&self) -> &'static str {
+            "raster spy"
+        }
+        fn act(&mut self, _: &wayguard_sim::Observation, _: &wayguard_sim::Town) -> Action {
+            self.seen.lock().unwrap().push(self.pending.take());
+            Action::Stop
+        }
+        fn reads_raster(&self) -> bool {
+            true
+        }
+        fn set_raster(&mut self, raster: Vec<f32>) {
+            self.pending = Some(raster);
+        }
+    }
+
+    /// A multi-input policy on the learned observation gets, before every decision, the raster
+    /// of the danger field the pipeline itself builds; on a crowded sidewalk people show.
+    #[test]
+    fn a_raster_policy_reads_the_pipelines_own_field() {
+        use wayguard_rl::raster::{RASTER_CHANNELS, RASTER_SIZE};
+        let scenario = Scenario::load("crowded-sidewalk", None).unwrap();
+        let mut env = Env::new(scenario).unwrap();
+        let mut obs = env.reset(3).unwrap();
+        let world = env.world().unwrap();
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut p = Pipeline::new(
+            offline(),
+            ShieldConfig::preset("tuned").unwrap(),
+            world.ego_params,
+            PerceptionSource::GroundTruth,
+            copy_last(world.config.timing.decision_s),
+            Proposer::Perceiving {
+                policy: Box::new(RasterSpy {
+                    seen: seen.clone(),
+                    pending: None,
+                }),
+                tracker: ActorTracker::default(),
+            },
+        )
+        .unwrap();
+        p.reset(3);
+        let appearance = Appearance::draw(3);
+        let mut renderers = RendererCache::default();
+        let cam = env.config().camera.clone();
+        for _ in 0..12 {
+            let world = env.world().unwrap();
+            let renderer = renderers.get(env.town());
+            let render = renderer.render(world, &cam, &appearance);
+            let frame = Frame::simulated(SimView {
+                render: &render,
+                world,
+                renderer,
+                appearance: &appearance,
+                observation: &obs,
+            })
+            .unwrap();
+            p.step(&frame, obs.time_s).unwrap();
+            obs = env.step(Action::Stop).obs;
+        }
+        let seen = seen.lock().unwrap();
+        assert_eq!(seen.len(), 12);
+        let cells = RASTER_SIZE * RASTER_SIZE;
+        let mut with_people = 0;
+        for r in seen.iter() {
+            let r = r.as_ref().expect("a raster before every decision");
+            assert_eq!(r.len(), RASTER_CHANNELS * cells);
+            with_people += usize::from(r[5 * cells..6 * cells].iter().any(|&v| v > 0.5));
+        }
+        assert!(
+            with_people > 0,
+            "no person in 12 rasters of a crowded sidewalk"
+        );
     }
 
     #[test]
