@@ -19,8 +19,8 @@
 //!   term trains the confidence head only. A confidence trained this way estimates the
 //!   probability that the pixel's forecast is correct, which is what the reliability diagram
 //!   and the expected calibration error check.
-//! * Motion (where the data has instance values, `gen-seq --instances`): the Huber loss
-//!   (delta 1 pixel) between the decoder's backward flow and each thing's true centroid shift
+//! * Motion (where the data has instance values, `gen-seq --instances`): the smooth L1 loss
+//!   (transition `motion_beta` pixels) between the decoder's backward flow and each thing's true centroid shift
 //!   (`SeqData::motion_target`), every thing weighted alike. It supervises the flow directly,
 //!   where the mask losses reach it only through the warp's local derivative.
 
@@ -48,6 +48,13 @@ pub struct LossConfig {
     /// off.
     #[serde(default)]
     pub motion_weight: f64,
+    /// Where the motion loss turns from quadratic to linear (pixels; smooth L1's beta).
+    /// Below it the loss is a squared error, whose minimiser is the mean of the motions a
+    /// thing may have; above it the absolute error, whose minimiser is their median. A person
+    /// who may stand or walk on averages to a drift that is wrong either way; the median picks
+    /// the likelier one, which is what IoU rewards.
+    #[serde(default = "one")]
+    pub motion_beta: f64,
     /// What the mask losses (Dice, focal) train in the mask decoder's warp `σ(g)·warp(y, f)`:
     /// `flow-and-gates` (both, through the warp's straight-through gradient), `gates` (the
     /// fade gates; the flow answers to the motion loss alone) or `none` (the forecast is the
@@ -92,6 +99,7 @@ impl Default for LossConfig {
             focal_gamma: d_gamma(),
             calibration_weight: d_cal(),
             motion_weight: 0.0,
+            motion_beta: one(),
             mask_gradient: MaskGradient::default(),
         }
     }
@@ -109,6 +117,12 @@ impl LossConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} must be finite and >= 0, got {v}"));
             }
+        }
+        if !(self.motion_beta.is_finite() && self.motion_beta > 0.0) {
+            return Err(format!(
+                "loss.motion_beta must be finite and > 0, got {}",
+                self.motion_beta
+            ));
         }
         if !(0.0..=1.0).contains(&self.focal_alpha) {
             return Err(format!(
@@ -158,12 +172,14 @@ pub fn focal_loss<const D: usize>(p: Tensor<D>, y: Tensor<D>, alpha: f64, gamma:
     -(pos + neg).mean()
 }
 
-/// Huber loss (delta 1) of a flow [B, K, 2, H, W] against its target, weighted per pixel by
-/// `weight` [B, K, 1, H, W] and normalised by the total weight.
-pub fn motion_loss(flow: Tensor<5>, target: Tensor<5>, weight: Tensor<5>) -> Tensor<1> {
+/// Smooth L1 loss (Fast R-CNN's, transition at `beta` pixels: `0.5 e² / beta` below, `e -
+/// 0.5 beta` above; beta 1 is Huber's delta 1) of a flow [B, K, 2, H, W] against its target,
+/// weighted per pixel by `weight` [B, K, 1, H, W] and normalised by the total weight.
+pub fn motion_loss(flow: Tensor<5>, target: Tensor<5>, weight: Tensor<5>, beta: f64) -> Tensor<1> {
     let e = (flow - target).abs();
-    let huber = e.clone().clamp_max(1.0).powi_scalar(2) * 0.5 + (e - 1.0).clamp_min(0.0);
-    let per_pixel = huber.sum_dim(2);
+    let smooth =
+        e.clone().clamp_max(beta).powi_scalar(2) * (0.5 / beta) + (e - beta).clamp_min(0.0);
+    let per_pixel = smooth.sum_dim(2);
     (per_pixel * weight.clone()).sum() / (weight.sum() + EPS)
 }
 
@@ -210,7 +226,9 @@ pub fn forecast_loss(
     let device = masks.device();
     let calibration = bce(confidence, correctness(masks, truth));
     let motion = match motion {
-        Some(m) if cfg.motion_weight > 0.0 => motion_loss(m.flow, m.target, m.weight),
+        Some(m) if cfg.motion_weight > 0.0 => {
+            motion_loss(m.flow, m.target, m.weight, cfg.motion_beta)
+        }
         _ => Tensor::zeros([1], &device),
     };
     let total = dice.clone() * cfg.dice_weight
@@ -272,11 +290,20 @@ mod tests {
         let first = 0.5 * 0.25;
         let second = (0.5 + 2.0) + (0.5 + 1.0);
         let want = (first + 3.0 * second) / 4.0;
-        let got = scalar(motion_loss(flow.clone(), target.clone(), weight));
+        let got = scalar(motion_loss(
+            flow.clone(),
+            target.clone(),
+            weight.clone(),
+            1.0,
+        ));
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+        // At beta 0.1 every error here is in the L1 part: |e| - 0.05.
+        let want = ((0.5 - 0.05) + 3.0 * ((3.0 - 0.05) + (2.0 - 0.05))) / 4.0;
+        let got = scalar(motion_loss(flow.clone(), target.clone(), weight, 0.1));
         assert!((got - want).abs() < 1e-5, "{got} vs {want}");
         // No weight anywhere: nothing to learn from, no loss.
         let none = t(vec![0.0; 2], [1, 1, 1, 1, 2]);
-        assert!(scalar(motion_loss(flow, target, none)).abs() < 1e-6);
+        assert!(scalar(motion_loss(flow, target, none, 1.0)).abs() < 1e-6);
     }
 
     #[test]
