@@ -608,6 +608,22 @@ mod tests {
         }
     }
 
+    fn test_job<'a>(
+        config: &'a TrainConfig,
+        run: &'a RunDir,
+        resume: bool,
+        max_steps: Option<u64>,
+    ) -> TrainJob<'a> {
+        TrainJob {
+            config,
+            config_text: "test",
+            run,
+            resume,
+            git_commit: "test",
+            max_steps,
+        }
+    }
+
     fn tiny_config(root: &Path, steps: u64) -> TrainConfig {
         let text = format!(
             r#"seed = 0
@@ -655,14 +671,7 @@ teacher_forcing_start = 0.0
         let run = RunDir {
             root: root.join("run"),
         };
-        let job = TrainJob {
-            config: &cfg,
-            config_text: "test",
-            run: &run,
-            resume: false,
-            git_commit: "test",
-            max_steps: None,
-        };
+        let job = test_job(&cfg, &run, false, None);
         let mut losses = Vec::new();
         let net = train(
             &job,
@@ -704,14 +713,7 @@ teacher_forcing_start = 0.0
         let weights = |run: &RunDir, slices: &[Option<u64>]| {
             for (i, &max_steps) in slices.iter().enumerate() {
                 let (src, _) = cfg.sources(&mut || {}).unwrap();
-                let job = TrainJob {
-                    config: &cfg,
-                    config_text: "test",
-                    run,
-                    resume: i > 0,
-                    git_commit: "test",
-                    max_steps,
-                };
+                let job = test_job(&cfg, run, i > 0, max_steps);
                 train(&job, src, &Device::flex(), &mut NoValidation, &mut |_| {}).unwrap();
             }
             let (net, _) =
@@ -754,14 +756,7 @@ teacher_forcing_start = 0.0
         let run = RunDir {
             root: root.join("run"),
         };
-        let job = TrainJob {
-            config: &cfg,
-            config_text: "test",
-            run: &run,
-            resume: false,
-            git_commit: "test",
-            max_steps: None,
-        };
+        let job = test_job(&cfg, &run, false, None);
         let e = train(&job, src, &Device::flex(), &mut NoValidation, &mut |_| {})
             .expect_err("moving squares have no instance values")
             .to_string();

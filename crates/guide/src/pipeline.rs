@@ -937,16 +937,20 @@ mod tests {
         }
     }
 
-    /// A multi-input policy on the learned observation gets, before every decision, the raster
-    /// of the danger field the pipeline itself builds; on a crowded sidewalk people show.
-    #[test]
-    fn a_raster_policy_reads_the_pipelines_own_field() {
-        use wayguard_rl::raster::{RASTER_CHANNELS, RASTER_SIZE};
+    /// Runs the pipeline with `policy` on the learned observation (ground-truth perception,
+    /// copy-last) for `decisions` decisions of a crowded sidewalk, the person standing still;
+    /// returns the road users the simulator had at each decision, and where the person stood.
+    fn stand_in_a_crowd(
+        policy: Box<dyn EgoPolicy>,
+        decisions: usize,
+    ) -> (
+        Vec<Vec<wayguard_sim::episode::ActorState>>,
+        wayguard_sim::math::Vec2,
+    ) {
         let scenario = Scenario::load("crowded-sidewalk", None).unwrap();
         let mut env = Env::new(scenario).unwrap();
         let mut obs = env.reset(3).unwrap();
         let world = env.world().unwrap();
-        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let mut p = Pipeline::new(
             offline(),
             ShieldConfig::preset("tuned").unwrap(),
@@ -954,10 +958,7 @@ mod tests {
             PerceptionSource::GroundTruth,
             copy_last(world.config.timing.decision_s),
             Proposer::Perceiving {
-                policy: Box::new(RasterSpy {
-                    seen: seen.clone(),
-                    pending: None,
-                }),
+                policy,
                 tracker: ActorTracker::default(),
             },
         )
@@ -966,7 +967,8 @@ mod tests {
         let appearance = Appearance::draw(3);
         let mut renderers = RendererCache::default();
         let cam = env.config().camera.clone();
-        for _ in 0..12 {
+        let mut truth = Vec::new();
+        for _ in 0..decisions {
             let world = env.world().unwrap();
             let renderer = renderers.get(env.town());
             let render = renderer.render(world, &cam, &appearance);
@@ -978,9 +980,24 @@ mod tests {
                 observation: &obs,
             })
             .unwrap();
+            truth.push(obs.actors.clone());
             p.step(&frame, obs.time_s).unwrap();
             obs = env.step(Action::Stop).obs;
         }
+        (truth, obs.ego.pos)
+    }
+
+    /// A multi-input policy on the learned observation gets, before every decision, the raster
+    /// of the danger field the pipeline itself builds; on a crowded sidewalk people show.
+    #[test]
+    fn a_raster_policy_reads_the_pipelines_own_field() {
+        use wayguard_rl::raster::{RASTER_CHANNELS, RASTER_SIZE};
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let spy = RasterSpy {
+            seen: seen.clone(),
+            pending: None,
+        };
+        stand_in_a_crowd(Box::new(spy), 12);
         let seen = seen.lock().unwrap();
         assert_eq!(seen.len(), 12);
         let cells = RASTER_SIZE * RASTER_SIZE;
@@ -998,44 +1015,8 @@ mod tests {
 
     #[test]
     fn the_learned_observation_places_the_people_the_camera_sees() {
-        let scenario = Scenario::load("crowded-sidewalk", None).unwrap();
-        let mut env = Env::new(scenario).unwrap();
-        let mut obs = env.reset(3).unwrap();
-        let world = env.world().unwrap();
         let shown = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-        let mut p = Pipeline::new(
-            offline(),
-            ShieldConfig::preset("tuned").unwrap(),
-            world.ego_params,
-            PerceptionSource::GroundTruth,
-            copy_last(world.config.timing.decision_s),
-            Proposer::Perceiving {
-                policy: Box::new(Spy(shown.clone())),
-                tracker: ActorTracker::default(),
-            },
-        )
-        .unwrap();
-        p.reset(3);
-        let appearance = Appearance::draw(3);
-        let mut renderers = RendererCache::default();
-        let cam = env.config().camera.clone();
-        let mut truth = Vec::new();
-        for _ in 0..24 {
-            let world = env.world().unwrap();
-            let renderer = renderers.get(env.town());
-            let render = renderer.render(world, &cam, &appearance);
-            let frame = Frame::simulated(SimView {
-                render: &render,
-                world,
-                renderer,
-                appearance: &appearance,
-                observation: &obs,
-            })
-            .unwrap();
-            truth.push(obs.actors.clone());
-            p.step(&frame, obs.time_s).unwrap();
-            obs = env.step(Action::Stop).obs;
-        }
+        let (truth, person) = stand_in_a_crowd(Box::new(Spy(shown.clone())), 24);
         let shown = shown.lock().unwrap();
         assert_eq!(shown.len(), truth.len());
         // Each perceived walker within 12 m lies near some true one (placement under the
@@ -1044,7 +1025,7 @@ mod tests {
         let mut errors = Vec::new();
         let mut moving = 0;
         for (seen, real) in shown.iter().zip(&truth) {
-            for a in seen.iter().filter(|a| a.pos.distance(obs.ego.pos) < 12.0) {
+            for a in seen.iter().filter(|a| a.pos.distance(person) < 12.0) {
                 let nearest = real
                     .iter()
                     .map(|r| r.pos.distance(a.pos))
