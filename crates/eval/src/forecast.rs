@@ -914,6 +914,7 @@ mod tests {
             masks,
             context: None,
             instances: None,
+            ego: None,
         };
         let source = Source::Memory(std::sync::Arc::new(vec![seq.pack()]));
         let mut f = Unsure {

@@ -75,6 +75,9 @@ pub struct SeqData {
     /// [T, H, W] instance values of masked pixels (0 elsewhere) when the source has them:
     /// what [`SeqData::motion_target`] is made from.
     pub instances: Option<Vec<u16>>,
+    /// [T, 4] the person's x, y, heading and speed at each frame (world frame) when the source
+    /// has them: what [`SeqData::ego_motion`] is made from.
+    pub ego: Option<Vec<f32>>,
 }
 
 /// One frame's instance values [H, W] (0: nothing): each instance's pixel count, centroid
@@ -132,11 +135,42 @@ impl SeqData {
         )
     }
 
-    /// The model's history: the `past` frames before the split point.
+    /// The model's history: the `past` frames before the split point, each with the person's
+    /// motion since the frame before where the source has poses.
     pub fn history(&self, past: usize, context: bool) -> Result<Vec<MaskFrame>, ForecastError> {
         (self.past - past..self.past)
-            .map(|t| self.frame(t, context))
+            .map(|t| {
+                let f = self.frame(t, context)?;
+                match self.ego_motion(t) {
+                    Some(m) => f.with_ego(m),
+                    None => Ok(f),
+                }
+            })
             .collect()
+    }
+
+    /// The person's motion from frame `t - 1` to frame `t` ([`crate::ego_motion_features`]:
+    /// forward, left, turn in frame `t - 1`'s ego frame); zero at frame 0; `None` without
+    /// poses.
+    pub fn ego_motion(&self, t: usize) -> Option<[f32; crate::EGO_CHANNELS]> {
+        let e = self.ego.as_ref()?;
+        if t == 0 {
+            return Some([0.0; crate::EGO_CHANNELS]);
+        }
+        let pose = |t: usize| {
+            let p = &e[4 * t..4 * t + 3];
+            (p[0] as f64, p[1] as f64, p[2] as f64)
+        };
+        let ((x0, y0, h0), (x1, y1, h1)) = (pose(t - 1), pose(t));
+        let (dx, dy) = (x1 - x0, y1 - y0);
+        let (c, s) = (h0.cos(), h0.sin());
+        let turn = (h1 - h0 + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        Some(crate::ego_motion_features(
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            turn,
+        ))
     }
 
     /// The truth of future step `k` (0-based): dynamic masks [C, H, W] as 0/1 bytes.
@@ -202,6 +236,13 @@ impl SeqData {
         if let Some(i) = &mut self.instances {
             flip_rows(i, w);
         }
+        // The mirror image of the world: leftward motion and turns change sign.
+        if let Some(e) = &mut self.ego {
+            for pose in e.chunks_exact_mut(4) {
+                pose[1] = -pose[1];
+                pose[2] = -pose[2];
+            }
+        }
         debug_assert_eq!(self.masks.len() % (w * h), 0);
     }
 
@@ -220,6 +261,7 @@ impl SeqData {
             masks: per(&self.masks, DYNAMIC_CHANNELS),
             context: self.context.as_ref().map(|c| per(c, CONTEXT_CHANNELS)),
             instances: self.instances.clone(),
+            ego: self.ego.clone(),
         }
     }
 }
@@ -234,6 +276,7 @@ pub struct PackedSeq {
     masks: Vec<u8>,
     context: Option<Vec<u8>>,
     instances: Option<Vec<u16>>,
+    ego: Option<Vec<f32>>,
 }
 
 impl PackedSeq {
@@ -254,6 +297,7 @@ impl PackedSeq {
             masks: per(&self.masks, DYNAMIC_CHANNELS),
             context: self.context.as_ref().map(|c| per(c, CONTEXT_CHANNELS)),
             instances: self.instances.clone(),
+            ego: self.ego.clone(),
         }
     }
 }
@@ -430,6 +474,7 @@ pub fn load_file(path: &Path, index: &SeqIndex) -> Result<SeqData, ForecastError
         masks: seq.masks,
         context,
         instances: seq.instances,
+        ego: (seq.ego.len() == 4 * frames).then_some(seq.ego),
     })
 }
 
@@ -501,11 +546,13 @@ pub fn make_batch(
         if f {
             s.flip();
         }
+        if m.ego_motion && s.ego.is_none() {
+            return Err(ForecastError::Input(format!(
+                "sequence {i} has no ego poses; the model reads the person's motion (model.ego_motion)"
+            )));
+        }
         for frame in s.history(m.past, m.static_context)? {
-            history.extend_from_slice(frame.dynamic());
-            if let Some(c) = frame.context() {
-                history.extend_from_slice(c);
-            }
+            history.extend(frame.input_planes(m.static_context, m.ego_motion));
         }
         for k in 0..m.future {
             future.extend(s.future(k).iter().map(|&b| f32::from(b)));
@@ -719,6 +766,7 @@ mod tests {
             masks: vec![0; 2 * DYNAMIC_CHANNELS * w * h],
             context: None,
             instances: Some(inst),
+            ego: None,
         };
         let (flow, weight) = seq.motion_target(0).unwrap();
         let n = w * h;
@@ -744,6 +792,59 @@ mod tests {
             ..seq
         };
         assert!(without.motion_target(0).is_none());
+    }
+
+    /// The person walks a decision's step north (heading +90 degrees), then turns 20 degrees
+    /// left standing: (1, 0, 0) and (0, 0, 1) in the walker's own frame; mirrored, the turn
+    /// changes sign and the step does not.
+    #[test]
+    fn ego_motion_is_the_persons_step_in_their_own_frame() {
+        let h = std::f32::consts::FRAC_PI_2;
+        let turn = 0.349f32;
+        let seq = SeqData {
+            width: 4,
+            height: 2,
+            past: 2,
+            frames: 3,
+            masks: vec![0; 3 * DYNAMIC_CHANNELS * 8],
+            context: None,
+            instances: None,
+            ego: Some(vec![
+                5.0,
+                1.0,
+                h,
+                0.0, //
+                5.0,
+                1.35,
+                h,
+                1.4, //
+                5.0,
+                1.35,
+                h + turn,
+                0.0,
+            ]),
+        };
+        let close = |a: [f32; 3], b: [f32; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
+        assert_eq!(seq.ego_motion(0), Some([0.0; 3]));
+        assert!(
+            close(seq.ego_motion(1).unwrap(), [1.0, 0.0, 0.0]),
+            "{:?}",
+            seq.ego_motion(1)
+        );
+        assert!(
+            close(seq.ego_motion(2).unwrap(), [0.0, 0.0, 1.0]),
+            "{:?}",
+            seq.ego_motion(2)
+        );
+        let mut flipped = seq.clone();
+        flipped.flip();
+        assert!(close(flipped.ego_motion(1).unwrap(), [1.0, 0.0, 0.0]));
+        assert!(close(flipped.ego_motion(2).unwrap(), [0.0, 0.0, -1.0]));
+        // The history carries it; a sequence without poses has none.
+        let frames = seq.history(2, false).unwrap();
+        assert!(close(frames[1].ego().unwrap(), [1.0, 0.0, 0.0]));
+        let without = SeqData { ego: None, ..seq };
+        assert_eq!(without.ego_motion(1), None);
     }
 
     #[test]

@@ -84,8 +84,29 @@ fn check_unit(what: &str, values: &[f32]) -> Result<(), ForecastError> {
     }
 }
 
-/// One frame of forecaster input: dynamic-object masks and, for models trained with it, the
-/// static context, row-major with the top row first.
+/// Constant input planes of a model with `ego_motion`: the person's motion since the frame
+/// before (see [`ego_motion_features`]).
+pub const EGO_CHANNELS: usize = 3;
+
+/// A decision's walk (1.4 m/s for 0.25 s) and turn (20 degrees): the scales that bring the
+/// person's own motion to about [-1, 1].
+const EGO_STEP_M: f64 = 0.35;
+const EGO_TURN_RAD: f64 = 0.349;
+
+/// The person's motion between two frames as a forecaster reads it: forward and leftward
+/// displacement (metres) and heading change (radians, counter-clockwise) in the earlier
+/// frame's ego frame, scaled to about [-1, 1] by a decision's walk and turn.
+pub fn ego_motion_features(forward_m: f64, left_m: f64, turn_rad: f64) -> [f32; EGO_CHANNELS] {
+    [
+        (forward_m / EGO_STEP_M) as f32,
+        (left_m / EGO_STEP_M) as f32,
+        (turn_rad / EGO_TURN_RAD) as f32,
+    ]
+}
+
+/// One frame of forecaster input: dynamic-object masks and, for models trained with them, the
+/// static context and the person's motion since the frame before, row-major with the top row
+/// first.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MaskFrame {
     width: usize,
@@ -94,6 +115,8 @@ pub struct MaskFrame {
     dynamic: Vec<f32>,
     /// [CONTEXT_CHANNELS, H, W] in [0, 1].
     context: Option<Vec<f32>>,
+    /// [`ego_motion_features`]; `None`: unknown, read as standing still.
+    ego: Option<[f32; EGO_CHANNELS]>,
 }
 
 impl MaskFrame {
@@ -132,6 +155,7 @@ impl MaskFrame {
             height,
             dynamic,
             context,
+            ego: None,
         })
     }
 
@@ -145,9 +169,44 @@ impl MaskFrame {
         )
     }
 
-    pub fn with_context(mut self, context: Vec<f32>) -> Result<Self, ForecastError> {
-        self = Self::new(self.width, self.height, self.dynamic, Some(context))?;
+    pub fn with_context(self, context: Vec<f32>) -> Result<Self, ForecastError> {
+        let ego = self.ego;
+        let mut f = Self::new(self.width, self.height, self.dynamic, Some(context))?;
+        f.ego = ego;
+        Ok(f)
+    }
+
+    /// The person's motion since the frame before ([`ego_motion_features`]); an error if a
+    /// value is not finite.
+    pub fn with_ego(mut self, ego: [f32; EGO_CHANNELS]) -> Result<Self, ForecastError> {
+        if let Some(v) = ego.iter().find(|v| !v.is_finite()) {
+            return Err(ForecastError::Input(format!(
+                "ego motion value {v} is not finite"
+            )));
+        }
+        self.ego = Some(ego);
         Ok(self)
+    }
+
+    pub fn ego(&self) -> Option<[f32; EGO_CHANNELS]> {
+        self.ego
+    }
+
+    /// The network's input planes [C, H, W]: the dynamic masks, then the static context if
+    /// `context`, then [`EGO_CHANNELS`] constant planes of the ego motion (zero when unknown)
+    /// if `ego`.
+    pub fn input_planes(&self, context: bool, ego: bool) -> Vec<f32> {
+        let n = self.width * self.height;
+        let mut v = self.dynamic.clone();
+        if context && let Some(c) = &self.context {
+            v.extend_from_slice(c);
+        }
+        if ego {
+            for m in self.ego.unwrap_or_default() {
+                v.extend(std::iter::repeat_n(m, n));
+            }
+        }
+        v
     }
 
     pub fn width(&self) -> usize {

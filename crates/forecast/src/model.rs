@@ -40,7 +40,7 @@
 //! Everything is fully convolutional; the configured size is the one trained and checked.
 
 use crate::loss::MaskGradient;
-use crate::{CONTEXT_CHANNELS, DYNAMIC_CHANNELS};
+use crate::{CONTEXT_CHANNELS, DYNAMIC_CHANNELS, EGO_CHANNELS};
 use burn::module::{Module, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -72,6 +72,11 @@ pub struct ModelConfig {
     /// Also read static context (walkable ground, static obstacles) from the semantic map.
     #[serde(default)]
     pub static_context: bool,
+    /// Also read the person's own motion since the frame before (odometry: forward, left,
+    /// turn; `ego_motion_features`), as constant input planes. The rollout's steps read zero
+    /// motion: the forecast holds the person still, as the shield asks of it.
+    #[serde(default)]
+    pub ego_motion: bool,
     /// Channels of the two stem blocks; the second is the stem's output (64).
     #[serde(default = "d_stem_channels")]
     pub stem_channels: [usize; 2],
@@ -181,6 +186,7 @@ impl Default for ModelConfig {
             future: d_future(),
             step_s: d_step_s(),
             static_context: false,
+            ego_motion: false,
             stem_channels: d_stem_channels(),
             stem_patch: d_stem_patch(),
             hidden: d_hidden(),
@@ -229,6 +235,7 @@ impl ModelConfig {
             } else {
                 0
             }
+            + if self.ego_motion { EGO_CHANNELS } else { 0 }
     }
 
     pub fn validate(&self) -> Result<(), String> {
@@ -827,11 +834,18 @@ impl ForecastNet {
         let mut confidence = Vec::with_capacity(steps);
         let mut variance = Vec::with_capacity(steps);
         let mut flows = Vec::with_capacity(steps);
+        let [_, cin, _, _] = self.stem.patch.weight.dims();
         for k in 0..steps {
-            let x = match &context {
+            let mut x = match &context {
                 Some(c) => Tensor::cat(vec![y.clone(), c.clone()], 1),
                 None => y.clone(),
             };
+            // An ego-motion model's rollout holds the person still: zero motion planes.
+            let [b, have, h, w] = x.dims();
+            if have < cin {
+                let device = x.device();
+                x = Tensor::cat(vec![x, Tensor::zeros([b, cin - have, h, w], &device)], 1);
+            }
             states = self.step(x, states);
             let h3 = states.last().expect("at least one layer").clone();
             let (p, c) = match dropout {

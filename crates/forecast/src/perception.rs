@@ -163,6 +163,7 @@ fn build_one(
         masks,
         context: spec.context.then_some(context),
         instances: None,
+        ego: None,
     })
 }
 

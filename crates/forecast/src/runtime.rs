@@ -101,10 +101,7 @@ impl ConvGruForecaster {
 
     fn input(&self, f: &MaskFrame) -> Tensor<4> {
         let (w, h) = (self.spec.width, self.spec.height);
-        let mut v = f.dynamic().to_vec();
-        if self.spec.context {
-            v.extend_from_slice(f.context().expect("checked by the spec"));
-        }
+        let v = f.input_planes(self.spec.context, self.config.ego_motion);
         Tensor::from_data(
             TensorData::new(v, [1, self.config.in_channels(), h, w]),
             &self.device,
@@ -208,10 +205,7 @@ impl Forecaster for ConvGruForecaster {
         let cin = self.config.in_channels();
         let mut v = Vec::with_capacity(history.len() * cin * w * h);
         for f in history {
-            v.extend_from_slice(f.dynamic());
-            if self.spec.context {
-                v.extend_from_slice(f.context().expect("checked by the spec"));
-            }
+            v.extend(f.input_planes(self.spec.context, self.config.ego_motion));
         }
         let frames = Tensor::<5>::from_data(
             TensorData::new(v, [1, history.len(), cin, h, w]),
@@ -263,6 +257,42 @@ mod tests {
         assert_eq!(f.forecast(&history).unwrap(), batch);
         // The shield reads it as is.
         wayguard_shield::forecast::check_forecast(&batch, cfg.width, cfg.height).unwrap();
+    }
+
+    /// With `ego_motion` the same holds, the person's motion reaching the network: a history
+    /// with other motions gives another forecast.
+    #[test]
+    fn an_ego_motion_model_streams_as_it_forecasts_and_reads_the_motion() {
+        let d = Device::flex();
+        let cfg = ModelConfig {
+            ego_motion: true,
+            ..ModelConfig::tiny()
+        };
+        let _rng = crate::rng_test_lock();
+        let mut f = ConvGruForecaster::new(cfg.init(&d), cfg.clone(), d);
+        let history = |turn: f32| -> Vec<MaskFrame> {
+            (0..cfg.past as i64)
+                .map(|t| {
+                    square_frame(cfg.width, cfg.height, 0, 3 + 2 * t, 4, 4)
+                        .with_ego([1.0, 0.0, turn * t as f32])
+                        .unwrap()
+                })
+                .collect()
+        };
+        let batch = f.forecast(&history(0.5)).unwrap();
+        f.reset();
+        let mut streamed = None;
+        for frame in &history(0.5) {
+            streamed = Some(f.push(frame).unwrap());
+        }
+        let streamed = streamed.unwrap();
+        for k in 0..cfg.future {
+            for (a, b) in batch.step_masks(k).iter().zip(streamed.step_masks(k)) {
+                assert!((a - b).abs() < 1e-5, "step {k}: {a} vs {b}");
+            }
+        }
+        let other = f.forecast(&history(-0.5)).unwrap();
+        assert_ne!(other.confidence_map(0), batch.confidence_map(0));
     }
 
     #[test]

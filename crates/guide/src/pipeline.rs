@@ -683,17 +683,26 @@ impl Pipeline {
         let mask = MaskFrame::new(mw, mh, dynamic, context).map_err(|e| e.to_string())?;
         times.ms[2] = Some(ms(s));
 
+        // Before the forecast: a forecaster with `ego_motion` reads the person's motion.
         let s = Instant::now();
+        let (scene, mount, motion) = self.static_inputs(frame, &semantic, mw, mh);
+        times.ms[4] = Some(ms(s));
+
+        let s = Instant::now();
+        let mask = match motion {
+            Some(m) => mask
+                .with_ego(wayguard_forecast::ego_motion_features(
+                    m.pos.x, m.pos.y, m.heading,
+                ))
+                .map_err(|e| e.to_string())?,
+            None => mask,
+        };
         let forecast = self
             .forecaster
             .push(&mask)
             .map_err(|e| format!("forecast: {e}"))?;
         let danger = scene::danger_heat(&forecast);
         times.ms[3] = Some(ms(s));
-
-        let s = Instant::now();
-        let (scene, mount, motion) = self.static_inputs(frame, &semantic, mw, mh);
-        times.ms[4] = Some(ms(s));
 
         let s = Instant::now();
         // A learned policy gives its logits; a deterministic one its choice, which the shield
