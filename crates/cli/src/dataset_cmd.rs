@@ -19,6 +19,22 @@ pub enum DatasetCommand {
     /// A contact sheet: frames with their colour-coded labels and instance outlines side by
     /// side (PNG).
     Show(ShowArgs),
+    /// How much of a sequence set's observed image motion is the person's own turning: the
+    /// frame-to-frame IoU of the dynamic masks over the turning steps, as seen and with the
+    /// turn undone (the warp of the forecaster's `model.turn_compensation`).
+    SeqTurns(SeqTurnsArgs),
+}
+
+#[derive(Args)]
+pub struct SeqTurnsArgs {
+    /// A `wayguard dataset gen-seq` folder (its sequences must carry the person's poses).
+    dir: PathBuf,
+    /// The camera's horizontal field of view (configs/sim.toml).
+    #[arg(long, default_value_t = 90.0)]
+    hfov_deg: f64,
+    /// Steps whose turn exceeds this many radians count as turning.
+    #[arg(long, default_value_t = 0.01)]
+    min_turn_rad: f64,
 }
 
 #[derive(Args)]
@@ -125,6 +141,7 @@ pub fn run(cmd: DatasetCommand, json: bool) -> Result<()> {
         DatasetCommand::GenSeq(a) => gen_seq_cmd(a, json),
         DatasetCommand::Check(a) => check_cmd(a, json),
         DatasetCommand::Show(a) => show_cmd(a, json),
+        DatasetCommand::SeqTurns(a) => seq_turns_cmd(a, json),
     }
 }
 
@@ -172,6 +189,43 @@ fn gen_cmd(a: GenArgs, json: bool) -> Result<()> {
             a.out.display(),
             secs,
             report.frames as f64 / secs
+        );
+    }
+    Ok(())
+}
+
+fn seq_turns_cmd(a: SeqTurnsArgs, json: bool) -> Result<()> {
+    let set = wayguard_forecast::data::SeqSet::open(&a.dir)?;
+    let bar = crate::forecast_cmd::bar(
+        set.len() as u64,
+        "{bar:40} {pos}/{len} sequences {elapsed}",
+        json,
+    );
+    let stats = wayguard_forecast::turns::turn_stats(&set, a.hfov_deg, a.min_turn_rad, |n| {
+        bar.set_position(n as u64)
+    })
+    .with_context(|| format!("in {}", a.dir.display()))?;
+    bar.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&stats)?);
+    } else {
+        println!(
+            "{}: {} sequences, {} observed steps, {} turning by more than {} rad ({:.1} %), mean |turn| {:.3} rad",
+            a.dir.display(),
+            stats.sequences,
+            stats.steps,
+            stats.turning_steps,
+            stats.min_turn_rad,
+            100.0 * stats.turning_steps as f64 / stats.steps.max(1) as f64,
+            stats.mean_abs_turn_rad
+        );
+        println!(
+            "  IoU of each frame with the one before, over {} turning steps: {:.3} as seen, {:.3} with the turn undone",
+            stats.turning_steps_measured, stats.turning_iou_as_seen, stats.turning_iou_turn_undone
+        );
+        println!(
+            "  (over the {} other steps: {:.3})",
+            stats.still_steps_measured, stats.still_iou
         );
     }
     Ok(())

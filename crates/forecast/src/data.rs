@@ -521,6 +521,9 @@ pub struct Batch {
     /// Motion targets when every sample has instance values: flow [B, future, 2, H, W] and
     /// weight [B, future, 1, H, W] (see [`SeqData::motion_target`]).
     pub motion: Option<(Vec<f32>, Vec<f32>)>,
+    /// The person's turn into each observed frame [B, past] (radians; [`MaskFrame::turn_rad`]),
+    /// what `model.turn_compensation` carries the recurrent state through.
+    pub turns: Vec<f64>,
 }
 
 /// Assembles a batch from sequence indices; `flip[i]` mirrors sample i.
@@ -535,6 +538,7 @@ pub fn make_batch(
     let mut history = Vec::with_capacity(indices.len() * m.past * cin * n);
     let mut future = Vec::with_capacity(indices.len() * m.future * DYNAMIC_CHANNELS * n);
     let mut motion = Some((Vec::new(), Vec::new()));
+    let mut turns = Vec::with_capacity(indices.len() * m.past);
     for (&i, &f) in indices.iter().zip(flip) {
         let mut s = source.get(i)?;
         if (s.width, s.height) != (m.width, m.height) || s.past < m.past {
@@ -546,13 +550,15 @@ pub fn make_batch(
         if f {
             s.flip();
         }
-        if m.ego_motion && s.ego.is_none() {
+        if (m.ego_motion || m.turn_compensation) && s.ego.is_none() {
             return Err(ForecastError::Input(format!(
-                "sequence {i} has no ego poses; the model reads the person's motion (model.ego_motion)"
+                "sequence {i} has no ego poses; the model reads the person's motion \
+                 (model.ego_motion or model.turn_compensation)"
             )));
         }
         for frame in s.history(m.past, m.static_context)? {
             history.extend(frame.input_planes(m.static_context, m.ego_motion));
+            turns.push(frame.turn_rad());
         }
         for k in 0..m.future {
             future.extend(s.future(k).iter().map(|&b| f32::from(b)));
@@ -569,6 +575,7 @@ pub fn make_batch(
         history,
         future,
         motion,
+        turns,
     })
 }
 
@@ -843,8 +850,43 @@ mod tests {
         // The history carries it; a sequence without poses has none.
         let frames = seq.history(2, false).unwrap();
         assert!(close(frames[1].ego().unwrap(), [1.0, 0.0, 0.0]));
-        let without = SeqData { ego: None, ..seq };
+        // A batch carries the turn into each observed frame, what turn compensation reads.
+        let m = ModelConfig {
+            width: 4,
+            height: 2,
+            past: 3,
+            future: 0,
+            turn_compensation: true,
+            ..ModelConfig::tiny()
+        };
+        let three = SeqData {
+            past: 3,
+            ..seq.clone()
+        };
+        let b = make_batch(
+            &Source::Memory(Arc::new(vec![three.pack()])),
+            &[0],
+            &[false],
+            &m,
+        )
+        .unwrap();
+        assert_eq!(b.turns.len(), 3);
+        assert!(b.turns[..2].iter().all(|t| t.abs() < 1e-6), "{:?}", b.turns);
+        assert!((b.turns[2] - f64::from(turn)).abs() < 1e-4, "{:?}", b.turns);
+        let without = SeqData { ego: None, ..three };
         assert_eq!(without.ego_motion(1), None);
+        let e = make_batch(
+            &Source::Memory(Arc::new(vec![without.pack()])),
+            &[0],
+            &[false],
+            &m,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("no ego poses") && e.contains("turn_compensation"),
+            "{e}"
+        );
     }
 
     #[test]

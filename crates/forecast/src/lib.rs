@@ -5,8 +5,9 @@
 //!
 //! It owns the ConvGRU network ([`model`]) and its losses ([`loss`]), the sequence data
 //! pipeline and its perception-outputs mode ([`data`], [`perception`]), the training loop
-//! ([`train`]), model files ([`checkpoint`]), the streaming runtime ([`runtime`]) and the
-//! baselines behind the same [`Forecaster`] interface ([`baselines`], [`centroid_gru`]).
+//! ([`train`]), model files ([`checkpoint`]), the streaming runtime ([`runtime`]), the
+//! baselines behind the same [`Forecaster`] interface ([`baselines`], [`centroid_gru`]) and
+//! the measure of how much of the observed motion is the person's own turning ([`turns`]).
 //!
 //! It may depend on `wayguard-sim` (the `wayguard-seq-1` sequence format and labels),
 //! `wayguard-vision` (the panoptic network whose outputs the perception mode trains on) and
@@ -23,6 +24,7 @@ pub mod perception;
 pub mod runtime;
 pub mod tracking;
 pub mod train;
+pub mod turns;
 
 pub use burn::tensor::Device;
 pub use model::{ForecastNet, ModelConfig};
@@ -190,6 +192,11 @@ impl MaskFrame {
 
     pub fn ego(&self) -> Option<[f32; EGO_CHANNELS]> {
         self.ego
+    }
+
+    /// The person's turn since the frame before, radians counter-clockwise (0 when unknown).
+    pub fn turn_rad(&self) -> f64 {
+        self.ego.map_or(0.0, |e| f64::from(e[2]) * EGO_TURN_RAD)
     }
 
     /// The network's input planes [C, H, W]: the dynamic masks, then the static context if

@@ -77,6 +77,18 @@ pub struct ModelConfig {
     /// motion: the forecast holds the person still, as the shield asks of it.
     #[serde(default)]
     pub ego_motion: bool,
+    /// Carry the recurrent state through the person's turns (read from each frame's ego
+    /// motion): before the cells read frame t, every state, which holds frames up to t - 1 in
+    /// the camera of frame t - 1, is resampled into frame t's camera by the image warp of the
+    /// turn (see [`turn_grid`]). Measured on the validation sequences, the person's turns, not
+    /// the things' own motion, dominate the past image motion (see the README); without this
+    /// the cells must learn a heading-dependent global shift of their memory.
+    #[serde(default)]
+    pub turn_compensation: bool,
+    /// Horizontal field of view of the camera the masks come from (`turn_compensation`; the
+    /// head camera's, configs/sim.toml).
+    #[serde(default = "d_camera_hfov_deg")]
+    pub camera_hfov_deg: f64,
     /// Channels of the two stem blocks; the second is the stem's output (64).
     #[serde(default = "d_stem_channels")]
     pub stem_channels: [usize; 2],
@@ -176,6 +188,9 @@ fn d_mc_samples() -> usize {
 fn d_threshold() -> f64 {
     0.5
 }
+fn d_camera_hfov_deg() -> f64 {
+    90.0
+}
 
 impl Default for ModelConfig {
     fn default() -> Self {
@@ -187,6 +202,8 @@ impl Default for ModelConfig {
             step_s: d_step_s(),
             static_context: false,
             ego_motion: false,
+            turn_compensation: false,
+            camera_hfov_deg: d_camera_hfov_deg(),
             stem_channels: d_stem_channels(),
             stem_patch: d_stem_patch(),
             hidden: d_hidden(),
@@ -238,6 +255,30 @@ impl ModelConfig {
             + if self.ego_motion { EGO_CHANNELS } else { 0 }
     }
 
+    /// The [`turn_grid`]s of a batch with `turn_compensation`: `turns` is [B, T] row-major
+    /// (the person's turn into each frame from the one before, radians), the result one grid
+    /// per frame; `None` without `turn_compensation`.
+    pub fn turn_grids(
+        &self,
+        turns: &[f64],
+        batch: usize,
+        device: &Device,
+    ) -> Option<Vec<Tensor<4>>> {
+        if !self.turn_compensation || batch == 0 {
+            return None;
+        }
+        let t = turns.len() / batch;
+        let (gh, gw) = self.grid();
+        Some(
+            (0..t)
+                .map(|i| {
+                    let at: Vec<f64> = (0..batch).map(|b| turns[b * t + i]).collect();
+                    turn_grid(&at, self.camera_hfov_deg, gh, gw, device)
+                })
+                .collect(),
+        )
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
             ("past", self.past),
@@ -286,6 +327,12 @@ impl ModelConfig {
             return Err(format!(
                 "model.threshold must be in (0, 1), got {}",
                 self.threshold
+            ));
+        }
+        if !(self.camera_hfov_deg > 0.0 && self.camera_hfov_deg < 180.0) {
+            return Err(format!(
+                "model.camera_hfov_deg must be in (0, 180), got {}",
+                self.camera_hfov_deg
             ));
         }
         if !(self.step_s.is_finite() && self.step_s > 0.0) {
@@ -674,6 +721,53 @@ pub fn warp(x: Tensor<4>, flow: Tensor<4>) -> Tensor<4> {
     x.grid_sample_2d(grid, burn::tensor::ops::GridSampleOptions::default())
 }
 
+/// The backward sampling grid [B, gh, gw, 2] (grid_sample's coordinates, align_corners =
+/// false) that carries a map of the camera of one frame into the camera of the next, when the
+/// person turned by `turns[b]` radians in between (counter-clockwise seen from above, the
+/// heading's sense: a left turn moves what is seen to the right). A rotation about the
+/// camera's centre moves every point by the same angle whatever its depth, so this part of
+/// the person's motion is exact without depth: a pixel of azimuth `a` (positive to the right)
+/// in the new camera saw azimuth `a - turn` in the old one, `x = tan(a) / tan(hfov / 2)`.
+/// The head camera's 5 degree pitch is neglected (rows move by under 0.2 cells of an 8-row
+/// grid at the corners for a 20 degree turn); what turns into view samples outside the old
+/// map and reads zero. Rotation-only ego-motion compensation of a recurrent memory, in the
+/// manner of FIERY's (Hu et al. 2021) warping of past features into the present frame.
+pub fn turn_grid(turns: &[f64], hfov_deg: f64, gh: usize, gw: usize, device: &Device) -> Tensor<4> {
+    let half = (hfov_deg.to_radians() / 2.0).tan();
+    let mut v = Vec::with_capacity(turns.len() * gh * gw * 2);
+    for &turn in turns {
+        for y in 0..gh {
+            let gy = (2 * y + 1) as f64 / gh as f64 - 1.0;
+            for x in 0..gw {
+                let gx = (2 * x + 1) as f64 / gw as f64 - 1.0;
+                let seen = (gx * half).atan() - turn;
+                // Behind the old camera: nothing seen there (far outside the map).
+                let src = if seen.abs() < std::f64::consts::FRAC_PI_2 {
+                    seen.tan() / half
+                } else {
+                    4.0
+                };
+                v.push(src.clamp(-4.0, 4.0) as f32);
+                v.push(gy as f32);
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(v, [turns.len(), gh, gw, 2]), device)
+}
+
+/// Every layer's state [B, hidden, gh, gw] resampled by a [`turn_grid`].
+pub fn turn_states(states: Vec<Tensor<4>>, grid: &Tensor<4>) -> Vec<Tensor<4>> {
+    states
+        .into_iter()
+        .map(|h| {
+            h.grid_sample_2d(
+                grid.clone(),
+                burn::tensor::ops::GridSampleOptions::default(),
+            )
+        })
+        .collect()
+}
+
 /// The forecaster network.
 #[derive(Module, Debug)]
 pub struct ForecastNet {
@@ -785,6 +879,13 @@ impl ForecastNet {
     /// all T frames, only the recurrence runs step by step; the same arithmetic as T calls of
     /// [`Self::step`].
     pub fn encode(&self, frames: Tensor<5>) -> Vec<Tensor<4>> {
+        self.encode_turning(frames, None)
+    }
+
+    /// [`Self::encode`] with the states carried through the person's turns: `turns[i]` is the
+    /// [`turn_grid`] from frame i - 1 to frame i, applied before the cells read frame i
+    /// (`turns[0]` is not read: the states start at zero).
+    pub fn encode_turning(&self, frames: Tensor<5>, turns: Option<&[Tensor<4>]>) -> Vec<Tensor<4>> {
         let [b, t, c, h, w] = frames.dims();
         let device = frames.device();
         let mut seq = self.stem.forward(frames.reshape([b * t, c, h, w]));
@@ -797,6 +898,12 @@ impl ForecastNet {
             let mut state = Tensor::zeros([b, self.hidden, gh, gw], &device);
             let mut outs = Vec::with_capacity(t);
             for i in 0..t {
+                if let (Some(grids), true) = (turns, i > 0) {
+                    state = state.grid_sample_2d(
+                        grids[i].clone(),
+                        burn::tensor::ops::GridSampleOptions::default(),
+                    );
+                }
                 let wxi = wx.clone().narrow(1, i, 1).reshape([b, cw, gh, gw]);
                 state = cell.step_projected(wxi, state);
                 outs.push(state.clone());
@@ -808,13 +915,20 @@ impl ForecastNet {
     }
 
     /// Encodes every observed frame but the last (the rollout's first input): the states
-    /// [`Self::rollout`] starts from. Zero states for a one-frame history.
-    pub fn encode_all_but_last(&self, frames: Tensor<5>) -> Vec<Tensor<4>> {
+    /// [`Self::rollout`] starts from. With turns they are left in the camera of the frame
+    /// before the last (as the streaming runtime keeps them); the caller carries them into the
+    /// last frame's camera with `turns[t - 1]` ([`turn_states`]) before the rollout. Zero
+    /// states for a one-frame history.
+    pub fn encode_all_but_last(
+        &self,
+        frames: Tensor<5>,
+        turns: Option<&[Tensor<4>]>,
+    ) -> Vec<Tensor<4>> {
         let [b, t, _, h, w] = frames.dims();
         if t <= 1 {
             return self.initial_states(b, h, w, &frames.device());
         }
-        self.encode(frames.narrow(1, 0, t - 1))
+        self.encode_turning(frames.narrow(1, 0, t - 1), turns)
     }
 
     /// The autoregressive rollout of Algorithm 2 from encoded states. `last` is the last
@@ -1233,6 +1347,50 @@ mod tests {
         assert_eq!(thresholded, truth);
     }
 
+    /// A left turn moves what the state holds to the right by the turn's angle: a column one
+    /// cell left of the centre lands one cell right of it when the person turns by the angle
+    /// between the two cells' centres; no turn leaves the state as it is; what was behind the
+    /// camera reads zero.
+    #[test]
+    fn a_turn_carries_the_state_by_its_angle() {
+        let d = Device::flex();
+        let (gh, gw) = (4, 16);
+        let mut v = vec![0.0f32; gh * gw];
+        for y in 0..gh {
+            v[y * gw + 7] = 1.0;
+        }
+        let state = Tensor::<4>::from_data(TensorData::new(v.clone(), [1, 1, gh, gw]), &d);
+        // Pixel centres at x = -1/16 and +1/16 of the half-width; tan(45 deg) = 1.
+        let between = 2.0 * (1.0f64 / 16.0).atan();
+        let turned = |turn: f64| -> Vec<f32> {
+            let grid = turn_grid(&[turn], 90.0, gh, gw, &d);
+            data(turn_states(vec![state.clone()], &grid).remove(0))
+        };
+        let left = turned(between);
+        for y in 0..gh {
+            assert!((left[y * gw + 8] - 1.0).abs() < 1e-4, "{left:?}");
+            assert!(left[y * gw + 7].abs() < 1e-4, "{left:?}");
+        }
+        // The other way the column lands near, not on, the next centre (perspective).
+        let right = turned(-between);
+        assert!(right[6] > 0.95 && right[7] < 0.05, "{right:?}");
+        for (a, b) in turned(0.0).iter().zip(&v) {
+            assert!((a - b).abs() < 1e-5);
+        }
+        assert!(turned(std::f64::consts::PI).iter().all(|x| x.abs() < 1e-6));
+        // One grid per frame of a batch, only with turn compensation.
+        let cfg = ModelConfig {
+            turn_compensation: true,
+            ..ModelConfig::tiny()
+        };
+        let grids = cfg
+            .turn_grids(&[0.0, 0.1, 0.2, 0.0, -0.1, -0.2], 2, &d)
+            .unwrap();
+        assert_eq!(grids.len(), 3);
+        assert_eq!(grids[0].dims(), [2, cfg.grid().0, cfg.grid().1, 2]);
+        assert!(ModelConfig::tiny().turn_grids(&[0.1], 1, &d).is_none());
+    }
+
     #[test]
     fn bad_configs_name_the_field() {
         let c = ModelConfig {
@@ -1254,5 +1412,10 @@ mod tests {
             ..ModelConfig::default()
         };
         assert!(c.validate().unwrap_err().contains("mc_samples"));
+        let c = ModelConfig {
+            camera_hfov_deg: 180.0,
+            ..ModelConfig::default()
+        };
+        assert!(c.validate().unwrap_err().contains("model.camera_hfov_deg"));
     }
 }

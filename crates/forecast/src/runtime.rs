@@ -19,7 +19,7 @@
 //! whole rollout would cost N rollouts a frame, this costs N decoder passes a step (the
 //! "last layers" form of MC dropout).
 
-use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Rollout, dropout_masks};
+use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Rollout, dropout_masks, turn_states};
 use crate::{
     DYNAMIC_CHANNELS, Forecast, ForecastError, ForecastSpec, Forecaster, MaskFrame, no_frames_yet,
 };
@@ -108,6 +108,15 @@ impl ConvGruForecaster {
         )
     }
 
+    /// `states` carried through the person's turn (one per batch row) with
+    /// `turn_compensation`; unchanged without.
+    fn turned(&self, states: Vec<Tensor<4>>, turns: &[f64]) -> Vec<Tensor<4>> {
+        match self.config.turn_grids(turns, turns.len(), &self.device) {
+            Some(grids) => turn_states(states, &grids[0]),
+            None => states,
+        }
+    }
+
     fn split(&self, f: &MaskFrame) -> (Tensor<4>, Option<Tensor<4>>) {
         let (w, h) = (self.spec.width, self.spec.height);
         let dynamic = Tensor::from_data(
@@ -174,9 +183,13 @@ impl Forecaster for ConvGruForecaster {
             self.net
                 .initial_states(1, self.spec.height, self.spec.width, &self.device)
         });
-        // The states cover every frame but the last, which the rollout reads first.
+        // The states cover every frame but the last, which the rollout reads first; with turn
+        // compensation they are kept in the camera of the frame before the last.
         self.states = Some(match self.last.take() {
-            Some(previous) => self.net.step(self.input(&previous), states),
+            Some(previous) => {
+                let states = self.turned(states, &[previous.turn_rad()]);
+                self.net.step(self.input(&previous), states)
+            }
             None => states,
         });
         self.last = Some(frame.clone());
@@ -187,8 +200,9 @@ impl Forecaster for ConvGruForecaster {
             return Err(no_frames_yet());
         };
         let (dynamic, context) = self.split(last);
+        let states = self.turned(states.clone(), &[last.turn_rad()]);
         let r = self.net.rollout(
-            states.clone(),
+            states,
             dynamic,
             context,
             self.spec.future,
@@ -211,7 +225,9 @@ impl Forecaster for ConvGruForecaster {
             TensorData::new(v, [1, history.len(), cin, h, w]),
             &self.device,
         );
-        self.states = Some(self.net.encode_all_but_last(frames));
+        let turns: Vec<f64> = history.iter().map(MaskFrame::turn_rad).collect();
+        let grids = self.config.turn_grids(&turns, 1, &self.device);
+        self.states = Some(self.net.encode_all_but_last(frames, grids.as_deref()));
         self.last = history.last().cloned();
         self.predict()
     }
@@ -259,40 +275,56 @@ mod tests {
         wayguard_shield::forecast::check_forecast(&batch, cfg.width, cfg.height).unwrap();
     }
 
-    /// With `ego_motion` the same holds, the person's motion reaching the network: a history
-    /// with other motions gives another forecast.
+    /// With `ego_motion` (the motion as input planes) or `turn_compensation` (the states
+    /// carried through the turns) the same holds, the person's motion reaching the network: a
+    /// history with other motions gives another forecast.
     #[test]
-    fn an_ego_motion_model_streams_as_it_forecasts_and_reads_the_motion() {
+    fn a_model_that_reads_the_persons_motion_streams_as_it_forecasts() {
         let d = Device::flex();
-        let cfg = ModelConfig {
-            ego_motion: true,
-            ..ModelConfig::tiny()
-        };
+        let reads = [
+            ModelConfig {
+                ego_motion: true,
+                ..ModelConfig::tiny()
+            },
+            ModelConfig {
+                turn_compensation: true,
+                ..ModelConfig::tiny()
+            },
+        ];
         let _rng = crate::rng_test_lock();
-        let mut f = ConvGruForecaster::new(cfg.init(&d), cfg.clone(), d);
-        let history = |turn: f32| -> Vec<MaskFrame> {
-            (0..cfg.past as i64)
-                .map(|t| {
-                    square_frame(cfg.width, cfg.height, 0, 3 + 2 * t, 4, 4)
-                        .with_ego([1.0, 0.0, turn * t as f32])
-                        .unwrap()
-                })
-                .collect()
-        };
-        let batch = f.forecast(&history(0.5)).unwrap();
-        f.reset();
-        let mut streamed = None;
-        for frame in &history(0.5) {
-            streamed = Some(f.push(frame).unwrap());
-        }
-        let streamed = streamed.unwrap();
-        for k in 0..cfg.future {
-            for (a, b) in batch.step_masks(k).iter().zip(streamed.step_masks(k)) {
-                assert!((a - b).abs() < 1e-5, "step {k}: {a} vs {b}");
+        for cfg in reads {
+            let mut f = ConvGruForecaster::new(cfg.init(&d), cfg.clone(), d.clone());
+            let history = |turn: f32| -> Vec<MaskFrame> {
+                (0..cfg.past as i64)
+                    .map(|t| {
+                        square_frame(cfg.width, cfg.height, 0, 3 + 2 * t, 4, 4)
+                            .with_ego([1.0, 0.0, turn * t as f32])
+                            .unwrap()
+                    })
+                    .collect()
+            };
+            let batch = f.forecast(&history(0.5)).unwrap();
+            f.reset();
+            let mut streamed = None;
+            for frame in &history(0.5) {
+                streamed = Some(f.push(frame).unwrap());
             }
+            let streamed = streamed.unwrap();
+            for k in 0..cfg.future {
+                for (a, b) in batch
+                    .confidence_map(k)
+                    .iter()
+                    .zip(streamed.confidence_map(k))
+                {
+                    assert!((a - b).abs() < 1e-5, "{cfg:?} step {k}: {a} vs {b}");
+                }
+                for (a, b) in batch.step_masks(k).iter().zip(streamed.step_masks(k)) {
+                    assert!((a - b).abs() < 1e-5, "{cfg:?} step {k}: {a} vs {b}");
+                }
+            }
+            let other = f.forecast(&history(-0.5)).unwrap();
+            assert_ne!(other.confidence_map(0), batch.confidence_map(0), "{cfg:?}");
         }
-        let other = f.forecast(&history(-0.5)).unwrap();
-        assert_ne!(other.confidence_map(0), batch.confidence_map(0));
     }
 
     #[test]

@@ -16,7 +16,7 @@
 use crate::centroid_gru::CentroidGruConfig;
 use crate::data::{BatchPlan, Prefetcher, SeqSet, Source, plan};
 use crate::loss::{LossConfig, MaskGradient, MotionTerms, forecast_loss};
-use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Teacher, dropout_masks};
+use crate::model::{DecoderDropout, ForecastNet, ModelConfig, Teacher, dropout_masks, turn_states};
 use crate::{DYNAMIC_CHANNELS, ForecastError, io_err};
 use burn::module::Module;
 use burn::optim::GradientsParams;
@@ -389,7 +389,11 @@ pub fn train(
         let context = m
             .static_context
             .then(|| last.narrow(1, DYNAMIC_CHANNELS, cin - DYNAMIC_CHANNELS));
-        let states = net.encode_all_but_last(history);
+        let turns = m.turn_grids(&batch.turns, b, &train_device);
+        let mut states = net.encode_all_but_last(history, turns.as_deref());
+        if let Some(grids) = &turns {
+            states = turn_states(states, &grids[m.past - 1]);
+        }
         // Every random draw of this step from one stream seeded by (seed, step).
         let mut rng =
             ChaCha8Rng::seed_from_u64(config.seed ^ step.wrapping_mul(0x94D0_49BB_1331_11EB));
