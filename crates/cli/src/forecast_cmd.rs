@@ -9,6 +9,7 @@ use wayguard_eval::forecast::{ForecastValidator, bench_streaming, evaluate, tune
 use wayguard_forecast::baselines::{ConstantVelocity, CopyLast};
 use wayguard_forecast::centroid_gru::CentroidGru;
 use wayguard_forecast::data::{SeqSet, Source};
+use wayguard_forecast::oracle::OracleMotion;
 use wayguard_forecast::train::{
     RunDir, TrainConfig, TrainJob, checkpoint_step, expand_home, train,
 };
@@ -180,6 +181,12 @@ pub struct EvalForecastArgs {
     /// and shipped with it. Without: the model file's threshold.
     #[arg(long)]
     tune_threshold: Option<PathBuf>,
+    /// Also score the upper bounds that read every thing's true motion (`oracle_velocity`,
+    /// `oracle_velocity_capped` at 4 steps, `oracle_shift`; crates/forecast/src/oracle.rs):
+    /// how far above copy-last moving each thing's last mask can get. Needs sequences with
+    /// instance values (gen-seq --instances).
+    #[arg(long)]
+    oracle: bool,
     /// Ships forecast.safetensors (and centroid_gru.safetensors) as f16.
     #[command(flatten)]
     ship: crate::vision_cmd::ShipArgs,
@@ -242,7 +249,8 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         "eval forecast [{bar:30}] {pos}/{len} sequences ({eta} left)",
         json,
     );
-    let report = evaluate(&mut methods, &source, a.limit, &mut |i| {
+    let oracles: &[OracleMotion] = if a.oracle { &OracleMotion::ALL } else { &[] };
+    let report = evaluate(&mut methods, oracles, &source, a.limit, &mut |i| {
         b.set_position(i as u64)
     })?;
     b.finish_and_clear();

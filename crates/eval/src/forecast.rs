@@ -32,6 +32,7 @@ use std::path::Path;
 use std::time::Instant;
 use wayguard_forecast::data::{SeqData, Source};
 use wayguard_forecast::model::{ForecastNet, ModelConfig};
+use wayguard_forecast::oracle::OracleMotion;
 use wayguard_forecast::train::Validator;
 use wayguard_forecast::{
     ConvGruForecaster, DYNAMIC_CHANNELS, Forecast, ForecastError, Forecaster, MaskFrame,
@@ -372,6 +373,7 @@ pub struct ForecastReport {
 /// history and scores against the truth; `on_sequence(i)` after each.
 pub fn evaluate(
     forecasters: &mut [Box<dyn Forecaster>],
+    oracles: &[OracleMotion],
     source: &Source,
     limit: Option<usize>,
     on_sequence: &mut dyn FnMut(usize),
@@ -403,9 +405,10 @@ pub fn evaluate(
     }
     let context = forecasters.iter().any(|f| f.spec().context);
     let n = limit.unwrap_or(usize::MAX).min(source.len());
-    let mut scores: Vec<Vec<SequenceScores>> = vec![Vec::with_capacity(n); forecasters.len()];
-    let mut cal_all = vec![Calibration::default(); forecasters.len()];
-    let mut cal_dyn = vec![Calibration::default(); forecasters.len()];
+    let rows = forecasters.len() + oracles.len();
+    let mut scores: Vec<Vec<SequenceScores>> = vec![Vec::with_capacity(n); rows];
+    let mut cal_all = vec![Calibration::default(); rows];
+    let mut cal_dyn = vec![Calibration::default(); rows];
     for i in 0..n {
         let s: SeqData = source.get(i)?;
         if s.past < first.past || s.frames - s.past < first.future {
@@ -424,13 +427,23 @@ pub fn evaluate(
             let t = f.threshold();
             scores[m].push(score(&fc, &truth, t, &mut cal_all[m], &mut cal_dyn[m]));
         }
+        for (j, o) in oracles.iter().enumerate() {
+            let m = forecasters.len() + j;
+            let fc = o.forecast(&s, first.future, first.step_s)?;
+            scores[m].push(score(&fc, &truth, 0.5, &mut cal_all[m], &mut cal_dyn[m]));
+        }
         on_sequence(i + 1);
     }
-    let methods: Vec<MethodReport> = forecasters
+    let rows: Vec<(&'static str, f32)> = forecasters
         .iter()
+        .map(|f| (f.name(), f.threshold()))
+        .chain(oracles.iter().map(|o| (o.name(), 0.5)))
+        .collect();
+    let methods: Vec<MethodReport> = rows
+        .into_iter()
         .zip(scores)
         .zip(cal_all.iter().zip(&cal_dyn))
-        .map(|((f, s), (a, d))| MethodReport::new(f.name(), f.threshold(), s, a, d))
+        .map(|(((name, t), s), (a, d))| MethodReport::new(name, t, s, a, d))
         .collect();
     let mut margins = Vec::new();
     if let Some(learned) = methods.iter().find(|m| m.method == "convgru") {
@@ -746,7 +759,7 @@ impl Validator for ForecastValidator {
             cfg,
             wayguard_forecast::Device::flex(),
         ))];
-        let r = evaluate(&mut f, &self.source, Some(self.limit), &mut |_| {})?;
+        let r = evaluate(&mut f, &[], &self.source, Some(self.limit), &mut |_| {})?;
         let sweep = tune_threshold(f[0].as_mut(), &self.source, Some(self.limit), &mut |_| {})?;
         let m = &r.methods[0];
         Ok(BTreeMap::from([

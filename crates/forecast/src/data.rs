@@ -82,7 +82,7 @@ pub struct SeqData {
 
 /// One frame's instance values [H, W] (0: nothing): each instance's pixel count, centroid
 /// and whether its box touches the image border.
-fn instance_stats(values: &[u16], width: usize) -> BTreeMap<u16, (f64, f64, f64, bool)> {
+pub(crate) fn instance_stats(values: &[u16], width: usize) -> BTreeMap<u16, (f64, f64, f64, bool)> {
     let height = values.len() / width;
     let mut stats: BTreeMap<u16, (f64, f64, f64, bool)> = BTreeMap::new();
     for (i, &v) in values.iter().enumerate() {

@@ -6,8 +6,9 @@
 //! It owns the ConvGRU network ([`model`]) and its losses ([`loss`]), the sequence data
 //! pipeline and its perception-outputs mode ([`data`], [`perception`]), the training loop
 //! ([`train`]), model files ([`checkpoint`]), the streaming runtime ([`runtime`]), the
-//! baselines behind the same [`Forecaster`] interface ([`baselines`], [`centroid_gru`]) and
-//! the measure of how much of the observed motion is the person's own turning ([`turns`]).
+//! baselines behind the same [`Forecaster`] interface ([`baselines`], [`centroid_gru`]),
+//! upper bounds that read the things' true motion ([`oracle`]) and the measure of how much of
+//! the observed motion is the person's own turning ([`turns`]).
 //!
 //! It may depend on `wayguard-sim` (the `wayguard-seq-1` sequence format and labels),
 //! `wayguard-vision` (the panoptic network whose outputs the perception mode trains on) and
@@ -20,6 +21,7 @@ pub mod checkpoint;
 pub mod data;
 pub mod loss;
 pub mod model;
+pub mod oracle;
 pub mod perception;
 pub mod runtime;
 pub mod tracking;
