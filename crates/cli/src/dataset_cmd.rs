@@ -115,7 +115,7 @@ pub struct GenSeqArgs {
     seed: u64,
     /// What the person does over the future frames: keep walking with the planner (moving),
     /// or stand still from the last observed frame on (standing: the world's own motion from
-    /// a fixed camera, the forecaster's target).
+    /// a fixed camera, the forecaster's target), or stand still throughout (still).
     #[arg(long, value_enum, default_value_t = FutureEgoArg::Moving)]
     future_ego: FutureEgoArg,
     /// Output folder (created).
@@ -127,6 +127,8 @@ pub struct GenSeqArgs {
 enum FutureEgoArg {
     Moving,
     Standing,
+    /// Standing over the observed frames too (a fixed camera; a diagnostic data set).
+    Still,
 }
 
 #[derive(Args)]
@@ -306,6 +308,7 @@ fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
         future_ego: match a.future_ego {
             FutureEgoArg::Moving => FutureEgo::Moving,
             FutureEgoArg::Standing => FutureEgo::Standing,
+            FutureEgoArg::Still => FutureEgo::Still,
         },
     };
     let bar = indicatif::ProgressBar::new(a.sequences as u64);

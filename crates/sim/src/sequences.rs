@@ -92,6 +92,11 @@ pub enum FutureEgo {
     /// forecast (its ground-truth futures also hold the person still, `futures.rs`) and what a
     /// forecaster can learn from masks, since the person's next turns are not in them.
     Standing,
+    /// The person stands still over every frame, observed ones included: a fixed camera, as a
+    /// diagnostic of whether a forecaster learns the things' own motion at all when none of
+    /// the observed image motion is the person's (not the runtime's input: a walking person's
+    /// camera moves).
+    Still,
 }
 
 impl FutureEgo {
@@ -99,6 +104,7 @@ impl FutureEgo {
         match self {
             FutureEgo::Moving => "moving",
             FutureEgo::Standing => "standing",
+            FutureEgo::Still => "still",
         }
     }
 }
@@ -193,7 +199,12 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
                 ));
             }
             if t + 1 < t_total {
-                let action = if spec.future_ego == FutureEgo::Standing && t + 1 >= spec.past {
+                let stands = match spec.future_ego {
+                    FutureEgo::Moving => false,
+                    FutureEgo::Standing => t + 1 >= spec.past,
+                    FutureEgo::Still => true,
+                };
+                let action = if stands {
                     crate::Action::Stop
                 } else {
                     policy.act(&obs, env.town())
@@ -394,6 +405,17 @@ mod tests {
                 "frame {t}"
             );
             assert_eq!(s.ego[t * 4 + 3], 0.0, "frame {t} speed");
+        }
+        let still = SeqSpec {
+            future_ego: FutureEgo::Still,
+            sequences: 1,
+            ..spec.clone()
+        };
+        let still_root = root.join("still");
+        let still_index = generate(&still, &still_root, || {}).unwrap();
+        let st = read_sequence(&still_root.join(&still_index.files[0])).unwrap();
+        for t in 1..7 {
+            assert_eq!(st.ego[t * 4..t * 4 + 3], st.ego[..3], "still, frame {t}");
         }
         let sem = s.semantic.as_ref().unwrap();
         // The masks are exactly the dynamic classes of the semantic maps.
