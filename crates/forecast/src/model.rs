@@ -1391,6 +1391,75 @@ mod tests {
         assert!(ModelConfig::tiny().turn_grids(&[0.1], 1, &d).is_none());
     }
 
+    /// The motion loss alone trains the flow through the whole network: on a square moving
+    /// one pixel per frame, 200 AdamW steps bring the loss from its zero-flow value to almost
+    /// nothing (a check that the supervision path works, done because on real sequences the
+    /// motion loss barely moves; README, "Forecast").
+    #[test]
+    fn the_motion_loss_alone_fits_the_flow_to_a_moving_square() {
+        use burn::optim::{AdamWConfig, GradientsParams, Optimizer};
+        let d = Device::flex().autodiff();
+        let cfg = ModelConfig::tiny();
+        let _rng = crate::rng_test_lock();
+        let mut net = cfg.init(&d);
+        let (w, h) = (cfg.width, cfg.height);
+        let n = w * h;
+        let square = |x0: usize, out: &mut [f32], value: f32| {
+            for y in 5..9 {
+                for x in x0..x0 + 4 {
+                    out[y * w + x] = value;
+                }
+            }
+        };
+        let mut history = vec![0.0f32; cfg.past * DYNAMIC_CHANNELS * n];
+        for t in 0..cfg.past {
+            let person = (t * DYNAMIC_CHANNELS + 1) * n;
+            square(4 + t, &mut history[person..person + n], 1.0);
+        }
+        // Backward flow -1 px where the square is at each future step, weight 1 / its area.
+        let mut target = vec![0.0f32; cfg.future * 2 * n];
+        let mut weight = vec![0.0f32; cfg.future * n];
+        for k in 0..cfg.future {
+            square(
+                4 + cfg.past + k,
+                &mut target[k * 2 * n..k * 2 * n + n],
+                -1.0,
+            );
+            square(
+                4 + cfg.past + k,
+                &mut weight[k * n..(k + 1) * n],
+                1.0 / 16.0,
+            );
+        }
+        let tensor = |v: &[f32], shape: [usize; 5]| {
+            Tensor::<5>::from_data(TensorData::new(v.to_vec(), shape), &d)
+        };
+        let mut optim = AdamWConfig::new().init();
+        let mut losses = Vec::new();
+        for _ in 0..200 {
+            let frames = tensor(&history, [1, cfg.past, DYNAMIC_CHANNELS, h, w]);
+            let last =
+                frames
+                    .clone()
+                    .narrow(1, cfg.past - 1, 1)
+                    .reshape([1, DYNAMIC_CHANNELS, h, w]);
+            let states = net.encode_all_but_last(frames, None);
+            let out = net.rollout(states, last, None, cfg.future, &DecoderDropout::Off, None);
+            let loss = crate::loss::motion_loss(
+                Tensor::stack::<5>(out.flows, 1),
+                tensor(&target, [1, cfg.future, 2, h, w]),
+                tensor(&weight, [1, cfg.future, 1, h, w]),
+                1.0,
+            );
+            losses.push(loss.clone().into_scalar::<f32>());
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(1e-3, net, grads);
+        }
+        // Zero flow against -1 px: smooth L1 0.5.
+        assert!((losses[0] - 0.5).abs() < 1e-3, "{}", losses[0]);
+        assert!(losses[199] < 0.01, "{:?}", &losses[190..]);
+    }
+
     #[test]
     fn bad_configs_name_the_field() {
         let c = ModelConfig {
