@@ -55,6 +55,13 @@ pub struct LossConfig {
     /// the likelier one, which is what IoU rewards.
     #[serde(default = "one")]
     pub motion_beta: f64,
+    /// Things smaller than this many pixels (in the truth frame) carry no motion target. At
+    /// 128 x 64 most things are far people of a few pixels whose centroid shifts are
+    /// rounding noise (on 64 fixed-camera sequences: median area 4 pixels, median shift
+    /// 0.47 px; things under 10 pixels are 73 % of the things and 12 % of their pixels), and
+    /// with every thing weighted alike they are most of the motion loss. 1: every thing.
+    #[serde(default = "d_min_area")]
+    pub motion_min_area: usize,
     /// What the mask losses (Dice, focal) train in the mask decoder's warp `σ(g)·warp(y, f)`:
     /// `flow-and-gates` (both, through the warp's straight-through gradient), `gates` (the
     /// fade gates; the flow answers to the motion loss alone) or `none` (the forecast is the
@@ -100,7 +107,23 @@ impl Default for LossConfig {
             calibration_weight: d_cal(),
             motion_weight: 0.0,
             motion_beta: one(),
+            motion_min_area: d_min_area(),
             mask_gradient: MaskGradient::default(),
+        }
+    }
+}
+
+fn d_min_area() -> usize {
+    1
+}
+
+/// Drops the motion targets of things smaller than `min_area` pixels: a target pixel's weight
+/// is 1 / its thing's area ([`crate::data::SeqData::motion_target`]).
+pub fn drop_small_things(weight: &mut [f32], min_area: usize) {
+    let largest = 1.0 / min_area.max(1) as f32;
+    for w in weight.iter_mut() {
+        if *w > largest * (1.0 + 1e-4) {
+            *w = 0.0;
         }
     }
 }
@@ -248,6 +271,16 @@ pub fn forecast_loss(
 mod tests {
     use super::*;
     use burn::tensor::{Device, TensorData};
+
+    #[test]
+    fn small_things_lose_their_motion_targets() {
+        // Pixels of things of 2, 10 and 40 pixels, and nothing.
+        let mut w = vec![0.5, 0.1, 0.025, 0.0];
+        drop_small_things(&mut w, 10);
+        assert_eq!(w, vec![0.0, 0.1, 0.025, 0.0]);
+        drop_small_things(&mut w, 1);
+        assert_eq!(w, vec![0.0, 0.1, 0.025, 0.0]);
+    }
 
     fn t<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> Tensor<D> {
         Tensor::from_data(TensorData::new(v, shape), &Device::flex())

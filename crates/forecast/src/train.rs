@@ -448,6 +448,10 @@ pub fn train(
         let motion = batch
             .motion
             .filter(|_| config.loss.motion_weight > 0.0)
+            .map(|(target, mut weight)| {
+                crate::loss::drop_small_things(&mut weight, config.loss.motion_min_area);
+                (target, weight)
+            })
             .map(|(target, weight)| MotionTerms {
                 flow: Tensor::stack::<5>(out.flows, 1),
                 target: Tensor::from_data(
