@@ -1397,7 +1397,7 @@ mod tests {
     /// motion loss barely moves; README, "Forecast").
     #[test]
     fn the_motion_loss_alone_fits_the_flow_to_a_moving_square() {
-        use burn::optim::{AdamWConfig, GradientsParams, Optimizer};
+        use burn::optim::{AdamWConfig, GradientsParams};
         let d = Device::flex().autodiff();
         let cfg = ModelConfig::tiny();
         let _rng = crate::rng_test_lock();
