@@ -6,9 +6,9 @@
 //! rises once the turn is undone, the frame-to-frame change was the camera's, not the
 //! things'. `wayguard dataset seq-turns DIR`.
 
+use crate::ForecastError;
 use crate::data::SeqSet;
 use crate::model::turn_grid;
-use crate::{DYNAMIC_CHANNELS, ForecastError};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::Serialize;
 
@@ -113,7 +113,6 @@ pub fn turn_stats(
         }
         progress(i + 1);
     }
-    debug_assert_eq!(DYNAMIC_CHANNELS, 2);
     let mean = |sum: f64, n: usize| if n == 0 { 0.0 } else { sum / n as f64 };
     Ok(TurnStats {
         sequences: set.len(),
@@ -132,6 +131,7 @@ pub fn turn_stats(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::DYNAMIC_CHANNELS;
 
     /// A still thing seen by a camera that turns left: drawn from its azimuths before and
     /// after the turn, it slides right as seen and stands where it was with the turn undone.
