@@ -755,17 +755,18 @@ pub fn turn_grid(turns: &[f64], hfov_deg: f64, gh: usize, gw: usize, device: &De
     Tensor::from_data(TensorData::new(v, [turns.len(), gh, gw, 2]), device)
 }
 
+/// A map [B, C, gh, gw] resampled by a [`turn_grid`] of the same size (bilinear, zero
+/// outside).
+pub fn turn_map(x: Tensor<4>, grid: &Tensor<4>) -> Tensor<4> {
+    x.grid_sample_2d(
+        grid.clone(),
+        burn::tensor::ops::GridSampleOptions::default(),
+    )
+}
+
 /// Every layer's state [B, hidden, gh, gw] resampled by a [`turn_grid`].
 pub fn turn_states(states: Vec<Tensor<4>>, grid: &Tensor<4>) -> Vec<Tensor<4>> {
-    states
-        .into_iter()
-        .map(|h| {
-            h.grid_sample_2d(
-                grid.clone(),
-                burn::tensor::ops::GridSampleOptions::default(),
-            )
-        })
-        .collect()
+    states.into_iter().map(|h| turn_map(h, grid)).collect()
 }
 
 /// The forecaster network.
@@ -899,10 +900,7 @@ impl ForecastNet {
             let mut outs = Vec::with_capacity(t);
             for i in 0..t {
                 if let (Some(grids), true) = (turns, i > 0) {
-                    state = state.grid_sample_2d(
-                        grids[i].clone(),
-                        burn::tensor::ops::GridSampleOptions::default(),
-                    );
+                    state = turn_map(state, &grids[i]);
                 }
                 let wxi = wx.clone().narrow(1, i, 1).reshape([b, cw, gh, gw]);
                 state = cell.step_projected(wxi, state);

@@ -8,7 +8,7 @@
 
 use crate::ForecastError;
 use crate::data::SeqSet;
-use crate::model::turn_grid;
+use crate::model::{turn_grid, turn_map};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::Serialize;
 
@@ -60,7 +60,7 @@ pub fn undo_turn(
         device,
     );
     let grid = turn_grid(&[turn], hfov_deg, height, width, device);
-    x.grid_sample_2d(grid, burn::tensor::ops::GridSampleOptions::default())
+    turn_map(x, &grid)
         .into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()
