@@ -10,7 +10,7 @@
 //! `future` frames after it. Batches are assembled on a worker thread ahead of the training
 //! step, in an order that depends only on (seed, step).
 
-use crate::model::ModelConfig;
+use crate::model::{ModelConfig, WarpSource};
 use crate::{CONTEXT_CHANNELS, DYNAMIC_CHANNELS, ForecastError, MaskFrame};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -193,10 +193,17 @@ impl SeqData {
     /// things (parked cars, people waiting) do not move once the person stands, which the
     /// masks alone teach slowly (supervised flow as in flow-based video prediction, e.g.
     /// Liu et al. 2017's deep voxel flow uses it where it is known).
-    pub fn motion_target(&self, k: usize) -> Option<(Vec<f32>, Vec<f32>)> {
+    ///
+    /// `from` is the frame the flow fetches from: the step's previous frame, or the last
+    /// observed one (the displacement since then; `model.warp_from`).
+    pub fn motion_target(&self, k: usize, from: WarpSource) -> Option<(Vec<f32>, Vec<f32>)> {
         let inst = self.instances.as_ref()?;
         let n = self.width * self.height;
-        let (a, b) = (self.past + k - 1, self.past + k);
+        let b = self.past + k;
+        let a = match from {
+            WarpSource::Previous => b - 1,
+            WarpSource::LastObserved => self.past - 1,
+        };
         let before = instance_stats(&inst[a * n..(a + 1) * n], self.width);
         let now_values = &inst[b * n..(b + 1) * n];
         let now = instance_stats(now_values, self.width);
@@ -563,7 +570,7 @@ pub fn make_batch(
         for k in 0..m.future {
             future.extend(s.future(k).iter().map(|&b| f32::from(b)));
             motion = motion.and_then(|(mut flows, mut weights)| {
-                let (flow, weight) = s.motion_target(k)?;
+                let (flow, weight) = s.motion_target(k, m.warp_from)?;
                 flows.extend(flow);
                 weights.extend(weight);
                 Some((flows, weights))
@@ -775,7 +782,7 @@ mod tests {
             instances: Some(inst),
             ego: None,
         };
-        let (flow, weight) = seq.motion_target(0).unwrap();
+        let (flow, weight) = seq.motion_target(0, WarpSource::Previous).unwrap();
         let n = w * h;
         let at = |x: usize, y: usize| y * w + x;
         for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
@@ -791,14 +798,49 @@ mod tests {
         // Mirrored, the shift's x turns round.
         let mut flipped = seq.clone();
         flipped.flip();
-        let (flow, _) = flipped.motion_target(0).unwrap();
+        let (flow, _) = flipped.motion_target(0, WarpSource::Previous).unwrap();
         let i = at(w - 1 - 5, 3);
         assert_eq!((flow[i], flow[n + i]), (2.0, -1.0));
         let without = SeqData {
             instances: None,
             ..seq
         };
-        assert!(without.motion_target(0).is_none());
+        assert!(without.motion_target(0, WarpSource::Previous).is_none());
+    }
+
+    #[test]
+    fn anchored_motion_targets_are_the_shift_since_the_last_observed_frame() {
+        // 12x8, past 1, future 2: a single pixel moves +1 px in x each step. Step by step the
+        // target is -1 both times; from the last observed frame it is -1, then -2.
+        let (w, h) = (12usize, 8usize);
+        let mut inst = vec![0u16; 3 * w * h];
+        for t in 0..3 {
+            inst[(t * h + 4) * w + 3 + t] = 7;
+        }
+        let seq = SeqData {
+            width: w,
+            height: h,
+            past: 1,
+            frames: 3,
+            masks: vec![0; 3 * DYNAMIC_CHANNELS * w * h],
+            context: None,
+            instances: Some(inst),
+            ego: None,
+        };
+        let at = |x: usize| 4 * w + x;
+        for (k, from, want) in [
+            (0, WarpSource::Previous, -1.0),
+            (1, WarpSource::Previous, -1.0),
+            (0, WarpSource::LastObserved, -1.0),
+            (1, WarpSource::LastObserved, -2.0),
+        ] {
+            let (flow, weight) = seq.motion_target(k, from).unwrap();
+            assert_eq!(
+                (flow[at(4 + k)], weight[at(4 + k)]),
+                (want, 1.0),
+                "{from:?} {k}"
+            );
+        }
     }
 
     /// The person walks a decision's step north (heading +90 degrees), then turns 20 degrees

@@ -21,7 +21,9 @@
 //! * **Mask decoder**: 3x3 conv + ReLU on h3, a 1x1 conv to `(2 + C) r²` channels and a pixel
 //!   shuffle by the stride r back to input resolution (sub-pixel convolution, Shi et al. 2016),
 //!   giving per pixel a backward flow f = (dx, dy) and per pixel and class a fade gate g:
-//!   `p = σ(g) · warp(y_prev, f)`, the frame the step read moved by the flow. This is the one
+//!   `p = σ(g) · warp(y_prev, f)`, the frame the step read moved by the flow (or, with
+//!   `warp_from = "last-observed"`, the last observed frame moved by the displacement since
+//!   then; [`WarpSource`]). This is the one
 //!   place the design is extended: its decoder reads h3 alone, and from the stride-8 grid
 //!   that blurs every shape (an 8x8-pixel cell is bigger than a pedestrian at 64x128). The
 //!   warp keeps shapes sharp at full resolution, as flow-based video predictors do (the
@@ -110,6 +112,9 @@ pub struct ModelConfig {
     /// Where the mask decoder's flow is predicted (see [`FlowResolution`]).
     #[serde(default)]
     pub flow_resolution: FlowResolution,
+    /// Which frame each forecast step's flow warps (see [`WarpSource`]).
+    #[serde(default)]
+    pub warp_from: WarpSource,
     /// Dropout probability on h3 before the decoders, in training and for MC dropout.
     #[serde(default = "d_dropout")]
     pub dropout: f64,
@@ -128,6 +133,26 @@ pub struct ModelConfig {
     /// shield reads the probabilities with its own thresholds.
     #[serde(default = "d_threshold")]
     pub threshold: f64,
+}
+
+/// The frame that forecast step k's flow warps (the step's recurrence reads its own previous
+/// prediction either way: the rollout stays autoregressive).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WarpSource {
+    /// The frame the step read (the previous prediction; the last observed frame at k = 1):
+    /// the flow is one step's motion, and twelve warps chain.
+    #[default]
+    Previous,
+    /// The last observed frame at every step: the flow is the whole displacement since then,
+    /// so a forecast is never a warp of a warp, and its motion target is a thing's centroid
+    /// shift since the last observed frame. Why: per step, a thing's centroid shift is mostly
+    /// noise on these masks (rendered gait, partial occlusion, whole-pixel rounding of a median
+    /// 4-pixel thing). On the fixed-camera validation sequences the best extrapolation of the
+    /// observed centroids (6-frame velocity) lowers the one-step motion loss by only 7 % below
+    /// zero flow, the displacement since the last observed frame by 18 % (README, "Forecast"):
+    /// the part a forecaster can predict grows with the horizon, the noise does not.
+    LastObserved,
 }
 
 /// Resolution of the mask decoder's flow.
@@ -211,6 +236,7 @@ impl Default for ModelConfig {
             kernel: d_kernel(),
             decoder_channels: d_decoder_channels(),
             flow_resolution: FlowResolution::default(),
+            warp_from: WarpSource::default(),
             dropout: d_dropout(),
             mc_samples: d_mc_samples(),
             mc_seed: 0,
@@ -386,6 +412,7 @@ impl ModelConfig {
             mask_decoder,
             confidence_decoder,
             hidden: self.hidden,
+            warp_from: self.warp_from,
         }
     }
 }
@@ -778,6 +805,8 @@ pub struct ForecastNet {
     pub confidence_decoder: Decoder,
     #[module(skip)]
     pub hidden: usize,
+    #[module(skip)]
+    pub warp_from: WarpSource,
 }
 
 /// Dropout on h3 before the decoders.
@@ -941,7 +970,7 @@ impl ForecastNet {
         dropout: &DecoderDropout,
         teacher: Option<&Teacher>,
     ) -> Rollout {
-        let mut y = last;
+        let mut y = last.clone();
         let mut masks = Vec::with_capacity(steps);
         let mut confidence = Vec::with_capacity(steps);
         let mut variance = Vec::with_capacity(steps);
@@ -960,13 +989,17 @@ impl ForecastNet {
             }
             states = self.step(x, states);
             let h3 = states.last().expect("at least one layer").clone();
+            let source = match self.warp_from {
+                WarpSource::Previous => y.clone(),
+                WarpSource::LastObserved => last.clone(),
+            };
             let (p, c) = match dropout {
                 DecoderDropout::Off | DecoderDropout::Single(_) => {
                     let hd = match dropout {
                         DecoderDropout::Single(m) => h3 * m[k].clone(),
                         _ => h3,
                     };
-                    let (p, flow) = self.mask_decoder.masks_and_flow(hd.clone(), y.clone());
+                    let (p, flow) = self.mask_decoder.masks_and_flow(hd.clone(), source);
                     flows.push(flow);
                     // The calibration loss trains the confidence head only (see `loss`): its
                     // input is detached, so it cannot pull the shared recurrence away from the
@@ -977,18 +1010,17 @@ impl ForecastNet {
                 DecoderDropout::Mc(m) => {
                     let [b, hid, gh, gw] = h3.dims();
                     let [n, _, _, _] = m[k].dims();
-                    let [_, ch, hh, ww] = y.dims();
+                    let [_, ch, hh, ww] = source.dims();
                     let hb =
                         h3.unsqueeze_dim::<5>(1)
                             .repeat_dim(1, n)
                             .reshape([b * n, hid, gh, gw])
                             * m[k].clone().repeat_dim(0, b);
-                    let yb = y.clone().unsqueeze_dim::<5>(1).repeat_dim(1, n).reshape([
-                        b * n,
-                        ch,
-                        hh,
-                        ww,
-                    ]);
+                    let yb =
+                        source
+                            .unsqueeze_dim::<5>(1)
+                            .repeat_dim(1, n)
+                            .reshape([b * n, ch, hh, ww]);
                     let p = self
                         .mask_decoder
                         .forward(hb.clone(), Some(yb))
@@ -1170,6 +1202,61 @@ mod tests {
                     .collect();
                 let want: Vec<bool> = data(last.clone()).iter().map(|&p| p > 0.5).collect();
                 assert_eq!(moved, want, "{flow_resolution:?} step {k}");
+            }
+        }
+    }
+
+    /// A decoder whose flow is one pixel rightward everywhere: chained, step 2 is two pixels
+    /// on; warped from the last observed frame, every step is that frame moved by the flow.
+    #[test]
+    fn each_warp_source_moves_its_own_frame() {
+        let d = Device::flex();
+        let _rng = crate::rng_test_lock();
+        for (warp_from, step2_shift) in [(WarpSource::Previous, 2), (WarpSource::LastObserved, 1)] {
+            let cfg = ModelConfig {
+                warp_from,
+                ..ModelConfig::tiny()
+            };
+            let mut net = cfg.init(&d);
+            let r = cfg.stride();
+            let bias = net.mask_decoder.out.bias.as_ref().expect("bias").val();
+            let mut b = bias
+                .into_data()
+                .convert::<f32>()
+                .into_vec::<f32>()
+                .expect("float data");
+            // Backward flow dx = -1 px (rows 0..r² of the sub-pixel output are dx).
+            b[..r * r].iter_mut().for_each(|v| *v = -1.0 / r as f32);
+            let n = b.len();
+            net.mask_decoder.out.bias = Some(Param::from_tensor(Tensor::from_data(
+                TensorData::new(b, [n]),
+                &d,
+            )));
+            let (w, h) = (cfg.width, cfg.height);
+            let mut last = vec![0.0f32; DYNAMIC_CHANNELS * w * h];
+            for y in 5..9 {
+                for x in 10..14 {
+                    last[y * w + x] = 1.0;
+                }
+            }
+            let states = net.encode(Tensor::<5>::zeros(
+                [1, cfg.past - 1, cfg.in_channels(), h, w],
+                &d,
+            ));
+            let last_t = Tensor::<4>::from_data(
+                TensorData::new(last.clone(), [1, DYNAMIC_CHANNELS, h, w]),
+                &d,
+            );
+            let out = net.rollout(states, last_t, None, 2, &DecoderDropout::Off, None);
+            for (k, shift) in [(0, 1), (1, step2_shift)] {
+                let got: Vec<bool> = data(out.masks[k].clone())
+                    .iter()
+                    .map(|&p| p > 0.5)
+                    .collect();
+                let want: Vec<bool> = (0..last.len())
+                    .map(|i| i % w >= shift && last[i - shift] > 0.5)
+                    .collect();
+                assert_eq!(got, want, "{warp_from:?} step {}", k + 1);
             }
         }
     }
