@@ -314,7 +314,15 @@ impl ActorCritic {
         Heads {
             logits: self.actor.forward(obs.clone()),
             value: self.critic.forward(obs.clone()).reshape([b]),
-            cost_value: with_cost.then(|| self.cost_critic.forward(obs).reshape([b])),
+            // The cost critic reads the shared features detached: its targets are undiscounted
+            // episode costs in the hundreds (`ppo.cost_gamma`), so its loss would rewrite the
+            // features the actor reads. Measured: fine-tuning the raster PPO policy with
+            // PPO-Lagrangian, the untrained cost critic's first update moved the policy by a
+            // KL of 0.42 and success fell from 70-80 % to 0-50 % within ten updates
+            // (results/policy-runs/raster-ppo-lag-shared-cost). OmniSafe keeps the cost critic
+            // a separate network for the same reason; the vector state's critics are
+            // separate MLPs, so there this changes nothing.
+            cost_value: with_cost.then(|| self.cost_critic.forward(obs.detach()).reshape([b])),
         }
     }
 }
@@ -365,6 +373,38 @@ mod tests {
         let out = |n: &ActorCritic| n.forward(x.clone(), false).logits.into_data();
         assert_eq!(out(&make(1)), out(&make(1)));
         assert_ne!(out(&make(1)), out(&make(2)));
+    }
+
+    /// The cost critic's loss trains the cost head alone; the reward critic's also reaches the
+    /// shared raster features (as in PPO, where the trunk learnt with it).
+    #[test]
+    fn only_the_reward_critic_trains_the_shared_features() {
+        use crate::raster::RASTER_OBS_DIM;
+        let device = Device::flex().autodiff();
+        let config = NetConfig {
+            raster: Some(RasterNetConfig::default()),
+            ..NetConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let net = ActorCritic::new(RASTER_OBS_DIM, 4, &config, &mut rng, &device);
+        let obs: Vec<f32> = (0..2 * RASTER_OBS_DIM)
+            .map(|i| ((i * 7) % 11) as f32 / 11.0)
+            .collect();
+        let x = Tensor::<2>::from_data(TensorData::new(obs, [2, RASTER_OBS_DIM]), &device);
+        let encoder = net.raster.as_ref().expect("a raster network");
+        let grad_sum = |grad: Option<Tensor<2>>| grad.map(|g| g.abs().sum().into_scalar::<f32>());
+        let cost = net.forward(x.clone(), true).cost_value.expect("asked for");
+        let grads = cost.sum().backward();
+        let head = grad_sum(net.cost_critic.layers[0].weight.val().grad(&grads));
+        assert!(head.is_some_and(|g| g > 0.0), "the cost head did not learn");
+        let features = grad_sum(encoder.linear.weight.val().grad(&grads));
+        assert!(
+            features.is_none_or(|g| g == 0.0),
+            "the cost critic reached the shared features"
+        );
+        let grads = net.forward(x, false).value.sum().backward();
+        let feature_grad = grad_sum(encoder.linear.weight.val().grad(&grads));
+        assert!(feature_grad.is_some_and(|g| g > 0.0));
     }
 
     /// The multi-input network reads both parts of `[vector | raster]`: changing either
