@@ -1223,7 +1223,7 @@ mod tests {
             let mut b = bias
                 .into_data()
                 .convert::<f32>()
-                .into_vec::<f32>()
+                .try_into_vec::<f32>()
                 .expect("float data");
             // Backward flow dx = -1 px (rows 0..r² of the sub-pixel output are dx).
             b[..r * r].iter_mut().for_each(|v| *v = -1.0 / r as f32);
