@@ -12,11 +12,14 @@ cd "$(dirname "$0")/.."
 WAYGUARD=${WAYGUARD:-target/release/wayguard}
 RUNS=${RUNS:-$HOME/.cache/wayguard/runs}
 ABLATION_EPISODES=${ABLATION_EPISODES:-100}
+# Raster decisions render the simulator's futures (about 10x dearer), hence fewer episodes.
+RASTER_EPISODES=${RASTER_EPISODES:-50}
 POLICY_EPISODES=${POLICY_EPISODES:-300}
 LEARNED_EPISODES=${LEARNED_EPISODES:-6}
 mkdir -p results
 for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
-    policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099; do
+    policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099 \
+    policy-raster-ppo-lag policy-raster-ppo-shield policy-raster-ppo-lag-shield; do
     [ -d "$RUNS/$run" ] || continue
     "$WAYGUARD" plot "$RUNS/$run" > /dev/null
     mkdir -p "results/policy-runs/$run"
@@ -32,6 +35,16 @@ done
     --policy ppo-lag+shield="$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --policy cpo="$RUNS/policy-cpo/policy.safetensors" \
     --out results/ablation.md
+# The multi-input (raster) policies: PPO from scratch (models/policy-raster-ppo, update 220),
+# and the PPO-Lagrangian, PPO + shield and PPO-Lagrangian + shield fine-tunes trained from it
+# (README: training recipe).
+"$WAYGUARD" eval ablation --scenario mixed --episodes "$RASTER_EPISODES" --seed 1 \
+    --policy heuristic=heuristic \
+    --policy raster-ppo=models/policy-raster-ppo/policy.safetensors \
+    --policy raster-ppo-lag="$RUNS/policy-raster-ppo-lag/policy.safetensors" \
+    --policy raster-ppo+shield="$RUNS/policy-raster-ppo-shield/policy.safetensors" \
+    --policy raster-ppo-lag+shield="$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
+    --out results/ablation-raster.md
 "$WAYGUARD" eval policy --model "$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship models/policy --manifest-from "$RUNS/policy-ppo-lag-shield" \

@@ -757,6 +757,22 @@ mod tests {
         d
     }
 
+    /// A sequence of `past` observed frames whose only content is `instances` (the frames of
+    /// w x h instance values, observed then future), with empty masks.
+    fn instances_only(w: usize, h: usize, past: usize, instances: Vec<u16>) -> SeqData {
+        let frames = instances.len() / (w * h);
+        SeqData {
+            width: w,
+            height: h,
+            past,
+            frames,
+            masks: vec![0; frames * DYNAMIC_CHANNELS * w * h],
+            context: None,
+            instances: Some(instances),
+            ego: None,
+        }
+    }
+
     #[test]
     fn motion_targets_are_each_things_centroid_shift() {
         // 12x8, two frames (past 1, future 1): thing 7 (2x2) moves by (+2, +1), thing 9 (1x1)
@@ -772,16 +788,7 @@ mod tests {
         put(1, 9, 5, 9);
         put(0, 0, 4, 5);
         put(1, 1, 4, 5);
-        let seq = SeqData {
-            width: w,
-            height: h,
-            past: 1,
-            frames: 2,
-            masks: vec![0; 2 * DYNAMIC_CHANNELS * w * h],
-            context: None,
-            instances: Some(inst),
-            ego: None,
-        };
+        let seq = instances_only(w, h, 1, inst);
         let (flow, weight) = seq.motion_target(0, WarpSource::Previous).unwrap();
         let n = w * h;
         let at = |x: usize, y: usize| y * w + x;
@@ -817,16 +824,7 @@ mod tests {
         for t in 0..3 {
             inst[(t * h + 4) * w + 3 + t] = 7;
         }
-        let seq = SeqData {
-            width: w,
-            height: h,
-            past: 1,
-            frames: 3,
-            masks: vec![0; 3 * DYNAMIC_CHANNELS * w * h],
-            context: None,
-            instances: Some(inst),
-            ego: None,
-        };
+        let seq = instances_only(w, h, 1, inst);
         let at = |x: usize| 4 * w + x;
         for (k, from, want) in [
             (0, WarpSource::Previous, -1.0),

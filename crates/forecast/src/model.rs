@@ -149,7 +149,7 @@ pub enum WarpSource {
     /// shift since the last observed frame. Why: per step, a thing's centroid shift is mostly
     /// noise on these masks (rendered gait, partial occlusion, whole-pixel rounding of a median
     /// 4-pixel thing). On the fixed-camera validation sequences the best extrapolation of the
-    /// observed centroids (6-frame velocity) lowers the one-step motion loss by only 7 % below
+    /// observed centroids (6-frame velocity) lowers the one-step motion loss by only 8 % below
     /// zero flow, the displacement since the last observed frame by 18 % (README, "Forecast"):
     /// the part a forecaster can predict grows with the horizon, the noise does not.
     LastObserved,
