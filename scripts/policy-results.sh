@@ -45,6 +45,10 @@ done
     --policy raster-ppo+shield="$RUNS/policy-raster-ppo-shield/policy.safetensors" \
     --policy raster-ppo-lag+shield="$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
     --out results/ablation-raster.md
+"$WAYGUARD" eval policy --model "$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
+    --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
+    --ship "$RUNS/policy-raster-ppo-lag-shield/f16" \
+    --out results/policy-raster-privileged.md
 "$WAYGUARD" eval policy --model "$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship models/policy --manifest-from "$RUNS/policy-ppo-lag-shield" \
