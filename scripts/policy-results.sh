@@ -49,6 +49,9 @@ done
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship "$RUNS/policy-raster-ppo-lag-shield/f16" \
     --out results/policy-raster-privileged.md
+"$WAYGUARD" eval policy --model "$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
+    --episodes "$LEARNED_EPISODES" --seed 1 --obs learned --shield pipeline \
+    --out results/policy-raster-learned.md
 "$WAYGUARD" eval policy --model "$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship models/policy --manifest-from "$RUNS/policy-ppo-lag-shield" \
