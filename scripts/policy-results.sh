@@ -45,6 +45,9 @@ done
     --policy raster-ppo+shield="$RUNS/policy-raster-ppo-shield/policy.safetensors" \
     --policy raster-ppo-lag+shield="$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
     --out results/ablation-raster.md
+"$WAYGUARD" eval policy --model "$RUNS/policy-raster-ppo-lag/policy.safetensors" \
+    --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
+    --out results/policy-raster-lag-privileged.md
 "$WAYGUARD" eval policy --model "$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship "$RUNS/policy-raster-ppo-lag-shield/f16" \
