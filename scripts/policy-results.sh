@@ -16,6 +16,7 @@ ABLATION_EPISODES=${ABLATION_EPISODES:-100}
 RASTER_EPISODES=${RASTER_EPISODES:-50}
 POLICY_EPISODES=${POLICY_EPISODES:-300}
 LEARNED_EPISODES=${LEARNED_EPISODES:-6}
+COMPARE_EPISODES=${COMPARE_EPISODES:-20}
 mkdir -p results
 for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
     policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099 \
@@ -52,8 +53,13 @@ done
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship "$RUNS/policy-raster-ppo-lag-shield/f16" \
     --out results/policy-raster-privileged.md
+# The vector and raster PPO-Lagrangian + shield on learned observations, side by side (ONNX
+# Runtime: `pip install onnxruntime`; about 11 decisions/s, flex about 3).
+"$WAYGUARD" eval policy --model models/policy/policy.safetensors \
+    --episodes "$COMPARE_EPISODES" --seed 1 --obs learned --shield pipeline --runtime onnx \
+    --out results/policy-vector-learned.md
 "$WAYGUARD" eval policy --model "$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
-    --episodes "$LEARNED_EPISODES" --seed 1 --obs learned --shield pipeline \
+    --episodes "$COMPARE_EPISODES" --seed 1 --obs learned --shield pipeline --runtime onnx \
     --out results/policy-raster-learned.md
 "$WAYGUARD" eval policy --model "$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
