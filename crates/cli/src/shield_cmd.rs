@@ -141,6 +141,20 @@ fn explain_log(args: ExplainArgs, json: bool) -> Result<()> {
         println!("  interventions, {:<13}{:>8}", stage.name(), n);
     }
     println!("  evade flags                 {:>8}", e.evade);
+    if e.contacts > 0 {
+        println!(
+            "  contacts                    {:>8}  ({} after an override)",
+            e.contacts, e.contacts_after_override
+        );
+        for (kind, n) in &e.contacts_by_kind {
+            println!("    with {kind:<22}{n:>8}");
+        }
+        for (action, n) in &e.contacts_by_executed {
+            if *n > 0 {
+                println!("    executing {:<17}{n:>8}", action.name());
+            }
+        }
+    }
     if !e.top_reasons.is_empty() {
         println!("  top override reasons:");
         for (reason, n) in &e.top_reasons {

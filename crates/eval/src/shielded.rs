@@ -12,15 +12,17 @@ use crate::rollout::{
 use crate::stats::{Spread, spread};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::time::Instant;
-use wayguard_shield::audit::AuditRecord;
+use wayguard_shield::audit::{AuditContact, AuditRecord};
 use wayguard_shield::{DecisionInput, Shield, ShieldConfig, ShieldError, Stage};
 use wayguard_sim::episode::EpisodeStats;
 use wayguard_sim::futures::ground_truth;
-use wayguard_sim::math::wrap_angle;
+use wayguard_sim::math::{Vec2, wrap_angle};
 use wayguard_sim::policy::{EgoPolicy, baseline};
 use wayguard_sim::render::RendererCache;
 use wayguard_sim::render::shade::Appearance;
+use wayguard_sim::world::{ContactTarget, World};
 use wayguard_sim::{EgoParams, Env, Pose, Scenario, SimError, derive_seed};
 
 pub use wayguard_shield::oracle::{
@@ -147,23 +149,42 @@ pub fn run_shielded_episode(
             motion,
         })?;
         counts.add(&decision);
-        if let Some((episode, lines)) = &mut audit {
-            lines.push(
+        let record = audit.is_some().then(|| {
+            (
                 AuditRecord {
                     scenario: env.config().name.clone(),
-                    episode: *episode,
+                    episode: 0,
                     step: env.stats().steps,
                     // The clock sums 50 ms ticks; microseconds are all a reader needs.
                     time_s: (world.time * 1e6).round() / 1e6,
                     ego: world.ego,
                     decision: decision.clone(),
-                }
-                .to_line(),
-            );
-        }
+                    contacts: Vec::new(),
+                },
+                road_users_near(world),
+            )
+        });
         policy.executed(decision.executed);
         let step = env.step(decision.executed);
         log.record(decision.executed, step.cost, policy_s);
+        if let (Some((episode, lines)), Some((mut record, near))) = (&mut audit, record) {
+            record.episode = *episode;
+            record.contacts = step
+                .info
+                .collisions
+                .iter()
+                .map(|c| AuditContact {
+                    target: c.target,
+                    relative: contact_position(
+                        env.world().expect("stepped"),
+                        record.ego,
+                        &near,
+                        &c.target,
+                    ),
+                })
+                .collect();
+            lines.push(record.to_line());
+        }
         obs = step.obs;
         if step.terminated || step.truncated {
             return Ok(ShieldedEpisode {
@@ -173,6 +194,59 @@ pub fn run_shielded_episode(
             });
         }
     }
+}
+
+/// Where a thing the person touched was when the decision was taken (the person at `ego`),
+/// in the person's frame: a walker's or vehicle's centre (from `near`, taken then), the
+/// nearest point of a parked vehicle's or static thing's outline (which do not move).
+fn contact_position(
+    world: &World,
+    ego: Pose,
+    near: &HashMap<(bool, u32), Vec2>,
+    target: &ContactTarget,
+) -> Option<Vec2> {
+    let nearest = |distance: &dyn Fn(Vec2) -> f64| {
+        // Outlines are convex pieces whose distance grows at unit rate away from them: the
+        // nearest point is the ego's position less the distance along its gradient.
+        let h = 1e-4;
+        let d = distance(ego.pos);
+        let grad = Vec2::new(
+            distance(ego.pos + Vec2::new(h, 0.0)) - distance(ego.pos - Vec2::new(h, 0.0)),
+            distance(ego.pos + Vec2::new(0.0, h)) - distance(ego.pos - Vec2::new(0.0, h)),
+        ) * (0.5 / h);
+        let p = ego.pos - grad.normalized() * d;
+        (p - ego.pos).in_frame(ego.heading)
+    };
+    match *target {
+        ContactTarget::Vehicle { id, .. } => near.get(&(true, id)).copied(),
+        ContactTarget::Walker { id } => near.get(&(false, id)).copied(),
+        ContactTarget::Parked { index } => {
+            let footprint = world.traffic.parked.get(index as usize)?.footprint;
+            Some(nearest(&|p| footprint.distance(p)))
+        }
+        ContactTarget::Static { index, .. } => {
+            let shape = &world.town.obstacles.get(index as usize)?.shape;
+            Some(nearest(&|p| shape.distance(p)))
+        }
+    }
+}
+
+/// Where the walkers and vehicles near the person are, in the person's frame, keyed by
+/// (is a vehicle, id). One decision walks well under 2 m, and a vehicle covers at most ~4 m
+/// in it, so nothing farther can be touched before the next.
+fn road_users_near(world: &World) -> HashMap<(bool, u32), Vec2> {
+    let ego = world.ego;
+    let rel = |p: Vec2| (p - ego.pos).in_frame(ego.heading);
+    let mut near = HashMap::new();
+    world.crowd.for_each_near(ego.pos, 3.0, |_, w| {
+        near.insert((false, w.id), rel(w.pos));
+    });
+    for v in &world.traffic.vehicles {
+        if v.pos.distance(ego.pos) < 20.0 {
+            near.insert((true, v.id), rel(v.pos));
+        }
+    }
+    near
 }
 
 fn ego_params(scenario: &Scenario) -> EgoParams {

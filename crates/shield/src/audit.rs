@@ -14,6 +14,8 @@ use crate::decide::{Decision, Stage};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::BufRead;
+use wayguard_sim::math::Vec2;
+use wayguard_sim::world::ContactTarget;
 use wayguard_sim::{Action, Pose};
 
 /// One line of the audit log.
@@ -26,6 +28,32 @@ pub struct AuditRecord {
     /// Where the person stood and faced (world frame), for replaying the scene.
     pub ego: Pose,
     pub decision: Decision,
+    /// What the person touched in the step this decision led to.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub contacts: Vec<AuditContact>,
+}
+
+/// Something the person touched while executing a decision, so that a collision can be traced
+/// to the decision that walked into it and to where the other party was at that moment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AuditContact {
+    pub target: ContactTarget,
+    /// Where the other party was in the person's frame (x forward, y left) when the decision
+    /// was taken: a walker's or vehicle's centre, the nearest point of a parked vehicle's or a
+    /// static thing's outline; `None` if it was not found (a vehicle that came from far).
+    pub relative: Option<Vec2>,
+}
+
+impl AuditContact {
+    /// The kind of thing touched, as `explain` groups them.
+    pub fn kind(&self) -> &'static str {
+        match self.target {
+            ContactTarget::Vehicle { .. } => "vehicle",
+            ContactTarget::Walker { .. } => "walker",
+            ContactTarget::Parked { .. } => "parked vehicle",
+            ContactTarget::Static { .. } => "static obstacle",
+        }
+    }
 }
 
 impl AuditRecord {
@@ -58,6 +86,13 @@ pub struct Explanation {
     pub evade: usize,
     /// The most frequent reasons of overrides, numbers replaced by `#`, with their counts.
     pub top_reasons: Vec<(String, usize)>,
+    /// Contacts (collisions) logged with the decisions that led to them.
+    pub contacts: usize,
+    pub contacts_by_kind: Vec<(String, usize)>,
+    /// Contacts by the executed action that led to them.
+    pub contacts_by_executed: Vec<(Action, usize)>,
+    /// Contacts in a step whose action the shield had chosen instead of the policy's.
+    pub contacts_after_override: usize,
 }
 
 /// A reason with its numbers replaced by `#`, so that equal explanations group together.
@@ -90,6 +125,9 @@ pub fn explain(log: impl BufRead, top: usize) -> Result<Explanation, ShieldError
     let mut by_stage: BTreeMap<usize, usize> = BTreeMap::new();
     let mut by_action = [(0usize, 0usize); 4];
     let mut reasons: BTreeMap<String, usize> = BTreeMap::new();
+    let mut contacts_by_kind: BTreeMap<String, usize> = BTreeMap::new();
+    let mut contacts_by_executed = [0usize; 4];
+    let mut contacts_after_override = 0usize;
     for (i, line) in log.lines().enumerate() {
         let line = line.map_err(|e| ShieldError::AuditLine {
             line: i + 1,
@@ -129,6 +167,13 @@ pub fn explain(log: impl BufRead, top: usize) -> Result<Explanation, ShieldError
         if d.evade.is_some() {
             evade += 1;
         }
+        for c in &r.contacts {
+            *contacts_by_kind.entry(c.kind().to_string()).or_default() += 1;
+            contacts_by_executed[d.executed.index()] += 1;
+            if d.overridden {
+                contacts_after_override += 1;
+            }
+        }
     }
     let n = decisions.max(1) as f64;
     let mut top_reasons: Vec<(String, usize)> = reasons.into_iter().collect();
@@ -156,6 +201,13 @@ pub fn explain(log: impl BufRead, top: usize) -> Result<Explanation, ShieldError
             .collect(),
         evade,
         top_reasons,
+        contacts: contacts_by_kind.values().sum(),
+        contacts_by_kind: contacts_by_kind.into_iter().collect(),
+        contacts_by_executed: Action::ALL
+            .iter()
+            .map(|a| (*a, contacts_by_executed[a.index()]))
+            .collect(),
+        contacts_after_override,
     })
 }
 
@@ -170,6 +222,60 @@ mod tests {
                 "FORWARD blocked: vehicle predicted in path in 1.25 s (risk 1.00); STOP instead"
             ),
             "FORWARD blocked: vehicle predicted in path in # s (risk #); STOP instead"
+        );
+    }
+
+    #[test]
+    fn contacts_are_counted_with_the_decisions_that_led_to_them() {
+        use crate::testkit::{Scene, ego, mount};
+        use crate::{DecisionInput, ShieldConfig, ShieldState};
+        let scene = Scene::new(mount(64, 32, -5.0), 2);
+        let (forecast, statics) = (scene.forecast(), scene.statics());
+        let (decision, _) = crate::decide::decide(
+            &ShieldConfig::preset("tuned").unwrap(),
+            &ShieldState::default(),
+            &DecisionInput {
+                logits: [1.0, 0.0, 0.0, 0.0],
+                forecast: &forecast,
+                scene: &statics,
+                camera: scene.mount,
+                ego: ego(),
+                uniform: None,
+                motion: None,
+            },
+        )
+        .unwrap();
+        let record = |contacts| AuditRecord {
+            scenario: "mixed".into(),
+            episode: 3,
+            step: 7,
+            time_s: 1.75,
+            ego: Pose {
+                pos: Vec2::ZERO,
+                heading: 0.0,
+            },
+            decision: decision.clone(),
+            contacts,
+        };
+        let walker = AuditContact {
+            target: ContactTarget::Walker { id: 12 },
+            relative: Some(Vec2::new(0.6, 0.1)),
+        };
+        let quiet = record(Vec::new()).to_line();
+        assert!(
+            !quiet.contains("contacts"),
+            "no contacts, no field: {quiet}"
+        );
+        let log = format!("{quiet}\n{}\n", record(vec![walker]).to_line());
+        let e = explain(log.as_bytes(), 5).unwrap();
+        assert_eq!(
+            (e.decisions, e.contacts, e.contacts_after_override),
+            (2, 1, 0)
+        );
+        assert_eq!(e.contacts_by_kind, vec![("walker".to_string(), 1)]);
+        assert_eq!(
+            e.contacts_by_executed[Action::Forward.index()],
+            (Action::Forward, 1)
         );
     }
 

@@ -57,6 +57,7 @@ pub struct Thresholds {
 pub struct FootprintConfig {
     pub d_safe_m: f64,
     pub person_clearance_m: f64,
+    pub person_horizon_steps: usize,
     pub static_margin_m: f64,
     pub time_window_steps: usize,
     pub samples_per_step: usize,
@@ -70,6 +71,7 @@ pub struct FieldConfig {
     pub forward_m: f64,
     pub half_width_m: f64,
     pub obstacle_memory_m: f64,
+    pub person_radius_m: f64,
 }
 
 impl ShieldConfig {
@@ -166,6 +168,11 @@ impl ShieldConfig {
             || format!("must lie in 1..=64, got {}", f.samples_per_step),
         )?;
         check(
+            (1..=64).contains(&f.person_horizon_steps),
+            "footprint.person_horizon_steps",
+            || format!("must lie in 1..=64, got {}", f.person_horizon_steps),
+        )?;
+        check(
             f.time_window_steps <= 64,
             "footprint.time_window_steps",
             || format!("must be at most 64, got {}", f.time_window_steps),
@@ -180,6 +187,11 @@ impl ShieldConfig {
         positive(g.forward_m, "field.forward_m")?;
         positive(g.half_width_m, "field.half_width_m")?;
         non_negative(g.obstacle_memory_m, "field.obstacle_memory_m")?;
+        check(
+            0.0 < g.person_radius_m && g.person_radius_m <= 1.0,
+            "field.person_radius_m",
+            || format!("must lie in (0, 1] m, got {}", g.person_radius_m),
+        )?;
         let cells = ((g.back_m + g.forward_m) / g.cell_m) * (2.0 * g.half_width_m / g.cell_m);
         check(cells <= 4.0e6, "field", || {
             format!("{cells:.0} cells is more than 4 million; use larger cells or a smaller field")

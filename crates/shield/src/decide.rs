@@ -594,10 +594,14 @@ mod tests {
     #[test]
     fn collision_stage_blocks_a_predicted_person_in_the_step_path() {
         // A person 2.8 m ahead at step 7 (2 s) is where FORWARD, kept up, takes the person
-        // then (1.4 m/s); no turn comes near.
-        let cfg = config();
+        // then (1.4 m/s); no turn comes near. Against people a kept-up move counts over
+        // `person_horizon_steps` (4: 1 s) only, so this blocks only with the whole horizon.
         let mut scene = Scene::new(mount(128, 64, -5.0), 12);
         scene.person_at(7, Vec2::new(2.8, 0.0), 0.3, 0.9);
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.executed, Action::Forward, "2 s away: {}", d.reason);
+        let mut cfg = config();
+        cfg.footprint.person_horizon_steps = 12;
         let (d, _) = run(&cfg, &ShieldState::default(), &scene, FORWARD);
         assert_eq!(d.stage, Some(Stage::Collision), "{}", d.reason);
         assert!(d.masked_by[1].is_none() && d.masked_by[2].is_none());
@@ -615,6 +619,48 @@ mod tests {
             d.reason
         );
         assert!(d.evade.is_none(), "people do not raise evade");
+    }
+
+    #[test]
+    fn a_person_standing_in_the_blind_zone_blocks_the_step_into_them() {
+        // 1.2 m ahead, standing through the horizon: seen only from above the knees, their
+        // lowest pixels on the bottom row's 2.6 m line. Placed by their width, the step
+        // that would walk into them (and the hold that keeps walking) is blocked; a turn to
+        // the side passes them.
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        for k in 0..12 {
+            scene.person_standing_at(k, Vec2::new(1.2, 0.0), 0.25, 1.7);
+        }
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.stage, Some(Stage::Collision), "{}", d.reason);
+        assert!(d.masked_by[0].is_some(), "{}", d.reason);
+        assert_ne!(d.executed, Action::Forward);
+        let r = &d.risks_per_action[0];
+        assert_eq!(r.dynamic_class, Some(crate::DangerClass::Person));
+        assert!(
+            r.dynamic_step.unwrap() <= 2,
+            "met within half a second: {r:?}"
+        );
+        assert!(
+            d.masked_by[1].is_none() || d.masked_by[2].is_none(),
+            "{}",
+            d.reason
+        );
+    }
+
+    #[test]
+    fn people_give_way_to_a_person_who_stands() {
+        // Someone arrives from 1 s on 0.7 m to the front right and stays: where LEFT ends and
+        // the person then stands is within reach of them, but people give way to a person
+        // who stands; the turn itself moves away from them and is allowed. FORWARD, which
+        // walks towards them, is not.
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        for k in 4..12 {
+            scene.person_standing_at(k, Vec2::from_angle(-30f64.to_radians()) * 0.7, 0.25, 1.7);
+        }
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, LEFT);
+        assert_eq!(d.executed, Action::Left, "{}", d.reason);
+        assert!(d.masked_by[0].is_some(), "{}", d.reason);
     }
 
     #[test]

@@ -41,7 +41,7 @@ use crate::config::FieldConfig;
 use crate::forecast::{DangerClass, DangerForecast, StaticMasks};
 use serde::{Deserialize, Serialize};
 use wayguard_sim::Pose;
-use wayguard_sim::math::{Vec2, Vec3, cos, sin, wrap_angle};
+use wayguard_sim::math::{PI, Vec2, Vec3, cos, sin, wrap_angle};
 use wayguard_sim::render::camera::{Camera, CameraPose, Intrinsics};
 
 /// The head camera in the person's frame.
@@ -160,6 +160,24 @@ impl GroundProjector {
         self.camera
             .project(Vec3::from_xy(p, 0.0))
             .map(|(u, v, _)| (u, v))
+    }
+
+    /// Bearing in the ground plane (counter-clockwise from the walking direction) of the ray
+    /// through pixel coordinates (u, v).
+    fn azimuth(&self, u: f64, v: f64) -> f64 {
+        let ray = self.ray(u, v);
+        ray.y.atan2(ray.x)
+    }
+
+    /// Direction of the ray through pixel coordinates (u, v), from the optical centre
+    /// (`camera_height` above the point under the camera).
+    pub(crate) fn ray(&self, u: f64, v: f64) -> Vec3 {
+        self.camera.ray(u, v)
+    }
+
+    #[cfg(test)]
+    pub(crate) fn camera_height(&self) -> f64 {
+        self.camera.pose.position.z
     }
 
     /// For a ground point below the image: the bottom-row column whose ground ray (from the
@@ -426,6 +444,62 @@ fn moving_bottom_columns(forecast: &dyn DangerForecast, w: usize, h: usize, k: u
     moving
 }
 
+/// For each bottom-row column at step `k` whose pixel shows a person: the distance from the
+/// point under the camera at which, along that column's ground ray, the person's near side
+/// may begin.
+///
+/// A person nearer than where the bottom row meets the ground (about 2.6 m) shows only from
+/// above their feet, so plain projection places them behind that line, a metre or more
+/// behind where they stand. Their apparent width gives their distance instead: an upright
+/// body of radius r seen across an azimuth of 2a has its axis r / sin a away and its near
+/// side r / sin a - r (exact for the simulator's cylinders, as the monocular size cue is for
+/// any body of known width). The run of person pixels along the bottom row is widened by half
+/// a pixel each side (the silhouette's edges lie between the sampled pixel centres) and r is
+/// the narrowest body assumed (`person_radius_m`), so the estimate errs near; people side by
+/// side make one wider run and are placed nearer still. A run cut off by the image's side
+/// edge shows only part of the body, taken to be at least half of it (its centre in view); a
+/// body beside the person whose centre is out of view is not seen as near. Continuing such
+/// runs to the person instead (as for vehicles) put a person into every move's footprint
+/// whenever anyone stood at the bottom corners of the image, up to 2.6 m away: the shielded
+/// raster policy was left standing in 72 % of its decisions (success 32 % -> 4 % in 50
+/// episodes of `mixed`).
+fn cut_off_people(
+    forecast: &dyn DangerForecast,
+    projector: &GroundProjector,
+    k: usize,
+    person_radius_m: f64,
+) -> Vec<Option<f64>> {
+    let intrinsics = projector.intrinsics();
+    let (w, h) = (intrinsics.width, intrinsics.height);
+    let row = &forecast.mask(k, DangerClass::Person)[(h - 1) * w..];
+    let v = h as f64 - 0.5;
+    let mut near = vec![None; w];
+    let mut u = 0;
+    while u < w {
+        if row[u] < 0.5 {
+            u += 1;
+            continue;
+        }
+        let start = u;
+        while u < w && row[u] >= 0.5 {
+            u += 1;
+        }
+        let (left, right) = (start as f64 - 0.5, u as f64 + 0.5);
+        let width = wrap_angle(projector.azimuth(left, v) - projector.azimuth(right, v)).abs();
+        // A body cut off by the side edge shows part of its width; taken as at least half (its
+        // centre in view), the whole run is its half width.
+        let half = if start == 0 || u == w {
+            width
+        } else {
+            0.5 * width
+        };
+        let axis = person_radius_m / sin(half.clamp(1e-6, PI / 2.0));
+        let nearest = (axis - person_radius_m).max(0.0);
+        near[start..u].fill(Some(nearest));
+    }
+    near
+}
+
 impl DangerField {
     /// Projects the forecast and the static masks (already checked against the camera's
     /// image size) onto the ground; static cells the camera does not see now take the
@@ -557,7 +631,15 @@ impl DangerField {
             let conf = forecast.confidence(s);
             let base = s * n;
             let moving = moving_bottom_columns(forecast, w, h, s);
+            let people = cut_off_people(forecast, projector, s, cfg.person_radius_m);
             for &(c, px) in &vehicle_cells {
+                // A person cut off by the bottom edge: from where their width places them.
+                if seen[c] == Seen::BelowImage
+                    && people[px % w].is_some_and(|d| grid.centre(c).norm() >= d)
+                {
+                    person[base + c] = mp[px] * conf[px];
+                    confidence[base + c] = conf[px];
+                }
                 if seen[c] == Seen::BelowImage && !moving[px % w] {
                     continue;
                 }
@@ -689,6 +771,65 @@ mod tests {
         let mut m = mount();
         m.pitch_rad = 2.0;
         assert!(GroundProjector::new(&m).is_err());
+    }
+
+    /// The field of one person standing at `c` (radius 0.25 m, 1.7 m tall), at step 0.
+    fn field_with_person_at(c: Vec2) -> DangerField {
+        let mut scene = crate::testkit::Scene::new(mount(), 1);
+        scene.person_standing_at(0, c, 0.25, 1.7);
+        let proj = GroundProjector::new(&scene.mount).unwrap();
+        let cfg = ShieldConfig::preset("tuned").unwrap().field;
+        DangerField::build(&cfg, &proj, &scene.forecast(), &scene.statics(), None)
+    }
+
+    fn person_at(field: &DangerField, x: f64, y: f64) -> f32 {
+        let c = field.grid.cell_at(Vec2::new(x, y)).unwrap();
+        field.dynamic(0, DangerClass::Person, c)
+    }
+
+    #[test]
+    fn a_person_in_the_blind_zone_stands_where_their_width_puts_them() {
+        // 0.9 m ahead, the near side at 0.65 m: the image shows the body from 1.2 m up, whose
+        // lowest pixels project to the bottom row's 2.6 m. From the body's width the near side
+        // is placed at 0.22 / sin(a) - 0.22 (a the half width, widened by half a pixel each
+        // side): about 0.54 m, nearer than the truth (0.22 is the narrowest body assumed).
+        let f = field_with_person_at(Vec2::new(0.9, 0.0));
+        for x in [0.57, 0.75, 1.25, 2.05] {
+            assert_eq!(person_at(&f, x, 0.0), 1.0, "{x} m ahead");
+        }
+        for x in [0.35, 0.45] {
+            assert_eq!(person_at(&f, x, 0.0), 0.0, "{x} m ahead");
+        }
+        // 2 m away at 30 degrees to the left: placed along its own bearing, not on the walking
+        // line (a fan continued to the person would cross it).
+        let c = Vec2::from_angle(30f64.to_radians()) * 2.0;
+        let f = field_with_person_at(c);
+        assert_eq!(person_at(&f, c.x * 0.9, c.y * 0.9), 1.0);
+        for x in [0.25, 0.55, 1.05, 1.55] {
+            assert_eq!(person_at(&f, x, 0.0), 0.0, "{x} m ahead");
+        }
+    }
+
+    #[test]
+    fn a_person_cut_off_by_the_side_edge_is_placed_from_the_half_in_view() {
+        // Centred on the image's left edge (bearing 45 degrees), 0.8 m away: half the body is
+        // in view, the near side placed at about 0.48 m along the edge column.
+        let edge = Vec2::from_angle(44f64.to_radians());
+        let f = field_with_person_at(Vec2::from_angle(45f64.to_radians()) * 0.8);
+        for d in [0.65, 1.25] {
+            let p = edge * d;
+            assert_eq!(person_at(&f, p.x, p.y), 1.0, "{d} m along the edge column");
+        }
+        let p = edge * 0.25;
+        assert_eq!(person_at(&f, p.x, p.y), 0.0);
+        assert_eq!(person_at(&f, 1.0, 0.0), 0.0, "the walking line stays clear");
+        // 2 m away at 50 degrees, its centre out of view: a sliver in the corner, not placed
+        // beside the person.
+        let f = field_with_person_at(Vec2::from_angle(50f64.to_radians()) * 2.0);
+        for d in [0.35, 0.65, 1.05] {
+            let p = edge * d;
+            assert_eq!(person_at(&f, p.x, p.y), 0.0, "{d} m along the edge column");
+        }
     }
 
     #[test]

@@ -2,7 +2,10 @@
 //!
 //! Moving things: STOP is never masked, so after any advice the person may stop; an action is
 //! therefore safe only if walking it for one decision and then standing still stays clear of
-//! predicted moving things for the whole horizon (the fallback sweep). It must also not walk
+//! predicted vehicles for the whole horizon (the fallback sweep); people give way to a person
+//! who stands, so against them only the ground the move newly covers counts (not the disc
+//! the person stands on, not the standing after the step), and a kept-up move only over the
+//! first second (`person_horizon_steps`): people walk slowly and a person told STOP stops. It must also not walk
 //! into them if the person keeps it up (the held sweep), which is where a person ahead in the
 //! walking line shows: the camera sees people only from about 2.6 m on. At forecast step k
 //! each sweep's footprint is the person's disc (radius + d_safe against vehicles, radius +
@@ -200,9 +203,19 @@ fn action_risk(
                 }
                 let lo = k.saturating_sub(cfg.time_window_steps);
                 let hi = (k + cfg.time_window_steps).min(field.steps - 1);
+                // People give way to a person who stands (the simulator's walkers never step
+                // into the person's disc), so against people only moving counts, and only on
+                // ground it newly covers: not after the step, not on the disc stood on now;
+                // and a kept-up move only over `person_horizon_steps`.
+                let standing = sweep == 0 && t0 >= ego.decision_s;
+                let person = class == DangerClass::Person;
+                let beyond = k >= cfg.person_horizon_steps;
                 for &c in &union.cells {
                     if sweep == 0 {
                         risk.integrated += field.dynamic(k, class, c) * cell_area * dt as f32;
+                    }
+                    if person && (standing || beyond || field.grid.centre(c).norm() <= radius) {
+                        continue;
                     }
                     for s in lo..=hi {
                         let d = field.dynamic(s, class, c);

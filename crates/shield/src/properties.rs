@@ -138,6 +138,14 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
         for c in 0..g.len() {
             let q = g.centre(c);
             for class in DangerClass::ALL {
+                // Against people only newly covered ground counts: not standing after the
+                // step, not the disc stood on now.
+                let standing = !held && k as f64 * field.step_s >= e.decision_s;
+                let beyond = k >= fp.person_horizon_steps;
+                if class == DangerClass::Person && (standing || beyond || q.norm() <= radius(class))
+                {
+                    continue;
+                }
                 if poses.iter().any(|p| p.distance(q) <= radius(class)) {
                     for s in lo..=hi {
                         dynamic = dynamic.max(field.dynamic(s, class, c));

@@ -90,6 +90,36 @@ impl Scene {
         Self::paint_ground(&self.projector, &mut self.person[step], w, c, r, value);
     }
 
+    /// A person as the simulator draws a walker: an upright cylinder of radius `r` and height
+    /// `height` standing at `c`, cast per pixel centre (unlike `person_at`, which paints its
+    /// ground disc, this one shows the body, cut off by the image edges when near).
+    pub fn person_standing_at(&mut self, step: usize, c: Vec2, r: f64, height: f64) {
+        let (w, h) = (self.width(), self.mount.intrinsics.height);
+        let z0 = self.projector.camera_height();
+        for j in 0..h {
+            for i in 0..w {
+                let d = self.projector.ray(i as f64 + 0.5, j as f64 + 0.5);
+                let v = Vec2::new(d.x, d.y);
+                let (a, b, cc) = (v.dot(v), -v.dot(c), c.dot(c) - r * r);
+                let disc = b * b - a * cc;
+                if a == 0.0 || disc < 0.0 {
+                    continue;
+                }
+                let (t_in, t_out) = ((-b - disc.sqrt()) / a, (-b + disc.sqrt()) / a);
+                if t_out <= 0.0 {
+                    continue;
+                }
+                let z = |t: f64| z0 + d.z * t.max(0.0);
+                // Through the side above the ground, or down through the top.
+                let hit =
+                    (0.0..=height).contains(&z(t_in)) || (z(t_in) > height && z(t_out) < height);
+                if hit {
+                    self.person[step][j * w + i] = 1.0;
+                }
+            }
+        }
+    }
+
     /// A flat obstacle: it stands where its near edge meets the ground.
     pub fn obstacle_at(&mut self, c: Vec2, r: f64, value: f32) {
         let w = self.width();
