@@ -36,6 +36,12 @@ done
     --policy ppo-lag+shield="$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --policy cpo="$RUNS/policy-cpo/policy.safetensors" \
     --out results/ablation.md
+# The heuristic and the shipped policy alone (the other variants' runs need not be at hand):
+# what the session-11 shield (people in the blind zone) changed.
+"$WAYGUARD" eval ablation --scenario mixed --episodes "$ABLATION_EPISODES" --seed 1 \
+    --policy heuristic=heuristic \
+    --policy ppo-lag+shield=models/policy/policy.safetensors \
+    --out results/ablation-blind-zone.md
 # The multi-input (raster) policies: PPO from scratch (models/policy-raster-ppo, update 220),
 # and the PPO-Lagrangian, PPO + shield and PPO-Lagrangian + shield fine-tunes trained from it
 # (README: training recipe).

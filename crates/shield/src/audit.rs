@@ -227,24 +227,16 @@ mod tests {
 
     #[test]
     fn contacts_are_counted_with_the_decisions_that_led_to_them() {
-        use crate::testkit::{Scene, ego, mount};
-        use crate::{DecisionInput, ShieldConfig, ShieldState};
+        use crate::testkit::{Scene, decide_scene, mount};
+        use crate::{ShieldConfig, ShieldState};
         let scene = Scene::new(mount(64, 32, -5.0), 2);
-        let (forecast, statics) = (scene.forecast(), scene.statics());
-        let (decision, _) = crate::decide::decide(
-            &ShieldConfig::preset("tuned").unwrap(),
+        let config = ShieldConfig::preset("tuned").unwrap();
+        let (decision, _) = decide_scene(
+            &config,
             &ShieldState::default(),
-            &DecisionInput {
-                logits: [1.0, 0.0, 0.0, 0.0],
-                forecast: &forecast,
-                scene: &statics,
-                camera: scene.mount,
-                ego: ego(),
-                uniform: None,
-                motion: None,
-            },
-        )
-        .unwrap();
+            &scene,
+            [1.0, 0.0, 0.0, 0.0],
+        );
         let record = |contacts| AuditRecord {
             scenario: "mixed".into(),
             episode: 3,

@@ -491,7 +491,7 @@ fn reason(d: &Decision, step_s: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testkit::{Scene, ego, mount};
+    use crate::testkit::{Scene, decide_scene as run, ego, mount};
     use wayguard_sim::math::Vec2;
 
     #[test]
@@ -510,30 +510,6 @@ mod tests {
 
     fn config() -> ShieldConfig {
         ShieldConfig::preset("tuned").unwrap()
-    }
-
-    fn run(
-        config: &ShieldConfig,
-        state: &ShieldState,
-        scene: &Scene,
-        logits: [f64; 4],
-    ) -> (Decision, ShieldState) {
-        let forecast = scene.forecast();
-        let statics = scene.statics();
-        decide(
-            config,
-            state,
-            &DecisionInput {
-                logits,
-                forecast: &forecast,
-                scene: &statics,
-                camera: scene.mount,
-                ego: ego(),
-                uniform: None,
-                motion: None,
-            },
-        )
-        .unwrap()
     }
 
     const FORWARD: [f64; 4] = [0.0, -4.0, -4.0, -4.0];

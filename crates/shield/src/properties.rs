@@ -6,10 +6,10 @@
 //! thresholds and the selection in the shield are all checked against an independent sweep.
 
 use crate::config::ShieldConfig;
-use crate::decide::{Decision, DecisionInput, ShieldState, decide};
+use crate::decide::ShieldState;
 use crate::field::{DangerField, GroundProjector};
 use crate::forecast::DangerClass;
-use crate::testkit::{Scene, ego, mount};
+use crate::testkit::{Scene, decide_scene as run, ego, mount};
 use proptest::prelude::*;
 use wayguard_sim::math::Vec2;
 use wayguard_sim::{Action, Pose, motion_primitive};
@@ -77,30 +77,6 @@ fn small_config() -> ShieldConfig {
     c.field.forward_m = 5.0;
     c.field.half_width_m = 2.5;
     c
-}
-
-fn run(
-    config: &ShieldConfig,
-    state: &ShieldState,
-    scene: &Scene,
-    logits: [f64; 4],
-) -> (Decision, ShieldState) {
-    let forecast = scene.forecast();
-    let statics = scene.statics();
-    decide(
-        config,
-        state,
-        &DecisionInput {
-            logits,
-            forecast: &forecast,
-            scene: &statics,
-            camera: scene.mount,
-            ego: ego(),
-            uniform: None,
-            motion: None,
-        },
-    )
-    .unwrap()
 }
 
 /// The dynamic and static risk of `action` by brute force over the danger field.

@@ -1,5 +1,7 @@
 //! Hand-made scenes for the tests: things painted into masks where their ground points are.
 
+use crate::config::ShieldConfig;
+use crate::decide::{Decision, DecisionInput, ShieldState, decide};
 use crate::field::{CameraMount, GroundProjector};
 use crate::forecast::{Forecast, ForecastStep, StaticMasks};
 use wayguard_sim::EgoParams;
@@ -25,6 +27,31 @@ pub fn ego() -> EgoParams {
         turn_speed_fraction: 0.5,
         decision_s: 0.25,
     }
+}
+
+/// The shield's decision on a scene, without odometry or a sampling draw.
+pub fn decide_scene(
+    config: &ShieldConfig,
+    state: &ShieldState,
+    scene: &Scene,
+    logits: [f64; 4],
+) -> (Decision, ShieldState) {
+    let forecast = scene.forecast();
+    let statics = scene.statics();
+    decide(
+        config,
+        state,
+        &DecisionInput {
+            logits,
+            forecast: &forecast,
+            scene: &statics,
+            camera: scene.mount,
+            ego: ego(),
+            uniform: None,
+            motion: None,
+        },
+    )
+    .unwrap()
 }
 
 pub struct Scene {
