@@ -30,7 +30,8 @@
 //! move whatever its bearing; done for people it froze the classical planner on the sidewalk
 //! (success 88 % -> 5 % in 20 episodes of `signalized-crossing`), while people walk at a few
 //! km/h and give way to a person with a cane (the simulator's walkers never enter the
-//! person's disc). Static hazards do not move, so what the camera saw of them is remembered
+//! person's disc). A person cut off by the bottom edge is placed instead where their apparent
+//! width puts them (`cut_off_people`). Static hazards do not move, so what the camera saw of them is remembered
 //! ([`StaticMemory`]) and carried along with the person's motion: the ground under and just
 //! ahead of the person was in view a moment earlier. Static obstacles are placed only where
 //! they meet visible ground (see [`DangerField::build`]); placed by plain projection, their

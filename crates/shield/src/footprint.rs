@@ -4,10 +4,10 @@
 //! therefore safe only if walking it for one decision and then standing still stays clear of
 //! predicted vehicles for the whole horizon (the fallback sweep); people give way to a person
 //! who stands, so against them only the ground the move newly covers counts (not the disc
-//! the person stands on, not the standing after the step), and a kept-up move only over the
-//! first second (`person_horizon_steps`): people walk slowly and a person told STOP stops. It must also not walk
-//! into them if the person keeps it up (the held sweep), which is where a person ahead in the
-//! walking line shows: the camera sees people only from about 2.6 m on. At forecast step k
+//! the person stands on, not the standing after the step). It must also not walk into
+//! predicted things if the person keeps it up (the held sweep), which is where a person ahead
+//! in the walking line shows; against people over the first second only
+//! (`person_horizon_steps`): they walk slowly, and a person told STOP stops. At forecast step k
 //! each sweep's footprint is the person's disc (radius + d_safe against vehicles, radius +
 //! a smaller clearance against people, who move slowly and give way) at every pose passed through
 //! between steps k - 1 and k (the exact primitive of `wayguard_sim::motion_primitive`),
