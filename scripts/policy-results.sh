@@ -20,7 +20,8 @@ COMPARE_EPISODES=${COMPARE_EPISODES:-20}
 mkdir -p results
 for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
     policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099 \
-    policy-raster-ppo-lag policy-raster-ppo-shield policy-raster-ppo-lag-shield; do
+    policy-raster-ppo-lag policy-raster-ppo-shield policy-raster-ppo-lag-shield \
+    policy-ppo-lag-shield-s11; do
     [ -d "$RUNS/$run" ] || continue
     "$WAYGUARD" plot "$RUNS/$run" > /dev/null
     mkdir -p "results/policy-runs/$run"
