@@ -491,7 +491,7 @@ fn reason(d: &Decision, step_s: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testkit::{Scene, decide_scene as run, ego, mount};
+    use crate::testkit::{Scene, decide_scene as run, decision_input, ego, mount};
     use wayguard_sim::math::Vec2;
 
     #[test]
@@ -797,15 +797,7 @@ mod tests {
         let scene = Scene::new(mount(64, 32, -5.0), 4);
         let forecast = scene.forecast();
         let statics = scene.statics();
-        let mut input = DecisionInput {
-            logits: [0.0; 4],
-            forecast: &forecast,
-            scene: &statics,
-            camera: scene.mount,
-            ego: ego(),
-            uniform: None,
-            motion: None,
-        };
+        let mut input = decision_input(&scene, &forecast, &statics, [0.0; 4]);
         assert!(decide(&cfg, &ShieldState::default(), &input).is_err());
         let picks: Vec<Action> = [0.1, 0.3, 0.6, 0.9]
             .iter()

@@ -29,6 +29,24 @@ pub fn ego() -> EgoParams {
     }
 }
 
+/// The shield's input for a scene's masks, without odometry or a sampling draw.
+pub fn decision_input<'a>(
+    scene: &Scene,
+    forecast: &'a Forecast,
+    statics: &'a StaticMasks,
+    logits: [f64; 4],
+) -> DecisionInput<'a> {
+    DecisionInput {
+        logits,
+        forecast,
+        scene: statics,
+        camera: scene.mount,
+        ego: ego(),
+        uniform: None,
+        motion: None,
+    }
+}
+
 /// The shield's decision on a scene, without odometry or a sampling draw.
 pub fn decide_scene(
     config: &ShieldConfig,
@@ -36,20 +54,11 @@ pub fn decide_scene(
     scene: &Scene,
     logits: [f64; 4],
 ) -> (Decision, ShieldState) {
-    let forecast = scene.forecast();
-    let statics = scene.statics();
+    let (forecast, statics) = (scene.forecast(), scene.statics());
     decide(
         config,
         state,
-        &DecisionInput {
-            logits,
-            forecast: &forecast,
-            scene: &statics,
-            camera: scene.mount,
-            ego: ego(),
-            uniform: None,
-            motion: None,
-        },
+        &decision_input(scene, &forecast, &statics, logits),
     )
     .unwrap()
 }
