@@ -5,9 +5,9 @@
 //! 2. uncertainty shield: mean forecast confidence below theta_conf masks LEFT and RIGHT;
 //! 3. collision shield: a moving action whose swept footprint (person's radius + d_safe for
 //!    vehicles, + a smaller clearance for people) meets a confident predicted moving thing is
-//!    masked, and so is a move whose step meets non-walkable
-//!    ground or, for FORWARD, a static obstacle (radius + static margin; beside an obstacle a
-//!    person turns on the spot, as the simulator's ego does). An action masked at the previous
+//!    masked, and so is a FORWARD whose step meets non-walkable ground or a static obstacle
+//!    (radius + static margin; beside an obstacle or at the kerb a person turns on the spot,
+//!    as the simulator's ego does). An action masked at the previous
 //!    decision stays masked until its risks fall to the release thresholds (hysteresis);
 //! 4. aggregate-risk shield: above theta_risk, LEFT / RIGHT logits -2, FORWARD -1, STOP +1;
 //! 5. softmax and sampling (or argmax in deployment) over the unmasked actions.
@@ -565,6 +565,51 @@ mod tests {
         // A turn is not blocked by it (a person turns on the spot next to an obstacle).
         let (d, _) = run(&cfg, &state, &Scene::new(mount(128, 64, -5.0), 12), LEFT);
         assert_eq!((d.executed, d.overridden), (Action::Left, false));
+    }
+
+    #[test]
+    fn at_the_kerb_forward_is_blocked_and_the_person_can_turn_round() {
+        // A sidewalk no vehicle drives on, and a road whose edge starts 2.9 m ahead (a disc
+        // of 20 m: a straight kerb here). Walk towards it until FORWARD is blocked.
+        let cfg = config();
+        let sidewalk = || {
+            let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+            scene.drivable.fill(0.0);
+            scene
+        };
+        let mut state = ShieldState::default();
+        let mut walked = 0.0;
+        loop {
+            let mut scene = sidewalk();
+            scene.non_walkable_at(Vec2::new(2.9 + 20.0 - walked, 0.0), 20.0, 1.0);
+            scene.drivable = scene.non_walkable.clone();
+            let (d, s) = run(&cfg, &state, &scene, FORWARD);
+            state = s;
+            if d.executed != Action::Forward {
+                assert!(
+                    d.reason
+                        .starts_with("FORWARD blocked: road (not walkable) 0."),
+                    "{}",
+                    d.reason
+                );
+                break;
+            }
+            walked += 0.35;
+            assert!(walked < 4.0, "never blocked");
+        }
+        // A turn's arc would carry the person half a metre towards the road, and the shield's
+        // dead reckoning of the arcs brings the remembered kerb nearer with every turn; but at
+        // the kerb a person turns on the spot, so nine LEFTs (180 degrees) are never blocked.
+        for turn in 0..9 {
+            let (d, s) = run(&cfg, &state, &sidewalk(), LEFT);
+            assert_eq!(
+                (d.executed, d.overridden),
+                (Action::Left, false),
+                "turn {turn}: {}",
+                d.reason
+            );
+            state = s;
+        }
     }
 
     #[test]

@@ -176,9 +176,16 @@ impl GroundProjector {
         self.camera.ray(u, v)
     }
 
-    #[cfg(test)]
     pub(crate) fn camera_height(&self) -> f64 {
         self.camera.pose.position.z
+    }
+
+    /// Height above the ground of the ray through pixel coordinates (u, v) where it has come
+    /// `distance` along the ground from the point under the camera.
+    fn ray_height(&self, u: f64, v: f64, distance: f64) -> f64 {
+        let ray = self.ray(u, v);
+        let along = ray.x.hypot(ray.y).max(1e-12);
+        self.camera_height() + ray.z * distance / along
     }
 
     /// For a ground point below the image: the bottom-row column whose ground ray (from the
@@ -294,7 +301,8 @@ pub enum Seen {
 /// with the person (dead reckoning): obstacle bases, and ground with whether it is walkable
 /// and whether vehicles drive on it. Points keep their exact positions (no resampling, so no
 /// drift from the raster); a point is dropped when the camera sees its cell's ground again
-/// (what is seen now wins) or when it leaves the field, and an obstacle base also once the
+/// (what is seen now wins) or when it leaves the field, an obstacle base also when the bottom
+/// row sees ground past where it stood, too low to have missed it, and once the
 /// person has walked `field.obstacle_memory_m` since it was last seen: a body whose lowest
 /// visible edge is above the ground (a truck's sill, a bench's seat) is placed behind itself,
 /// and such a phantom must not hold the person back for good once they walk where it seems to
@@ -302,11 +310,24 @@ pub enum Seen {
 /// in front of a pole in the blind zone must not forget the pole because time passed.
 #[derive(Clone, PartialEq, Default)]
 pub struct StaticMemory {
-    /// Position, probability of an obstacle standing there, and metres walked since it was
-    /// seen.
-    pub bases: Vec<(Vec2, f32, f64)>,
+    pub bases: Vec<RememberedBase>,
     /// Position, non-walkable and drivable probabilities of ground seen there.
     pub ground: Vec<(Vec2, f32, f32)>,
+}
+
+/// Where an obstacle was seen to meet the ground.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RememberedBase {
+    /// In the person's current frame.
+    pub pos: Vec2,
+    /// Probability that an obstacle stands there.
+    pub probability: f32,
+    /// Metres the person has walked since it was last seen.
+    pub walked_m: f64,
+    /// How high at least the obstacle stood there: the top of the column of obstacle pixels
+    /// above its base, at the base's distance (a lower bound where the column reached the
+    /// image's top edge).
+    pub height_m: f64,
 }
 
 impl std::fmt::Debug for StaticMemory {
@@ -334,7 +355,11 @@ impl StaticMemory {
             bases: self
                 .bases
                 .iter()
-                .map(|&(p, o, age)| (to_new(p), o, age + walked))
+                .map(|b| RememberedBase {
+                    pos: to_new(b.pos),
+                    walked_m: b.walked_m + walked,
+                    ..*b
+                })
                 .collect(),
             ground: self
                 .ground
@@ -368,6 +393,11 @@ pub struct DangerField {
 }
 
 const NONE: u32 = u32::MAX;
+
+/// How much taller than the bottom row's ray over it a remembered obstacle must have been seen
+/// for a view of the ground past it to refute it: the height estimate's pixel and the
+/// kerb (0.15 m: what stood on the road is that much lower seen from the sidewalk).
+const REFUTE_MARGIN_M: f64 = 0.2;
 
 /// Share of a vehicle's bounding box whose mask may change between steps while it still counts
 /// as standing still (a learned forecast is never pixel-identical from step to step).
@@ -558,7 +588,16 @@ impl DangerField {
                 {
                     obstacle[c] = obstacle[c].max(base);
                     has_base[c] = true;
-                    memory.bases.push((p, base, 0.0));
+                    let mut top = v;
+                    while top > 0 && scene.obstacle[(top - 1) * w + u] >= 0.5 {
+                        top -= 1;
+                    }
+                    memory.bases.push(RememberedBase {
+                        pos: p,
+                        probability: base,
+                        walked_m: 0.0,
+                        height_m: projector.ray_height(u as f64 + 0.5, top as f64 + 0.5, p.norm()),
+                    });
                 }
             }
         }
@@ -577,16 +616,32 @@ impl DangerField {
                     .push((grid.centre(c), non_walkable[c], drivable[c]));
             }
         }
+        // A remembered obstacle in the blind zone that stood taller than where the bottom row's
+        // ray passes over it would cut that ray: if the bottom pixel there shows ground beyond,
+        // the ray went through empty space, and the obstacle is not there (free-space ray
+        // casting, as in occupancy grids since Elfes' "Using occupancy grids for mobile robot
+        // perception and navigation", 1989). That is how phantoms go: a body whose lowest
+        // visible edge is above the ground (a parked car's sills) is placed behind itself,
+        // and one placed ahead of a person who stands never aged away: the classical planner
+        // stood in front of empty sidewalk for the rest of 5 of its 50 episodes of seed 2.
+        // Low things the ray passes over (a bench, a bollard near the person) stay.
+        let refuted = |b: &RememberedBase, c: usize| {
+            seen[c] == Seen::BelowImage
+                && projector.continued_column(b.pos).is_some_and(|u| {
+                    let ray = projector.ray_height(u as f64 + 0.5, h as f64 - 0.5, b.pos.norm());
+                    ground((h - 1) * w + u) && b.height_m > ray + REFUTE_MARGIN_M
+                })
+        };
         if let Some(m) = remembered {
-            // A remembered base stays unless its cell's ground is seen now or a base is seen
-            // there now.
-            for &(p, o, age) in &m.bases {
-                if age <= cfg.obstacle_memory_m
-                    && let Some(c) = grid.cell_at(p)
-                    && !(shows_ground(c) || has_base[c])
+            // A remembered base stays unless its cell's ground is seen now, a base is seen
+            // there now, or the bottom row sees through it.
+            for b in &m.bases {
+                if b.walked_m <= cfg.obstacle_memory_m
+                    && let Some(c) = grid.cell_at(b.pos)
+                    && !(shows_ground(c) || has_base[c] || refuted(b, c))
                 {
-                    obstacle[c] = obstacle[c].max(o);
-                    memory.bases.push((p, o, age));
+                    obstacle[c] = obstacle[c].max(b.probability);
+                    memory.bases.push(*b);
                 }
             }
             // Each ground point stands for the cell-sized patch around it; spread over the
@@ -759,6 +814,59 @@ mod tests {
             (near.x - expected).abs() < 1e-9 && near.y.abs() < 1e-9,
             "{near:?} vs {expected}"
         );
+    }
+
+    #[test]
+    fn a_remembered_obstacle_goes_when_the_bottom_row_sees_ground_where_it_would_show() {
+        use crate::testkit::Scene;
+        let cfg = ShieldConfig::preset("tuned").unwrap().field;
+        let proj = GroundProjector::new(&mount()).unwrap();
+        let empty = Scene::new(mount(), 1);
+        let f = empty.forecast();
+        // Seen 4 m ahead, a 2.5 m pole and a 0.5 m bollard are remembered with their heights.
+        let mut seen = Scene::new(mount(), 1);
+        seen.obstacle_standing_at(Vec2::new(4.1, 0.6), 0.1, 2.5);
+        seen.obstacle_standing_at(Vec2::new(4.1, -0.6), 0.1, 0.5);
+        let field = DangerField::build(&cfg, &proj, &f, &seen.statics(), None);
+        let height_near = |y: f64| {
+            let bases = &field.static_memory().bases;
+            let b = bases.iter().filter(|b| (b.pos.y - y).abs() < 0.2);
+            b.map(|b| b.height_m).fold(f64::NAN, f64::max)
+        };
+        assert!(
+            (height_near(0.6) - 2.5).abs() < 0.15,
+            "{}",
+            height_near(0.6)
+        );
+        assert!(
+            (height_near(-0.6) - 0.5).abs() < 0.15,
+            "{}",
+            height_near(-0.6)
+        );
+        // Walk 3.2 m towards them: both are 0.8 m ahead, below the image, where the bottom
+        // row's ray passes 1.1 m above the ground.
+        let walked = field.static_memory().moved(Pose {
+            pos: Vec2::new(3.2, 0.0),
+            heading: 0.0,
+        });
+        let at = |field: &DangerField, y: f64| {
+            let c = field.grid.cell_at(Vec2::new(0.85, y)).unwrap();
+            assert_eq!(field.seen(c), Seen::BelowImage);
+            (
+                field.obstacle(c),
+                field.obstacle(field.grid.cell_at(Vec2::new(0.95, y)).unwrap()),
+            )
+        };
+        // The pole is there: the bottom row shows it, and it stays remembered.
+        let mut pole = Scene::new(mount(), 1);
+        pole.obstacle_standing_at(Vec2::new(0.9, 0.6), 0.1, 2.5);
+        let there = DangerField::build(&cfg, &proj, &f, &pole.statics(), Some(&walked));
+        assert!(at(&there, 0.6).0.max(at(&there, 0.6).1) > 0.5);
+        // The bottom row shows ground where the pole would cut it: it was a phantom, and goes;
+        // the bollard, which the ray passes over, stays.
+        let gone = DangerField::build(&cfg, &proj, &f, &empty.statics(), Some(&walked));
+        assert_eq!(at(&gone, 0.6), (0.0, 0.0));
+        assert!(at(&gone, -0.6).0.max(at(&gone, -0.6).1) > 0.5);
     }
 
     #[test]

@@ -19,8 +19,9 @@
 //! Static hazards do not move; they matter only if the person walks into them, and the next
 //! decision can always stop or turn, so they are checked on the ground the one-decision move
 //! newly covers (disc radius + static margin, less the disc the person stands on), in the
-//! static field with its memory of what the camera saw before. Obstacles count against
-//! FORWARD only: beside one a person turns on the spot, as the simulator's ego does. A person already on the
+//! static field with its memory of what the camera saw before. They count against FORWARD
+//! only: beside an obstacle or at the kerb a person turns on the spot, as the simulator's ego
+//! does, so a turn never carries the person into either. A person already on the
 //! carriageway (on the road, or on a crossing, where vehicles drive too) must be able to walk
 //! off it by the shortest way, so non-walkable ground then counts for nothing, as in the
 //! classical planner of `wayguard_sim::policy`: held at the edge of a crossing for the road
@@ -239,7 +240,20 @@ fn action_risk(
             }
         }
     }
-    let static_radius = ego.radius + cfg.static_margin_m;
+    // A person beside an obstacle or at the kerb turns on the spot (as the simulator's ego
+    // does, `wayguard_sim::world::turn_meets_kerb`), so static hazards count against FORWARD
+    // only. Counted against turns, the road left a person who faced it at the kerb unable to
+    // turn away (a turn's arc bulges half a metre forward): every move blocked, standing
+    // there for the rest of the episode, in 32 of the shipped policy's 50 episodes of seed 2.
+    if action != Action::Forward {
+        return risk;
+    }
+    // A cell stands for every point in it: it counts if any of it lies within the margin, so
+    // that rasterising a remembered base (kept at its exact position) never moves it out of
+    // reach. Tested at the cell's centre, a pole 0.27 m beside the walking line was placed in
+    // a cell centred 0.35 m from it, and the person walked into it.
+    let static_radius =
+        ego.radius + cfg.static_margin_m + field.grid.cell * std::f64::consts::FRAC_1_SQRT_2;
     union.start();
     let n = cfg.samples_per_step;
     for j in 0..=n {
@@ -256,15 +270,8 @@ fn action_risk(
             continue;
         }
         let non_walkable = if stranded { 0.0 } else { field.non_walkable(c) };
-        // A person beside an obstacle turns on the spot (as the simulator's ego does), so
-        // obstacles do not count against turns; the road still does.
-        let obstacle = if action == Action::Forward {
-            field.obstacle(c)
-        } else {
-            0.0
-        };
         for (kind, v) in [
-            (StaticKind::Obstacle, obstacle),
+            (StaticKind::Obstacle, field.obstacle(c)),
             (StaticKind::NonWalkable, non_walkable),
         ] {
             let distance = q.norm() as f32;
@@ -279,4 +286,56 @@ fn action_risk(
         }
     }
     risk
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ShieldConfig;
+    use crate::field::{GroundProjector, RememberedBase, StaticMemory};
+    use crate::testkit::{Scene, ego, mount};
+
+    #[test]
+    fn a_remembered_obstacle_within_reach_of_the_step_blocks_it_wherever_it_lies_in_its_cell() {
+        let cfg = ShieldConfig::preset("tuned").unwrap();
+        let scene = Scene::new(mount(128, 64, -5.0), 12);
+        let (forecast, statics) = (scene.forecast(), scene.statics());
+        let projector = GroundProjector::new(&scene.mount).unwrap();
+        let ego = ego();
+        let step = ego.walk_speed * ego.decision_s;
+        let reach = ego.radius + cfg.footprint.static_margin_m;
+        // Points a little beyond the disc stood on (whose cells do not count) up to the edge
+        // of the step's reach, on an irregular lattice so that they fall anywhere in a cell.
+        let mut checked = 0;
+        for i in 0..=60 {
+            for j in -40..=40 {
+                let p = Vec2::new(-0.3 + 0.0173 * i as f64, 0.0157 * j as f64);
+                let along = p.x.clamp(0.0, step);
+                let distance = p.distance(Vec2::new(along, 0.0));
+                if distance > reach || p.norm() <= ego.radius + cfg.field.cell_m {
+                    continue;
+                }
+                let memory = StaticMemory {
+                    // Low enough that the bottom row's view past it does not refute it.
+                    bases: vec![RememberedBase {
+                        pos: p,
+                        probability: 1.0,
+                        walked_m: 0.0,
+                        height_m: 0.0,
+                    }],
+                    ground: Vec::new(),
+                };
+                let field =
+                    DangerField::build(&cfg.field, &projector, &forecast, &statics, Some(&memory));
+                let risks = action_risks(&field, &cfg.footprint, &ego, false);
+                assert_eq!(
+                    (risks[0].static_risk, risks[0].static_kind),
+                    (1.0, Some(StaticKind::Obstacle)),
+                    "an obstacle at {p:?}, {distance:.3} m from the step's line"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 500, "{checked}");
+    }
 }

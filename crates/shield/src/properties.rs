@@ -130,13 +130,17 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
             }
         }
     }
-    // Static hazards: the one-decision step, less the disc the person stands on; obstacles
-    // count against FORWARD only, non-walkable ground not for a person on the carriageway.
+    // Static hazards: the one-decision step of FORWARD (a turn turns on the spot beside an
+    // obstacle or at the kerb), less the disc the person stands on; non-walkable ground not
+    // for a person on the carriageway.
+    if action != Action::Forward {
+        return (dynamic, stat);
+    }
     let n = fp.samples_per_step;
     let step: Vec<Vec2> = (0..=n)
         .map(|j| motion_primitive(origin, action, e.decision_s * j as f64 / n as f64, &e).pos)
         .collect();
-    let rs = e.radius + fp.static_margin_m;
+    let rs = e.radius + fp.static_margin_m + g.cell * std::f64::consts::FRAC_1_SQRT_2;
     let under: Vec<usize> = (0..g.len())
         .filter(|c| g.centre(*c).norm() <= e.radius)
         .collect();
@@ -147,12 +151,7 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
     for c in 0..g.len() {
         let q = g.centre(c);
         let road = if stranded { 0.0 } else { field.non_walkable(c) };
-        let obstacle = if action == Action::Forward {
-            field.obstacle(c)
-        } else {
-            0.0
-        };
-        let v = obstacle.max(road);
+        let v = field.obstacle(c).max(road);
         if v > stat && q.norm() > e.radius && step.iter().any(|p| p.distance(q) <= rs) {
             stat = v;
         }

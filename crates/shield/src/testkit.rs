@@ -127,31 +127,49 @@ impl Scene {
     }
 
     /// A person as the simulator draws a walker: an upright cylinder of radius `r` and height
-    /// `height` standing at `c`, cast per pixel centre (unlike `person_at`, which paints its
-    /// ground disc, this one shows the body, cut off by the image edges when near).
+    /// `height` standing at `c` (unlike `person_at`, which paints its ground disc, this one
+    /// shows the body, cut off by the image edges when near).
     pub fn person_standing_at(&mut self, step: usize, c: Vec2, r: f64, height: f64) {
-        let (w, h) = (self.width(), self.mount.intrinsics.height);
-        let z0 = self.projector.camera_height();
-        for j in 0..h {
-            for i in 0..w {
-                let d = self.projector.ray(i as f64 + 0.5, j as f64 + 0.5);
-                let v = Vec2::new(d.x, d.y);
-                let (a, b, cc) = (v.dot(v), -v.dot(c), c.dot(c) - r * r);
-                let disc = b * b - a * cc;
-                if a == 0.0 || disc < 0.0 {
-                    continue;
-                }
-                let (t_in, t_out) = ((-b - disc.sqrt()) / a, (-b + disc.sqrt()) / a);
-                if t_out <= 0.0 {
-                    continue;
-                }
-                let z = |t: f64| z0 + d.z * t.max(0.0);
-                // Through the side above the ground, or down through the top.
-                let hit =
-                    (0.0..=height).contains(&z(t_in)) || (z(t_in) > height && z(t_out) < height);
-                if hit {
-                    self.person[step][j * w + i] = 1.0;
-                }
+        let w = self.width();
+        Self::cast_cylinder(&self.projector, &mut self.person[step], w, c, r, height);
+    }
+
+    /// A pole, a bollard or a tree trunk: an upright cylinder, standing on ground.
+    pub fn obstacle_standing_at(&mut self, c: Vec2, r: f64, height: f64) {
+        let w = self.width();
+        Self::cast_cylinder(&self.projector, &mut self.obstacle, w, c, r, height);
+        self.settle_ground();
+    }
+
+    /// Sets 1 at every pixel whose centre's ray meets an upright cylinder of radius `r` and
+    /// height `height` standing at `c`.
+    fn cast_cylinder(
+        projector: &GroundProjector,
+        image: &mut [f32],
+        w: usize,
+        c: Vec2,
+        r: f64,
+        height: f64,
+    ) {
+        let z0 = projector.camera_height();
+        for (k, px) in image.iter_mut().enumerate() {
+            let (i, j) = (k % w, k / w);
+            let d = projector.ray(i as f64 + 0.5, j as f64 + 0.5);
+            let v = Vec2::new(d.x, d.y);
+            let (a, b, cc) = (v.dot(v), -v.dot(c), c.dot(c) - r * r);
+            let disc = b * b - a * cc;
+            if a == 0.0 || disc < 0.0 {
+                continue;
+            }
+            let (t_in, t_out) = ((-b - disc.sqrt()) / a, (-b + disc.sqrt()) / a);
+            if t_out <= 0.0 {
+                continue;
+            }
+            let z = |t: f64| z0 + d.z * t.max(0.0);
+            // Through the side above the ground, or down through the top.
+            let hit = (0.0..=height).contains(&z(t_in)) || (z(t_in) > height && z(t_out) < height);
+            if hit {
+                *px = 1.0;
             }
         }
     }

@@ -12,6 +12,7 @@ use crate::geom::Obb;
 use crate::math::Vec2;
 use crate::signals::PedSignal;
 use crate::town::Town;
+use crate::world::turn_meets_kerb;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -126,7 +127,8 @@ impl HeuristicPolicy {
     /// Rolls out `first` repeated `repeats` times, then FORWARD, over the longer horizon.
     /// Returns the sampled (time, pose) pairs, a whole number of samples per decision and at
     /// most `PLAN_STEP_S` apart, or `None` if the plan leaves walkable ground or touches a
-    /// static obstacle at once. A turn whose arc is blocked turns in place, as the world does.
+    /// static obstacle at once. A turn whose arc is blocked turns in place, as the world does
+    /// (at obstacles and at the kerb, `turn_meets_kerb`).
     fn rollout(
         &self,
         obs: &Observation,
@@ -149,10 +151,12 @@ impl HeuristicPolicy {
                 Action::Forward
             };
             let next = motion_primitive(pose, action, step, p);
+            let turn = matches!(action, Action::Left | Action::Right);
             let blocked = town
                 .obstacle_hit(next.pos, p.radius + self.wall_margin_m)
                 .is_some()
-                || !Self::walkable(town, next.pos, stranded);
+                || !Self::walkable(town, next.pos, stranded)
+                || (turn && turn_meets_kerb(town, pose, next, p.radius));
             pose = match (blocked, action) {
                 (false, _) => next,
                 (true, Action::Left | Action::Right) => Pose {

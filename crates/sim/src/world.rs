@@ -82,6 +82,20 @@ pub struct World {
     peds: Vec<RoadPedestrian>,
 }
 
+/// Whether a turn's tick from `start` to `end` would carry the body (a disc of `radius`) from
+/// the walkway over the kerb: the start is off the carriageway and the body's leading edge at
+/// the end is over road or parking ground. A person feeling the kerb with their cane turns on
+/// the spot there; without this a person facing the road could not turn away from it without
+/// stepping off (a turn's arc has a radius of half a metre), and a shield that keeps them off
+/// the road left them standing there.
+pub fn turn_meets_kerb(town: &Town, start: Pose, end: Pose, radius: f64) -> bool {
+    let step = end.pos - start.pos;
+    let length = step.norm();
+    length > 0.0
+        && !town.ground_at(start.pos).is_road()
+        && town.ground_at(end.pos + step * (radius / length)).is_road()
+}
+
 impl World {
     /// Populates a world: vehicles, parked vehicles, walkers (some near `focus`).
     pub fn new(
@@ -202,10 +216,13 @@ impl World {
         self.crowd.tick(&around, dt, &mut self.rng);
         let mut report = TickReport::default();
         let mut touching = self.contacts_at(start, wanted, wanted_vel);
-        let blocked = !touching.is_empty();
+        let at_kerb = matches!(action, Action::Left | Action::Right)
+            && turn_meets_kerb(&town, start, wanted, self.ego_params.radius);
+        let blocked = !touching.is_empty() || at_kerb;
         // A person turning next to a wall or a parked car shuffles round on the spot instead
         // of walking into it: a LEFT / RIGHT whose arc is blocked only by static things
-        // becomes a turn in place, not a contact. Walking into something is a contact.
+        // becomes a turn in place, not a contact. Walking into something is a contact. So
+        // does a turn at the kerb (`turn_meets_kerb`): stepping off it is a FORWARD.
         let static_only = touching.iter().all(|t| {
             matches!(
                 t,

@@ -345,3 +345,62 @@ fn the_time_limit_is_as_documented() {
         (limit / cfg.timing.decision_s).ceil() as u32
     );
 }
+
+#[test]
+fn a_turn_at_the_kerb_turns_on_the_spot_and_only_forward_steps_off() {
+    let sc = Scenario::load_with_text(
+        "crowded-sidewalk",
+        "[crowd]\nwalkers = 0\n[traffic]\nvehicles = 0\n",
+    )
+    .unwrap();
+    let cfg = sc.variants[0].clone();
+    let town = Arc::new(Town::generate(cfg.town, cfg.town_seed));
+    let lane = town.lanes.iter().find(|l| l.segment == 0).unwrap();
+    // Stand 0.35 m behind the kerb, facing the road, with nothing within 1.2 m that a turn
+    // could meet: a turn's arc (radius 0.5 m) would carry the person half a metre towards
+    // the road.
+    let start = (10..lane.path.length() as usize - 10)
+        .find_map(|s| {
+            let (on_road, heading) = lane.path.pose_at(s as f64);
+            let normal = Vec2::from_angle(heading + std::f64::consts::FRAC_PI_2);
+            [normal, normal * -1.0].into_iter().find_map(|across| {
+                let kerb = (1..2000)
+                    .map(|i| on_road + across * (0.01 * i as f64))
+                    .find(|p| !town.ground_at(*p).is_road())?;
+                let pos = kerb + across * 0.35;
+                (town.ground_at(pos) == Ground::Sidewalk && town.obstacle_hit(pos, 1.2).is_none())
+                    .then(|| Pose {
+                        pos,
+                        heading: (across * -1.0).angle(),
+                    })
+            })
+        })
+        .expect("a clear stretch of kerb");
+    let mut w = World::new(
+        Arc::clone(&town),
+        cfg.clone(),
+        start,
+        &[start.pos],
+        ChaCha8Rng::seed_from_u64(1),
+    );
+    let ticks = (cfg.timing.decision_s / cfg.timing.tick_s).round() as usize;
+    for _ in 0..9 * ticks {
+        let report = w.tick(Action::Left, true);
+        assert!(!report.on_road, "turned off the kerb at {:?}", w.ego);
+        assert!(report.collisions.is_empty());
+    }
+    let turned = wayguard_sim::math::wrap_angle(w.ego.heading - start.heading);
+    assert!(turned.abs() > 3.0, "turned {turned} rad");
+    // Facing away now, a turn walks its arc again.
+    let before = w.ego;
+    w.tick(Action::Left, true);
+    let expected = motion_primitive(before, Action::Left, cfg.timing.tick_s, &w.ego_params);
+    assert!(
+        (w.ego.pos - expected.pos).norm() < 1e-9,
+        "{before:?} -> {:?}, expected {expected:?}",
+        w.ego
+    );
+    // FORWARD from the start steps off the kerb.
+    let mut w = World::new(town, cfg, start, &[start.pos], ChaCha8Rng::seed_from_u64(1));
+    assert!((0..2 * ticks).any(|_| w.tick(Action::Forward, true).on_road));
+}
