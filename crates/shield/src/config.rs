@@ -72,6 +72,7 @@ pub struct FieldConfig {
     pub half_width_m: f64,
     pub obstacle_memory_m: f64,
     pub person_radius_m: f64,
+    pub obstacle_radius_m: f64,
 }
 
 impl ShieldConfig {
@@ -191,6 +192,11 @@ impl ShieldConfig {
             0.0 < g.person_radius_m && g.person_radius_m <= 1.0,
             "field.person_radius_m",
             || format!("must lie in (0, 1] m, got {}", g.person_radius_m),
+        )?;
+        check(
+            0.0 < g.obstacle_radius_m && g.obstacle_radius_m <= 1.0,
+            "field.obstacle_radius_m",
+            || format!("must lie in (0, 1] m, got {}", g.obstacle_radius_m),
         )?;
         let cells = ((g.back_m + g.forward_m) / g.cell_m) * (2.0 * g.half_width_m / g.cell_m);
         check(cells <= 4.0e6, "field", || {

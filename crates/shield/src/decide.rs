@@ -568,6 +568,20 @@ mod tests {
     }
 
     #[test]
+    fn a_pole_whose_base_was_never_seen_blocks_the_step_into_it() {
+        // Turned towards it, a sign pole 0.7 m ahead shows only above the bottom edge.
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        scene.obstacle_standing_at(Vec2::new(0.7, 0.05), 0.08, 2.6);
+        let (d, _) = run(&config(), &ShieldState::default(), &scene, FORWARD);
+        assert_eq!(d.executed, Action::Stop, "{}", d.reason);
+        assert!(
+            d.reason.starts_with("FORWARD blocked: obstacle 0."),
+            "{}",
+            d.reason
+        );
+    }
+
+    #[test]
     fn at_the_kerb_forward_is_blocked_and_the_person_can_turn_round() {
         // A sidewalk no vehicle drives on, and a road whose edge starts 2.9 m ahead (a disc
         // of 20 m: a straight kerb here). Walk towards it until FORWARD is blocked.

@@ -31,11 +31,14 @@
 //! (success 88 % -> 5 % in 20 episodes of `signalized-crossing`), while people walk at a few
 //! km/h and give way to a person with a cane (the simulator's walkers never enter the
 //! person's disc). A person cut off by the bottom edge is placed instead where their apparent
-//! width puts them (`cut_off_people`). Static hazards do not move, so what the camera saw of them is remembered
+//! width puts them (`cut_off_people`), and so is an obstacle cut off there whose base was never
+//! seen. Static hazards do not move, so what the camera saw of them is remembered
 //! ([`StaticMemory`]) and carried along with the person's motion: the ground under and just
 //! ahead of the person was in view a moment earlier. Static obstacles are placed only where
 //! they meet visible ground (see [`DangerField::build`]); placed by plain projection, their
-//! upper parts would leave phantom obstacles behind them that the person later walks into.
+//! upper parts would leave phantom obstacles behind them that the person later walks into;
+//! a remembered one that the bottom row now sees through (ground past where it would cut the
+//! ray) is dropped.
 
 use crate::ShieldError;
 use crate::config::FieldConfig;
@@ -503,8 +506,23 @@ fn cut_off_people(
     let intrinsics = projector.intrinsics();
     let (w, h) = (intrinsics.width, intrinsics.height);
     let row = &forecast.mask(k, DangerClass::Person)[(h - 1) * w..];
-    let v = h as f64 - 0.5;
     let mut near = vec![None; w];
+    for (columns, nearest) in bottom_runs(row, projector, person_radius_m) {
+        near[columns].fill(Some(nearest));
+    }
+    near
+}
+
+/// The runs of bottom-row pixels at or above 0.5, each with the distance from the point under
+/// the camera at which the near side of an upright body of at least `radius` seen across it
+/// may begin (see [`cut_off_people`]).
+fn bottom_runs(
+    row: &[f32],
+    projector: &GroundProjector,
+    radius: f64,
+) -> Vec<(std::ops::Range<usize>, f64)> {
+    let (w, v) = (row.len(), projector.intrinsics().height as f64 - 0.5);
+    let mut runs = Vec::new();
     let mut u = 0;
     while u < w {
         if row[u] < 0.5 {
@@ -524,11 +542,10 @@ fn cut_off_people(
         } else {
             0.5 * width
         };
-        let axis = person_radius_m / sin(half.clamp(1e-6, PI / 2.0));
-        let nearest = (axis - person_radius_m).max(0.0);
-        near[start..u].fill(Some(nearest));
+        let axis = radius / sin(half.clamp(1e-6, PI / 2.0));
+        runs.push((start..u, (axis - radius).max(0.0)));
     }
-    near
+    runs
 }
 
 impl DangerField {
@@ -665,6 +682,37 @@ impl DangerField {
                 }
                 if kept && grid.cell_at(p).is_some_and(|c| !shows_ground(c)) {
                     memory.ground.push((p, nw, dr));
+                }
+            }
+        }
+        // An obstacle cut off by the bottom edge whose base the camera never saw (it came into
+        // view there as the person turned towards it) stands somewhere along its columns' rays,
+        // nearer than the ground the bottom row sees; unless a known base on one of those rays
+        // explains it, it is placed by its width, as a person is: the poles and trunks the
+        // shipped policy walked into after turning towards them. Not remembered: it is placed
+        // afresh while in view.
+        let row = &scene.obstacle[(h - 1) * w..];
+        let runs = bottom_runs(row, projector, cfg.obstacle_radius_m);
+        if !runs.is_empty() {
+            let column = |c: usize| vehicle_px[c] as usize % w;
+            let mut explained = vec![false; w];
+            for c in 0..n {
+                if seen[c] == Seen::BelowImage && obstacle[c] >= 0.5 {
+                    explained[column(c)] = true;
+                }
+            }
+            let mut near = vec![None; w];
+            for (columns, nearest) in runs {
+                if !columns.clone().any(|u| explained[u]) {
+                    near[columns].fill(Some(nearest));
+                }
+            }
+            for c in 0..n {
+                if seen[c] == Seen::BelowImage
+                    && let Some(d) = near[column(c)]
+                    && grid.centre(c).norm() >= d
+                {
+                    obstacle[c] = obstacle[c].max(row[column(c)]);
                 }
             }
         }
@@ -867,6 +915,47 @@ mod tests {
         let gone = DangerField::build(&cfg, &proj, &f, &empty.statics(), Some(&walked));
         assert_eq!(at(&gone, 0.6), (0.0, 0.0));
         assert!(at(&gone, -0.6).0.max(at(&gone, -0.6).1) > 0.5);
+    }
+
+    #[test]
+    fn an_obstacle_cut_off_by_the_bottom_edge_is_placed_by_its_width_unless_a_known_base_explains_it()
+     {
+        use crate::testkit::Scene;
+        let cfg = ShieldConfig::preset("tuned").unwrap().field;
+        let proj = GroundProjector::new(&mount()).unwrap();
+        let f = Scene::new(mount(), 1).forecast();
+        // A sign pole (radius 0.08 m) 1.2 m ahead shows from above its base only.
+        let mut scene = Scene::new(mount(), 1);
+        scene.obstacle_standing_at(Vec2::new(1.2, 0.0), 0.08, 2.6);
+        let statics = scene.statics();
+        let cell = |field: &DangerField, x: f64| {
+            let c = field.grid.cell_at(Vec2::new(x, 0.05)).unwrap();
+            assert_eq!(field.seen(c), Seen::BelowImage);
+            field.obstacle(c)
+        };
+        let fresh = DangerField::build(&cfg, &proj, &f, &statics, None);
+        // Taken for a pole of 0.05 m, its width places its near side about 0.7 m away, nearer
+        // than it is (1.12 m): the estimate errs near.
+        assert_eq!(cell(&fresh, 0.45), 0.0);
+        assert_eq!(cell(&fresh, 0.85), 1.0);
+        assert_eq!(cell(&fresh, 1.15), 1.0);
+        assert!(
+            fresh.static_memory().bases.is_empty(),
+            "placed afresh, not remembered"
+        );
+        // Its base seen before and remembered: that explains it, and only the base counts.
+        let memory = StaticMemory {
+            bases: vec![RememberedBase {
+                pos: Vec2::new(1.12, 0.02),
+                probability: 1.0,
+                walked_m: 1.0,
+                height_m: 0.5,
+            }],
+            ground: Vec::new(),
+        };
+        let known = DangerField::build(&cfg, &proj, &f, &statics, Some(&memory));
+        assert_eq!(cell(&known, 0.85), 0.0);
+        assert_eq!(cell(&known, 1.15), 1.0);
     }
 
     #[test]

@@ -242,8 +242,30 @@ impl EgoPolicy for HeuristicPolicy {
     }
 
     fn act(&mut self, obs: &Observation, town: &Town) -> Action {
+        self.plan(obs, town).0
+    }
+
+    fn logits(&mut self, obs: &Observation, town: &Town) -> Option<[f64; 4]> {
+        Some(self.plan(obs, town).1)
+    }
+}
+
+impl HeuristicPolicy {
+    /// The chosen action and the planner's ranking of all four as logits, for a shield that
+    /// masks its choice: the choice 0; every other move whose plan gets nearer the waypoint
+    /// from -4 to -4.5, the better its plan the higher; STOP -5 (0 when chosen); moves with no
+    /// such plan -8. Masked, the choice gives way to the planner's next best move rather than
+    /// to STOP, as a person steps round a pole; 4 below the choice, the others cannot
+    /// overturn it through the aggregate-risk shifts (at most 3).
+    fn plan(&self, obs: &Observation, town: &Town) -> (Action, [f64; 4]) {
+        const NONE: f64 = -8.0;
+        let chose = |a: Action| {
+            let mut l = [NONE; 4];
+            l[a.index()] = 0.0;
+            (a, l)
+        };
         if self.wait_at_kerb(obs, town) {
-            return Action::Stop;
+            return chose(Action::Stop);
         }
         let target = obs.ego.pos + obs.waypoint_in_ego.rotated(obs.ego.heading);
         let plans = [
@@ -256,6 +278,7 @@ impl EgoPolicy for HeuristicPolicy {
             (Action::Right, 3),
         ];
         let mut best: Option<(f64, Action)> = None;
+        let mut by_first = [f64::INFINITY; 4];
         for (first, repeats) in plans {
             let Some(poses) = self.rollout(obs, town, first, repeats) else {
                 continue;
@@ -267,13 +290,26 @@ impl EgoPolicy for HeuristicPolicy {
             // that ties go to the simpler plan.
             let end = poses[poses.len() - 1].1.pos;
             let score = end.distance(target) + 0.05 * repeats as f64;
+            by_first[first.index()] = by_first[first.index()].min(score);
             if best.is_none_or(|(b, _)| score < b) {
                 best = Some((score, first));
             }
         }
+        let good = obs.waypoint_in_ego.norm() + 0.5;
         match best {
-            Some((score, action)) if score < obs.waypoint_in_ego.norm() + 0.5 => action,
-            _ => Action::Stop,
+            Some((score, action)) if score < good => {
+                let mut l = by_first.map(|s| {
+                    if s < good {
+                        -4.0 - (0.1 * (s - score)).min(0.5)
+                    } else {
+                        NONE
+                    }
+                });
+                l[Action::Stop.index()] = -5.0;
+                l[action.index()] = 0.0;
+                (action, l)
+            }
+            _ => chose(Action::Stop),
         }
     }
 }
@@ -290,3 +326,37 @@ pub fn baseline(name: &str, params: EgoParams, seed: u64) -> Option<Box<dyn EgoP
 }
 
 pub const BASELINES: &[&str] = &["random", "straight", "stop", "heuristic"];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Env, Scenario};
+
+    #[test]
+    fn the_planner_ranks_its_other_moves_above_stop_and_chooses_the_top_one() {
+        let mut env = Env::new(Scenario::load("crowded-sidewalk", None).unwrap()).unwrap();
+        let mut obs = env.reset(3).unwrap();
+        let mut planner = HeuristicPolicy::new(env.world().unwrap().ego_params);
+        let mut runner_up_moves = 0;
+        for _ in 0..150 {
+            let logits = planner.logits(&obs, env.town()).unwrap();
+            let action = planner.act(&obs, env.town());
+            assert_eq!(logits[action.index()], 0.0, "{logits:?}");
+            for a in Action::ALL.into_iter().filter(|&a| a != action) {
+                let l = logits[a.index()];
+                match a {
+                    Action::Stop => assert_eq!(l, -5.0, "{logits:?}"),
+                    _ if action == Action::Stop => assert_eq!(l, -8.0, "{logits:?}"),
+                    _ => assert!(l == -8.0 || (-4.5..=-4.0).contains(&l), "{logits:?}"),
+                }
+                runner_up_moves += usize::from(a != Action::Stop && l > -5.0);
+            }
+            let step = env.step(action);
+            obs = step.obs;
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+        assert!(runner_up_moves > 50, "{runner_up_moves}");
+    }
+}
