@@ -21,7 +21,7 @@ mkdir -p results
 for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
     policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099 \
     policy-raster-ppo-lag policy-raster-ppo-shield policy-raster-ppo-lag-shield \
-    policy-ppo-lag-shield-s11; do
+    policy-ppo-lag-shield-s11 policy-ppo-lag-shield-s12; do
     [ -d "$RUNS/$run" ] || continue
     "$WAYGUARD" plot "$RUNS/$run" > /dev/null
     mkdir -p "results/policy-runs/$run"
@@ -37,12 +37,12 @@ done
     --policy ppo-lag+shield="$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --policy cpo="$RUNS/policy-cpo/policy.safetensors" \
     --out results/ablation.md
-# The heuristic and the shipped policy alone (the other variants' runs need not be at hand):
-# what the session-11 shield (people in the blind zone) changed.
+# The heuristic and the shipped policy alone (the other variants' runs need not be at hand),
+# with the current shield and simulator (README: what sessions 11 and 12 changed).
 "$WAYGUARD" eval ablation --scenario mixed --episodes "$ABLATION_EPISODES" --seed 1 \
     --policy heuristic=heuristic \
     --policy ppo-lag+shield=models/policy/policy.safetensors \
-    --out results/ablation-blind-zone.md
+    --out results/ablation-shipped.md
 # The multi-input (raster) policies: PPO from scratch (models/policy-raster-ppo, update 220),
 # and the PPO-Lagrangian, PPO + shield and PPO-Lagrangian + shield fine-tunes trained from it
 # (README: training recipe).

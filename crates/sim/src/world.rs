@@ -5,6 +5,7 @@ use crate::crowd::{Crowd, EgoDisc, Surroundings};
 use crate::ego::{Action, EgoParams, Pose, motion_primitive};
 use crate::geom::{Obb, ttc_disc_obb};
 use crate::math::Vec2;
+use crate::render::raster::raised;
 use crate::safety::{EgoMotion, SafetyMonitor, TickSafety};
 use crate::scenario::SimConfig;
 use crate::signals::{PedSignal, SignalPlan};
@@ -82,17 +83,19 @@ pub struct World {
     peds: Vec<RoadPedestrian>,
 }
 
-/// Whether a turn's tick from `start` to `end` would carry the body (a disc of `radius`) from
-/// the walkway over the kerb: the start is off the carriageway and the body's leading edge at
-/// the end is over road or parking ground. A person feeling the kerb with their cane turns on
-/// the spot there; without this a person facing the road could not turn away from it without
-/// stepping off (a turn's arc has a radius of half a metre), and a shield that keeps them off
-/// the road left them standing there.
+/// Whether a turn's tick from `start` to `end` would carry the body (a disc of `radius`) over
+/// the kerb: the start is on raised ground (sidewalk or terrain) and the body's leading edge
+/// at the end is over road or parking ground. A person feeling the kerb with their cane turns
+/// on the spot there; without this a person facing the road could not turn away from it
+/// without stepping off (a turn's arc has a radius of half a metre), and a shield that keeps
+/// them off the road left them standing there. A crossing lies at the road's level, with no
+/// kerb beside it: turning in place at its edge left the classical planner turning to and fro
+/// there.
 pub fn turn_meets_kerb(town: &Town, start: Pose, end: Pose, radius: f64) -> bool {
     let step = end.pos - start.pos;
     let length = step.norm();
     length > 0.0
-        && !town.ground_at(start.pos).is_road()
+        && raised(town.ground_at(start.pos))
         && town.ground_at(end.pos + step * (radius / length)).is_road()
 }
 
