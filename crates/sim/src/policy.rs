@@ -23,9 +23,9 @@ pub trait EgoPolicy: Send {
     /// Called at the start of each episode with a seed for the policy's own randomness.
     fn reset(&mut self, _seed: u64) {}
     fn act(&mut self, obs: &Observation, town: &Town) -> Action;
-    /// The logits of FORWARD, LEFT, RIGHT, STOP, for a policy that has them (a learned one):
-    /// what the action shield reads; `None` for a deterministic baseline, which the shield
-    /// judges by its chosen action alone.
+    /// The logits of FORWARD, LEFT, RIGHT, STOP, for a policy that has them (a learned one, or
+    /// the classical planner's ranking): what the action shield reads; `None` for a baseline
+    /// with no preference beyond its choice, which the shield judges by that action alone.
     fn logits(&mut self, _obs: &Observation, _town: &Town) -> Option<[f64; 4]> {
         None
     }
