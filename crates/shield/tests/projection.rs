@@ -12,7 +12,7 @@ use wayguard_shield::{CameraMount, GroundProjector};
 use wayguard_sim::labels::id;
 use wayguard_sim::math::wrap_angle;
 use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy};
-use wayguard_sim::render::raster::{CURB_HEIGHT_M, raised};
+use wayguard_sim::render::raster::CURB_HEIGHT_M;
 use wayguard_sim::render::{Renderer, shade::Appearance};
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::{Env, Scenario};
@@ -38,7 +38,7 @@ fn projected_ground_pixels_match_the_rendered_ground_within_20_m() {
             let world = env.world().unwrap();
             let frame = renderer.render(world, &cfg, &appearance);
             let camera = Renderer::camera(world, &cfg);
-            let ego_z = if raised(world.town.ground_at(world.ego.pos)) {
+            let ego_z = if world.town.ground_at(world.ego.pos).is_raised() {
                 CURB_HEIGHT_M
             } else {
                 0.0

@@ -22,7 +22,7 @@ use crate::Action;
 use crate::labels::id;
 use crate::math::{Vec2, Vec3};
 use crate::render::camera::Camera;
-use crate::render::raster::{CURB_HEIGHT_M, raised};
+use crate::render::raster::CURB_HEIGHT_M;
 use crate::render::shade::Appearance;
 use crate::render::{Frame, Renderer};
 use crate::scenario::CameraConfig;
@@ -75,7 +75,7 @@ pub struct GroundTruthFutures {
 
 /// Height of the ground at `p`: sidewalks are raised by the kerb.
 fn ground_z(world: &World, p: Vec2) -> f64 {
-    if raised(world.town.ground_at(p)) {
+    if world.town.ground_at(p).is_raised() {
         CURB_HEIGHT_M
     } else {
         0.0

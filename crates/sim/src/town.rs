@@ -50,6 +50,11 @@ impl Ground {
         matches!(self, Ground::Road | Ground::Parking)
     }
 
+    /// Raised by the kerb above the road's level.
+    pub fn is_raised(self) -> bool {
+        matches!(self, Ground::Sidewalk | Ground::Terrain | Ground::Building)
+    }
+
     /// Where walkers walk.
     pub fn is_walkway(self) -> bool {
         matches!(self, Ground::Sidewalk | Ground::Crossing)

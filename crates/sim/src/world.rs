@@ -5,7 +5,6 @@ use crate::crowd::{Crowd, EgoDisc, Surroundings};
 use crate::ego::{Action, EgoParams, Pose, motion_primitive};
 use crate::geom::{Obb, ttc_disc_obb};
 use crate::math::Vec2;
-use crate::render::raster::raised;
 use crate::safety::{EgoMotion, SafetyMonitor, TickSafety};
 use crate::scenario::SimConfig;
 use crate::signals::{PedSignal, SignalPlan};
@@ -95,7 +94,7 @@ pub fn turn_meets_kerb(town: &Town, start: Pose, end: Pose, radius: f64) -> bool
     let step = end.pos - start.pos;
     let length = step.norm();
     length > 0.0
-        && raised(town.ground_at(start.pos))
+        && town.ground_at(start.pos).is_raised()
         && town.ground_at(end.pos + step * (radius / length)).is_road()
 }
 

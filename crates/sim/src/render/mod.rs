@@ -19,7 +19,7 @@ use crate::town::{CrossingKind, Ground, ObstacleKind, Raster, Shape, Town};
 use crate::world::World;
 use camera::{Camera, CameraPose, Intrinsics};
 use mesh::{Mesh, Triangle};
-use raster::{Buffers, CURB_HEIGHT_M, Hit, raised};
+use raster::{Buffers, CURB_HEIGHT_M, Hit};
 use serde::{Deserialize, Serialize};
 use shade::Appearance;
 use std::sync::Arc;
@@ -150,7 +150,7 @@ pub struct StaticScene {
 }
 
 fn base_z(town: &Town, p: Vec2) -> f64 {
-    if raised(town.ground_at(p)) {
+    if town.ground_at(p).is_raised() {
         CURB_HEIGHT_M
     } else {
         0.0
@@ -574,7 +574,7 @@ impl Renderer {
                         let curb = matches!(buf.hit[k], Hit::Curb(_));
                         let label = if curb { id::SIDEWALK } else { ground_label(g) };
                         let painted =
-                            !curb && !raised(g) && self.scene.paint.get(p.xy()) == Some(1);
+                            !curb && !g.is_raised() && self.scene.paint.get(p.xy()) == Some(1);
                         (
                             label,
                             label as u16,

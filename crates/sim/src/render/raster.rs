@@ -32,10 +32,6 @@ pub const NEAR_M: f64 = 0.05;
 /// Ground farther than this along the ray is not looked for.
 pub const MAX_GROUND_M: f64 = 400.0;
 
-pub fn raised(g: Ground) -> bool {
-    matches!(g, Ground::Sidewalk | Ground::Terrain | Ground::Building)
-}
-
 pub struct Buffers {
     pub width: usize,
     pub height: usize,
@@ -72,11 +68,11 @@ impl Buffers {
                 }
                 let at = |t: f64| town.ground_at((origin + ray * t).xy());
                 let top = at(t_top);
-                let (t, hit) = if raised(top) {
+                let (t, hit) = if top.is_raised() {
                     (t_top, Hit::Ground(top))
                 } else {
                     let low = at(t_low);
-                    if !raised(low) {
+                    if !low.is_raised() {
                         (t_low, Hit::Ground(low))
                     } else {
                         // Low ground at the upper crossing, raised at the lower one: the ray
@@ -84,7 +80,7 @@ impl Buffers {
                         let (mut a, mut b) = (t_top, t_low);
                         for _ in 0..12 {
                             let m = 0.5 * (a + b);
-                            if raised(at(m)) { b = m } else { a = m }
+                            if at(m).is_raised() { b = m } else { a = m }
                         }
                         (b, Hit::Curb(low))
                     }
