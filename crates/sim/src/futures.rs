@@ -14,7 +14,8 @@
 //! which makes them slightly larger, never smaller.
 //!
 //! The scene masks come from one rendered frame: static obstacles (buildings, walls, fences,
-//! poles, signs, lights, vegetation and parked vehicles), and ground the person may or must
+//! poles, signs, lights, vegetation, benches and parked vehicles, with how high their
+//! outside's bottom is), and ground the person may or must
 //! not walk on (sidewalks, crossings and terrain; road and parking outside crossings) and
 //! that vehicles drive on (road and crossings), decided from the ground point of each pixel.
 
@@ -24,6 +25,7 @@ use crate::math::{Vec2, Vec3};
 use crate::render::camera::Camera;
 use crate::render::raster::CURB_HEIGHT_M;
 use crate::render::shade::Appearance;
+use crate::render::things::{BENCH_SIDE_BOTTOM_M, side_bottom_m};
 use crate::render::{Frame, Renderer};
 use crate::scenario::CameraConfig;
 use crate::town::Ground;
@@ -57,6 +59,10 @@ pub struct SceneMasks {
     pub non_walkable: Vec<f32>,
     /// Ground vehicles drive on: road and crossings.
     pub drivable: Vec<f32>,
+    /// Metres: how high above the ground the bottom of the outside of the obstacle each
+    /// pixel shows is at most ([`side_bottom_m`] for a parked vehicle, 0 for the rest, which
+    /// stand on the ground), so that an obstacle's base can be placed under its side.
+    pub side_bottom_m: Vec<f32>,
 }
 
 /// Ground-truth futures seen from the current head camera.
@@ -127,10 +133,13 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
     let mut walkable = vec![0.0; n];
     let mut non_walkable = vec![0.0; n];
     let mut drivable = vec![0.0; n];
+    let mut side_bottom = vec![0.0; n];
     let mut depth = frame.depth.clone();
     for k in 0..n {
         let label = frame.labels[k];
-        let parked = frame.instances[k] % 1000 >= PARKED_INSTANCE;
+        let parked = (frame.instances[k] % 1000)
+            .checked_sub(PARKED_INSTANCE)
+            .and_then(|i| world.traffic.parked.get(i as usize));
         match label {
             id::BUILDING
             | id::WALL
@@ -139,8 +148,17 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
             | id::TRAFFIC_LIGHT
             | id::TRAFFIC_SIGN
             | id::VEGETATION => obstacle[k] = 1.0,
-            id::CAR | id::TRUCK | id::BUS | id::MOTORCYCLE | id::BICYCLE if parked => {
-                obstacle[k] = 1.0
+            // Benches, the only street furniture labelled "static" (void in Cityscapes, so
+            // learned perception does not see them): people walk into them too.
+            id::STATIC => {
+                obstacle[k] = 1.0;
+                side_bottom[k] = BENCH_SIDE_BOTTOM_M as f32;
+            }
+            id::CAR | id::TRUCK | id::BUS | id::MOTORCYCLE | id::BICYCLE
+                if let Some(p) = parked =>
+            {
+                obstacle[k] = 1.0;
+                side_bottom[k] = side_bottom_m(p.kind) as f32;
             }
             id::PERSON
             | id::RIDER
@@ -172,6 +190,7 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
             walkable,
             non_walkable,
             drivable,
+            side_bottom_m: side_bottom,
         },
         depth,
     )

@@ -135,6 +135,9 @@ pub const LABELS: [Label; 34] = [
 /// Label ids of the classes wayguard's world contains.
 pub mod id {
     pub const UNLABELED: u8 = 0;
+    /// Cityscapes "static", void (no train id, ignored in evaluation): street furniture, here
+    /// benches.
+    pub const STATIC: u8 = 4;
     pub const ROAD: u8 = 7;
     pub const SIDEWALK: u8 = 8;
     pub const PARKING: u8 = 9;

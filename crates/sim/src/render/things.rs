@@ -27,10 +27,6 @@ use crate::math::{PI, Vec2, Vec3, cos, sin};
 use crate::town::{Obstacle, ObstacleKind, Shape};
 use crate::traffic::{ParkedVehicle, VehicleKind};
 
-/// Cityscapes "static" (void, ignored in evaluation); `labels::id` lists only evaluated and
-/// ground classes.
-const STATIC: u8 = 4;
-
 type Rgb = [f32; 3];
 
 const X: Vec3 = Vec3::new(1.0, 0.0, 0.0);
@@ -554,6 +550,22 @@ const BUS_WHEEL_RADIUS: f64 = 0.5;
 const BUS_TYRE_HALF: f64 = 0.15;
 const BUS_BODY_BOTTOM: f64 = 0.3;
 const BUS_WINDOWS: (f64, f64) = (1.25, 2.75);
+
+/// How high above the ground the bottom of a vehicle's outside is, at most: the body's
+/// sills (car, bus), a truck's box body (its cab sits lower, its chassis further in), none for
+/// a two-wheeler (its wheels are its outline's lowest part). A camera looking down past a
+/// vehicle sees the ground under it; where the lowest vehicle pixel of an image column crosses
+/// the vehicle's outline, the ray under it is this high or lower (the wheels and the chassis
+/// stand further in), never higher, so a base placed where that ray comes down to this height
+/// is never behind the vehicle's side.
+pub fn side_bottom_m(kind: VehicleKind) -> f64 {
+    match kind {
+        VehicleKind::Car => CAR_BODY_BOTTOM,
+        VehicleKind::Truck => TRUCK_CARGO_BOTTOM,
+        VehicleKind::Bus => BUS_BODY_BOTTOM,
+        VehicleKind::Motorcycle | VehicleKind::Bicycle => 0.0,
+    }
+}
 
 const MOTO_WHEEL_RADIUS: f64 = 0.31;
 const MOTO_TYRE_HALF: f64 = 0.07;
@@ -1373,6 +1385,10 @@ const FENCE_RAIL_HALF: f64 = 0.03;
 const FENCE_RAILS: [f64; 2] = [0.2, 0.9];
 const BENCH_SEAT: (f64, f64) = (0.42, 0.47);
 const BENCH_BACK_BOTTOM: f64 = 0.55;
+/// How high above the ground the bottom of a bench's outside is, at most (as
+/// [`side_bottom_m`] for vehicles): its back rest's; the seat's front edge is lower, the legs
+/// stand further in.
+pub const BENCH_SIDE_BOTTOM_M: f64 = BENCH_BACK_BOTTOM;
 const BENCH_SLAT: f64 = 0.06;
 const BENCH_LEG_HALF: f64 = 0.03;
 const POLE_SIDES: usize = 8;
@@ -1532,8 +1548,8 @@ fn fence(mesh: &mut Mesh, obb: &Obb, height: f64, style: u32, base_z: f64) {
 }
 
 fn bench(mesh: &mut Mesh, obb: &Obb, height: f64, style: u32, base_z: f64) {
-    let wood = stuff_surface(mesh, STATIC, paint(palette(&BENCH_WOOD, style)));
-    let metal = stuff_surface(mesh, STATIC, DARK_METAL);
+    let wood = stuff_surface(mesh, id::STATIC, paint(palette(&BENCH_WOOD, style)));
+    let metal = stuff_surface(mesh, id::STATIC, DARK_METAL);
     let f = Frame::new(obb.center, obb.heading, base_z);
     let (hx, hy) = (obb.half.x, obb.half.y);
     let back_y = hy - BENCH_SLAT;
@@ -2123,6 +2139,47 @@ mod tests {
     }
 
     #[test]
+    fn vehicles_and_benches_are_solid_at_their_sides_from_their_side_bottom_up() {
+        // Horizontal rays aimed square at a long side (a bench's back), just above the side
+        // bottom, meet the body within its inset of the footprint's side; just below it,
+        // somewhere along the side they pass under it: the height is the highest bottom of
+        // the sides, not lower, and (checked here for the box bodies) not higher.
+        let mut cases = Vec::new();
+        for kind in [VehicleKind::Car, VehicleKind::Truck, VehicleKind::Bus] {
+            let mut m = Mesh::default();
+            vehicle(&mut m, kind, Vec2::ZERO, 0.0, 0, 1, None, 0.0, false);
+            let (l, w, _) = kind.dimensions();
+            cases.push((format!("{kind:?}"), m, l, w, side_bottom_m(kind)));
+        }
+        let mut m = Mesh::default();
+        let bench = obstacle_of(ObstacleKind::Bench, boxed(0.0, 0.0, 0.9, 0.3, 0.0), 0.8, 0);
+        obstacle(&mut m, &bench, 0.0);
+        cases.push(("bench".into(), m, 1.8, 0.6, BENCH_SIDE_BOTTOM_M));
+        for (name, m, l, w, bottom) in cases {
+            let meets_side = |x: f64, z: f64| {
+                let (o, d) = (Vec3::new(x, w, z), Vec3::new(0.0, -1.0, 0.0));
+                m.triangles.iter().any(|t| {
+                    ray_hits(o, d, t) && {
+                        let n = (t.v[1] - t.v[0]).cross(t.v[2] - t.v[0]);
+                        let depth = (t.v[0] - o).dot(n) / d.dot(n);
+                        depth <= w / 2.0 + BODY_INSET + 0.01
+                    }
+                })
+            };
+            let xs: Vec<f64> = (0..=100)
+                .map(|k| (k as f64 / 100.0 - 0.5) * (l - 0.2))
+                .collect();
+            let above = xs.iter().filter(|&&x| meets_side(x, bottom + 0.02)).count();
+            assert!(
+                above >= 95,
+                "{name}: side met at {above} of 101 points above {bottom} m"
+            );
+            let below = xs.iter().filter(|&&x| meets_side(x, bottom - 0.02)).count();
+            assert!(below < 95, "{name}: the side reaches below {bottom} m");
+        }
+    }
+
+    #[test]
     fn headlights_glow_only_when_on() {
         for kind in VehicleKind::ALL {
             for on in [false, true] {
@@ -2491,8 +2548,8 @@ mod tests {
         };
         let all = sample_obstacles();
         let of = |k: ObstacleKind| labels_of(all.iter().find(|o| o.kind == k).unwrap());
-        assert_eq!(labels::label(STATIC).unwrap().name, "static");
-        assert_eq!(of(ObstacleKind::Bench), vec![STATIC]);
+        assert_eq!(labels::label(id::STATIC).unwrap().name, "static");
+        assert_eq!(of(ObstacleKind::Bench), vec![id::STATIC]);
         assert_eq!(of(ObstacleKind::Bollard), vec![id::POLE]);
         assert_eq!(of(ObstacleKind::StreetLight), vec![id::POLE]);
         assert_eq!(of(ObstacleKind::SignPole), vec![id::POLE, id::TRAFFIC_SIGN]);
