@@ -20,6 +20,8 @@ use wayguard_vision::signal::{LightState, TrafficLight};
 /// shield holds the person at the kerb rather than let them onto it (conservative: a crossing
 /// needs the person's own judgement, or ground-truth scene masks, until perception learns
 /// crossings). Ignored pixels (255) are none of the four, which the shield reads as unseen.
+/// Vehicles (cars, trucks, buses, two-wheelers) are the forecast's, parked or not, so no
+/// obstacle here has a raised side bottom.
 pub fn static_masks(train_ids: &[u8]) -> StaticMasks {
     let n = train_ids.len();
     let mut m = StaticMasks {
@@ -27,6 +29,7 @@ pub fn static_masks(train_ids: &[u8]) -> StaticMasks {
         walkable: vec![0.0; n],
         non_walkable: vec![0.0; n],
         drivable: vec![0.0; n],
+        side_bottom_m: vec![0.0; n],
     };
     for (i, &t) in train_ids.iter().enumerate() {
         match t {

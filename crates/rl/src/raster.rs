@@ -231,6 +231,7 @@ mod tests {
             walkable: ground,
             non_walkable: vec![0.0; W * H],
             drivable: vec![0.0; W * H],
+            side_bottom_m: vec![0.0; W * H],
         };
         let cfg = ShieldConfig::preset("tuned").unwrap().field;
         DangerField::build(&cfg, &projector, &forecast, &scene, None)

@@ -208,7 +208,7 @@ pub fn decide(
     let projector = GroundProjector::new(&input.camera)?;
     let k = projector.intrinsics();
     check_forecast(input.forecast, k.width, k.height)?;
-    check_static(input.scene, k.width, k.height)?;
+    check_static(input.scene, k.width, k.height, projector.camera_height())?;
     let identity = Pose {
         pos: Vec2::ZERO,
         heading: 0.0,
@@ -579,6 +579,37 @@ mod tests {
             "{}",
             d.reason
         );
+    }
+
+    #[test]
+    fn a_parked_vehicle_stops_the_person_before_they_touch_it() {
+        // A car's and a truck's box body over the walking line's left half, 4 m ahead, with
+        // the ground seen under it: walk towards it until FORWARD is blocked. Placed on the
+        // ground, its bottom edge would stand far behind it (2.7 times as far for the truck's
+        // 1 m) and the person would walk into it.
+        for (bottom, top) in [(0.25, 1.5), (1.0, 3.2)] {
+            let mut state = ShieldState::default();
+            let mut walked = 0.0;
+            loop {
+                let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+                scene.vehicle_parked_at((4.0 - walked, 8.5 - walked), (0.1, 1.9), bottom, top);
+                let (d, s) = run(&config(), &state, &scene, FORWARD);
+                state = s;
+                if d.executed != Action::Forward {
+                    assert!(
+                        d.reason.starts_with("FORWARD blocked: obstacle 0."),
+                        "{}",
+                        d.reason
+                    );
+                    break;
+                }
+                walked += 0.35;
+                assert!(
+                    4.0 - walked > 0.3,
+                    "bottom {bottom} m: the person walked into the vehicle"
+                );
+            }
+        }
     }
 
     #[test]

@@ -151,11 +151,18 @@ impl GroundProjector {
 
     /// Where the ray through pixel coordinates (u, v) meets the ground, if it points down.
     pub fn pixel_to_ground(&self, u: f64, v: f64) -> Option<Vec2> {
+        self.pixel_to_height(u, v, 0.0)
+    }
+
+    /// The ground point under where the ray through pixel coordinates (u, v) comes down to
+    /// `z` above the ground, if it points down and `z` is below the camera.
+    fn pixel_to_height(&self, u: f64, v: f64, z: f64) -> Option<Vec2> {
         let ray = self.camera.ray(u, v);
-        if ray.z >= 0.0 {
+        let drop = self.camera.pose.position.z - z;
+        if ray.z >= 0.0 || drop <= 0.0 {
             return None;
         }
-        let t = self.camera.pose.position.z / -ray.z;
+        let t = drop / -ray.z;
         Some(Vec2::new(ray.x * t, ray.y * t))
     }
 
@@ -331,6 +338,9 @@ pub struct RememberedBase {
     /// above its base, at the base's distance (a lower bound where the column reached the
     /// image's top edge).
     pub height_m: f64,
+    /// How high its outside's bottom was at most (`StaticMasks::side_bottom_m`): 0 for what
+    /// stands on the ground, a parked vehicle's sills.
+    pub bottom_m: f64,
 }
 
 impl std::fmt::Debug for StaticMemory {
@@ -594,13 +604,21 @@ impl DangerField {
         // Obstacles stand where they meet the ground: the lowest obstacle pixel of a column
         // above visible ground (the base of a stixel, after Badino, Franke and Pfeiffer's
         // "The Stixel World", 2009), with the probability that the pixel is an obstacle and
-        // the one below it ground. Its upper pixels would land behind it on the ground.
+        // the one below it ground. Its upper pixels would land behind it on the ground. A
+        // body whose outside starts above the ground (a parked car's sills) stands where the
+        // ray under its lowest pixel comes down to that height: on the ground that ray meets
+        // the ground under the body, behind its side (a car's by half a metre seen from
+        // 2.6 m, a truck's box body, 1 m up, by 1.7 times the distance), and the person
+        // walked into it: 22 of the shipped policy's 90 contacts in 100 episodes of seed 3,
+        // all with trucks; 4 with this rule.
         for v in 0..h - 1 {
             for u in 0..w {
                 let (px, below) = (v * w + u, (v + 1) * w + u);
                 let base = scene.obstacle[px] * ground_p(below);
+                let bottom = f64::from(scene.side_bottom_m[px]);
                 if base > 0.0
-                    && let Some(p) = projector.pixel_to_ground(u as f64 + 0.5, (v + 1) as f64)
+                    && let Some(p) =
+                        projector.pixel_to_height(u as f64 + 0.5, (v + 1) as f64, bottom)
                     && let Some(c) = grid.cell_at(p)
                 {
                     obstacle[c] = obstacle[c].max(base);
@@ -614,6 +632,7 @@ impl DangerField {
                         probability: base,
                         walked_m: 0.0,
                         height_m: projector.ray_height(u as f64 + 0.5, top as f64 + 0.5, p.norm()),
+                        bottom_m: bottom,
                     });
                 }
             }
@@ -641,12 +660,14 @@ impl DangerField {
         // visible edge is above the ground (a parked car's sills) is placed behind itself,
         // and one placed ahead of a person who stands never aged away: the classical planner
         // stood in front of empty sidewalk for the rest of 5 of its 50 episodes of seed 2.
-        // Low things the ray passes over (a bench, a bollard near the person) stay.
+        // Low things the ray passes over (a bench, a bollard near the person) stay, and so
+        // do bodies it passes under (a parked car seen through under its sills).
         let refuted = |b: &RememberedBase, c: usize| {
             seen[c] == Seen::BelowImage
                 && projector.continued_column(b.pos).is_some_and(|u| {
                     let ray = projector.ray_height(u as f64 + 0.5, h as f64 - 0.5, b.pos.norm());
-                    ground((h - 1) * w + u) && b.height_m > ray + REFUTE_MARGIN_M
+                    let under = b.bottom_m > 0.0 && ray <= b.bottom_m + REFUTE_MARGIN_M;
+                    ground((h - 1) * w + u) && b.height_m > ray + REFUTE_MARGIN_M && !under
                 })
         };
         if let Some(m) = remembered {
@@ -950,6 +971,7 @@ mod tests {
                 probability: 1.0,
                 walked_m: 1.0,
                 height_m: 0.5,
+                bottom_m: 0.0,
             }],
             ground: Vec::new(),
         };
@@ -1064,6 +1086,7 @@ mod tests {
         let scene = StaticMasks {
             walkable: obstacle.iter().map(|o| 1.0 - o).collect(),
             drivable: obstacle.iter().map(|o| 1.0 - o).collect(),
+            side_bottom_m: vec![0.0; w * h],
             obstacle,
             non_walkable: vec![0.0; w * h],
         };
@@ -1098,6 +1121,7 @@ mod tests {
             walkable: vec![1.0; w * h],
             non_walkable: vec![0.0; w * h],
             drivable: vec![1.0; w * h],
+            side_bottom_m: vec![0.0; w * h],
         };
         let later = DangerField::build(&cfg, &proj, &f, &ground, Some(&memory));
         assert_eq!(later.seen(at(0.0, -2.89)), Seen::Unseen);

@@ -18,7 +18,8 @@
 //!
 //! Static hazards do not move; they matter only if the person walks into them, and the next
 //! decision can always stop or turn, so they are checked on the ground the one-decision move
-//! newly covers (disc radius + static margin, less the disc the person stands on), in the
+//! newly covers (disc radius + static margin, less the back half of the disc the person
+//! stands on: the step moves away from what touches it there), in the
 //! static field with its memory of what the camera saw before. They count against FORWARD
 //! only: beside an obstacle or at the kerb a person turns on the spot, as the simulator's ego
 //! does, so a turn never carries the person into either. A person already on the
@@ -264,9 +265,15 @@ fn action_risk(
             static_radius,
         );
     }
+    // Of the disc stood on, the front half counts: the step carries the body into what
+    // touches it there. Skipping the whole disc, the person pushed against an obstacle
+    // touching the front of their body decision after decision (seed 3: 28 of the shipped
+    // policy's 60 contacts with static things and parked vehicles were with one 0.30-0.33 m
+    // from the centre, ahead of its side). What is beside or behind the centre the step
+    // moves away from.
     for &c in &union.cells {
         let q = field.grid.centre(c);
-        if q.norm() <= ego.radius {
+        if q.norm() <= ego.radius && q.x <= 0.0 {
             continue;
         }
         let non_walkable = if stranded { 0.0 } else { field.non_walkable(c) };
@@ -304,15 +311,18 @@ mod tests {
         let ego = ego();
         let step = ego.walk_speed * ego.decision_s;
         let reach = ego.radius + cfg.footprint.static_margin_m;
-        // Points a little beyond the disc stood on (whose cells do not count) up to the edge
-        // of the step's reach, on an irregular lattice so that they fall anywhere in a cell.
+        // Points up to the edge of the step's reach, on an irregular lattice so that they
+        // fall anywhere in a cell: ahead of the centre also in the disc stood on (the step
+        // carries the body into them), not a cell's width or less from its back half.
         let mut checked = 0;
         for i in 0..=60 {
             for j in -40..=40 {
                 let p = Vec2::new(-0.3 + 0.0173 * i as f64, 0.0157 * j as f64);
                 let along = p.x.clamp(0.0, step);
                 let distance = p.distance(Vec2::new(along, 0.0));
-                if distance > reach || p.norm() <= ego.radius + cfg.field.cell_m {
+                let by_back_half =
+                    p.norm() <= ego.radius + cfg.field.cell_m && p.x <= cfg.field.cell_m;
+                if distance > reach || by_back_half {
                     continue;
                 }
                 let memory = StaticMemory {
@@ -322,6 +332,7 @@ mod tests {
                         probability: 1.0,
                         walked_m: 0.0,
                         height_m: 0.0,
+                        bottom_m: 0.0,
                     }],
                     ground: Vec::new(),
                 };

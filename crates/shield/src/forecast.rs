@@ -126,6 +126,12 @@ pub struct StaticMasks {
     /// Probability that each pixel shows ground vehicles drive on (the carriageway and its
     /// crossings).
     pub drivable: Vec<f32>,
+    /// Metres, per pixel: how high above the ground the bottom of the outside of the obstacle
+    /// it shows is at most; 0 for what stands on the ground (walls, poles, trunks), a parked
+    /// vehicle's sills (a car's about 0.25 m), which perception knows from the class. An
+    /// obstacle's base is placed where the ray under its lowest pixel comes down to this
+    /// height: placed on the ground, a car's side would stand behind itself, under the car.
+    pub side_bottom_m: Vec<f32>,
 }
 
 impl From<wayguard_sim::futures::SceneMasks> for StaticMasks {
@@ -136,6 +142,7 @@ impl From<wayguard_sim::futures::SceneMasks> for StaticMasks {
             walkable: s.walkable,
             non_walkable: s.non_walkable,
             drivable: s.drivable,
+            side_bottom_m: s.side_bottom_m,
         }
     }
 }
@@ -214,11 +221,35 @@ pub fn check_forecast(
     Ok(())
 }
 
-pub fn check_static(s: &StaticMasks, width: usize, height: usize) -> Result<(), ShieldError> {
+/// Checks the static masks against the camera's image size and height above the ground.
+pub fn check_static(
+    s: &StaticMasks,
+    width: usize,
+    height: usize,
+    camera_height_m: f64,
+) -> Result<(), ShieldError> {
     check_image("static obstacle mask", &s.obstacle, width * height)?;
     check_image("walkable mask", &s.walkable, width * height)?;
     check_image("non-walkable mask", &s.non_walkable, width * height)?;
     check_image("drivable mask", &s.drivable, width * height)?;
+    if s.side_bottom_m.len() != width * height {
+        return Err(ShieldError::ImageSize {
+            what: "side-bottom heights".to_owned(),
+            expected: width * height,
+            got: s.side_bottom_m.len(),
+        });
+    }
+    // A bottom at or above the camera would never be seen from above.
+    if let Some((i, v)) = s
+        .side_bottom_m
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !(**v >= 0.0 && f64::from(**v) < camera_height_m))
+    {
+        return Err(ShieldError::Invalid(format!(
+            "pixel {i}: side bottom {v} m must lie in [0, {camera_height_m}) m, below the camera"
+        )));
+    }
     if let Some(i) = (0..s.walkable.len()).find(|&i| s.walkable[i] + s.non_walkable[i] > 1.0 + 1e-4)
     {
         return Err(ShieldError::Invalid(format!(

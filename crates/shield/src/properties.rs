@@ -131,8 +131,8 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
         }
     }
     // Static hazards: the one-decision step of FORWARD (a turn turns on the spot beside an
-    // obstacle or at the kerb), less the disc the person stands on; non-walkable ground not
-    // for a person on the carriageway.
+    // obstacle or at the kerb), less the back half of the disc the person stands on;
+    // non-walkable ground not for a person on the carriageway.
     if action != Action::Forward {
         return (dynamic, stat);
     }
@@ -152,7 +152,8 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
         let q = g.centre(c);
         let road = if stranded { 0.0 } else { field.non_walkable(c) };
         let v = field.obstacle(c).max(road);
-        if v > stat && q.norm() > e.radius && step.iter().any(|p| p.distance(q) <= rs) {
+        let behind_under = q.norm() <= e.radius && q.x <= 0.0;
+        if v > stat && !behind_under && step.iter().any(|p| p.distance(q) <= rs) {
             stat = v;
         }
     }

@@ -74,6 +74,7 @@ pub struct Scene {
     pub non_walkable: Vec<f32>,
     /// 1 by default: the ground is a crossing unless a test says otherwise.
     pub drivable: Vec<f32>,
+    pub side_bottom_m: Vec<f32>,
 }
 
 impl Scene {
@@ -89,6 +90,7 @@ impl Scene {
             walkable: vec![1.0; n],
             non_walkable: vec![0.0; n],
             drivable: vec![1.0; n],
+            side_bottom_m: vec![0.0; n],
         }
     }
 
@@ -174,6 +176,36 @@ impl Scene {
         }
     }
 
+    /// A parked vehicle as a box over the ground: `x` and `y` its extent in the person's frame,
+    /// its outside from `bottom` to `top` metres up; the camera sees the ground under it.
+    pub fn vehicle_parked_at(&mut self, x: (f64, f64), y: (f64, f64), bottom: f64, top: f64) {
+        let w = self.width();
+        let z0 = self.projector.camera_height();
+        for k in 0..self.obstacle.len() {
+            let d = self
+                .projector
+                .ray((k % w) as f64 + 0.5, (k / w) as f64 + 0.5);
+            // Slabs (Kay and Kajiya, 1986): the ray is inside the box between the largest
+            // entry and the smallest exit.
+            let mut span = (0.0f64, f64::INFINITY);
+            for (o, dir, (lo, hi)) in [(0.0, d.x, x), (0.0, d.y, y), (z0, d.z, (bottom, top))] {
+                if dir == 0.0 {
+                    if !(lo..=hi).contains(&o) {
+                        span = (1.0, 0.0);
+                    }
+                    continue;
+                }
+                let (a, b) = ((lo - o) / dir, (hi - o) / dir);
+                span = (span.0.max(a.min(b)), span.1.min(a.max(b)));
+            }
+            if span.0 <= span.1 {
+                self.obstacle[k] = 1.0;
+                self.side_bottom_m[k] = bottom as f32;
+            }
+        }
+        self.settle_ground();
+    }
+
     /// A flat obstacle: it stands where its near edge meets the ground.
     pub fn obstacle_at(&mut self, c: Vec2, r: f64, value: f32) {
         let w = self.width();
@@ -225,6 +257,7 @@ impl Scene {
             walkable: self.walkable.clone(),
             non_walkable: self.non_walkable.clone(),
             drivable: self.drivable.clone(),
+            side_bottom_m: self.side_bottom_m.clone(),
         }
     }
 }
