@@ -936,6 +936,21 @@ mod tests {
         let gone = DangerField::build(&cfg, &proj, &f, &empty.statics(), Some(&walked));
         assert_eq!(at(&gone, 0.6), (0.0, 0.0));
         assert!(at(&gone, -0.6).0.max(at(&gone, -0.6).1) > 0.5);
+        // A truck's box body, 1 m up, seen ahead where the ray passes 1.1 m up: the ray may
+        // have passed under it, so it stays; the same height from the ground up would not.
+        for (bottom, stays) in [(1.0, true), (0.0, false)] {
+            let mut memory = walked.clone();
+            memory.bases.push(RememberedBase {
+                pos: Vec2::new(0.9, 0.0),
+                probability: 1.0,
+                walked_m: 3.2,
+                height_m: 3.2,
+                bottom_m: bottom,
+            });
+            let field = DangerField::build(&cfg, &proj, &f, &empty.statics(), Some(&memory));
+            let (a, b) = at(&field, 0.0);
+            assert_eq!(a.max(b) > 0.5, stays, "bottom {bottom} m");
+        }
     }
 
     #[test]
