@@ -596,6 +596,33 @@ pub fn vehicle(
 ) {
     let f = Frame::new(pos, heading, 0.0);
     let dims = kind.dimensions();
+    vehicle_sized(
+        mesh,
+        kind,
+        &f,
+        dims,
+        style,
+        instance,
+        rider_instance,
+        wheel_phase,
+        lights_on,
+    );
+}
+
+/// [`vehicle`] at the frame `f`, `dims` long, wide and high.
+#[allow(clippy::too_many_arguments)]
+fn vehicle_sized(
+    mesh: &mut Mesh,
+    kind: VehicleKind,
+    f: &Frame,
+    dims: (f64, f64, f64),
+    style: u32,
+    instance: u32,
+    rider_instance: Option<u32>,
+    wheel_phase: f64,
+    lights_on: bool,
+) {
+    let f = *f;
     match kind {
         VehicleKind::Car => car(mesh, &f, dims, style, instance, wheel_phase, lights_on),
         VehicleKind::Truck => truck(mesh, &f, dims, style, instance, wheel_phase, lights_on),
@@ -625,20 +652,17 @@ pub fn vehicle(
     }
 }
 
-/// Appends a parked vehicle: the same mesh as [`vehicle`] at the footprint's pose, lamps off,
-/// wheels at rest, nobody on it.
+/// Appends a parked vehicle: the same mesh as [`vehicle`] at the footprint's pose and of its
+/// size (a truck in a parking strip is narrower than on the road: what the person bumps into is
+/// what the camera sees), lamps off, wheels at rest, nobody on it.
 pub fn parked(mesh: &mut Mesh, p: &ParkedVehicle, instance: u32) {
-    vehicle(
-        mesh,
-        p.kind,
-        p.footprint.center,
-        p.footprint.heading,
-        p.style,
-        instance,
-        None,
-        0.0,
-        false,
+    let f = Frame::new(p.footprint.center, p.footprint.heading, 0.0);
+    let dims = (
+        2.0 * p.footprint.half.x,
+        2.0 * p.footprint.half.y,
+        p.kind.dimensions().2,
     );
+    vehicle_sized(mesh, p.kind, &f, dims, p.style, instance, None, 0.0, false);
 }
 
 fn vehicle_label(kind: VehicleKind) -> u8 {
@@ -2135,6 +2159,23 @@ mod tests {
             assert_eq!(a.triangles, b.triangles);
             assert_eq!(a.surfaces, b.surfaces);
             assert!(a.surfaces.iter().all(|s| s.material.emissive == 0.0));
+            // Parked narrower than it drives (a truck in a 2.1 m strip), it is drawn so.
+            let narrow = ParkedVehicle {
+                footprint: Obb {
+                    center: Vec2::ZERO,
+                    half: Vec2::new(l / 2.0, 1.05f64.min(w / 2.0)),
+                    heading: 0.0,
+                },
+                ..p
+            };
+            let mut m = Mesh::default();
+            parked(&mut m, &narrow, 5);
+            let (lo, hi) = bounds(&m, |_| true);
+            assert!(
+                lo.y >= -narrow.footprint.half.y - 1e-9 && hi.y <= narrow.footprint.half.y + 1e-9,
+                "{kind:?}: {lo:?} {hi:?}"
+            );
+            assert!((hi.x - lo.x - l).abs() < 1e-9, "{kind:?}: {lo:?} {hi:?}");
         }
     }
 
