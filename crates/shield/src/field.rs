@@ -314,7 +314,8 @@ pub enum Seen {
 /// (what is seen now wins) or when it leaves the field, an obstacle base also when the bottom
 /// row sees ground past where it stood, too low to have missed it, and once the
 /// person has walked `field.obstacle_memory_m` since it was last seen: a body whose lowest
-/// visible edge is above the ground (a truck's sill, a bench's seat) is placed behind itself,
+/// visible edge is above the ground by more than perception knows (`side_bottom_m`: a tree's
+/// crown, anything on learned perception) is placed behind itself,
 /// and such a phantom must not hold the person back for good once they walk where it seems to
 /// be. The age is distance, not time, on purpose: a person held still (waiting for a car)
 /// in front of a pole in the blind zone must not forget the pole because time passed.
@@ -610,7 +611,7 @@ impl DangerField {
         // the ground under the body, behind its side (a car's by half a metre seen from
         // 2.6 m, a truck's box body, 1 m up, by 1.7 times the distance), and the person
         // walked into it: 22 of the shipped policy's 90 contacts in 100 episodes of seed 3,
-        // all with trucks; 4 with this rule.
+        // all with trucks; none with this rule.
         for v in 0..h - 1 {
             for u in 0..w {
                 let (px, below) = (v * w + u, (v + 1) * w + u);
@@ -657,9 +658,10 @@ impl DangerField {
         // the ray went through empty space, and the obstacle is not there (free-space ray
         // casting, as in occupancy grids since Elfes' "Using occupancy grids for mobile robot
         // perception and navigation", 1989). That is how phantoms go: a body whose lowest
-        // visible edge is above the ground (a parked car's sills) is placed behind itself,
-        // and one placed ahead of a person who stands never aged away: the classical planner
-        // stood in front of empty sidewalk for the rest of 5 of its 50 episodes of seed 2.
+        // visible edge is above the ground by more than perception knows is placed behind
+        // itself, and one placed ahead of a person who stands never aged away: the classical
+        // planner stood in front of empty sidewalk for the rest of 5 of its 50 episodes of
+        // seed 2 (parked cars' sills, before their height was known).
         // Low things the ray passes over (a bench, a bollard near the person) stay, and so
         // do bodies it passes under (a parked car seen through under its sills).
         let refuted = |b: &RememberedBase, c: usize| {
