@@ -38,7 +38,7 @@ done
     --policy cpo="$RUNS/policy-cpo/policy.safetensors" \
     --out results/ablation.md
 # The heuristic and the shipped policy alone (the other variants' runs need not be at hand),
-# with the current shield and simulator (README: what sessions 11 and 12 changed).
+# with the current shield and simulator (README: what sessions 11 to 13 changed).
 "$WAYGUARD" eval ablation --scenario mixed --episodes "$ABLATION_EPISODES" --seed 1 \
     --policy heuristic=heuristic \
     --policy ppo-lag+shield=models/policy/policy.safetensors \
