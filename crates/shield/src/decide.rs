@@ -926,6 +926,13 @@ mod tests {
         assert!(e.to_string().contains("forward"), "{e}");
         let e = input(&statics, FORWARD, mount(128, 64, -5.0)).unwrap_err();
         assert!(e.to_string().contains("64x32"), "{e}");
+        let mut raised = statics.clone();
+        raised.side_bottom_m[5] = 1.6;
+        let e = input(&raised, FORWARD, scene.mount).unwrap_err();
+        assert!(e.to_string().contains("pixel 5: side bottom 1.6 m"), "{e}");
+        raised.side_bottom_m.pop();
+        let e = input(&raised, FORWARD, scene.mount).unwrap_err();
+        assert!(e.to_string().contains("side-bottom heights"), "{e}");
         statics.obstacle.pop();
         let e = input(&statics, FORWARD, scene.mount).unwrap_err();
         assert!(e.to_string().contains("static obstacle mask"), "{e}");

@@ -60,8 +60,9 @@ pub struct SceneMasks {
     /// Ground vehicles drive on: road and crossings.
     pub drivable: Vec<f32>,
     /// Metres: how high above the ground the bottom of the outside of the obstacle each
-    /// pixel shows is at most ([`side_bottom_m`] for a parked vehicle, 0 for the rest, which
-    /// stand on the ground), so that an obstacle's base can be placed under its side.
+    /// pixel shows is at most ([`side_bottom_m`] for a parked vehicle, [`BENCH_SIDE_BOTTOM_M`]
+    /// for a bench, 0 for the rest, which stand on the ground), so that an obstacle's base can
+    /// be placed under its side.
     pub side_bottom_m: Vec<f32>,
 }
 
