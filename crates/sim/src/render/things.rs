@@ -599,7 +599,7 @@ pub fn vehicle(
     vehicle_sized(
         mesh,
         kind,
-        &f,
+        f,
         dims,
         style,
         instance,
@@ -614,7 +614,7 @@ pub fn vehicle(
 fn vehicle_sized(
     mesh: &mut Mesh,
     kind: VehicleKind,
-    f: &Frame,
+    f: Frame,
     dims: (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -622,7 +622,6 @@ fn vehicle_sized(
     wheel_phase: f64,
     lights_on: bool,
 ) {
-    let f = *f;
     match kind {
         VehicleKind::Car => car(mesh, &f, dims, style, instance, wheel_phase, lights_on),
         VehicleKind::Truck => truck(mesh, &f, dims, style, instance, wheel_phase, lights_on),
@@ -662,7 +661,7 @@ pub fn parked(mesh: &mut Mesh, p: &ParkedVehicle, instance: u32) {
         2.0 * p.footprint.half.y,
         p.kind.dimensions().2,
     );
-    vehicle_sized(mesh, p.kind, &f, dims, p.style, instance, None, 0.0, false);
+    vehicle_sized(mesh, p.kind, f, dims, p.style, instance, None, 0.0, false);
 }
 
 fn vehicle_label(kind: VehicleKind) -> u8 {
