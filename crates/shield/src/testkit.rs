@@ -5,7 +5,8 @@ use crate::decide::{Decision, DecisionInput, ShieldState, decide};
 use crate::field::{CameraMount, GroundProjector};
 use crate::forecast::{Forecast, ForecastStep, StaticMasks};
 use wayguard_sim::EgoParams;
-use wayguard_sim::math::{PI, Vec2};
+use wayguard_sim::futures::{Body, entry_depth};
+use wayguard_sim::math::{PI, Vec2, Vec3};
 use wayguard_sim::render::camera::Intrinsics;
 
 /// wayguard's head camera at the forecast resolution, or a smaller one.
@@ -153,55 +154,46 @@ impl Scene {
         r: f64,
         height: f64,
     ) {
-        let z0 = projector.camera_height();
-        for (k, px) in image.iter_mut().enumerate() {
-            let (i, j) = (k % w, k / w);
-            let d = projector.ray(i as f64 + 0.5, j as f64 + 0.5);
-            let v = Vec2::new(d.x, d.y);
-            let (a, b, cc) = (v.dot(v), -v.dot(c), c.dot(c) - r * r);
-            let disc = b * b - a * cc;
-            if a == 0.0 || disc < 0.0 {
-                continue;
-            }
-            let (t_in, t_out) = ((-b - disc.sqrt()) / a, (-b + disc.sqrt()) / a);
-            if t_out <= 0.0 {
-                continue;
-            }
-            let z = |t: f64| z0 + d.z * t.max(0.0);
-            // Through the side above the ground, or down through the top.
-            let hit = (0.0..=height).contains(&z(t_in)) || (z(t_in) > height && z(t_out) < height);
-            if hit {
-                *px = 1.0;
-            }
+        let body = Body::Cylinder {
+            center: c,
+            radius: r,
+        };
+        for k in Self::hits(projector, image.len(), w, body, 0.0, height) {
+            image[k] = 1.0;
         }
+    }
+
+    /// The pixels whose centre's ray meets `body` between heights `z0` and `z1` (the
+    /// simulator's own ray cast of bodies, `wayguard_sim::futures::entry_depth`).
+    fn hits(
+        projector: &GroundProjector,
+        n: usize,
+        w: usize,
+        body: Body,
+        z0: f64,
+        z1: f64,
+    ) -> Vec<usize> {
+        let camera = Vec3::new(0.0, 0.0, projector.camera_height());
+        (0..n)
+            .filter(|k| {
+                let d = projector.ray((k % w) as f64 + 0.5, (k / w) as f64 + 0.5);
+                entry_depth(body, z0, z1, camera, d).is_some()
+            })
+            .collect()
     }
 
     /// A parked vehicle as a box over the ground: `x` and `y` its extent in the person's frame,
     /// its outside from `bottom` to `top` metres up; the camera sees the ground under it.
     pub fn vehicle_parked_at(&mut self, x: (f64, f64), y: (f64, f64), bottom: f64, top: f64) {
         let w = self.width();
-        let z0 = self.projector.camera_height();
-        for k in 0..self.obstacle.len() {
-            let d = self
-                .projector
-                .ray((k % w) as f64 + 0.5, (k / w) as f64 + 0.5);
-            // Slabs (Kay and Kajiya, 1986): the ray is inside the box between the largest
-            // entry and the smallest exit.
-            let mut span = (0.0f64, f64::INFINITY);
-            for (o, dir, (lo, hi)) in [(0.0, d.x, x), (0.0, d.y, y), (z0, d.z, (bottom, top))] {
-                if dir == 0.0 {
-                    if !(lo..=hi).contains(&o) {
-                        span = (1.0, 0.0);
-                    }
-                    continue;
-                }
-                let (a, b) = ((lo - o) / dir, (hi - o) / dir);
-                span = (span.0.max(a.min(b)), span.1.min(a.max(b)));
-            }
-            if span.0 <= span.1 {
-                self.obstacle[k] = 1.0;
-                self.side_bottom_m[k] = bottom as f32;
-            }
+        let body = Body::Box {
+            center: Vec2::new((x.0 + x.1) / 2.0, (y.0 + y.1) / 2.0),
+            axis: Vec2::new(1.0, 0.0),
+            half: Vec2::new((x.1 - x.0) / 2.0, (y.1 - y.0) / 2.0),
+        };
+        for k in Self::hits(&self.projector, self.obstacle.len(), w, body, bottom, top) {
+            self.obstacle[k] = 1.0;
+            self.side_bottom_m[k] = bottom as f32;
         }
         self.settle_ground();
     }

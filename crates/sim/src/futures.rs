@@ -206,10 +206,10 @@ fn pixel_rays(camera: &Camera) -> Vec<Vec3> {
         .collect()
 }
 
-/// A moving body: a box (vehicle; `axis` is the unit vector along its heading) or an upright
-/// cylinder (walker).
+/// A body as the futures cast it: a box (vehicle; `axis` is the unit vector along its
+/// heading) or an upright cylinder (walker).
 #[derive(Clone, Copy)]
-enum Body {
+pub enum Body {
     Box {
         center: Vec2,
         axis: Vec2,
@@ -221,9 +221,10 @@ enum Body {
     },
 }
 
-/// Depth (along the optical axis) at which the ray `origin + d * t` enters the body standing
-/// between heights `z0` and `z1`; 0 if the camera is inside it.
-fn entry_depth(body: Body, z0: f64, z1: f64, origin: Vec3, d: Vec3) -> Option<f64> {
+/// Depth (along the optical axis, for `d` scaled to unit depth) at which the ray
+/// `origin + d * t` enters the body standing between heights `z0` and `z1`; 0 if the camera is
+/// inside it.
+pub fn entry_depth(body: Body, z0: f64, z1: f64, origin: Vec3, d: Vec3) -> Option<f64> {
     let (mut lo, mut hi) = slab(origin.z, d.z, z0, z1)?;
     match body {
         Body::Box { center, axis, half } => {
