@@ -59,10 +59,15 @@ pub struct SceneMasks {
     pub non_walkable: Vec<f32>,
     /// Ground vehicles drive on: road and crossings.
     pub drivable: Vec<f32>,
-    /// Metres: how high above the ground the bottom of the outside of the obstacle each
-    /// pixel shows is at most ([`side_bottom_m`] for a parked vehicle, [`BENCH_SIDE_BOTTOM_M`]
-    /// for a bench, 0 for the rest, which stand on the ground), so that an obstacle's base can
-    /// be placed under its side.
+    /// Metres: for a parked vehicle's or a bench's pixel, how high above the ground the
+    /// person stands on the point it shows is, capped at the height of the bottom of the
+    /// body's outside ([`side_bottom_m`], [`BENCH_SIDE_BOTTOM_M`]); 0 for the rest, which
+    /// stand on the ground. At the lowest pixel of a column above visible ground that is the
+    /// bottom of what the pixel shows (a truck's box body, its cab, a wheel), so that the base
+    /// can be placed under it, neither behind the body's side nor in front of it. With the
+    /// cap alone, a truck's wheels (1 m taken for their bottom) stood 2.7 times nearer than
+    /// they are, phantoms in front of the person that the bottom row could not refute (it
+    /// passes under a raised body).
     pub side_bottom_m: Vec<f32>,
 }
 
@@ -136,6 +141,12 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
     let mut drivable = vec![0.0; n];
     let mut side_bottom = vec![0.0; n];
     let mut depth = frame.depth.clone();
+    let point_seen = |k: usize| {
+        camera.pose.position
+            + camera.ray((k % w) as f64 + 0.5, (k / w) as f64 + 0.5) * frame.depth[k] as f64
+    };
+    let ego_ground = ground_z(world, world.ego.pos);
+    let height_seen = |k: usize| point_seen(k).z - ego_ground;
     for k in 0..n {
         let label = frame.labels[k];
         let parked = (frame.instances[k] % 1000)
@@ -153,13 +164,13 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
             // learned perception does not see them): people walk into them too.
             id::STATIC => {
                 obstacle[k] = 1.0;
-                side_bottom[k] = BENCH_SIDE_BOTTOM_M as f32;
+                side_bottom[k] = height_seen(k).clamp(0.0, BENCH_SIDE_BOTTOM_M) as f32;
             }
             id::CAR | id::TRUCK | id::BUS | id::MOTORCYCLE | id::BICYCLE
                 if let Some(p) = parked =>
             {
                 obstacle[k] = 1.0;
-                side_bottom[k] = side_bottom_m(p.kind) as f32;
+                side_bottom[k] = height_seen(k).clamp(0.0, side_bottom_m(p.kind)) as f32;
             }
             id::PERSON
             | id::RIDER
@@ -169,10 +180,7 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
             | id::MOTORCYCLE
             | id::BICYCLE => depth[k] = f32::INFINITY,
             id::ROAD | id::SIDEWALK | id::PARKING | id::TERRAIN => {
-                let (i, j) = (k % w, k / w);
-                let p = camera.pose.position
-                    + camera.ray(i as f64 + 0.5, j as f64 + 0.5) * frame.depth[k] as f64;
-                let g = world.town.ground_at(p.xy());
+                let g = world.town.ground_at(point_seen(k).xy());
                 if g.is_walkway() || g == Ground::Terrain {
                     walkable[k] = 1.0;
                 } else {
@@ -387,6 +395,7 @@ mod tests {
     use crate::episode::Env;
     use crate::policy::{EgoPolicy, HeuristicPolicy};
     use crate::scenario::Scenario;
+    use crate::traffic::VehicleKind;
     use std::sync::Arc;
 
     fn iou(a: &[bool], b: &[bool]) -> (f64, usize) {
@@ -463,6 +472,66 @@ mod tests {
             }
         }
         assert!(vehicle_px + person_px > 0, "the test saw no moving thing");
+    }
+
+    /// A parked truck seen from 3.5 m off its side: the lowest pixel of each of its columns
+    /// above visible ground, placed where the ray under it comes down to the height the masks
+    /// give, lies at the truck's side, box body, cab and wheels alike (with a wheel's bottom
+    /// taken for the box's, 1 m up, it lies metres in front).
+    #[test]
+    fn a_parked_trucks_lowest_pixels_are_placed_at_its_side() {
+        let sc = Scenario::load("occluded-crossing", None).unwrap();
+        let cfg = CameraConfig {
+            width: 256,
+            height: 128,
+            ..sc.variants[0].camera.clone()
+        };
+        let mut env = Env::new(sc).unwrap();
+        env.reset(5).unwrap();
+        let renderer = Renderer::new(Arc::clone(env.town()));
+        let appearance = Appearance::draw(5);
+        let mut world = env.world().unwrap().clone();
+        let (index, truck) = world
+            .traffic
+            .parked
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.kind == VehicleKind::Truck)
+            .map(|(i, p)| (i, p.footprint))
+            .expect("occluded crossings have trucks");
+        let (_, side) = truck.axes();
+        world.ego.pos = truck.center + side * (truck.half.y + 3.5);
+        world.ego.heading = (-side).angle();
+        let gt = ground_truth(&world, &renderer, &cfg, &appearance, 1);
+        let frame = renderer.render(&world, &cfg, &appearance);
+        let (w, h) = (frame.width(), frame.height());
+        let masks = &gt.scene;
+        let ground = |k: usize| masks.walkable[k] + masks.non_walkable[k] >= 0.5;
+        let (mut columns, mut low) = (0, 0);
+        for u in 0..w {
+            let Some(v) = (0..h - 1).rev().find(|&v| masks.obstacle[v * w + u] >= 0.5) else {
+                continue;
+            };
+            let k = v * w + u;
+            if !ground(k + w) || frame.instances[k] % 1000 != PARKED_INSTANCE + index as u16 {
+                continue;
+            }
+            let bottom = f64::from(masks.side_bottom_m[k]);
+            let d = gt.camera.ray(u as f64 + 0.5, (v + 1) as f64);
+            let t = (gt.height_above_ground_m - bottom) / -d.z;
+            let placed = gt.camera.pose.position.xy() + d.xy() * t;
+            let off = truck.distance(placed);
+            assert!(
+                off <= 0.15,
+                "column {u}: bottom {bottom:.2} m placed {off:.2} m off"
+            );
+            columns += 1;
+            low += usize::from(bottom < 0.5);
+        }
+        assert!(
+            columns >= 40 && low >= 5,
+            "{columns} columns, {low} below the box body"
+        );
     }
 
     #[test]
