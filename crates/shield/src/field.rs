@@ -710,24 +710,46 @@ impl DangerField {
         }
         // An obstacle cut off by the bottom edge whose base the camera never saw (it came into
         // view there as the person turned towards it) stands somewhere along its columns' rays,
-        // nearer than the ground the bottom row sees; unless a known base on one of those rays
-        // explains it, it is placed by its width, as a person is: the poles and trunks the
-        // shipped policy walked into after turning towards them. Not remembered: it is placed
+        // nearer than the ground the bottom row sees; unless known bases on those rays explain
+        // it, it is placed by its width, as a person is: the poles and trunks the shipped
+        // policy walked into after turning towards them. Known bases explain the columns from
+        // the first to the last they lie on (the base runs on between them), not the whole
+        // run: a truck's side filling the image down to its bottom edge 0.8 m ahead of a person
+        // on the road was explained away by its cab's bases, remembered 1.4 m off to the left,
+        // and the person walked into it (seed 3, episode 95). Not remembered: it is placed
         // afresh while in view.
         let row = &scene.obstacle[(h - 1) * w..];
         let runs = bottom_runs(row, projector, cfg.obstacle_radius_m);
         if !runs.is_empty() {
             let column = |c: usize| vehicle_px[c] as usize % w;
+            // A known base explains the columns whose rays pass its cell.
             let mut explained = vec![false; w];
+            let half = grid.cell / 2.0;
             for c in 0..n {
                 if seen[c] == Seen::BelowImage && obstacle[c] >= 0.5 {
-                    explained[column(c)] = true;
+                    let q = grid.centre(c);
+                    let corners = [(-half, -half), (-half, half), (half, -half), (half, half)]
+                        .map(|(dx, dy)| projector.continued_column(q + Vec2::new(dx, dy)));
+                    let (lo, hi) = corners
+                        .into_iter()
+                        .flatten()
+                        .fold((column(c), column(c)), |(lo, hi), u| (lo.min(u), hi.max(u)));
+                    explained[lo..=hi].fill(true);
                 }
             }
             let mut near = vec![None; w];
             for (columns, nearest) in runs {
-                if !columns.clone().any(|u| explained[u]) {
-                    near[columns].fill(Some(nearest));
+                // Out to an image edge the run reaches, the body runs on out of view, where
+                // nothing says that the known bases stop (a wall beside the person).
+                let first = columns.clone().find(|&u| explained[u]);
+                let last = columns.clone().rev().find(|&u| explained[u]);
+                let first = first.map(|f| if columns.start == 0 { 0 } else { f });
+                let last = last.map(|l| if columns.end == w { w - 1 } else { l });
+                let span = first.zip(last).map(|(f, l)| f..=l);
+                for u in columns {
+                    if !span.as_ref().is_some_and(|s| s.contains(&u)) {
+                        near[u] = Some(nearest);
+                    }
                 }
             }
             for c in 0..n {
@@ -995,6 +1017,67 @@ mod tests {
         let known = DangerField::build(&cfg, &proj, &f, &statics, Some(&memory));
         assert_eq!(cell(&known, 0.85), 0.0);
         assert_eq!(cell(&known, 1.15), 1.0);
+    }
+
+    #[test]
+    fn known_bases_explain_a_cut_off_obstacle_between_them_and_out_to_the_image_edge() {
+        use crate::testkit::Scene;
+        let cfg = ShieldConfig::preset("tuned").unwrap().field;
+        let proj = GroundProjector::new(&mount()).unwrap();
+        let f = Scene::new(mount(), 1).forecast();
+        // A wide body (a truck's side seen end on, radius 0.5 m) 0.8 m ahead shows from above
+        // its base only; its left edge's base is known.
+        let mut scene = Scene::new(mount(), 1);
+        scene.obstacle_standing_at(Vec2::new(1.3, 0.0), 0.5, 2.6);
+        let statics = scene.statics();
+        let left_edge = Vec2::new(1.3, 0.0) + Vec2::from_angle(100f64.to_radians()) * 0.5;
+        let memory = StaticMemory {
+            bases: vec![RememberedBase {
+                pos: left_edge,
+                probability: 1.0,
+                walked_m: 1.0,
+                height_m: 0.5,
+                bottom_m: 0.0,
+            }],
+            ground: Vec::new(),
+        };
+        let known = DangerField::build(&cfg, &proj, &f, &statics, Some(&memory));
+        let at = |x: f64, y: f64| known.obstacle(known.grid.cell_at(Vec2::new(x, y)).unwrap());
+        assert_eq!(at(left_edge.x, left_edge.y), 1.0);
+        // The rest of it, ahead and to the right, is not explained by that base.
+        for (x, y) in [(0.85, -0.05), (0.85, -0.25), (1.0, -0.35)] {
+            assert_eq!(at(x, y), 1.0, "({x}, {y})");
+        }
+        // A body beside the person, cut off by the bottom and the right edge (a wall along
+        // the sidewalk), whose base is known where the camera saw it, 20 to 35 degrees to the
+        // right: it runs on out of view, and the columns out to the edge are explained too.
+        let mut scene = Scene::new(mount(), 1);
+        let (centre, radius) = (Vec2::new(0.8, -1.2), 0.9);
+        scene.obstacle_standing_at(centre, radius, 2.6);
+        let statics = scene.statics();
+        let bases = (20..=35)
+            .filter_map(|deg| {
+                let d = Vec2::from_angle(-f64::from(deg).to_radians());
+                let along = d.dot(centre);
+                let hit = along - (radius * radius - (centre.dot(centre) - along * along)).sqrt();
+                hit.is_finite().then(|| RememberedBase {
+                    pos: d * hit,
+                    probability: 1.0,
+                    walked_m: 1.0,
+                    height_m: 0.5,
+                    bottom_m: 0.0,
+                })
+            })
+            .collect();
+        let memory = StaticMemory {
+            bases,
+            ground: Vec::new(),
+        };
+        let fresh = DangerField::build(&cfg, &proj, &f, &statics, None);
+        let known = DangerField::build(&cfg, &proj, &f, &statics, Some(&memory));
+        let near_edge = Vec2::from_angle(-45f64.to_radians()) * 0.35;
+        let c = known.grid.cell_at(near_edge).unwrap();
+        assert_eq!((fresh.obstacle(c), known.obstacle(c)), (1.0, 0.0));
     }
 
     #[test]
