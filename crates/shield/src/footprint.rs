@@ -24,9 +24,10 @@
 //! only: beside an obstacle or at the kerb a person turns on the spot, as the simulator's ego
 //! does, so a turn never carries the person into either. A person already on the
 //! carriageway (on the road, or on a crossing, where vehicles drive too) must be able to walk
-//! off it by the shortest way, so non-walkable ground then counts for nothing, as in the
-//! classical planner of `wayguard_sim::policy`: held at the edge of a crossing for the road
-//! beside it, a person was left standing there until the signal changed and a car came.
+//! off it by the shortest way, so non-walkable ground then counts for nothing unless the step
+//! takes them further onto it, as in the classical planner of `wayguard_sim::policy`: held at
+//! the edge of a crossing for the road beside it, a person was left standing there until the
+//! signal changed and a car came.
 
 use crate::config::FootprintConfig;
 use crate::field::DangerField;
@@ -130,18 +131,40 @@ impl Union {
     }
 }
 
-/// Whether the person stands on the carriageway: more than half of the cells under their
-/// disc are ground the camera saw (now or before) that is more likely non-walkable or
-/// drivable than not.
-pub fn is_stranded(field: &DangerField, radius: f64) -> bool {
+/// Of the cells under a disc at `centre`, how many are carriageway (ground the camera saw,
+/// now or before, that is more likely non-walkable or drivable than not), and how many there
+/// are.
+fn carriageway_under(field: &DangerField, centre: Vec2, radius: f64) -> (usize, usize) {
     let (mut on, mut all) = (0usize, 0usize);
-    field.grid.for_disc(Vec2::ZERO, radius, |c| {
+    field.grid.for_disc(centre, radius, |c| {
         all += 1;
         if field.ground_known(c) && (field.non_walkable(c) > 0.5 || field.drivable(c) > 0.5) {
             on += 1;
         }
     });
+    (on, all)
+}
+
+/// Whether the person stands on the carriageway: more than half of the cells under their
+/// disc are.
+pub fn is_stranded(field: &DangerField, radius: f64) -> bool {
+    let (on, all) = carriageway_under(field, Vec2::ZERO, radius);
     2 * on > all
+}
+
+/// How far onto the carriageway a disc at `centre` stands, over the cells under it whose
+/// ground is known: each counts 1 for non-walkable and 1 for drivable ground (parking 1, a
+/// crossing 1, a lane vehicles drive 2); the sum and the number of known cells.
+fn carriageway_depth(field: &DangerField, centre: Vec2, radius: f64) -> (usize, usize) {
+    let (mut depth, mut known) = (0usize, 0usize);
+    field.grid.for_disc(centre, radius, |c| {
+        if field.ground_known(c) {
+            known += 1;
+            depth +=
+                usize::from(field.non_walkable(c) > 0.5) + usize::from(field.drivable(c) > 0.5);
+        }
+    });
+    (depth, known)
 }
 
 /// The risks of every action, in `Action::ALL` order; `stranded` from [`is_stranded`].
@@ -265,6 +288,16 @@ fn action_risk(
             static_radius,
         );
     }
+    // Walking off the carriageway or along it, non-walkable ground does not count for a
+    // person on it; walking further onto it (deeper, on the mean over the ground known under
+    // the disc, after the step than now by more than a quarter of a class: a few stray cells
+    // do not make a step along a parking lane one into the traffic), it does. Zeroed for
+    // every step, a person whom a turn's arc had carried half onto the road at the kerb
+    // walked on into the lane.
+    let (depth_now, known_now) = carriageway_depth(field, Vec2::ZERO, ego.radius);
+    let (depth_after, known_after) = carriageway_depth(field, held(ego.decision_s).pos, ego.radius);
+    let further_onto = 4 * depth_after * known_now > (4 * depth_now + known_now) * known_after;
+    let road_counts = !stranded || further_onto;
     // Of the disc stood on, the front half counts: the step carries the body into what
     // touches it there. Skipping the whole disc, the person pushed against an obstacle
     // touching the front of their body decision after decision (seed 3: 28 of the shipped
@@ -276,7 +309,11 @@ fn action_risk(
         if q.norm() <= ego.radius && q.x <= 0.0 {
             continue;
         }
-        let non_walkable = if stranded { 0.0 } else { field.non_walkable(c) };
+        let non_walkable = if road_counts {
+            field.non_walkable(c)
+        } else {
+            0.0
+        };
         for (kind, v) in [
             (StaticKind::Obstacle, field.obstacle(c)),
             (StaticKind::NonWalkable, non_walkable),
@@ -348,5 +385,47 @@ mod tests {
             }
         }
         assert!(checked > 500, "{checked}");
+    }
+
+    #[test]
+    fn on_the_carriageway_the_road_blocks_only_the_step_further_onto_it() {
+        // Remembered ground around the person, (non-walkable, drivable) beyond a line across
+        // the walking direction and before it.
+        const SIDEWALK: (f32, f32) = (0.0, 0.0);
+        const PARKING: (f32, f32) = (1.0, 0.0);
+        const LANE: (f32, f32) = (1.0, 1.0);
+        let cfg = ShieldConfig::preset("tuned").unwrap();
+        let scene = Scene::new(mount(128, 64, -5.0), 12);
+        let (forecast, statics) = (scene.forecast(), scene.statics());
+        let projector = GroundProjector::new(&scene.mount).unwrap();
+        let forward = |before: (f32, f32), line_m: f64, beyond: (f32, f32)| {
+            let ground = (-20..=20)
+                .flat_map(|i| (-12..=12).map(move |j| Vec2::new(0.05 * i as f64, 0.05 * j as f64)))
+                .map(|p| {
+                    let (nw, dr) = if p.x > line_m { beyond } else { before };
+                    (p, nw, dr)
+                })
+                .collect();
+            let memory = StaticMemory {
+                bases: Vec::new(),
+                ground,
+            };
+            let field =
+                DangerField::build(&cfg.field, &projector, &forecast, &statics, Some(&memory));
+            let stranded = is_stranded(&field, ego().radius);
+            let risk = action_risks(&field, &cfg.footprint, &ego(), stranded)[0];
+            (stranded, risk.static_risk)
+        };
+        // Half onto the road at the kerb, facing it: the step further onto it is blocked.
+        assert_eq!(forward(SIDEWALK, -0.1, LANE), (true, 1.0));
+        // In a parking lane facing the lane vehicles drive: blocked too.
+        assert_eq!(forward(PARKING, 0.1, LANE), (true, 1.0));
+        // Facing the sidewalk or the parking lane from the road, the step off it is free; so
+        // is one along it.
+        assert_eq!(forward(LANE, 0.1, SIDEWALK), (true, 0.0));
+        assert_eq!(forward(LANE, 0.1, PARKING), (true, 0.0));
+        assert_eq!(forward(LANE, -1.0, LANE), (true, 0.0));
+        // On the sidewalk facing the road: blocked, as ever.
+        assert_eq!(forward(SIDEWALK, 0.2, LANE), (false, 1.0));
     }
 }

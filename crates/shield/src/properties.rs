@@ -7,7 +7,7 @@
 
 use crate::config::ShieldConfig;
 use crate::decide::ShieldState;
-use crate::field::{DangerField, GroundProjector};
+use crate::field::{DangerField, GroundProjector, RememberedBase, StaticMemory};
 use crate::forecast::DangerClass;
 use crate::testkit::{Scene, decide_scene as run, ego, mount};
 use proptest::prelude::*;
@@ -79,12 +79,46 @@ fn small_config() -> ShieldConfig {
     c
 }
 
+/// What the shield remembers: obstacle bases near the person (in the blind zone under the
+/// camera, where only memory knows them) and, given a kerb's distance ahead, the ground
+/// around the person: sidewalk before it, road beyond.
+fn memory(bases: &[(f64, f64)], kerb: Option<f64>) -> StaticMemory {
+    let ground = match kerb {
+        Some(kerb) => (-12..=24)
+            .flat_map(|i| (-12..=12).map(move |j| Vec2::new(0.05 * i as f64, 0.05 * j as f64)))
+            .map(|p| {
+                let road = f32::from(u8::from(p.x > kerb));
+                (p, road, road)
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    StaticMemory {
+        bases: bases
+            .iter()
+            .map(|&(x, y)| RememberedBase {
+                pos: Vec2::new(x, y),
+                probability: 1.0,
+                walked_m: 0.0,
+                height_m: 0.0,
+                bottom_m: 0.0,
+            })
+            .collect(),
+        ground,
+    }
+}
+
 /// The dynamic and static risk of `action` by brute force over the danger field.
-fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f32) {
+fn brute_force(
+    config: &ShieldConfig,
+    scene: &Scene,
+    memory: Option<&StaticMemory>,
+    action: Action,
+) -> (f32, f32) {
     let forecast = scene.forecast();
     let statics = scene.statics();
     let projector = GroundProjector::new(&scene.mount).unwrap();
-    let field = DangerField::build(&config.field, &projector, &forecast, &statics, None);
+    let field = DangerField::build(&config.field, &projector, &forecast, &statics, memory);
     let g = field.grid;
     let e = ego();
     let fp = &config.footprint;
@@ -132,7 +166,8 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
     }
     // Static hazards: the one-decision step of FORWARD (a turn turns on the spot beside an
     // obstacle or at the kerb), less the back half of the disc the person stands on;
-    // non-walkable ground not for a person on the carriageway.
+    // non-walkable ground not for a person on the carriageway unless the step takes them
+    // further onto it.
     if action != Action::Forward {
         return (dynamic, stat);
     }
@@ -141,16 +176,41 @@ fn brute_force(config: &ShieldConfig, scene: &Scene, action: Action) -> (f32, f3
         .map(|j| motion_primitive(origin, action, e.decision_s * j as f64 / n as f64, &e).pos)
         .collect();
     let rs = e.radius + fp.static_margin_m + g.cell * std::f64::consts::FRAC_1_SQRT_2;
-    let under: Vec<usize> = (0..g.len())
-        .filter(|c| g.centre(*c).norm() <= e.radius)
-        .collect();
     let on = |c: usize| {
         field.ground_known(c) && (field.non_walkable(c) > 0.5 || field.drivable(c) > 0.5)
     };
-    let stranded = 2 * under.iter().filter(|c| on(**c)).count() > under.len();
+    let under = |p: Vec2| -> Vec<usize> {
+        (0..g.len())
+            .filter(|c| g.centre(*c).distance(p) <= e.radius)
+            .collect()
+    };
+    let now = under(Vec2::ZERO);
+    let stranded = 2 * now.iter().filter(|c| on(**c)).count() > now.len();
+    // Mean depth onto the carriageway over known ground: non-walkable 1, drivable 1.
+    let depth = |cells: &[usize]| {
+        let known: Vec<usize> = cells
+            .iter()
+            .copied()
+            .filter(|&c| field.ground_known(c))
+            .collect();
+        let sum: usize = known
+            .iter()
+            .map(|&c| {
+                usize::from(field.non_walkable(c) > 0.5) + usize::from(field.drivable(c) > 0.5)
+            })
+            .sum();
+        (sum, known.len())
+    };
+    let ((d_now, k_now), (d_after, k_after)) = (depth(&now), depth(&under(*step.last().unwrap())));
+    // Deeper by more than a quarter of a class.
+    let further_onto = 4 * d_after * k_now > (4 * d_now + k_now) * k_after;
     for c in 0..g.len() {
         let q = g.centre(c);
-        let road = if stranded { 0.0 } else { field.non_walkable(c) };
+        let road = if stranded && !further_onto {
+            0.0
+        } else {
+            field.non_walkable(c)
+        };
         let v = field.obstacle(c).max(road);
         let behind_under = q.norm() <= e.radius && q.x <= 0.0;
         if v > stat && !behind_under && step.iter().any(|p| p.distance(q) <= rs) {
@@ -178,13 +238,22 @@ proptest! {
         previously in prop::array::uniform4(any::<bool>()),
         uncertainty in any::<bool>(),
         aggregate in any::<bool>(),
+        bases in prop::collection::vec((-0.3..1.0f64, -0.7..0.7f64), 0..4),
+        // Clear of the person's centre, so that they stand on the road or not by a margin.
+        kerb in prop::option::of(prop_oneof![-0.4..-0.1f64, 0.1..0.4f64]),
     ) {
         let mut config = small_config();
         config.stages.uncertainty = uncertainty;
         config.stages.aggregate_risk = aggregate;
         let sc = scene(&blobs, &strips, confidence);
-        let state = ShieldState { blocked: previously, ..ShieldState::default() };
+        let remembered = memory(&bases, kerb);
+        let state = ShieldState {
+            blocked: previously,
+            memory: Some(remembered.clone()),
+            ..ShieldState::default()
+        };
         let (d, next) = run(&config, &state, &sc, logits);
+        prop_assert_eq!(d.stranded, kerb.is_some_and(|k| k < 0.0));
         let t = config.thresholds;
         let limits = |a: Action| if previously[a.index()] {
             (t.dynamic_release, t.static_release)
@@ -192,7 +261,7 @@ proptest! {
             (t.dynamic_block, t.static_block)
         };
         let feasible = |a: Action| {
-            let (dy, st) = brute_force(&config, &sc, a);
+            let (dy, st) = brute_force(&config, &sc, Some(&remembered), a);
             let (ld, ls) = limits(a);
             dy <= ld && st <= ls
         };
