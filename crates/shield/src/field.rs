@@ -977,6 +977,23 @@ mod tests {
         }
     }
 
+    /// A memory of obstacle bases at `points`, seen a metre of walking ago, half a metre tall.
+    fn bases_known_at(points: &[Vec2]) -> StaticMemory {
+        StaticMemory {
+            bases: points
+                .iter()
+                .map(|&pos| RememberedBase {
+                    pos,
+                    probability: 1.0,
+                    walked_m: 1.0,
+                    height_m: 0.5,
+                    bottom_m: 0.0,
+                })
+                .collect(),
+            ground: Vec::new(),
+        }
+    }
+
     #[test]
     fn an_obstacle_cut_off_by_the_bottom_edge_is_placed_by_its_width_unless_a_known_base_explains_it()
      {
@@ -1004,16 +1021,7 @@ mod tests {
             "placed afresh, not remembered"
         );
         // Its base seen before and remembered: that explains it, and only the base counts.
-        let memory = StaticMemory {
-            bases: vec![RememberedBase {
-                pos: Vec2::new(1.12, 0.02),
-                probability: 1.0,
-                walked_m: 1.0,
-                height_m: 0.5,
-                bottom_m: 0.0,
-            }],
-            ground: Vec::new(),
-        };
+        let memory = bases_known_at(&[Vec2::new(1.12, 0.02)]);
         let known = DangerField::build(&cfg, &proj, &f, &statics, Some(&memory));
         assert_eq!(cell(&known, 0.85), 0.0);
         assert_eq!(cell(&known, 1.15), 1.0);
@@ -1031,16 +1039,7 @@ mod tests {
         scene.obstacle_standing_at(Vec2::new(1.3, 0.0), 0.5, 2.6);
         let statics = scene.statics();
         let left_edge = Vec2::new(1.3, 0.0) + Vec2::from_angle(100f64.to_radians()) * 0.5;
-        let memory = StaticMemory {
-            bases: vec![RememberedBase {
-                pos: left_edge,
-                probability: 1.0,
-                walked_m: 1.0,
-                height_m: 0.5,
-                bottom_m: 0.0,
-            }],
-            ground: Vec::new(),
-        };
+        let memory = bases_known_at(&[left_edge]);
         let known = DangerField::build(&cfg, &proj, &f, &statics, Some(&memory));
         let at = |x: f64, y: f64| known.obstacle(known.grid.cell_at(Vec2::new(x, y)).unwrap());
         assert_eq!(at(left_edge.x, left_edge.y), 1.0);
@@ -1055,24 +1054,15 @@ mod tests {
         let (centre, radius) = (Vec2::new(0.8, -1.2), 0.9);
         scene.obstacle_standing_at(centre, radius, 2.6);
         let statics = scene.statics();
-        let bases = (20..=35)
+        let seen: Vec<Vec2> = (20..=35)
             .filter_map(|deg| {
                 let d = Vec2::from_angle(-f64::from(deg).to_radians());
                 let along = d.dot(centre);
                 let hit = along - (radius * radius - (centre.dot(centre) - along * along)).sqrt();
-                hit.is_finite().then(|| RememberedBase {
-                    pos: d * hit,
-                    probability: 1.0,
-                    walked_m: 1.0,
-                    height_m: 0.5,
-                    bottom_m: 0.0,
-                })
+                hit.is_finite().then_some(d * hit)
             })
             .collect();
-        let memory = StaticMemory {
-            bases,
-            ground: Vec::new(),
-        };
+        let memory = bases_known_at(&seen);
         let fresh = DangerField::build(&cfg, &proj, &f, &statics, None);
         let known = DangerField::build(&cfg, &proj, &f, &statics, Some(&memory));
         let near_edge = Vec2::from_angle(-45f64.to_radians()) * 0.35;
