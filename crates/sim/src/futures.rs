@@ -59,15 +59,16 @@ pub struct SceneMasks {
     pub non_walkable: Vec<f32>,
     /// Ground vehicles drive on: road and crossings.
     pub drivable: Vec<f32>,
-    /// Metres: for a parked vehicle's or a bench's pixel, how high above the ground the
-    /// person stands on the point it shows is, capped at the height of the bottom of the
-    /// body's outside ([`side_bottom_m`], [`BENCH_SIDE_BOTTOM_M`]); 0 for the rest, which
-    /// stand on the ground. At the lowest pixel of a column above visible ground that is the
-    /// bottom of what the pixel shows (a truck's box body, its cab, a wheel), so that the base
-    /// can be placed under it, neither behind the body's side nor in front of it. With the
-    /// cap alone, a truck's wheels (1 m taken for their bottom) stood 2.7 times nearer than
-    /// they are, phantoms in front of the person that the bottom row could not refute (it
-    /// passes under a raised body).
+    /// Metres: for a parked vehicle's pixel, how high above the ground the person stands on
+    /// its line of sight enters the vehicle's outline (its footprint's box), capped at the
+    /// height of the bottom of its outside ([`side_bottom_m`]); for a bench's,
+    /// [`BENCH_SIDE_BOTTOM_M`]; 0 for the rest, which stand on the ground. At the lowest pixel
+    /// of a column above visible ground (box body, cab or a wheel further in) the base placed
+    /// where the ray under it comes down to this height is the side's, neither behind it nor in
+    /// front of it. With the cap alone, a truck's wheels (1 m taken for their bottom) stood
+    /// 2.7 times nearer than they are, phantoms in front of the person that the bottom row
+    /// could not refute (it passes under a raised body); with the height of the point each
+    /// pixel shows, a wheel's base stood at the wheel, under the body's overhang.
     pub side_bottom_m: Vec<f32>,
 }
 
@@ -146,7 +147,6 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
             + camera.ray((k % w) as f64 + 0.5, (k / w) as f64 + 0.5) * frame.depth[k] as f64
     };
     let ego_ground = ground_z(world, world.ego.pos);
-    let height_seen = |k: usize| point_seen(k).z - ego_ground;
     for k in 0..n {
         let label = frame.labels[k];
         let parked = (frame.instances[k] % 1000)
@@ -164,13 +164,25 @@ fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Ve
             // learned perception does not see them): people walk into them too.
             id::STATIC => {
                 obstacle[k] = 1.0;
-                side_bottom[k] = height_seen(k).clamp(0.0, BENCH_SIDE_BOTTOM_M) as f32;
+                side_bottom[k] = BENCH_SIDE_BOTTOM_M as f32;
             }
             id::CAR | id::TRUCK | id::BUS | id::MOTORCYCLE | id::BICYCLE
                 if let Some(p) = parked =>
             {
                 obstacle[k] = 1.0;
-                side_bottom[k] = height_seen(k).clamp(0.0, side_bottom_m(p.kind)) as f32;
+                let outline = Body::Box {
+                    center: p.footprint.center,
+                    axis: Vec2::from_angle(p.footprint.heading),
+                    half: p.footprint.half,
+                };
+                let ray = camera.ray((k % w) as f64 + 0.5, (k / w) as f64 + 0.5);
+                let cap = side_bottom_m(p.kind);
+                // An unbounded prism over the footprint: where the line of sight crosses its
+                // sides (the cap takes care of the heights that are not the side's bottom).
+                side_bottom[k] = entry_depth(outline, f64::MIN, f64::MAX, camera.pose.position, ray)
+                    .map_or(cap, |t| {
+                        (camera.pose.position.z + ray.z * t - ego_ground).clamp(0.0, cap)
+                    }) as f32;
             }
             id::PERSON
             | id::RIDER
@@ -477,7 +489,8 @@ mod tests {
     /// A parked truck seen from 3.5 m off its side: the lowest pixel of each of its columns
     /// above visible ground, placed where the ray under it comes down to the height the masks
     /// give, lies at the truck's side, box body, cab and wheels alike (with a wheel's bottom
-    /// taken for the box's, 1 m up, it lies metres in front).
+    /// taken for the box's, 1 m up, it lies metres in front; at the wheel's own height, under
+    /// the body's overhang).
     #[test]
     fn a_parked_trucks_lowest_pixels_are_placed_at_its_side() {
         let sc = Scenario::load("occluded-crossing", None).unwrap();
@@ -521,9 +534,13 @@ mod tests {
             let t = (gt.height_above_ground_m - bottom) / -d.z;
             let placed = gt.camera.pose.position.xy() + d.xy() * t;
             let off = truck.distance(placed);
+            let (along, across) = truck.axes();
+            let rel = placed - truck.center;
+            let inside =
+                (truck.half.x - rel.dot(along).abs()).min(truck.half.y - rel.dot(across).abs());
             assert!(
-                off <= 0.15,
-                "column {u}: bottom {bottom:.2} m placed {off:.2} m off"
+                off <= 0.15 && inside <= 0.05,
+                "column {u}: bottom {bottom:.2} m placed {off:.2} m off, {inside:.2} m inside"
             );
             columns += 1;
             low += usize::from(bottom < 0.5);
