@@ -128,7 +128,9 @@ pub struct StaticMasks {
     pub drivable: Vec<f32>,
     /// Metres, per pixel: how high above the ground the bottom of the outside of the obstacle
     /// it shows is at most; 0 for what stands on the ground (walls, poles, trunks), a parked
-    /// vehicle's sills (a car's about 0.25 m), which perception knows from the class. An
+    /// vehicle's sills (a car's about 0.25 m), which perception knows from the class (the
+    /// simulator's ground truth gives the height at which each pixel's line of sight enters a
+    /// parked vehicle's outline, so that its wheels, further in, count as its side). An
     /// obstacle's base is placed where the ray under its lowest pixel comes down to this
     /// height: placed on the ground, a car's side would stand behind itself, under the car.
     pub side_bottom_m: Vec<f32>,
