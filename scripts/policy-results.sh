@@ -68,10 +68,21 @@ done
 "$WAYGUARD" eval policy --model "$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
     --episodes "$COMPARE_EPISODES" --seed 1 --obs learned --shield pipeline --runtime onnx \
     --out results/policy-raster-learned.md
+# Shipping rewrites the manifest; its lineage (the three training runs the policy comes
+# from, written by hand when it was first shipped) is carried over.
+cp models/policy/manifest.json "${TMPDIR:-/tmp}/policy-manifest-before.json"
 "$WAYGUARD" eval policy --model "$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship models/policy --manifest-from "$RUNS/policy-ppo-lag-shield" \
     --out results/policy-privileged.md
+python3 - "${TMPDIR:-/tmp}/policy-manifest-before.json" models/policy/manifest.json <<'PY'
+import json, sys
+before, after = (json.load(open(p)) for p in sys.argv[1:])
+for key in ("lineage", "training_code_commit"):
+    if key in before:
+        after[key] = before[key]
+json.dump(after, open(sys.argv[2], "w"), indent=2)
+PY
 "$WAYGUARD" eval policy --model models/policy/policy.safetensors \
     --episodes "$LEARNED_EPISODES" --seed 1 --obs learned --shield pipeline \
     --out results/policy-learned.md
