@@ -131,24 +131,17 @@ impl Union {
     }
 }
 
-/// Of the cells under a disc at `centre`, how many are carriageway (ground the camera saw,
-/// now or before, that is more likely non-walkable or drivable than not), and how many there
-/// are.
-fn carriageway_under(field: &DangerField, centre: Vec2, radius: f64) -> (usize, usize) {
+/// Whether the person stands on the carriageway: more than half of the cells under their
+/// disc are ground the camera saw (now or before) that is more likely non-walkable or
+/// drivable than not.
+pub fn is_stranded(field: &DangerField, radius: f64) -> bool {
     let (mut on, mut all) = (0usize, 0usize);
-    field.grid.for_disc(centre, radius, |c| {
+    field.grid.for_disc(Vec2::ZERO, radius, |c| {
         all += 1;
         if field.ground_known(c) && (field.non_walkable(c) > 0.5 || field.drivable(c) > 0.5) {
             on += 1;
         }
     });
-    (on, all)
-}
-
-/// Whether the person stands on the carriageway: more than half of the cells under their
-/// disc are.
-pub fn is_stranded(field: &DangerField, radius: f64) -> bool {
-    let (on, all) = carriageway_under(field, Vec2::ZERO, radius);
     2 * on > all
 }
 
