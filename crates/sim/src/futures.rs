@@ -404,11 +404,30 @@ fn draw_bodies(world: &World, camera: &Camera, rays: &[Vec3], static_depth: &[f3
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::Env;
+    use crate::episode::{Env, Observation};
     use crate::policy::{EgoPolicy, HeuristicPolicy};
     use crate::scenario::Scenario;
     use crate::traffic::VehicleKind;
     use std::sync::Arc;
+
+    /// Episode `seed` of `scenario` just reset, its first observation, the scenario's camera
+    /// at `size`, a renderer of its town and the episode's appearance.
+    fn episode(
+        scenario: &str,
+        seed: u64,
+        (width, height): (usize, usize),
+    ) -> (Env, Observation, CameraConfig, Renderer, Appearance) {
+        let sc = Scenario::load(scenario, None).unwrap();
+        let cfg = CameraConfig {
+            width,
+            height,
+            ..sc.variants[0].camera.clone()
+        };
+        let mut env = Env::new(sc).unwrap();
+        let obs = env.reset(seed).unwrap();
+        let renderer = Renderer::new(Arc::clone(env.town()));
+        (env, obs, cfg, renderer, Appearance::draw(seed))
+    }
 
     fn iou(a: &[bool], b: &[bool]) -> (f64, usize) {
         let inter = a.iter().zip(b).filter(|(x, y)| **x && **y).count();
@@ -420,16 +439,8 @@ mod tests {
     /// rendered from the same (standing) camera shows the same vehicles and walkers.
     #[test]
     fn cast_bodies_match_rendered_future_frames() {
-        let sc = Scenario::load("signalized-crossing", None).unwrap();
-        let cfg = CameraConfig {
-            width: 128,
-            height: 64,
-            ..sc.variants[0].camera.clone()
-        };
-        let mut env = Env::new(sc).unwrap();
-        let mut obs = env.reset(11).unwrap();
-        let renderer = Renderer::new(Arc::clone(env.town()));
-        let appearance = Appearance::draw(11);
+        let (mut env, mut obs, cfg, renderer, appearance) =
+            episode("signalized-crossing", 11, (128, 64));
         let mut policy = HeuristicPolicy::new(env.world().unwrap().ego_params);
         let (mut vehicle_px, mut person_px) = (0, 0);
         for decision in 0..120 {
@@ -493,16 +504,7 @@ mod tests {
     /// the body's overhang).
     #[test]
     fn a_parked_trucks_lowest_pixels_are_placed_at_its_side() {
-        let sc = Scenario::load("occluded-crossing", None).unwrap();
-        let cfg = CameraConfig {
-            width: 256,
-            height: 128,
-            ..sc.variants[0].camera.clone()
-        };
-        let mut env = Env::new(sc).unwrap();
-        env.reset(5).unwrap();
-        let renderer = Renderer::new(Arc::clone(env.town()));
-        let appearance = Appearance::draw(5);
+        let (env, _, cfg, renderer, appearance) = episode("occluded-crossing", 5, (256, 128));
         let mut world = env.world().unwrap().clone();
         let (index, truck) = world
             .traffic
@@ -553,16 +555,7 @@ mod tests {
 
     #[test]
     fn futures_are_deterministic_and_leave_the_world_alone() {
-        let sc = Scenario::load("crowded-sidewalk", None).unwrap();
-        let cfg = CameraConfig {
-            width: 64,
-            height: 32,
-            ..sc.variants[0].camera.clone()
-        };
-        let mut env = Env::new(sc).unwrap();
-        env.reset(3).unwrap();
-        let renderer = Renderer::new(Arc::clone(env.town()));
-        let appearance = Appearance::draw(3);
+        let (env, _, cfg, renderer, appearance) = episode("crowded-sidewalk", 3, (64, 32));
         let world = env.world().unwrap();
         let time = world.time;
         let a = ground_truth(world, &renderer, &cfg, &appearance, 3);
