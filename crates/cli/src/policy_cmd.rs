@@ -69,8 +69,10 @@ pub struct TrainPolicyArgs {
     #[arg(long)]
     steps: Option<u64>,
     /// What the policy observes, overriding the config's `observation`: `vector` (the
-    /// 50-number state) or `raster` (the multi-input state: a top-down raster of the danger
-    /// field and a 10-number vector; each decision renders the simulator's futures).
+    /// 50-number state), `vector-map` (the same and 8 clearance rays from the navigation
+    /// map's buildings, walls, fences and kerbs) or `raster` (the multi-input state: a
+    /// top-down raster of the danger field and a 10-number vector; each decision renders the
+    /// simulator's futures).
     #[arg(long, value_enum)]
     observation: Option<ObservationArg>,
 }
@@ -78,6 +80,7 @@ pub struct TrainPolicyArgs {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ObservationArg {
     Vector,
+    VectorMap,
     Raster,
 }
 
@@ -130,6 +133,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
     if let Some(o) = a.observation {
         let kind = match o {
             ObservationArg::Vector => ObservationKind::Vector,
+            ObservationArg::VectorMap => ObservationKind::VectorMap,
             ObservationArg::Raster => ObservationKind::Raster,
         };
         config
@@ -207,6 +211,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         &scenario,
         config.ppo.num_envs,
         derive_seed(config.seed, 3000, agent.updates),
+        config.observation.reads_map(),
     )?;
     let shield_config = || {
         wayguard_shield::ShieldConfig::preset(&config.shield.preset)
@@ -220,7 +225,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         }),
     };
     let raster_field = match config.observation {
-        ObservationKind::Vector => None,
+        ObservationKind::Vector | ObservationKind::VectorMap => None,
         ObservationKind::Raster => Some(shield_config()?.field),
     };
     let mut env: Box<dyn VecEnvironment> = if in_loop.is_none() && raster_field.is_none() {

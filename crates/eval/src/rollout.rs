@@ -31,6 +31,7 @@ pub enum PolicySource {
         path: String,
         /// Boxed: the network is much larger than a baseline's name.
         net: Box<wayguard_rl::net::ActorCritic>,
+        observation: wayguard_rl::config::ObservationKind,
     },
 }
 
@@ -40,10 +41,17 @@ impl PolicySource {
     pub fn parse(text: &str) -> Result<Self, RolloutError> {
         if text.ends_with(".safetensors") {
             let path = wayguard_vision::train::expand_home(std::path::Path::new(text));
-            let (net, _) = wayguard_rl::policy::load(&path, &burn_device())?;
+            let (net, meta) = wayguard_rl::policy::load(&path, &burn_device())?;
+            let observation = wayguard_rl::policy::observation_kind(&meta).map_err(|m| {
+                wayguard_rl::policy::PolicyFileError {
+                    path: text.to_owned(),
+                    message: m,
+                }
+            })?;
             return Ok(Self::Learned {
                 path: text.to_owned(),
                 net: Box::new(net),
+                observation,
             });
         }
         if !wayguard_sim::policy::BASELINES.contains(&text) {
@@ -68,8 +76,11 @@ impl PolicySource {
     pub fn make(&self, params: EgoParams) -> Box<dyn EgoPolicy> {
         match self {
             PolicySource::Baseline(n) => baseline(n, params, 0).expect("checked by parse"),
-            PolicySource::Learned { net, .. } => Box::new(wayguard_rl::LearnedPolicy::new(
+            PolicySource::Learned {
+                net, observation, ..
+            } => Box::new(wayguard_rl::LearnedPolicy::new(
                 (**net).clone(),
+                *observation,
                 params,
                 burn_device(),
             )),

@@ -17,8 +17,9 @@ pub struct PolicyTrainConfig {
     pub scenario: String,
     /// Updates between checkpoints.
     pub checkpoint_every: u64,
-    /// What the policy observes: `vector` (the 50-number state, `sim_env`) or `raster` (the
-    /// multi-input state: a top-down raster of the oracle's danger field and a 10-number
+    /// What the policy observes: `vector` (the 50-number state, `sim_env`), `vector-map` (the
+    /// same and the navigation map's 8 clearance rays, `sim_env::map_clearance`) or `raster`
+    /// (the multi-input state: a top-down raster of the oracle's danger field and a 10-number
     /// vector, `raster`; its CNN is `ppo.net.raster`, SB3-like defaults when absent).
     #[serde(default)]
     pub observation: ObservationKind,
@@ -33,27 +34,42 @@ pub struct PolicyTrainConfig {
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum ObservationKind {
     #[default]
     Vector,
+    VectorMap,
     Raster,
 }
 
 impl ObservationKind {
+    pub const ALL: [Self; 3] = [Self::Vector, Self::VectorMap, Self::Raster];
+
     pub fn name(self) -> &'static str {
         match self {
             Self::Vector => "vector",
+            Self::VectorMap => "vector-map",
             Self::Raster => "raster",
         }
+    }
+
+    /// The kind a policy file's `observation` names.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
     }
 
     /// Numbers in one observation.
     pub fn dim(self) -> usize {
         match self {
             Self::Vector => crate::sim_env::VECTOR_OBS_DIM,
+            Self::VectorMap => crate::sim_env::VECTOR_MAP_OBS_DIM,
             Self::Raster => crate::raster::RASTER_OBS_DIM,
         }
+    }
+
+    /// Whether the vector part carries the navigation map's clearance rays.
+    pub fn reads_map(self) -> bool {
+        self == Self::VectorMap
     }
 }
 
@@ -125,7 +141,7 @@ impl PolicyTrainConfig {
             (ObservationKind::Raster, None) => {
                 self.ppo.net.raster = Some(crate::net::RasterNetConfig::default());
             }
-            (ObservationKind::Vector, Some(_)) => {
+            (ObservationKind::Vector | ObservationKind::VectorMap, Some(_)) => {
                 return Err("field `ppo.net.raster` needs `observation = \"raster\"`".into());
             }
             _ => {}
@@ -158,6 +174,11 @@ mod tests {
         let c = PolicyTrainConfig::from_toml(path, &raster).unwrap();
         assert_eq!(c.observation, ObservationKind::Raster);
         assert!(c.ppo.net.raster.is_some(), "the CNN's defaults fill in");
+        let map = text.replace("observation = \"vector\"", "observation = \"vector-map\"");
+        let c = PolicyTrainConfig::from_toml(path, &map).unwrap();
+        assert_eq!(c.observation, ObservationKind::VectorMap);
+        assert_eq!(c.observation.dim(), 58);
+        assert!(c.ppo.net.raster.is_none());
         let bad = text.replace("[ppo.net]", "[ppo.net.raster]\n[ppo.net]");
         let e = PolicyTrainConfig::from_toml(path, &bad)
             .unwrap_err()

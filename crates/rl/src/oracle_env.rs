@@ -314,7 +314,7 @@ mod tests {
     #[test]
     fn the_shield_filters_logits_and_its_overrides_cost() {
         let scenario = Scenario::load("signalized-crossing", None).unwrap();
-        let inner = SimVecEnv::new(&scenario, 2, 0).unwrap();
+        let inner = SimVecEnv::new(&scenario, 2, 0, false).unwrap();
         let config = ShieldConfig::preset("tuned").unwrap();
         let shield = InLoopShield {
             config,
@@ -353,7 +353,7 @@ mod tests {
     fn the_raster_observation_follows_the_walk() {
         use crate::raster::RASTER_SIZE;
         let scenario = Scenario::load("crowded-sidewalk", None).unwrap();
-        let inner = SimVecEnv::new(&scenario, 2, 0).unwrap();
+        let inner = SimVecEnv::new(&scenario, 2, 0, false).unwrap();
         let field = ShieldConfig::preset("tuned").unwrap().field;
         let mut env = OracleSimVecEnv::new(inner, None, Some(field)).unwrap();
         assert_eq!(env.obs_dim(), RASTER_OBS_DIM);

@@ -7,7 +7,7 @@
 use crate::config::ObservationKind;
 use crate::net::{ActorCritic, NetConfig};
 use crate::ppo::greedy_actions;
-use crate::sim_env::{ACTIONS, vector_obs};
+use crate::sim_env::{ACTIONS, policy_obs};
 use burn::module::Module;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
@@ -26,8 +26,9 @@ const META_KEY: &str = "wayguard.policy";
 pub struct PolicyMeta {
     /// `ppo` or `ppo-lag` (with or without the shield in training: see the run's config).
     pub algo: String,
-    /// `vector`: the 50-number state of [`crate::sim_env`]; `raster`: the multi-input state
-    /// of [`crate::raster`].
+    /// `vector`: the 50-number state of [`crate::sim_env`]; `vector-map`: the same and the
+    /// navigation map's clearance rays ([`crate::sim_env::map_clearance`]); `raster`: the
+    /// multi-input state of [`crate::raster`].
     pub observation: String,
     pub obs_dim: usize,
     pub actions: usize,
@@ -122,13 +123,12 @@ pub fn load(path: &Path, device: &Device) -> Result<(ActorCritic, PolicyMeta), P
 
 /// The observation a policy file's network reads.
 pub fn observation_kind(meta: &PolicyMeta) -> Result<ObservationKind, String> {
-    match meta.observation.as_str() {
-        "vector" => Ok(ObservationKind::Vector),
-        "raster" => Ok(ObservationKind::Raster),
-        other => Err(format!(
-            "observation `{other}`: known are `vector` and `raster`"
-        )),
-    }
+    ObservationKind::from_name(&meta.observation).ok_or_else(|| {
+        format!(
+            "observation `{}`: known are `vector`, `vector-map` and `raster`",
+            meta.observation
+        )
+    })
 }
 
 /// A trained policy acting greedily (the most likely action), as Stable-Baselines3 evaluates
@@ -139,25 +139,34 @@ pub struct LearnedPolicy {
     params: EgoParams,
     previous: Action,
     device: Device,
+    /// Whether the input carries the navigation map's clearance rays (`vector-map`).
+    map: bool,
     /// The multi-input policy's raster for the next decision (`None` for a vector policy).
     raster: Option<Vec<f32>>,
 }
 
 impl LearnedPolicy {
-    pub fn new(net: ActorCritic, params: EgoParams, device: Device) -> Self {
+    pub fn new(
+        net: ActorCritic,
+        observation: ObservationKind,
+        params: EgoParams,
+        device: Device,
+    ) -> Self {
         Self {
             net,
             params,
             previous: Action::Stop,
             device,
+            map: observation.reads_map(),
             raster: None,
         }
     }
 
-    /// The network's input for an observation: the vector state, joined with the raster the
-    /// rollout handed over for a multi-input policy.
-    fn input(&self, obs: &Observation) -> Vec<f32> {
-        let v = vector_obs(obs, self.previous, &self.params);
+    /// The network's input for an observation in `town`: the vector state (with the map's
+    /// rays for `vector-map`), joined with the raster the rollout handed over for a
+    /// multi-input policy.
+    fn input(&self, obs: &Observation, town: &Town) -> Vec<f32> {
+        let v = policy_obs(obs, self.previous, &self.params, self.map.then_some(town));
         if self.net.raster.is_none() {
             return v;
         }
@@ -168,9 +177,10 @@ impl LearnedPolicy {
         crate::raster::join(&v, raster)
     }
 
-    /// The action logits for an observation, in [`ACTIONS`] order (what the shield reads).
-    pub fn logits(&self, obs: &Observation) -> [f64; 4] {
-        let x = self.input(obs);
+    /// The action logits for an observation in `town`, in [`ACTIONS`] order (what the shield
+    /// reads).
+    pub fn logits(&self, obs: &Observation, town: &Town) -> [f64; 4] {
+        let x = self.input(obs, town);
         let dim = x.len();
         let t = burn::tensor::Tensor::<2>::from_data(
             burn::tensor::TensorData::new(x, [1, dim]),
@@ -195,14 +205,14 @@ impl EgoPolicy for LearnedPolicy {
     fn reset(&mut self, _seed: u64) {
         self.previous = Action::Stop;
     }
-    fn act(&mut self, obs: &Observation, _town: &Town) -> Action {
-        let x = self.input(obs);
+    fn act(&mut self, obs: &Observation, town: &Town) -> Action {
+        let x = self.input(obs, town);
         let a = ACTIONS[greedy_actions(&self.net, &[x], &self.device)[0]];
         self.previous = a;
         a
     }
-    fn logits(&mut self, obs: &Observation, _town: &Town) -> Option<[f64; 4]> {
-        Some(LearnedPolicy::logits(self, obs))
+    fn logits(&mut self, obs: &Observation, town: &Town) -> Option<[f64; 4]> {
+        Some(LearnedPolicy::logits(self, obs, town))
     }
     fn executed(&mut self, action: Action) {
         self.previous = action;

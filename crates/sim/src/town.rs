@@ -273,6 +273,16 @@ impl ObstacleKind {
             ObstacleKind::Bollard => "bollard",
         }
     }
+
+    /// Whether a pedestrian navigation map holds it: building outlines and walls or fences
+    /// along lots (OpenStreetMap's `building`, `barrier=wall`, `barrier=fence`), not the street
+    /// furniture, which maps miss or misplace and the camera must find.
+    pub fn on_navigation_map(self) -> bool {
+        matches!(
+            self,
+            ObstacleKind::Building | ObstacleKind::Wall | ObstacleKind::Fence
+        )
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -572,12 +582,23 @@ impl Town {
 
     /// Closest static obstacle whose footprint lies within `r` (< 4 m) of `p`.
     pub fn obstacle_hit(&self, p: Vec2, r: f64) -> Option<(usize, &Obstacle)> {
+        self.obstacle_hit_where(p, r, |_| true)
+    }
+
+    /// Closest static obstacle that `keep` admits whose footprint lies within `r` (< 4 m) of
+    /// `p`.
+    pub fn obstacle_hit_where(
+        &self,
+        p: Vec2,
+        r: f64,
+        keep: impl Fn(&Obstacle) -> bool,
+    ) -> Option<(usize, &Obstacle)> {
         let mut hit: Option<(usize, &Obstacle, f64)> = None;
         for dx in [-r, r] {
             for dy in [-r, r] {
                 for (i, o) in self.obstacles_near(p + Vec2::new(dx, dy)) {
                     let d = o.shape.distance(p);
-                    if d < r && hit.is_none_or(|(_, _, best)| d < best) {
+                    if d < r && keep(o) && hit.is_none_or(|(_, _, best)| d < best) {
                         hit = Some((i, o, d));
                     }
                 }

@@ -2,13 +2,15 @@
 //!
 //! Environment `i` runs episodes with seeds `derive_seed(base, i, k)` for k = 0, 1, ...; so the
 //! sequence of episodes of every copy is fixed by the base seed alone, whatever the number of
-//! threads. A finished episode is reset inside `step`; its last observation and statistics
-//! are returned in [`VecStep::finished`].
+//! threads. A finished episode is reset inside `step`; its last observation, statistics and
+//! town are returned in [`VecStep::finished`].
 
 use crate::ego::Action;
 use crate::episode::{Env, EpisodeStats, Observation, SimError, StepResult, derive_seed};
 use crate::scenario::Scenario;
+use crate::town::Town;
 use rayon::prelude::*;
+use std::sync::Arc;
 
 pub struct VecEnv {
     envs: Vec<Env>,
@@ -19,7 +21,15 @@ pub struct VecEnv {
 /// One environment's step, and the episode it finished, if any.
 pub struct VecStep {
     pub result: StepResult,
-    pub finished: Option<(Observation, EpisodeStats)>,
+    pub finished: Option<FinishedEpisode>,
+}
+
+/// An episode that ended in a step.
+pub struct FinishedEpisode {
+    pub last: Observation,
+    pub stats: EpisodeStats,
+    /// The town it was walked in (the next episode's may differ: a scenario's variants).
+    pub town: Arc<Town>,
 }
 
 impl VecEnv {
@@ -70,12 +80,13 @@ impl VecEnv {
                 let mut finished = None;
                 if result.terminated || result.truncated {
                     let stats = env.stats().clone();
+                    let town = Arc::clone(env.town());
                     *episode += 1;
                     let last = std::mem::replace(
                         &mut result.obs,
                         env.reset(derive_seed(base, i as u64, *episode))?,
                     );
-                    finished = Some((last, stats));
+                    finished = Some(FinishedEpisode { last, stats, town });
                 }
                 Ok(VecStep { result, finished })
             })

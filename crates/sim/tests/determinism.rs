@@ -104,8 +104,9 @@ fn vec_env_reports_the_finished_episode() {
     let mut finished = 0;
     for _ in 0..400 {
         for s in venv.step(&[Action::Stop, Action::Forward]).unwrap() {
-            if let Some((_, stats)) = s.finished {
+            if let Some(f) = s.finished {
                 finished += 1;
+                let stats = f.stats;
                 assert!(stats.steps > 0 && stats.outcome.is_some(), "{stats:?}");
             }
         }
