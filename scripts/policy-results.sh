@@ -19,6 +19,7 @@ LEARNED_EPISODES=${LEARNED_EPISODES:-6}
 COMPARE_EPISODES=${COMPARE_EPISODES:-20}
 mkdir -p results
 for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo-shield \
+    policy-map-ppo policy-map-ppo-lag policy-map-ppo-lag-shield policy-map-cpo \
     policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099 \
     policy-raster-ppo-lag policy-raster-ppo-shield policy-raster-ppo-lag-shield \
     policy-ppo-lag-shield-s11 policy-ppo-lag-shield-s12; do
@@ -29,6 +30,8 @@ for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo
         if [ -f "$RUNS/$run/$f" ]; then cp "$RUNS/$run/$f" "results/policy-runs/$run/"; fi
     done
 done
+# Table 5.7: the trained variants of each observation (scripts/train-policies.sh), with and
+# without the shield at deployment; the classical planner with the vector ones.
 "$WAYGUARD" eval ablation --scenario mixed --episodes "$ABLATION_EPISODES" --seed 1 \
     --policy heuristic=heuristic \
     --policy ppo="$RUNS/policy-ppo/policy.safetensors" \
@@ -37,12 +40,12 @@ done
     --policy ppo-lag+shield="$RUNS/policy-ppo-lag-shield/policy.safetensors" \
     --policy cpo="$RUNS/policy-cpo/policy.safetensors" \
     --out results/ablation.md
-# The heuristic and the shipped policy alone (the other variants' runs need not be at hand),
-# with the current shield and simulator (README: what sessions 11 to 13 changed).
 "$WAYGUARD" eval ablation --scenario mixed --episodes "$ABLATION_EPISODES" --seed 1 \
-    --policy heuristic=heuristic \
-    --policy ppo-lag+shield=models/policy/policy.safetensors \
-    --out results/ablation-shipped.md
+    --policy map-ppo="$RUNS/policy-map-ppo/policy.safetensors" \
+    --policy map-ppo-lag="$RUNS/policy-map-ppo-lag/policy.safetensors" \
+    --policy map-ppo-lag+shield="$RUNS/policy-map-ppo-lag-shield/policy.safetensors" \
+    --policy map-cpo="$RUNS/policy-map-cpo/policy.safetensors" \
+    --out results/ablation-map.md
 # The multi-input (raster) policies: PPO from scratch (models/policy-raster-ppo, update 220),
 # and the PPO-Lagrangian, PPO + shield and PPO-Lagrangian + shield fine-tunes trained from it
 # (README: training recipe).
@@ -60,31 +63,43 @@ done
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
     --ship "$RUNS/policy-raster-ppo-lag-shield/f16" \
     --out results/policy-raster-privileged.md
-# The vector and raster PPO-Lagrangian + shield on learned observations, side by side (ONNX
-# Runtime: `pip install onnxruntime`; about 11 decisions/s, flex about 3).
-"$WAYGUARD" eval policy --model models/policy/policy.safetensors \
-    --episodes "$COMPARE_EPISODES" --seed 1 --obs learned --shield pipeline --runtime onnx \
-    --out results/policy-vector-learned.md
+# The raster PPO-Lagrangian + shield on learned observations (ONNX Runtime: `pip install
+# onnxruntime`; about 11 decisions/s, flex about 3).
 "$WAYGUARD" eval policy --model "$RUNS/policy-raster-ppo-lag-shield/policy.safetensors" \
     --episodes "$COMPARE_EPISODES" --seed 1 --obs learned --shield pipeline --runtime onnx \
     --out results/policy-raster-learned.md
-# Shipping rewrites the manifest; its lineage (the three training runs the policy comes
-# from, written by hand when it was first shipped) is carried over.
-cp models/policy/manifest.json "${TMPDIR:-/tmp}/policy-manifest-before.json"
-"$WAYGUARD" eval policy --model "$RUNS/policy-ppo-lag-shield/policy.safetensors" \
+# Ships the vector-map PPO-Lagrangian + shield (table 5.4, privileged observations and the
+# ground-truth shield), then writes its lineage (the three runs it comes from) into the
+# manifest from their run directories.
+SHIPPED=policy-map-ppo-lag-shield
+"$WAYGUARD" eval policy --model "$RUNS/$SHIPPED/policy.safetensors" \
     --episodes "$POLICY_EPISODES" --seed 1 --shield gt \
-    --ship models/policy --manifest-from "$RUNS/policy-ppo-lag-shield" \
+    --ship models/policy --manifest-from "$RUNS/$SHIPPED" \
     --out results/policy-privileged.md
-python3 - "${TMPDIR:-/tmp}/policy-manifest-before.json" models/policy/manifest.json <<'PY'
-import json, sys
-before, after = (json.load(open(p)) for p in sys.argv[1:])
-for key in ("lineage", "training_code_commit"):
-    if key in before:
-        after[key] = before[key]
-json.dump(after, open(sys.argv[2], "w"), indent=2)
+python3 - models/policy/manifest.json "$RUNS" policy-map-ppo policy-map-ppo-lag "$SHIPPED" <<'PY'
+import csv, json, sys
+manifest, runs, names = sys.argv[1], sys.argv[2], sys.argv[3:]
+lineage = []
+for name in names:
+    root = f"{runs}/{name}"
+    last = list(csv.DictReader(open(f"{root}/curves.csv")))[-1]
+    state = json.load(open(f"{root}/checkpoint/state.json"))
+    lineage.append({
+        "run": name,
+        "command": open(f"{root}/command.txt").read().strip(),
+        "git_commit": json.load(open(f"{root}/run.json"))["git_commit"],
+        "updates": int(last["update"]),
+        "decisions": int(last["env_steps"]),
+        "wall_s": state["wall_s"],
+    })
+m = json.load(open(manifest))
+m["lineage"] = lineage
+json.dump(m, open(manifest, "w"), indent=2)
 PY
+# The shipped policy and the classical planner on learned observations through the deployed
+# pipeline.
 "$WAYGUARD" eval policy --model models/policy/policy.safetensors \
-    --episodes "$LEARNED_EPISODES" --seed 1 --obs learned --shield pipeline \
+    --episodes "$COMPARE_EPISODES" --seed 1 --obs learned --shield pipeline --runtime onnx \
     --out results/policy-learned.md
 "$WAYGUARD" eval policy --model heuristic \
     --episodes "$LEARNED_EPISODES" --seed 1 --obs learned --shield pipeline \

@@ -8,9 +8,10 @@
 //! flat-ground model, so a person seen only in part, or beyond ~40 m, is misplaced or missed),
 //! tracked from decision to decision by nearest-neighbour association for their velocities;
 //! and the pedestrian signal is the one perception reads off the largest light in view.
-//! What stays: the route, goal, distance to the next crossing, walking speed and whether the
-//! person stands on the carriageway. Those are what a phone's navigation (GPS, map, IMU)
-//! provides, not the camera; the person's own pose between decisions is the odometry the
+//! What stays: the route, goal, distance to the next crossing, walking speed, whether the
+//! person stands on the carriageway and (for a `vector-map` policy) the clearance rays to the
+//! map's buildings, walls, fences and kerbs. Those are what a phone's navigation (GPS, map,
+//! IMU) provides, not the camera; the person's own pose between decisions is the odometry the
 //! shield uses as well.
 
 use crate::scene::GroundBlob;
