@@ -44,8 +44,9 @@ pub const NEAREST_ACTORS: usize = 10;
 pub const MAP_RAYS: usize = 8;
 /// The vector state with the map's clearance rays (`vector-map`).
 pub const VECTOR_MAP_OBS_DIM: usize = VECTOR_OBS_DIM + MAP_RAYS;
-/// How far the rays look: three decisions' walk and a turn's arc, the reach in which the
-/// policy must choose its way round a corner.
+/// How far the rays look: about two seconds' walk (1.4 m/s, eight or nine decisions), enough
+/// to turn before a wall or kerb, short enough that the rays describe the person's
+/// surroundings rather than the street.
 pub const MAP_RANGE_M: f64 = 3.0;
 /// Spacing of the samples along a ray: a third of the body's radius, so that a wall or a kerb
 /// corner is not stepped over.
