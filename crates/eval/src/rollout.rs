@@ -41,13 +41,7 @@ impl PolicySource {
     pub fn parse(text: &str) -> Result<Self, RolloutError> {
         if text.ends_with(".safetensors") {
             let path = wayguard_vision::train::expand_home(std::path::Path::new(text));
-            let (net, meta) = wayguard_rl::policy::load(&path, &burn_device())?;
-            let observation = wayguard_rl::policy::observation_kind(&meta).map_err(|m| {
-                wayguard_rl::policy::PolicyFileError {
-                    path: text.to_owned(),
-                    message: m,
-                }
-            })?;
+            let (net, _, observation) = wayguard_rl::policy::load(&path, &burn_device())?;
             return Ok(Self::Learned {
                 path: text.to_owned(),
                 net: Box::new(net),

@@ -94,8 +94,11 @@ pub fn load_into(net: &mut ActorCritic, path: &Path) -> Result<(), PolicyFileErr
     Ok(())
 }
 
-/// Loads a policy file for inference.
-pub fn load(path: &Path, device: &Device) -> Result<(ActorCritic, PolicyMeta), PolicyFileError> {
+/// Loads a policy file for inference, with the observation its network reads.
+pub fn load(
+    path: &Path,
+    device: &Device,
+) -> Result<(ActorCritic, PolicyMeta, ObservationKind), PolicyFileError> {
     let meta = read_meta(path)?;
     let kind = observation_kind(&meta).map_err(|m| file_err(path, m))?;
     if meta.obs_dim != kind.dim()
@@ -118,7 +121,7 @@ pub fn load(path: &Path, device: &Device) -> Result<(ActorCritic, PolicyMeta), P
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut net = ActorCritic::new(meta.obs_dim, meta.actions, &meta.net, &mut rng, device);
     load_into(&mut net, path)?;
-    Ok((net, meta))
+    Ok((net, meta, kind))
 }
 
 /// The observation a policy file's network reads.
@@ -245,7 +248,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("wayguard-policy-{}", std::process::id()));
         let path = dir.join("p.safetensors");
         save(&net, &meta, &path).unwrap();
-        let (loaded, m) = load(&path, &device).unwrap();
+        let (loaded, m, _) = load(&path, &device).unwrap();
         assert_eq!(m, meta);
         let obs: Vec<Vec<f32>> = (0..8)
             .map(|k| {

@@ -34,7 +34,6 @@ use crate::env::{EpisodeEnd, Transition, VecEnvironment};
 use wayguard_sim::episode::Outcome;
 use wayguard_sim::math::Vec2;
 use wayguard_sim::signals::PedSignal;
-use wayguard_sim::town::Ground;
 use wayguard_sim::vec_env::FinishedEpisode;
 use wayguard_sim::{Action, EgoParams, Observation, Scenario, Town, VecEnv, derive_seed};
 
@@ -130,12 +129,8 @@ pub fn vector_obs(obs: &Observation, previous: Action, params: &EgoParams) -> Ve
 /// and parked vehicles are not on it: the camera and the shield must find them.
 pub fn map_clearance(obs: &Observation, town: &Town, params: &EgoParams) -> [f32; MAP_RAYS] {
     let stranded = obs.ground.is_road();
-    let walkable = |q: Vec2| {
-        let g = town.ground_at(q);
-        g.is_walkway() || g == Ground::Terrain || (stranded && g.is_road())
-    };
     let blocked = |q: Vec2| {
-        !walkable(q)
+        !town.walkable(q, stranded)
             || town
                 .obstacle_hit_where(q, params.radius, |o| o.kind.on_navigation_map())
                 .is_some()

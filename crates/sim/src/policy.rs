@@ -9,7 +9,6 @@
 use crate::ego::{Action, EgoParams, Pose, motion_primitive};
 use crate::episode::{ActorClass, Observation};
 use crate::geom::Obb;
-use crate::math::Vec2;
 use crate::signals::PedSignal;
 use crate::town::Town;
 use crate::world::turn_meets_kerb;
@@ -117,13 +116,6 @@ impl HeuristicPolicy {
         }
     }
 
-    /// Whether a point is somewhere the ego may walk: walkway, terrain, or (when it is already
-    /// stranded there) the road.
-    fn walkable(town: &Town, q: Vec2, stranded: bool) -> bool {
-        let g = town.ground_at(q);
-        g.is_walkway() || g == crate::town::Ground::Terrain || (stranded && g.is_road())
-    }
-
     /// Rolls out `first` repeated `repeats` times, then FORWARD, over the longer horizon.
     /// Returns the sampled (time, pose) pairs, a whole number of samples per decision and at
     /// most `PLAN_STEP_S` apart, or `None` if the plan leaves walkable ground or touches a
@@ -155,7 +147,7 @@ impl HeuristicPolicy {
             let blocked = town
                 .obstacle_hit(next.pos, p.radius + self.wall_margin_m)
                 .is_some()
-                || !Self::walkable(town, next.pos, stranded)
+                || !town.walkable(next.pos, stranded)
                 || (turn && turn_meets_kerb(town, pose, next, p.radius));
             pose = match (blocked, action) {
                 (false, _) => next,

@@ -549,6 +549,13 @@ impl Town {
         self.ground.get(p).unwrap_or(Ground::Building)
     }
 
+    /// Whether the person may walk at `p`: walkway, terrain, or (when they are already
+    /// stranded there) the road.
+    pub fn walkable(&self, p: Vec2, stranded: bool) -> bool {
+        let g = self.ground_at(p);
+        g.is_walkway() || g == Ground::Terrain || (stranded && g.is_road())
+    }
+
     /// Whether a walker's centre may be at `p`: on the walkway, clear of obstacles, and on
     /// crossing surface only within the crossing `allowed` names (asked only on crossing
     /// surface, since finding it can cost a search).
