@@ -53,6 +53,10 @@ pub struct TrainPerceptionArgs {
     /// Continue from the run directory's last checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Start the whole network from this perception model file (a training leg from the
+    /// shipped models/perception/perception.safetensors); overrides the config's `init`.
+    #[arg(long)]
+    init: Option<PathBuf>,
 }
 
 fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
@@ -148,7 +152,19 @@ pub(crate) fn git_commit() -> String {
 }
 
 pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
-    let (config, text) = load_config(a.config.as_deref())?;
+    let (mut config, mut text) = load_config(a.config.as_deref())?;
+    if let Some(init) = a.init {
+        anyhow::ensure!(
+            config.init.is_none() && config.backbone_weights.is_none(),
+            "--init: the config already names `init` or `backbone_weights`; give one of them"
+        );
+        // The run directory's config.toml records the leg's start like any other field.
+        text = format!(
+            "# Set by --init.\ninit = {}\n{text}",
+            serde_json::to_string(&init.display().to_string())?
+        );
+        config.init = Some(init);
+    }
     let run = RunDir {
         root: expand_home(&a.run_dir),
     };
@@ -459,6 +475,10 @@ pub struct ShipArgs {
     /// Text file with the exact commands that made the data (copied into the manifest).
     #[arg(long, requires = "ship")]
     pub recipe: Option<PathBuf>,
+    /// Ship only if the model scores higher on this metric than the model already in the
+    /// --ship folder, both scored here on the same frames; otherwise leave the folder as it is.
+    #[arg(long, value_enum, requires = "ship")]
+    pub only_if_better: Option<ShipMetric>,
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
@@ -498,69 +518,144 @@ impl ShipArgs {
     }
 }
 
+/// The key metrics `--only-if-better` can compare.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ShipMetric {
+    /// Mean IoU over the 19 classes.
+    Miou,
+    /// Panoptic quality over every class.
+    Pq,
+}
+
+impl ShipMetric {
+    fn of(self, report: &wayguard_eval::report::EvalReport) -> f64 {
+        // A report with no score on the metric (no classes scored) ranks below any score.
+        match self {
+            ShipMetric::Miou => report.miou,
+            ShipMetric::Pq => report.pq,
+        }
+        .unwrap_or(f64::NEG_INFINITY)
+    }
+}
+
 pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
-    use rand_chacha::rand_core::SeedableRng;
     anyhow::ensure!(a.replicates > 0, "--replicates must be at least 1");
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
-    let mut model_path = a.model.clone();
-    if let Some(dir) = &a.ship.ship {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create", dir.display()))?;
-        let (net, config) = wayguard_vision::checkpoint::load(&model_path, &device)?;
-        let out = dir.join("perception.safetensors");
-        wayguard_vision::checkpoint::save(&net, &config, &out, true)?;
-        model_path = out;
-    }
-    let (net, config) = wayguard_vision::checkpoint::load(&model_path, &device)?;
-    let params = net.param_counts().params;
-    let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
     let data = expand_home(&a.data);
-    let total = a
-        .limit
-        .unwrap_or(usize::MAX)
-        .min(wayguard_vision::data::FrameList::cityscapes(&data, &a.split)?.len());
-    let bar = ProgressBar::new(total as u64);
-    bar.set_style(
-        ProgressStyle::with_template("eval perception [{bar:30}] {pos}/{len} frames ({eta} left)")
+    let score = |model_path: &Path, what: &str| -> Result<_> {
+        use rand_chacha::rand_core::SeedableRng;
+        let (net, config) = wayguard_vision::checkpoint::load(model_path, &device)?;
+        let params = net.param_counts().params;
+        let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
+        let total = a
+            .limit
+            .unwrap_or(usize::MAX)
+            .min(wayguard_vision::data::FrameList::cityscapes(&data, &a.split)?.len());
+        let bar = ProgressBar::new(total as u64);
+        bar.set_style(
+            ProgressStyle::with_template(&format!(
+                "eval perception ({what}) [{{bar:30}}] {{pos}}/{{len}} frames ({{eta}} left)"
+            ))
             .expect("valid template")
             .progress_chars("=> "),
-    );
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
-    let report = wayguard_eval::perception::evaluate(
-        &model,
-        &data,
-        &a.split,
-        a.limit,
-        a.replicates,
-        &mut rng,
-        |i| bar.set_position(i as u64),
-    )?;
-    bar.finish_and_clear();
-    let text = serde_json::to_string_pretty(&report)?;
-    if let Some(out) = &a.out {
-        std::fs::write(out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
-    }
-    if let Some(dir) = &a.ship.ship {
-        a.ship.write_manifest(
-            dir,
-            serde_json::json!({
-                "format": "wayguard-perception-model-1",
-                "files": { "perception": "perception.safetensors" },
-                "weights_dtype": "f16",
-                "params": params,
-                "config": config,
-            }),
-            serde_json::json!({
-                "data": a.data,
-                "split": a.split,
-                "size": a.size,
-                "metrics": serde_json::to_value(&report)?,
-            }),
+        );
+        if json {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
+        let report = wayguard_eval::perception::evaluate(
+            &model,
+            &data,
+            &a.split,
+            a.limit,
+            a.replicates,
+            &mut rng,
+            |i| bar.set_position(i as u64),
         )?;
+        bar.finish_and_clear();
+        Ok((report, params, config))
+    };
+
+    let Some(dir) = &a.ship.ship else {
+        let (report, _, _) = score(&a.model, "model")?;
+        return print_report(&report, a.out.as_deref(), json);
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let shipped = dir.join("perception.safetensors");
+    let manifest_path = dir.join("manifest.json");
+    let previous_manifest = manifest_path
+        .exists()
+        .then(|| read_json(&manifest_path))
+        .transpose()?;
+    // The shipped model is re-scored on the same data in the same run, not read from its
+    // manifest: the renderer may have changed since it was shipped.
+    let incumbent = match a.ship.only_if_better {
+        Some(metric) if shipped.exists() => {
+            let (report, _, _) = score(&shipped, "shipped")?;
+            Some((metric, metric.of(&report)))
+        }
+        Some(_) => None,
+        None => None,
+    };
+    let candidate = dir.join("perception.candidate.safetensors");
+    let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
+    wayguard_vision::checkpoint::save(&net, &config, &candidate, true)?;
+    let (report, params, config) = score(&candidate, "candidate")?;
+    if let Some((metric, old)) = incumbent {
+        let new = metric.of(&report);
+        if new <= old {
+            std::fs::remove_file(&candidate)
+                .with_context(|| format!("{}: cannot remove", candidate.display()))?;
+            println!(
+                "not shipped: {metric:?} {new:.4} does not beat the shipped model's {old:.4} \
+                 on the same {} frames; {} is unchanged",
+                report.images,
+                dir.display()
+            );
+            return print_report(&report, a.out.as_deref(), json);
+        }
+        println!("shipping: {metric:?} {new:.4} beats the shipped model's {old:.4}");
+    }
+    std::fs::rename(&candidate, &shipped)
+        .with_context(|| format!("{}: cannot move into place", shipped.display()))?;
+    let evaluation = serde_json::json!({
+        "data": a.data,
+        "split": a.split,
+        "size": a.size,
+        "metrics": serde_json::to_value(&report)?,
+    });
+    let mut fields = serde_json::json!({
+        "format": "wayguard-perception-model-1",
+        "files": { "perception": "perception.safetensors" },
+        "weights_dtype": "f16",
+        "params": params,
+        "config": config,
+    });
+    if let Some(run) = &a.ship.manifest_from {
+        let run = wayguard_vision::train::RunDir {
+            root: expand_home(run),
+        };
+        let mut ledger = match &previous_manifest {
+            Some(m) => wayguard_vision::ledger::Ledger::of_manifest(m, &manifest_path)?,
+            None => Default::default(),
+        };
+        let score = wayguard_vision::ledger::score_of(&evaluation, &manifest_path)?;
+        ledger.push(wayguard_vision::ledger::leg_of_run(&run, score)?);
+        fields["ledger"] = serde_json::to_value(&ledger)?;
+    }
+    a.ship.write_manifest(dir, fields, evaluation)?;
+    print_report(&report, a.out.as_deref(), json)
+}
+
+fn print_report(
+    report: &wayguard_eval::report::EvalReport,
+    out: Option<&Path>,
+    json: bool,
+) -> Result<()> {
+    let text = serde_json::to_string_pretty(report)?;
+    if let Some(out) = out {
+        std::fs::write(out, &text).with_context(|| format!("{}: cannot write", out.display()))?;
     }
     if json {
         println!("{text}");

@@ -10,6 +10,7 @@
 pub mod checkpoint;
 pub mod data;
 pub mod infer;
+pub mod ledger;
 pub mod loss;
 pub mod model;
 pub mod onnx;

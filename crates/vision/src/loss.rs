@@ -2,7 +2,9 @@
 //! with label smoothing 0.05 and ignore label 255; the auxiliary P3 head's cross-entropy at
 //! weight 0.2; center heatmap BCE-with-logits with pos_weight 2 (at weight 200 by default, the
 //! design's; `configs/perception.toml` uses 10, see there why); offset Smooth-L1 on thing
-//! pixels, offsets divided by 20, at weight 0.01. Each term is kept for logging.
+//! pixels, offsets divided by 20, at weight 0.01 (the design's defaults; `configs/perception.toml`
+//! uses Panoptic-DeepLab's effective strength instead, see there why). Each term is kept for
+//! logging.
 
 use crate::model::NetOutput;
 use burn::tensor::activation::{log_sigmoid, log_softmax};
@@ -31,6 +33,9 @@ pub struct LossConfig {
     /// Offsets are regressed divided by this many pixels.
     #[serde(default = "d_offset_scale")]
     pub offset_scale: f64,
+    /// Smooth-L1's beta for the offsets, in the scaled units (quadratic below it, linear above).
+    #[serde(default = "d_offset_beta")]
+    pub offset_beta: f64,
 }
 
 fn d_smoothing() -> f64 {
@@ -51,6 +56,9 @@ fn d_offset() -> f64 {
 fn d_offset_scale() -> f64 {
     20.0
 }
+fn d_offset_beta() -> f64 {
+    1.0
+}
 
 impl Default for LossConfig {
     fn default() -> Self {
@@ -61,6 +69,7 @@ impl Default for LossConfig {
             center_pos_weight: d_pos(),
             offset_weight: d_offset(),
             offset_scale: d_offset_scale(),
+            offset_beta: d_offset_beta(),
         }
     }
 }
@@ -112,11 +121,17 @@ pub fn bce_with_logits(logits: Tensor<4>, target: Tensor<4>, pos_weight: f64) ->
     loss.mean()
 }
 
-/// Smooth-L1 (beta 1) averaged over masked elements: with c = min(|d|, 1), c (|d| - c / 2).
-pub fn masked_smooth_l1(pred: Tensor<4>, target: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
+/// Smooth-L1 averaged over masked elements, PyTorch's `smooth_l1_loss(beta)`: d^2 / (2 beta)
+/// below beta, d - beta / 2 above; with c = min(|d|, beta), c (|d| - c / 2) / beta.
+pub fn masked_smooth_l1(
+    pred: Tensor<4>,
+    target: Tensor<4>,
+    mask: Tensor<4>,
+    beta: f64,
+) -> Tensor<1> {
     let d = (pred - target).abs();
-    let c = d.clone().clamp_max(1.0);
-    let per = c.clone() * (d - c * 0.5);
+    let c = d.clone().clamp_max(beta);
+    let per = c.clone() * (d - c * 0.5) / beta;
     let [_, channels, _, _] = per.dims();
     let count = (mask.clone().sum() * channels as f64).clamp_min(1.0);
     (per * mask).sum() / count
@@ -137,6 +152,7 @@ pub fn panoptic_loss(out: &NetOutput, t: &TargetTensors, cfg: &LossConfig) -> Lo
         out.offsets.clone(),
         t.offsets.clone() / cfg.offset_scale,
         t.thing_mask.clone(),
+        cfg.offset_beta,
     );
     let mut total =
         semantic.clone() + center.clone() * cfg.center_weight + offset.clone() * cfg.offset_weight;
@@ -194,7 +210,15 @@ mod tests {
         let target = Tensor::<4>::zeros([1, 1, 1, 3], &d);
         let mask =
             Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 1.0, 0.0], [1, 1, 1, 3]), &d);
-        let l = scalar(masked_smooth_l1(pred, target, mask));
+        let l = scalar(masked_smooth_l1(
+            pred.clone(),
+            target.clone(),
+            mask.clone(),
+            1.0,
+        ));
         assert!((l - (0.125 + 2.5) / 2.0).abs() < 1e-6, "{l}");
+        // beta 0.25: both unmasked errors are past it, so the loss is |d| - beta / 2.
+        let l = scalar(masked_smooth_l1(pred, target, mask, 0.25));
+        assert!((l - (0.375 + 2.875) / 2.0).abs() < 1e-6, "{l}");
     }
 }

@@ -40,6 +40,12 @@ pub struct TrainConfig {
     /// start the backbone from, e.g. ImageNet weights; omitted: train from scratch.
     #[serde(default)]
     pub backbone_weights: Option<PathBuf>,
+    /// Optional wayguard perception model file to start the whole network from (a training
+    /// leg: usually the shipped `models/perception/perception.safetensors`); its architecture
+    /// must equal `[model]`. Read only when a run starts, not on `--resume`. Omitted: the
+    /// network starts from `backbone_weights` or from scratch.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
     #[serde(default)]
     pub loss: LossConfig,
     pub data: DataConfig,
@@ -264,6 +270,11 @@ impl TrainConfig {
 
     pub fn validate(&self) -> Result<(), String> {
         self.model.validate()?;
+        if self.init.is_some() && self.backbone_weights.is_some() {
+            return Err(
+                "init and backbone_weights: name at most one (init holds the backbone too)".into(),
+            );
+        }
         let o = &self.optim;
         if o.steps == 0 || o.batch_size == 0 {
             return Err("optim.steps and optim.batch_size must be positive".into());
@@ -575,6 +586,24 @@ pub fn train(
             w.display(),
             report.unused.len()
         );
+    }
+    let starts_fresh = !(resume && run.checkpoint_state().exists());
+    if let Some(init) = &config.init
+        && starts_fresh
+    {
+        let init = expand_home(init);
+        let stored = checkpoint::read_config(&init)?;
+        if stored != config.model {
+            return Err(TrainError::Config {
+                path: init.display().to_string(),
+                message: format!(
+                    "init: its architecture {stored:?} differs from the config's [model] {:?}",
+                    config.model
+                ),
+            });
+        }
+        checkpoint::load_into(&mut net, &init)?;
+        tracing::info!("init: every weight from {}", init.display());
     }
     let mut optim = config.optim.adamw().init();
     let mut state = CheckpointState {
