@@ -105,6 +105,8 @@ enum BenchCommand {
     Shield(shield_cmd::BenchShieldArgs),
     /// Perception latency: forward pass and post-processing, peak memory.
     Perception(vision_cmd::BenchPerceptionArgs),
+    /// Perception training steps per second on each backend, side by side in one run.
+    TrainStep(vision_cmd::BenchTrainStepArgs),
     /// Forecaster streaming step at 64x128: one encoder step, the rollout and MC passes.
     Forecast(forecast_cmd::BenchForecastArgs),
     /// The guide's pipeline on simulator frames at 260x512: per-stage and end-to-end latency,
@@ -139,6 +141,9 @@ fn main() {
         Command::Bench(BenchCommand::Sim(args)) => sim_cmd::bench(args, cli.json),
         Command::Shield(cmd) => shield_cmd::run(cmd, cli.json),
         Command::Bench(BenchCommand::Shield(args)) => shield_cmd::bench(args, cli.json),
+        Command::Bench(BenchCommand::TrainStep(args)) => {
+            vision_cmd::bench_train_step(args, cli.json)
+        }
         Command::Bench(BenchCommand::Perception(args)) => {
             vision_cmd::bench_perception(args, cli.json)
         }

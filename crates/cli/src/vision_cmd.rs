@@ -5,6 +5,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use wayguard_eval::perception::SemanticValidator;
+use wayguard_vision::backend::Backend;
 use wayguard_vision::train::{RunDir, TrainConfig, TrainJob, expand_home, train};
 use wayguard_vision::{Device, ModelConfig};
 
@@ -17,6 +18,32 @@ pub enum VisionCommand {
     /// Write the network as ONNX (opset 17, batch norms folded) for ONNX Runtime, plus a
     /// check file (a test input and wayguard's outputs for it) for scripts/check_onnx.py.
     ExportOnnx(ExportOnnxArgs),
+    /// Draw the instance branch's targets beside a model's outputs on dataset frames (panoptic
+    /// overlay, center heatmap, offsets coloured by direction), and print how far apart they
+    /// are: the check of whether centers and offsets were learned.
+    ShowTargets(ShowTargetsArgs),
+}
+
+#[derive(Args)]
+pub struct ShowTargetsArgs {
+    /// Cityscapes-layout folder.
+    #[arg(long)]
+    data: PathBuf,
+    /// Split inside the folder.
+    #[arg(long, default_value = "val")]
+    split: String,
+    /// The first N frames of the split.
+    #[arg(long, default_value_t = 4)]
+    frames: usize,
+    /// Model file.
+    #[arg(long, default_value = "models/perception/perception.safetensors")]
+    model: PathBuf,
+    /// Network input size WIDTHxHEIGHT (targets are built at this size too).
+    #[arg(long, default_value = "512x260")]
+    size: String,
+    /// Output PNG: one row per frame, targets on the left, the model's outputs on the right.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -53,6 +80,10 @@ pub struct TrainPerceptionArgs {
     /// Continue from the run directory's last checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Backend that trains: flex (pure Rust), libtorch or libtorch-cuda (built with
+    /// `--features tch`), cuda (built with `--features cuda`).
+    #[arg(long, default_value = "flex")]
+    backend: Backend,
     /// Start the whole network from this perception model file (a training leg from the
     /// shipped models/perception/perception.safetensors); overrides the config's `init`.
     #[arg(long)]
@@ -84,6 +115,7 @@ pub fn run(cmd: VisionCommand, json: bool) -> Result<()> {
     match cmd {
         VisionCommand::Info(a) => info(a, json),
         VisionCommand::ExportOnnx(a) => export_onnx(a),
+        VisionCommand::ShowTargets(a) => show_targets(a, json),
     }
 }
 
@@ -168,6 +200,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
     let run = RunDir {
         root: expand_home(&a.run_dir),
     };
+    let device = a.backend.device()?;
     let last_stage = config.resolution.last().expect("validated");
     let mut validator = SemanticValidator::new(
         &expand_home(&config.data.val),
@@ -175,6 +208,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
         config.data.val_frames,
         (last_stage.height, last_stage.width),
         config.loss.offset_scale as f32,
+        device.clone(),
     )?;
     let bar = ProgressBar::new(config.optim.steps);
     bar.set_style(
@@ -190,7 +224,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
         resume: a.resume,
         git_commit: &commit,
     };
-    let net = train(&job, &Device::flex(), &mut validator, &mut |r| {
+    let net = train(&job, &device, &mut validator, &mut |r| {
         bar.set_position(r.step);
         bar.set_message(format!(
             "lr {:.2e} loss {:.3} (sem {:.3} aux {:.3} ctr {:.5} off {:.3}) {:.2} it/s skipped {}",
@@ -231,6 +265,87 @@ pub struct BenchPerceptionArgs {
     /// from ORT_DYLIB_PATH or a pip-installed onnxruntime).
     #[arg(long, default_value = "flex")]
     runtime: wayguard_vision::onnx_runtime::Runtime,
+}
+
+#[derive(Args)]
+pub struct BenchTrainStepArgs {
+    /// Training config whose network, loss and optimiser to time (default: the built-in
+    /// configs/perception.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Backends to time, one after the other in this run (repeat the flag): flex, libtorch,
+    /// libtorch-cuda, cuda. The first is the reference of the ratios.
+    #[arg(long = "backend", default_values = ["flex"])]
+    backends: Vec<Backend>,
+    /// Training input size WIDTHxHEIGHT (the config's first resolution stage is 256x130).
+    #[arg(long, default_value = "256x130")]
+    size: String,
+    /// Batch size (default: the config's).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Timed steps per backend after one warm-up step.
+    #[arg(long, default_value_t = 10)]
+    repeats: usize,
+}
+
+pub fn bench_train_step(a: BenchTrainStepArgs, json: bool) -> Result<()> {
+    let (config, _) = load_config(a.config.as_deref())?;
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    anyhow::ensure!(a.repeats > 0, "--repeats must be at least 1");
+    let batch = a.batch.unwrap_or(config.optim.batch_size);
+    let mut rows = Vec::new();
+    for backend in &a.backends {
+        let device = backend.device()?;
+        let bar = ProgressBar::new(a.repeats as u64);
+        bar.set_style(
+            ProgressStyle::with_template(&format!(
+                "bench train-step ({backend}) [{{bar:30}}] {{pos}}/{{len}} steps"
+            ))
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
+        if json {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        rows.push(wayguard_eval::bench::bench_train_step(
+            &config,
+            &device,
+            backend.name(),
+            (height, width),
+            batch,
+            a.repeats,
+            || bar.inc(1),
+        )?);
+        bar.finish_and_clear();
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "training step, {width}x{height} batch {batch}, {} parameters, {} timed steps each \
+         after one warm-up, one run",
+        rows[0].params, a.repeats
+    );
+    println!();
+    println!(
+        "| backend | median ms | min ms | max ms | steps/s | x {} | first loss |",
+        rows[0].backend
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for r in &rows {
+        println!(
+            "| {} | {:.0} | {:.0} | {:.0} | {:.2} | {:.2} | {:.5} |",
+            r.backend,
+            r.step_ms.median,
+            r.step_ms.min,
+            r.step_ms.max,
+            r.steps_per_s,
+            rows[0].step_ms.median / r.step_ms.median,
+            r.first_loss
+        );
+    }
+    Ok(())
 }
 
 pub fn bench_perception(a: BenchPerceptionArgs, json: bool) -> Result<()> {
@@ -641,7 +756,14 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
             None => Default::default(),
         };
         let score = wayguard_vision::ledger::score_of(&evaluation, &manifest_path)?;
-        ledger.push(wayguard_vision::ledger::leg_of_run(&run, score)?);
+        let recipe = match &a.ship.recipe {
+            Some(r) => Some(
+                std::fs::read_to_string(r)
+                    .with_context(|| format!("{}: cannot read", r.display()))?,
+            ),
+            None => None,
+        };
+        ledger.push(wayguard_vision::ledger::leg_of_run(&run, score, recipe)?);
         fields["ledger"] = serde_json::to_value(&ledger)?;
     }
     a.ship.write_manifest(dir, fields, evaluation)?;
@@ -662,6 +784,105 @@ fn print_report(
     } else {
         print!("{}", report.markdown());
     }
+    Ok(())
+}
+
+fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
+    use wayguard_vision::data::{FrameList, resize_nearest};
+    use wayguard_vision::overlay::{instance_branch, overlay};
+    use wayguard_vision::postprocess::{PanopticFrame, PostConfig, panoptic};
+    anyhow::ensure!(a.frames > 0, "--frames must be at least 1");
+    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let device = Device::flex();
+    let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
+    let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
+    let list = FrameList::cityscapes(&expand_home(&a.data), &a.split)?;
+    let n = width * height;
+    // Offsets are drawn at full brightness from this length: the offset scale the network
+    // regresses in.
+    let full_length = wayguard_vision::loss::LossConfig::default().offset_scale as f32;
+    let (mut tiles, mut checks) = (Vec::new(), Vec::new());
+    for i in 0..a.frames.min(list.len()) {
+        let frame = list.get(i);
+        let d = frame.decode()?;
+        let rgb = resize_nearest(&d.rgb, d.width, d.height, width, height, 3);
+        let sem = resize_nearest(&d.train_ids, d.width, d.height, width, height, 1);
+        let inst = resize_nearest(&d.instances, d.width, d.height, width, height, 1);
+        let targets = wayguard_vision::data::targets_at(width, height, &sem, &inst);
+        let truth = PanopticFrame {
+            width,
+            height,
+            semantic: sem.clone(),
+            instance: inst
+                .iter()
+                .zip(&sem)
+                .map(|(&id, &c)| {
+                    if id >= 1000 && wayguard_vision::targets::is_thing(c) {
+                        u32::from(id)
+                    } else {
+                        0
+                    }
+                })
+                .collect(),
+            instances: Vec::new(),
+            center_heatmap: targets.center.clone(),
+            lights: Vec::new(),
+        };
+        let raw = model.raw(&rgb, width, height)?;
+        let predicted = panoptic(&raw, &PostConfig::default());
+        checks.push((
+            frame.stem(),
+            instance_branch::check(&targets, &raw, predicted.instances.len()),
+        ));
+        tiles.push(overlay(&rgb, &truth));
+        tiles.push(instance_branch::heatmap(&rgb, &targets.center));
+        tiles.push(instance_branch::offsets(&targets.offsets, full_length));
+        tiles.push(overlay(&rgb, &predicted));
+        tiles.push(instance_branch::heatmap(&rgb, &raw.center));
+        let mut offsets = raw.offsets.clone();
+        // Offsets only mean something on thing pixels: the predicted ones are drawn there.
+        for p in 0..n {
+            if !wayguard_vision::targets::is_thing(raw.semantic[p]) {
+                offsets[p] = 0.0;
+                offsets[n + p] = 0.0;
+            }
+        }
+        tiles.push(instance_branch::offsets(&offsets, full_length));
+    }
+    let (w, h, rgb) = instance_branch::sheet(&tiles, width, height, 6);
+    wayguard_sim::dataset::write_rgb(&a.out, w, h, &rgb)?;
+    if json {
+        let rows: Vec<_> = checks
+            .iter()
+            .map(|(stem, c)| serde_json::json!({ "frame": stem, "check": c }))
+            .collect();
+        println!(
+            "{}",
+            serde_json::json!({ "out": a.out, "model_config": config, "frames": rows })
+        );
+        return Ok(());
+    }
+    println!(
+        "{} ({w}x{h}): per frame, targets (panoptic, heatmap, offsets) then the model's",
+        a.out.display()
+    );
+    println!();
+    println!(
+        "| frame | instances | centers found | heat at true centers | offset error px | offset length px |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (stem, c) in &checks {
+        println!(
+            "| {stem} | {} | {} | {:.3} | {:.1} | {:.1} |",
+            c.instances,
+            c.predicted_centers,
+            c.heat_at_centers,
+            c.offset_error_px,
+            c.offset_length_px
+        );
+    }
+    println!();
+    println!("offset length px is the error of predicting no offset at all.");
     Ok(())
 }
 

@@ -225,3 +225,93 @@ pub fn bench_perception(
         peak_rss_mib: peak_rss_mib(),
     })
 }
+
+/// Training-step throughput of one backend.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainStepBench {
+    pub backend: String,
+    pub height: usize,
+    pub width: usize,
+    pub batch: usize,
+    pub params: usize,
+    pub repeats: usize,
+    /// One optimisation step (forward, loss, backward, AdamW), milliseconds.
+    pub step_ms: Spread,
+    /// 1000 / median step_ms.
+    pub steps_per_s: f64,
+    /// The loss of the first (warm-up) step, which every backend computes on the same weights
+    /// and batch: backends that agree print the same number.
+    pub first_loss: f64,
+}
+
+/// Times the training loop's own step ([`wayguard_vision::train::optimisation_step`]) on
+/// `device` with the config's network, loss and optimiser: the network initialised from seed 0
+/// on flex and copied to the device, so every backend steps the same weights on the same fixed
+/// pseudo-random batch.
+pub fn bench_train_step(
+    config: &wayguard_vision::train::TrainConfig,
+    device: &wayguard_vision::Device,
+    backend: &str,
+    (height, width): (usize, usize),
+    batch: usize,
+    repeats: usize,
+    mut progress: impl FnMut(),
+) -> anyhow::Result<TrainStepBench> {
+    use wayguard_vision::data::Batch;
+    use wayguard_vision::train::{batch_tensors, optimisation_step, seeded_init};
+    // The same initial weights on every backend: made on flex, moved through a model file.
+    let cpu = wayguard_vision::Device::flex();
+    let (model, loss) = (&config.model, &config.loss);
+    let net = seeded_init(&cpu, 0, || model.init(&cpu));
+    let params = net.param_counts().params;
+    let file = tempfile_path("wayguard-bench-train-step");
+    wayguard_vision::checkpoint::save(&net, model, &file, false)?;
+    let train_device = device.clone().autodiff();
+    let loaded = wayguard_vision::checkpoint::load(&file, &train_device);
+    std::fs::remove_file(&file).ok();
+    let (mut net, _) = loaded?;
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let n = batch * height * width;
+    let semantic: Vec<i64> = (0..n).map(|_| rng.random_range(0..19)).collect();
+    let fixed = Batch {
+        size: batch,
+        height,
+        width,
+        images: (0..3 * n).map(|_| rng.random_range(-2.0..2.0)).collect(),
+        thing_mask: semantic.iter().map(|&c| f32::from(c >= 11)).collect(),
+        semantic,
+        center: (0..n).map(|_| rng.random_range(0.0..1.0)).collect(),
+        offsets: (0..2 * n).map(|_| rng.random_range(-30.0..30.0)).collect(),
+        skipped: Vec::new(),
+    };
+    let mut optim = config.optim.adamw().init();
+    // Warm-up: the first step allocates and sizes the backend's buffers.
+    let (image, targets) = batch_tensors(&fixed, &train_device);
+    let (stepped, losses) = optimisation_step(net, &mut optim, image, &targets, loss, 1e-4);
+    net = stepped;
+    let mut times = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        let t = Instant::now();
+        let (image, targets) = batch_tensors(&fixed, &train_device);
+        let (stepped, _) = optimisation_step(net, &mut optim, image, &targets, loss, 1e-4);
+        net = stepped;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        progress();
+    }
+    let step_ms = spread(&times);
+    Ok(TrainStepBench {
+        backend: backend.to_owned(),
+        height,
+        width,
+        batch,
+        params,
+        repeats,
+        steps_per_s: 1e3 / step_ms.median,
+        step_ms,
+        first_loss: losses["total"],
+    })
+}
+
+fn tempfile_path(stem: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("{stem}-{}.safetensors", std::process::id()))
+}

@@ -85,7 +85,8 @@ pub fn evaluate(
     })
 }
 
-/// Semantic validation at a fixed size on the first `frames` frames of a split.
+/// Semantic validation at a fixed size on the first `frames` frames of a split, on `device`
+/// (the training backend's, so the network needs no copy).
 pub struct SemanticValidator {
     list: FrameList,
     width: usize,
@@ -101,6 +102,7 @@ impl SemanticValidator {
         frames: usize,
         (height, width): (usize, usize),
         offset_scale: f32,
+        device: wayguard_vision::Device,
     ) -> Result<Self, TrainError> {
         let mut list = FrameList::cityscapes(root, split)?;
         list.frames.truncate(frames.max(1));
@@ -109,7 +111,7 @@ impl SemanticValidator {
             width,
             height,
             offset_scale,
-            device: wayguard_vision::Device::flex(),
+            device,
         })
     }
 }

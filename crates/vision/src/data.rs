@@ -24,6 +24,33 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// the image height, so a low-resolution step sees the same heatmap relative to the objects.
 pub const CENTER_SIGMA_AT_260: f32 = 8.0;
 
+/// Thing instances smaller than this many pixels at the 260x512 input (scaled with the image
+/// area at other sizes) get no center and no offset target; their pixels keep their class.
+/// Why: the simulator's streets show dozens of walkers a few pixels tall near the horizon (44
+/// instances in a typical held-out frame); each gets the same sigma-8 Gaussian as a person two
+/// metres away, so their heatmaps merge into a band along the horizon, and the first shipped
+/// model learned exactly that band (heat everywhere along it, no peak on the near person).
+/// 64 px is a person about 30 m away (14 x 5 px at the 90-degree camera): too far to matter in
+/// the next 3 s, and below the one cell of the stride-8 heatmap that could hold its center.
+/// They still count as ground truth in `eval perception`, so PQ pays for missing them.
+pub const MIN_INSTANCE_AREA_AT_260: usize = 64;
+
+/// The panoptic targets of one frame at the network input `width` x `height`: the heatmap sigma
+/// and the minimum instance area scaled from their 260x512 values.
+pub fn targets_at(
+    width: usize,
+    height: usize,
+    semantic: &[u8],
+    instances: &[u16],
+) -> targets::Targets {
+    let scale = height as f32 / 260.0;
+    let sigma = CENTER_SIGMA_AT_260 * scale;
+    let min_area = (MIN_INSTANCE_AREA_AT_260 as f32 * scale * scale)
+        .round()
+        .max(1.0) as usize;
+    targets::build(width, height, semantic, instances, sigma, min_area)
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
     #[error("{0}")]
@@ -314,10 +341,9 @@ pub fn prepare(
             image[c * n + p] = (px[c] - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
         }
     }
-    let sigma = CENTER_SIGMA_AT_260 * height as f32 / 260.0;
     Ok(Prepared {
         image,
-        targets: targets::build(width, height, &sem, &inst, sigma),
+        targets: targets_at(width, height, &sem, &inst),
     })
 }
 

@@ -46,6 +46,8 @@ pub struct Leg {
     /// The learning-rate schedule of the leg, restarted at its start.
     pub schedule: String,
     pub started_unix_s: u64,
+    /// The commands that rendered the leg's training and held-out frames.
+    pub data_recipe: Option<String>,
     pub score: LegScore,
     /// How the row was made, when it was not written at shipping time.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -168,6 +170,10 @@ impl Ledger {
             init: config.init.as_ref().map(|p| p.display().to_string()),
             schedule: schedule_of(&config),
             started_unix_s: number(manifest, path, "/run/started_unix_s")? as u64,
+            data_recipe: manifest
+                .get("data_recipe")
+                .and_then(|r| r.as_str())
+                .map(str::to_owned),
             score: score_of(field(manifest, path, "/evaluation")?, path)?,
             note: Some(
                 "reconstructed from the manifest's run fields (shipped before the ledger existed)"
@@ -189,8 +195,12 @@ impl Ledger {
 }
 
 /// The leg a run directory holds (its `config.toml`, `run.json` and checkpoint state), scored
-/// by `score`.
-pub fn leg_of_run(run: &crate::train::RunDir, score: LegScore) -> Result<Leg, LedgerError> {
+/// by `score`, its frames made by `data_recipe`.
+pub fn leg_of_run(
+    run: &crate::train::RunDir,
+    score: LegScore,
+    data_recipe: Option<String>,
+) -> Result<Leg, LedgerError> {
     let read = |p: &Path| {
         std::fs::read_to_string(p).map_err(|e| LedgerError {
             path: p.display().to_string(),
@@ -235,6 +245,7 @@ pub fn leg_of_run(run: &crate::train::RunDir, score: LegScore) -> Result<Leg, Le
         init: config.init.as_ref().map(|p| p.display().to_string()),
         schedule: schedule_of(&config),
         started_unix_s: info.started_unix_s,
+        data_recipe,
         score,
         note: None,
     })

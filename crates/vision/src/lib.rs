@@ -7,6 +7,7 @@
 //! stages (forecast, rl, guide, eval) depend on it. Deep learning is burn 0.22 on the pure-Rust
 //! `flex` CPU backend; tensors carry their backend in their `Device`.
 
+pub mod backend;
 pub mod checkpoint;
 pub mod data;
 pub mod infer;

@@ -108,3 +108,201 @@ mod tests {
         assert_eq!(px(0, 0), &[64, 32, 64]); // road colour (128, 64, 128) blended with black
     }
 }
+
+/// Pictures of the instance branch's targets and outputs, to see whether centers and offsets
+/// were learned (`wayguard vision show-targets`). Offsets are coloured as optical flow is in
+/// the Middlebury benchmark (Baker et al. 2011): hue is the direction a pixel points, brightness
+/// its length.
+pub mod instance_branch {
+    /// The heatmap (0..1) in "hot" colours over the image darkened to a third.
+    pub fn heatmap(rgb: &[u8], heat: &[f32]) -> Vec<u8> {
+        let mut out = Vec::with_capacity(rgb.len());
+        for (p, &v) in heat.iter().enumerate() {
+            let v = v.clamp(0.0, 1.0);
+            let hot = [
+                (3.0 * v).min(1.0),
+                (3.0 * v - 1.0).clamp(0.0, 1.0),
+                (3.0 * v - 2.0).clamp(0.0, 1.0),
+            ];
+            for (k, h) in hot.iter().enumerate() {
+                let base = rgb[p * 3 + k] as f32 / 3.0;
+                out.push((base + h * (255.0 - base)).round() as u8);
+            }
+        }
+        out
+    }
+
+    /// Offsets (dy plane, then dx plane) as colours: hue from the direction, brightness from
+    /// the length up to `full_length` pixels; black where the offset is zero.
+    pub fn offsets(offsets: &[f32], full_length: f32) -> Vec<u8> {
+        let n = offsets.len() / 2;
+        let mut out = Vec::with_capacity(3 * n);
+        for p in 0..n {
+            let (dy, dx) = (offsets[p], offsets[n + p]);
+            let length = (dy * dy + dx * dx).sqrt();
+            let hue = (dy.atan2(dx).to_degrees() + 360.0) % 360.0;
+            let value = (length / full_length).min(1.0);
+            out.extend(hsv(hue, 1.0, value));
+        }
+        out
+    }
+
+    fn hsv(hue: f32, saturation: f32, value: f32) -> [u8; 3] {
+        let c = value * saturation;
+        let h = hue / 60.0;
+        let x = c * (1.0 - (h % 2.0 - 1.0).abs());
+        let (r, g, b) = match h as u32 {
+            0 => (c, x, 0.0),
+            1 => (x, c, 0.0),
+            2 => (0.0, c, x),
+            3 => (0.0, x, c),
+            4 => (x, 0.0, c),
+            _ => (c, 0.0, x),
+        };
+        let m = value - c;
+        [r, g, b].map(|v| ((v + m) * 255.0).round() as u8)
+    }
+
+    /// Tiles of one size (interleaved RGB, `width` x `height`), `columns` to a row, with a
+    /// 2-pixel grey gutter: the sheet's width, height and pixels.
+    pub fn sheet(
+        tiles: &[Vec<u8>],
+        width: usize,
+        height: usize,
+        columns: usize,
+    ) -> (usize, usize, Vec<u8>) {
+        const GUTTER: usize = 2;
+        let rows = tiles.len().div_ceil(columns.max(1));
+        let sw = columns * (width + GUTTER) - GUTTER;
+        let sh = rows * (height + GUTTER) - GUTTER;
+        let mut out = vec![96u8; sw * sh * 3];
+        for (i, tile) in tiles.iter().enumerate() {
+            let (x0, y0) = (
+                (i % columns) * (width + GUTTER),
+                (i / columns) * (height + GUTTER),
+            );
+            for y in 0..height {
+                let dst = ((y0 + y) * sw + x0) * 3;
+                out[dst..dst + width * 3]
+                    .copy_from_slice(&tile[y * width * 3..(y + 1) * width * 3]);
+            }
+        }
+        (sw, sh, out)
+    }
+
+    /// How well a frame's predicted instance branch matches its targets.
+    #[derive(Clone, Debug, PartialEq, serde::Serialize)]
+    pub struct BranchCheck {
+        /// Thing instances with a center in the targets.
+        pub instances: usize,
+        /// Centers the post-processing found.
+        pub predicted_centers: usize,
+        /// Mean predicted heatmap at the targets' center pixels (1 is a perfect peak).
+        pub heat_at_centers: f32,
+        /// Mean length of (predicted - target) offset over thing pixels, in pixels.
+        pub offset_error_px: f32,
+        /// Mean target offset length over thing pixels: the error of predicting zero.
+        pub offset_length_px: f32,
+    }
+
+    /// Compares the predicted heatmap and offsets with the targets.
+    pub fn check(
+        targets: &crate::targets::Targets,
+        raw: &crate::infer::RawOutput,
+        predicted_centers: usize,
+    ) -> BranchCheck {
+        let n = targets.width * targets.height;
+        // The targets' centers: their heatmap's local maxima (a center's nearest pixel is at
+        // least exp(-1 / (4 sigma^2)), above 0.9 for any sigma of a pixel or more).
+        let peak_finder = crate::postprocess::PostConfig {
+            center_threshold: 0.9,
+            nms_kernel: 3,
+            top_k: usize::MAX,
+            ..Default::default()
+        };
+        let peaks: Vec<usize> = crate::postprocess::find_centers(
+            &targets.center,
+            targets.width,
+            targets.height,
+            &peak_finder,
+        )
+        .into_iter()
+        .map(|(p, _)| p)
+        .collect();
+        let heat_at_centers = if peaks.is_empty() {
+            0.0
+        } else {
+            peaks.iter().map(|&p| raw.center[p]).sum::<f32>() / peaks.len() as f32
+        };
+        let (mut error, mut length, mut count) = (0.0f64, 0.0f64, 0usize);
+        for p in (0..n).filter(|&p| targets.thing_mask[p] > 0.0) {
+            let (ty, tx) = (targets.offsets[p], targets.offsets[n + p]);
+            let (py, px) = (raw.offsets[p], raw.offsets[n + p]);
+            error += f64::from(((py - ty).powi(2) + (px - tx).powi(2)).sqrt());
+            length += f64::from((ty * ty + tx * tx).sqrt());
+            count += 1;
+        }
+        let mean = |v: f64| {
+            if count == 0 {
+                0.0
+            } else {
+                (v / count as f64) as f32
+            }
+        };
+        BranchCheck {
+            instances: peaks.len(),
+            predicted_centers,
+            heat_at_centers,
+            offset_error_px: mean(error),
+            offset_length_px: mean(length),
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn a_perfect_prediction_checks_clean_and_zero_offsets_err_by_their_length() {
+            let (w, h) = (20, 10);
+            let mut sem = vec![0u8; w * h];
+            let mut inst = vec![7u16; w * h];
+            for y in 2..7 {
+                for x in 4..9 {
+                    sem[y * w + x] = 13;
+                    inst[y * w + x] = 26_001;
+                }
+            }
+            let t = crate::targets::build(w, h, &sem, &inst, 2.0, 1);
+            let mut raw = crate::infer::RawOutput {
+                width: w,
+                height: h,
+                semantic: sem.clone(),
+                semantic_confidence: vec![1.0; w * h],
+                center: t.center.clone(),
+                offsets: t.offsets.clone(),
+            };
+            let c = check(&t, &raw, 1);
+            assert_eq!((c.instances, c.predicted_centers), (1, 1));
+            assert!((c.heat_at_centers - 1.0).abs() < 1e-6 && c.offset_error_px == 0.0);
+            raw.offsets = vec![0.0; 2 * w * h];
+            let c = check(&t, &raw, 1);
+            assert!(c.offset_length_px > 1.0 && c.offset_error_px == c.offset_length_px);
+        }
+
+        #[test]
+        fn directions_get_distinct_hues_and_zero_is_black() {
+            // Four pixels: right, down, left, zero (dy plane, then dx plane).
+            let o = offsets(&[0.0, 5.0, 0.0, 0.0, 5.0, 0.0, -5.0, 0.0], 5.0);
+            assert_eq!(&o[0..3], &[255, 0, 0]); // pointing right: red
+            assert_eq!(&o[9..12], &[0, 0, 0]);
+            assert_ne!(&o[3..6], &o[6..9]);
+            let h = heatmap(&[30, 30, 30], &[1.0]);
+            assert_eq!(h, vec![255, 255, 255]);
+            let (w, hh, s) = sheet(&[vec![1; 12], vec![2; 12], vec![3; 12]], 2, 2, 2);
+            assert_eq!((w, hh), (6, 6));
+            assert_eq!(s[0], 1);
+            assert_eq!(s[(4 * 6) * 3], 3);
+        }
+    }
+}

@@ -41,13 +41,16 @@ pub struct Targets {
 
 /// Builds the targets from per-pixel train ids and Cityscapes instance ids (classId * 1000 + k
 /// for things, plain classId for stuff and for thing crowds, which get no center and no offset
-/// as in deeplab2). `sigma` is the heatmap's standard deviation in pixels.
+/// as in deeplab2). `sigma` is the heatmap's standard deviation in pixels. Instances of fewer
+/// than `min_area` pixels get no center and no offset either (their pixels keep their class):
+/// see [`crate::data::MIN_INSTANCE_AREA_AT_260`] for why.
 pub fn build(
     width: usize,
     height: usize,
     semantic: &[u8],
     instance_ids: &[u16],
     sigma: f32,
+    min_area: usize,
 ) -> Targets {
     let n = width * height;
     debug_assert_eq!(semantic.len(), n);
@@ -76,7 +79,9 @@ pub fn build(
     }
     let centers: Vec<Option<(f32, f32)>> = sums
         .iter()
-        .map(|&(sy, sx, c)| (c > 0).then(|| ((sy / c as f64) as f32, (sx / c as f64) as f32)))
+        .map(|&(sy, sx, c)| {
+            (c > 0 && c >= min_area).then(|| ((sy / c as f64) as f32, (sx / c as f64) as f32))
+        })
         .collect();
 
     let mut center = vec![0.0f32; n];
@@ -132,7 +137,7 @@ mod tests {
                 inst[y * w + x] = 26_001;
             }
         }
-        let t = build(w, h, &sem, &inst, 2.0);
+        let t = build(w, h, &sem, &inst, 2.0, 1);
         let peak = t
             .center
             .iter()
@@ -152,9 +157,32 @@ mod tests {
         let (w, h) = (8, 8);
         let sem = vec![11u8; w * h];
         let inst = vec![24u16; w * h]; // a person crowd: classId without an instance number
-        let t = build(w, h, &sem, &inst, 2.0);
+        let t = build(w, h, &sem, &inst, 2.0, 1);
         assert!(t.center.iter().all(|&c| c == 0.0));
         assert!(t.thing_mask.iter().all(|&m| m == 0.0));
+    }
+
+    #[test]
+    fn instances_below_the_minimum_area_get_no_center_and_no_offset() {
+        let (w, h) = (20, 10);
+        let mut sem = vec![0u8; w * h];
+        let mut inst = vec![7u16; w * h];
+        // A 2x2 person (4 px) and a 4x4 car (16 px).
+        for (y, x) in [(1, 1), (1, 2), (2, 1), (2, 2)] {
+            sem[y * w + x] = 11;
+            inst[y * w + x] = 24_001;
+        }
+        for y in 4..8 {
+            for x in 10..14 {
+                sem[y * w + x] = 13;
+                inst[y * w + x] = 26_001;
+            }
+        }
+        let t = build(w, h, &sem, &inst, 1.0, 5);
+        assert_eq!(t.thing_mask.iter().sum::<f32>(), 16.0);
+        assert!(t.center[w + 1] < 0.01, "the small person has no peak");
+        assert!(t.center[5 * w + 11] > 0.5, "the car has its peak");
+        assert_eq!(t.semantic[w + 1], 11, "the small person keeps its class");
     }
 
     #[test]

@@ -485,7 +485,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     std::fs::rename(&tmp, path).map_err(io_err(path))
 }
 
-fn batch_tensors(b: &Batch, device: &Device) -> (Tensor<4>, TargetTensors) {
+/// A batch as tensors on `device`: the image and the loss targets.
+pub fn batch_tensors(b: &Batch, device: &Device) -> (Tensor<4>, TargetTensors) {
     let (n, h, w) = (b.size, b.height, b.width);
     let image = Tensor::<4>::from_data(TensorData::new(b.images.clone(), [n, 3, h, w]), device);
     let t = TargetTensors {
@@ -675,32 +676,16 @@ pub fn train(
         let batch = batch?;
         state.skipped_total += batch.skipped.len() as u64;
         let (image, targets) = batch_tensors(&batch, &train_device);
-        let out = net.forward(image, true);
-        let terms = panoptic_loss(&out, &targets, &config.loss);
-        let mut losses = BTreeMap::new();
-        losses.insert("total", terms.total.clone().into_scalar::<f32>() as f64);
-        losses.insert(
-            "semantic",
-            terms.semantic.clone().into_scalar::<f32>() as f64,
-        );
-        losses.insert(
-            "aux",
-            terms
-                .aux
-                .clone()
-                .map_or(0.0, |a| a.into_scalar::<f32>() as f64),
-        );
-        losses.insert("center", terms.center.clone().into_scalar::<f32>() as f64);
-        losses.insert("offset", terms.offset.clone().into_scalar::<f32>() as f64);
+        let lr = config.lr_at(step);
+        let (stepped, losses) =
+            optimisation_step(net, &mut optim, image, &targets, &config.loss, lr);
+        net = stepped;
         if let Some((what, _)) = losses.iter().find(|(_, v)| !v.is_finite()) {
             return Err(TrainError::Diverged {
                 step,
                 what: (*what).to_owned(),
             });
         }
-        let grads = GradientsParams::from_grads(terms.total.backward(), &net);
-        let lr = config.lr_at(step);
-        net = optim.step(lr, net, grads);
         state.step = step + 1;
 
         window.1 += 1;
@@ -767,6 +752,31 @@ pub fn train(
         }
     }
     Ok(net.valid())
+}
+
+/// One optimisation step of the training loop, as `bench train-step` times it too: forward
+/// (with the auxiliary head), the panoptic loss, backward, AdamW at `lr`. Returns the stepped
+/// network and the loss terms before the step (total and unweighted terms, by name). A
+/// non-finite term is the caller's to report; the step is taken regardless.
+pub fn optimisation_step(
+    net: PanopticNet,
+    optim: &mut burn::optim::ModuleOptimizer,
+    image: Tensor<4>,
+    targets: &TargetTensors,
+    loss: &LossConfig,
+    lr: f64,
+) -> (PanopticNet, BTreeMap<&'static str, f64>) {
+    let out = net.forward(image, true);
+    let terms = panoptic_loss(&out, targets, loss);
+    let value = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+    let mut losses = BTreeMap::new();
+    losses.insert("total", value(&terms.total));
+    losses.insert("semantic", value(&terms.semantic));
+    losses.insert("aux", terms.aux.as_ref().map_or(0.0, value));
+    losses.insert("center", value(&terms.center));
+    losses.insert("offset", value(&terms.offset));
+    let grads = GradientsParams::from_grads(terms.total.backward(), &net);
+    (optim.step(lr, net, grads), losses)
 }
 
 fn save_checkpoint(

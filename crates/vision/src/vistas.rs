@@ -731,7 +731,7 @@ mod tests {
             assert!(at(y, x).1 < 1000, "({y}, {x})");
         }
         // The targets see exactly the two cars.
-        let t = crate::targets::build(W, H, &d.train_ids, &d.instances, 1.0);
+        let t = crate::targets::build(W, H, &d.train_ids, &d.instances, 1.0, 1);
         assert_eq!(t.thing_mask.iter().sum::<f32>(), 32.0);
         let _ = std::fs::remove_dir_all(root);
     }

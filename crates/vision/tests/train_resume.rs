@@ -185,3 +185,77 @@ fn config_errors_name_the_file_and_field() {
         .to_string();
     assert!(err.contains("sede"), "{err}");
 }
+
+/// Every tensor of a model file but the batch norms' running statistics, which a training
+/// forward pass moves whatever the learning rate.
+fn learned_tensors(path: &Path) -> BTreeMap<String, Vec<f32>> {
+    let bytes = std::fs::read(path).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    file.tensors()
+        .into_iter()
+        .filter(|(name, _)| !name.contains("running"))
+        .map(|(name, view)| {
+            assert_eq!(view.dtype(), safetensors::Dtype::F32, "{name}");
+            let values = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            (name, values)
+        })
+        .collect()
+}
+
+fn max_difference(a: &BTreeMap<String, Vec<f32>>, b: &BTreeMap<String, Vec<f32>>) -> f32 {
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    a.iter()
+        .flat_map(|(name, x)| x.iter().zip(&b[name]).map(|(p, q)| (p - q).abs()))
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn a_leg_starts_from_its_init_weights_and_refuses_another_architecture() {
+    let data = temp("leg-data");
+    tiny_data(&data);
+    let device = Device::flex();
+    let run = |name: &str, text: &str| {
+        let config = TrainConfig::from_toml(Path::new("leg.toml"), text)?;
+        let run = RunDir { root: temp(name) };
+        let job = TrainJob {
+            config: &config,
+            config_text: text,
+            run: &run,
+            resume: false,
+            git_commit: "test",
+        };
+        train(&job, &device, &mut CountingValidator(0), &mut |_| {})?;
+        Ok::<_, TrainError>(run)
+    };
+    // The first leg trains from scratch; the second starts from its best model at a learning
+    // rate too small to move a weight, so its weights must be the first leg's.
+    let first = run("leg-first", &config_text(&data, 4)).unwrap();
+    let init = first.best_model();
+    let still = config_text(&data, 1).replace("lr = 0.001", "lr = 1e-12");
+    let leg = format!("init = {:?}\n{still}", init.display().to_string());
+    let second = run("leg-second", &leg).unwrap();
+    let scratch = run("leg-scratch", &still).unwrap();
+    let trained = learned_tensors(&init);
+    let started = learned_tensors(&second.checkpoint_model());
+    assert!(max_difference(&trained, &started) < 1e-6);
+    // Without init the same run starts elsewhere, so the comparison above can fail.
+    assert!(max_difference(&trained, &learned_tensors(&scratch.checkpoint_model())) > 1e-3);
+
+    // Weights of another architecture are refused, naming the file.
+    let other = leg.replace("head_channels = 8", "head_channels = 16");
+    let err = match run("leg-other", &other) {
+        Ok(_) => panic!("init of another architecture was accepted"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        err.contains(&init.display().to_string()) && err.contains("architecture"),
+        "{err}"
+    );
+    for d in [data, first.root, second.root, scratch.root] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
