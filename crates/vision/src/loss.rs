@@ -18,6 +18,11 @@ pub struct LossConfig {
     /// Label smoothing of the semantic cross-entropy.
     #[serde(default = "d_smoothing")]
     pub label_smoothing: f64,
+    /// Fraction of each image's pixels, the hardest first, that the semantic cross-entropy
+    /// averages over (deeplab2's `top_k_percent_pixels`; Panoptic-DeepLab uses 0.2). 1 averages
+    /// over every valid pixel, the design's plain cross-entropy.
+    #[serde(default = "d_top_k")]
+    pub semantic_top_k: f64,
     /// Weight of the auxiliary (P3) semantic cross-entropy.
     #[serde(default = "d_aux")]
     pub aux_weight: f64,
@@ -40,6 +45,9 @@ pub struct LossConfig {
 
 fn d_smoothing() -> f64 {
     0.05
+}
+fn d_top_k() -> f64 {
+    1.0
 }
 fn d_aux() -> f64 {
     0.2
@@ -64,6 +72,7 @@ impl Default for LossConfig {
     fn default() -> Self {
         Self {
             label_smoothing: d_smoothing(),
+            semantic_top_k: d_top_k(),
             aux_weight: d_aux(),
             center_weight: d_center(),
             center_pos_weight: d_pos(),
@@ -99,6 +108,18 @@ pub struct LossTerms {
 /// `F.cross_entropy(..., ignore_index=255, label_smoothing=eps)`: (1 - eps) * NLL + eps * mean
 /// over classes of -log p, averaged over non-ignored pixels.
 pub fn cross_entropy(logits: Tensor<4>, target: Tensor<3, Int>, smoothing: f64) -> Tensor<1> {
+    let (per_pixel, valid) = cross_entropy_per_pixel(logits, target, smoothing);
+    let count = valid.clone().sum().clamp_min(1.0);
+    (per_pixel * valid).sum() / count
+}
+
+/// Per-pixel smoothed cross-entropy [B, 1, H, W] and the valid-pixel mask (1 off the ignore
+/// label).
+fn cross_entropy_per_pixel(
+    logits: Tensor<4>,
+    target: Tensor<3, Int>,
+    smoothing: f64,
+) -> (Tensor<4>, Tensor<4>) {
     let valid = target
         .clone()
         .not_equal_elem(255)
@@ -108,9 +129,36 @@ pub fn cross_entropy(logits: Tensor<4>, target: Tensor<3, Int>, smoothing: f64) 
     let logp = log_softmax(logits, 1);
     let nll = -logp.clone().gather(1, safe.unsqueeze_dim::<4>(1));
     let uniform = -logp.mean_dim(1);
-    let per_pixel = nll * (1.0 - smoothing) + uniform * smoothing;
-    let count = valid.clone().sum().clamp_min(1.0);
-    (per_pixel * valid).sum() / count
+    (nll * (1.0 - smoothing) + uniform * smoothing, valid)
+}
+
+/// The cross-entropy of [`cross_entropy`] averaged over each image's `top_k` fraction of
+/// hardest pixels (deeplab2's hard-pixel mining, after Wu et al. 2016's bootstrapped
+/// cross-entropy): thin and rare classes, which plain averaging drowns in road and sky, keep
+/// their share of the gradient. Ignored pixels never count; `top_k >= 1` is plain averaging.
+pub fn cross_entropy_hardest(
+    logits: Tensor<4>,
+    target: Tensor<3, Int>,
+    smoothing: f64,
+    top_k: f64,
+) -> Tensor<1> {
+    if top_k >= 1.0 {
+        return cross_entropy(logits, target, smoothing);
+    }
+    let [batch, _, height, width] = logits.dims();
+    let (per_pixel, valid) = cross_entropy_per_pixel(logits, target, smoothing);
+    let pixels = height * width;
+    let k = ((top_k * pixels as f64).ceil() as usize).clamp(1, pixels);
+    // Smoothed cross-entropy is positive on every valid pixel, so the zeros of ignored pixels
+    // enter the top k only when an image has fewer than k valid pixels; they are not counted.
+    let hardest = (per_pixel * valid).reshape([batch, pixels]).topk(k, 1);
+    let counted = hardest
+        .clone()
+        .greater_elem(0.0)
+        .float()
+        .sum()
+        .clamp_min(1.0);
+    hardest.sum() / counted
 }
 
 /// BCE with logits and a positive weight, PyTorch's formula:
@@ -138,10 +186,11 @@ pub fn masked_smooth_l1(
 }
 
 pub fn panoptic_loss(out: &NetOutput, t: &TargetTensors, cfg: &LossConfig) -> LossTerms {
-    let semantic = cross_entropy(
+    let semantic = cross_entropy_hardest(
         out.semantic.clone(),
         t.semantic.clone(),
         cfg.label_smoothing,
+        cfg.semantic_top_k,
     );
     let aux = out
         .aux
@@ -191,6 +240,42 @@ mod tests {
         let smooth = scalar(cross_entropy(logits, target, 0.1));
         let expected = 0.9 * (4.0f64 / 3.0).ln() + 0.1 * 0.5 * (4.0f64.ln() + (4.0f64 / 3.0).ln());
         assert!((smooth - expected).abs() < 1e-5, "{smooth} vs {expected}");
+    }
+
+    #[test]
+    fn hard_pixel_mining_averages_the_hardest_valid_pixels() {
+        let d = Device::flex();
+        // Four pixels, two classes, all logits 0 but pixel 0's (which is confident and right):
+        // pixel losses (no smoothing) are ~0, ln 2, ln 2 and ignored.
+        let logits = Tensor::<4>::from_data(
+            TensorData::new(
+                vec![0.0f32, 0.0, 0.0, 0.0, 9.0, 0.0, 0.0, 0.0],
+                [1, 2, 1, 4],
+            ),
+            &d,
+        );
+        let target =
+            Tensor::<3, Int>::from_data(TensorData::new(vec![1i64, 0, 1, 255], [1, 1, 4]), &d);
+        let all = scalar(cross_entropy(logits.clone(), target.clone(), 0.0));
+        assert!((all - 2.0 * 2f64.ln() / 3.0).abs() < 1e-3, "{all}");
+        // The hardest half (2 of 4 pixels): the two at ln 2.
+        let half = scalar(cross_entropy_hardest(
+            logits.clone(),
+            target.clone(),
+            0.0,
+            0.5,
+        ));
+        assert!((half - 2f64.ln()).abs() < 1e-4, "{half}");
+        // A fraction above the valid share never counts the ignored pixel.
+        let most = scalar(cross_entropy_hardest(
+            logits.clone(),
+            target.clone(),
+            0.0,
+            0.99,
+        ));
+        assert!((most - all).abs() < 1e-4, "{most} vs {all}");
+        let plain = scalar(cross_entropy_hardest(logits, target, 0.0, 1.0));
+        assert_eq!(plain, all);
     }
 
     #[test]
