@@ -7,6 +7,7 @@
 #
 #   scripts/perception-leg.sh train SEED_BASE   # render + train (resumes an interrupted leg)
 #   scripts/perception-leg.sh ship              # score, compare, ship if better
+#                                               # (NOTE="..." adds a note to the ledger row)
 #
 # SEED_BASE is the leg's episode seed base for its training frames: a number no earlier leg
 # used, never 1 (the held-out base). Training runs under `nice`, so other work on the machine
@@ -52,7 +53,7 @@ train)
 ship)
     "$WAYGUARD" eval perception --model "$RUN/best.safetensors" --data "$DATA/sim-val" \
         --ship models/perception --manifest-from "$RUN" --recipe "$RUN/recipe.sh" \
-        --only-if-better pq --out "$RUN/eval.json"
+        --only-if-better pq --out "$RUN/eval.json" ${NOTE:+--leg-note "$NOTE"}
     ;;
 *)
     sed -n '2,13p' "$0" >&2

@@ -22,6 +22,15 @@ pub enum VisionCommand {
     /// overlay, center heatmap, offsets coloured by direction), and print how far apart they
     /// are: the check of whether centers and offsets were learned.
     ShowTargets(ShowTargetsArgs),
+    /// The training ledger of a shipped model: every leg that made it and the totals.
+    Ledger(LedgerArgs),
+}
+
+#[derive(Args)]
+pub struct LedgerArgs {
+    /// The model's manifest.
+    #[arg(default_value = "models/perception/manifest.json")]
+    manifest: PathBuf,
 }
 
 #[derive(Args)]
@@ -116,6 +125,18 @@ pub fn run(cmd: VisionCommand, json: bool) -> Result<()> {
         VisionCommand::Info(a) => info(a, json),
         VisionCommand::ExportOnnx(a) => export_onnx(a),
         VisionCommand::ShowTargets(a) => show_targets(a, json),
+        VisionCommand::Ledger(a) => {
+            let ledger = wayguard_vision::ledger::Ledger::of_manifest(
+                &read_json(&a.manifest)?,
+                &a.manifest,
+            )?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&ledger)?);
+            } else {
+                print!("{}", ledger.markdown());
+            }
+            Ok(())
+        }
     }
 }
 
@@ -594,6 +615,10 @@ pub struct ShipArgs {
     /// --ship folder, both scored here on the same frames; otherwise leave the folder as it is.
     #[arg(long, value_enum, requires = "ship")]
     pub only_if_better: Option<ShipMetric>,
+    /// A note on the leg for the ledger (what happened to it that its run directory does not
+    /// say, e.g. a schedule changed on resume).
+    #[arg(long, requires = "manifest_from")]
+    pub leg_note: Option<String>,
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
@@ -763,7 +788,9 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
             ),
             None => None,
         };
-        ledger.push(wayguard_vision::ledger::leg_of_run(&run, score, recipe)?);
+        let mut leg = wayguard_vision::ledger::leg_of_run(&run, score, recipe)?;
+        leg.note = a.ship.leg_note.clone();
+        ledger.push(leg);
         fields["ledger"] = serde_json::to_value(&ledger)?;
     }
     a.ship.write_manifest(dir, fields, evaluation)?;

@@ -167,3 +167,25 @@ fn unknown_policy_is_a_clear_error() {
         "{err}"
     );
 }
+
+#[test]
+fn the_shipped_perception_ledger_prints_and_adds_up() {
+    let manifest = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../models/perception/manifest.json"
+    );
+    let (code, out, err) = wayguard(&["vision", "ledger", manifest]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.starts_with("| leg | steps |"), "{out}");
+    let (code, json, err) = wayguard(&["vision", "ledger", manifest, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let ledger: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let legs = ledger["legs"].as_array().unwrap();
+    assert!(!legs.is_empty());
+    let steps: u64 = legs.iter().map(|l| l["steps"].as_u64().unwrap()).sum();
+    assert_eq!(ledger["totals"]["steps"].as_u64().unwrap(), steps);
+    assert_eq!(
+        ledger["totals"]["legs"].as_u64().unwrap(),
+        legs.len() as u64
+    );
+}

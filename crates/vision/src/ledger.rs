@@ -183,6 +183,43 @@ impl Ledger {
         Ok(ledger)
     }
 
+    /// The ledger as a Markdown table, one row per leg and a totals row.
+    pub fn markdown(&self) -> String {
+        let score = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.3}"));
+        let hours = |s: f64| format!("{:.2}", s / 3600.0);
+        let mut out = String::from(
+            "| leg | steps | frames seen | resolution (from step: HxW) | wall h | commit | held-out mIoU | PQ | things PQ |\n\
+             |---|---|---|---|---|---|---|---|---|\n",
+        );
+        for l in &self.legs {
+            let resolution: Vec<String> = l
+                .resolution
+                .iter()
+                .map(|r| format!("{}: {}x{}", r.from_step, r.height, r.width))
+                .collect();
+            out += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                l.leg,
+                l.steps,
+                l.frames_seen,
+                resolution.join(", "),
+                hours(l.wall_s),
+                &l.commit[..l.commit.len().min(12)],
+                score(l.score.miou),
+                score(l.score.pq),
+                score(l.score.pq_things),
+            );
+        }
+        out += &format!(
+            "| all {} | {} | {} | | {} | | | | |\n",
+            self.totals.legs,
+            self.totals.steps,
+            self.totals.frames_seen,
+            hours(self.totals.wall_s)
+        );
+        out
+    }
+
     /// Appends a leg, numbering it and updating the totals.
     pub fn push(&mut self, mut leg: Leg) {
         leg.leg = self.legs.len() + 1;
@@ -300,6 +337,13 @@ width = 256
         assert_eq!(ledger.totals.steps, 2800);
         assert_eq!(ledger.totals.frames_seen, 11200);
         assert_eq!(ledger.totals.wall_s, 6010.0);
+        let table = ledger.markdown();
+        assert_eq!(table.lines().count(), 5, "{table}");
+        assert!(
+            table.contains("| 2 | 1000 | 4000 | 0: 130x256 |"),
+            "{table}"
+        );
+        assert!(table.contains("| all 2 | 2800 | 11200 |"), "{table}");
         // A manifest with a ledger gives it back as written.
         let again = serde_json::json!({ "ledger": ledger });
         assert_eq!(
