@@ -48,6 +48,8 @@ pub struct Leg {
     pub started_unix_s: u64,
     /// The commands that rendered the leg's training and held-out frames.
     pub data_recipe: Option<String>,
+    /// The training config file of the leg, as it was.
+    pub training_config: String,
     pub score: LegScore,
     /// How the row was made, when it was not written at shipping time.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -170,6 +172,7 @@ impl Ledger {
             init: config.init.as_ref().map(|p| p.display().to_string()),
             schedule: schedule_of(&config),
             started_unix_s: number(manifest, path, "/run/started_unix_s")? as u64,
+            training_config: text.to_owned(),
             data_recipe: manifest
                 .get("data_recipe")
                 .and_then(|r| r.as_str())
@@ -251,8 +254,9 @@ pub fn leg_of_run(
         })
     };
     let config_path = run.root.join("config.toml");
+    let training_config = read(&config_path)?;
     let config =
-        TrainConfig::from_toml(&config_path, &read(&config_path)?).map_err(|e| LedgerError {
+        TrainConfig::from_toml(&config_path, &training_config).map_err(|e| LedgerError {
             path: config_path.display().to_string(),
             message: e.to_string(),
         })?;
@@ -283,6 +287,7 @@ pub fn leg_of_run(
         schedule: schedule_of(&config),
         started_unix_s: info.started_unix_s,
         data_recipe,
+        training_config,
         score,
         note: None,
     })
@@ -350,6 +355,34 @@ width = 256
             Ledger::of_manifest(&again, Path::new("m.json")).unwrap(),
             ledger
         );
+    }
+
+    #[test]
+    fn a_run_directory_becomes_a_leg_with_its_config_and_cost() {
+        let root = std::env::temp_dir().join(format!("wayguard-ledger-{}", std::process::id()));
+        let run = crate::train::RunDir { root: root.clone() };
+        std::fs::create_dir_all(root.join("checkpoint")).unwrap();
+        let leg_config = format!("init = \"m.safetensors\"\n{CONFIG}");
+        std::fs::write(root.join("config.toml"), &leg_config).unwrap();
+        std::fs::write(
+            root.join("run.json"),
+            r#"{"seed": 3, "git_commit": "abc", "started_unix_s": 9, "config_file": "config.toml"}"#,
+        )
+        .unwrap();
+        std::fs::write(
+            run.checkpoint_state(),
+            r#"{"step": 500, "wall_s": 90.0, "skipped_total": 0, "best_metric": 0.3}"#,
+        )
+        .unwrap();
+        let score = score_of(&evaluation(0.41), Path::new("e.json")).unwrap();
+        let leg = leg_of_run(&run, score, Some("gen".into())).unwrap();
+        std::fs::remove_dir_all(&root).ok();
+        assert_eq!((leg.steps, leg.frames_seen, leg.wall_s), (500, 2000, 90.0));
+        assert_eq!(leg.init.as_deref(), Some("m.safetensors"));
+        assert_eq!(leg.training_config, leg_config);
+        assert_eq!(leg.data_recipe.as_deref(), Some("gen"));
+        assert_eq!(leg.score.miou, Some(0.41));
+        assert!(leg.schedule.contains("restarted"), "{}", leg.schedule);
     }
 
     #[test]
