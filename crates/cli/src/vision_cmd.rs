@@ -735,8 +735,7 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
             let (report, _, _) = score(&shipped, "shipped")?;
             Some((metric, metric.of(&report)))
         }
-        Some(_) => None,
-        None => None,
+        _ => None,
     };
     let candidate = dir.join("perception.candidate.safetensors");
     let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
