@@ -48,6 +48,36 @@ pub enum EvalCommand {
   wayguard eval policy --model ~/.cache/wayguard/runs/policy-ppo-lag/policy.safetensors \
     --episodes 1000 --scenario mixed --seed 1 --shield gt --out results/ppo-lag-shield.md")]
     Policy(crate::policy_cmd::EvalPolicyArgs),
+    /// The guide's fail-safe watchdog against a broken camera signal: its false alarms on the
+    /// clean frames of a Cityscapes-layout folder (by time of day and weather, from the
+    /// sidecars) and its misses on each corruption of them (random bytes, a lost lower half,
+    /// wrong row lengths, other pixel formats read as RGB), with Wilson 95 % intervals.
+    #[command(after_help = "Example (results/watchdog.md is made so, by \
+        scripts/watchdog-results.sh):
+  wayguard eval watchdog --data ~/.cache/wayguard/data/sim-val --split val --out watchdog.json")]
+    Watchdog(WatchdogArgs),
+}
+
+#[derive(Args)]
+pub struct WatchdogArgs {
+    /// Cityscapes-layout folder of clean camera frames (`wayguard dataset gen` writes one).
+    #[arg(long)]
+    data: PathBuf,
+    /// Split to read (leftImg8bit/SPLIT/...).
+    #[arg(long, default_value = "val")]
+    split: String,
+    /// At most this many frames (in file-name order).
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
+    frames: u64,
+    /// Seed of the corruptions' ChaCha8 generator.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Guide config (TOML) merged over configs/guide.toml: the watchdog's limits under test.
+    #[arg(long)]
+    guide_config: Option<PathBuf>,
+    /// Also write the result as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -79,7 +109,35 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
         EvalCommand::Forecast(args) => crate::forecast_cmd::eval_forecast(args, json),
         EvalCommand::Ablation(args) => crate::policy_cmd::ablation(args, json),
         EvalCommand::Policy(args) => crate::policy_cmd::eval_policy(args, json),
+        EvalCommand::Watchdog(args) => watchdog(args, json),
     }
+}
+
+fn watchdog(a: WatchdogArgs, json: bool) -> Result<()> {
+    let config = wayguard_guide::GuideConfig::load(a.guide_config.as_deref())?.watchdog;
+    let bar = crate::sim_cmd::progress(a.frames, "eval watchdog");
+    if json {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let eval = wayguard_eval::watchdog::evaluate(
+        &a.data,
+        &a.split,
+        a.frames as usize,
+        a.seed,
+        config,
+        || bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    if let Some(path) = &a.out {
+        wayguard_vision::train::write_atomic(path, serde_json::to_string_pretty(&eval)?.as_bytes())?;
+    }
+    let mut out = std::io::stdout().lock();
+    if json {
+        writeln!(out, "{}", serde_json::to_string_pretty(&eval)?)?;
+    } else {
+        write!(out, "{}", eval.markdown())?;
+    }
+    Ok(())
 }
 
 fn panoptic(a: PanopticArgs, json: bool) -> Result<()> {

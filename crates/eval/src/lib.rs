@@ -2,9 +2,11 @@
 //! interval statistics (Wilson, exact Poisson, normal means, percentile bootstrap),
 //! throughput benchmarks, and the perception metrics that must agree with the public tools:
 //! mIoU (cityscapesScripts), PQ/SQ/DQ (panopticapi `pq_compute`), AP@0.5 (COCO
-//! interpolation), the COCO panoptic file format and a report with Markdown tables.
+//! interpolation), the COCO panoptic file format and a report with Markdown tables, and the
+//! guide's watchdog against corrupted camera frames ([`watchdog`]).
 //!
-//! It may depend on every stage crate (today only `wayguard-sim`); no stage depends on it.
+//! It may depend on every stage crate (sim, shield, vision, forecast, rl, guide); no stage
+//! depends on it.
 
 pub mod ap;
 pub mod bench;
@@ -19,3 +21,4 @@ pub mod rollout;
 pub mod segmentation;
 pub mod shielded;
 pub mod stats;
+pub mod watchdog;

@@ -66,6 +66,11 @@ pub struct WatchdogConfig {
     pub bright_mean_luma: f32,
     pub max_clipped_fraction: f32,
     pub min_sharpness: f32,
+    pub max_incoherent_fraction: f32,
+    pub max_shear_gain: f32,
+    pub max_flat_fraction: f32,
+    pub max_comb_ratio: f32,
+    pub max_repeat_gain: f32,
     pub min_confidence: f32,
     pub recovery_frames: u32,
 }
@@ -187,6 +192,11 @@ impl GuideConfig {
         )?;
         unit(w.max_clipped_fraction, "watchdog.max_clipped_fraction")?;
         non_negative(w.min_sharpness as f64, "watchdog.min_sharpness")?;
+        unit(w.max_incoherent_fraction, "watchdog.max_incoherent_fraction")?;
+        unit(w.max_shear_gain, "watchdog.max_shear_gain")?;
+        unit(w.max_flat_fraction, "watchdog.max_flat_fraction")?;
+        positive(w.max_comb_ratio as f64, "watchdog.max_comb_ratio")?;
+        unit(w.max_repeat_gain, "watchdog.max_repeat_gain")?;
         unit(w.min_confidence, "watchdog.min_confidence")?;
         check(w.recovery_frames >= 1, "watchdog.recovery_frames", || {
             "must be at least 1".into()

@@ -822,20 +822,21 @@ pub(crate) mod tests {
         assert!(!nan.imminent(&c.hazards));
     }
 
-    /// A 64 x 48 grey frame with a sharp vertical edge every 4 pixels, at two levels.
-    fn frame(lo: u8, hi: u8) -> Vec<u8> {
-        (0..64 * 48)
-            .flat_map(|i| [if (i % 64) / 4 % 2 == 0 { lo } else { hi }; 3])
-            .collect()
-    }
-
     #[test]
     fn each_watchdog_trigger_stops_with_the_unavailable_cue_and_recovers() {
         use crate::watchdog::{FrameStats, Watchdog};
         let c = GuideConfig::default();
-        let good = FrameStats::of_rgb(64, 48, &frame(60, 190)).unwrap();
-        let dark = FrameStats::of_rgb(64, 48, &frame(2, 10)).unwrap();
-        let flat = FrameStats::of_rgb(64, 48, &[120; 64 * 48 * 3]).unwrap();
+        let street = crate::testkit::street_like(128, 64, 0);
+        let good = FrameStats::of_rgb(128, 64, &street).unwrap();
+        let dark: Vec<u8> = street.iter().map(|v| v / 12).collect();
+        let dark = FrameStats::of_rgb(128, 64, &dark).unwrap();
+        // One grey with a level of noise: no edges at all.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let flat: Vec<u8> = (0..128 * 64)
+            .flat_map(|_| [120 + rng.random_range(0..2u8); 3])
+            .collect();
+        let flat = FrameStats::of_rgb(128, 64, &flat).unwrap();
         // (spoken cause, the bad frame or `None` for a gap, confidence)
         type Case<'a> = (&'a str, Option<Result<&'a FrameStats, &'a str>>, f32);
         let cases: [Case; 5] = [

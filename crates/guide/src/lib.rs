@@ -8,7 +8,8 @@
 //! simulation the privileged world, planner and exact masks), `wayguard-vision` (the panoptic
 //! network and traffic-light states), `wayguard-forecast` (the danger forecasters and their
 //! masks), `wayguard-shield` (decisions) and `wayguard-rl` (the multi-input policy's raster,
-//! built here from what the pipeline sees); nothing depends on it but the CLI.
+//! built here from what the pipeline sees); nothing depends on it but the CLI and
+//! `wayguard-eval`, which scores its watchdog.
 //!
 //! Per frame the [`Pipeline`] runs the [`Watchdog`] on the frame's statistics, perception,
 //! the forecaster, the shield and the [`CuePolicy`], whose [`Message`]s are spoken, played as
@@ -25,6 +26,8 @@ pub mod picture;
 pub mod pipeline;
 pub mod scene;
 pub mod speech;
+#[doc(hidden)]
+pub mod testkit;
 pub mod watchdog;
 
 pub use audio::{AudioFrame, AudioTrack};
@@ -59,7 +62,9 @@ pub enum GuideError {
         got: usize,
     },
     #[error(
-        "frame of {width} x {height} is too small for the sharpness statistic (3 x 3 at least)"
+        "frame of {width} x {height} is smaller than the guide accepts (at least {} x {})",
+        crate::watchdog::MIN_FRAME_WIDTH,
+        crate::watchdog::MIN_FRAME_HEIGHT
     )]
     FrameTooSmall { width: usize, height: usize },
     #[error("audio track {path}: {source}")]

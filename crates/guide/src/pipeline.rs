@@ -605,6 +605,20 @@ impl Pipeline {
     fn dropped(&mut self, t: f64) -> Advice {
         self.log.dropped += 1;
         let health = self.watchdog.poll(t);
+        self.advice_without_frame(t, health, true)
+    }
+
+    /// The camera stream ended or broke at `t` (a frame cut short, a read error, no frame at
+    /// all): guidance is withdrawn, the advice is STOP, and the cues say so at once. The last
+    /// advice of a stream that ends abnormally.
+    pub fn camera_lost(&mut self, t: f64, message: &str) -> Advice {
+        let health = self.watchdog.camera_lost(t, message);
+        self.advice_without_frame(t, health, false)
+    }
+
+    /// Advice at `t` with no frame to read: the advice in force while `health` is available,
+    /// else STOP with the cues of guidance unavailable.
+    fn advice_without_frame(&mut self, t: f64, health: Health, dropped: bool) -> Advice {
         let messages = if health.available {
             Vec::new()
         } else {
@@ -621,7 +635,7 @@ impl Pipeline {
         let haptics = messages.iter().flat_map(for_message).collect();
         Advice {
             t_s: t,
-            dropped: true,
+            dropped,
             executed: self.executed,
             proposed: None,
             shield_reason: None,

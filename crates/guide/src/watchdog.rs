@@ -8,6 +8,12 @@
 //! | --- | --- |
 //! | no frame | more than `max_frame_gap_s` since the last frame: [`Watchdog::poll`] finds it between frames, and the frame that ends the gap reports it too (without a timer that is the first time it is known) |
 //! | stage error | a stage (decoding, perception, forecast, shield) failed on the frame |
+//! | camera lost | the camera stream ended or broke (a frame cut short, a read error): [`Watchdog::camera_lost`] |
+//! | garbled | more than `max_incoherent_fraction` of the frame's blocks are incoherent (noise, a decoder's garbage, a wrong pixel format) |
+//! | sheared | the rows line up best shifted (`shear_px` not 0), with a mean difference under `max_shear_gain` of the median over all shifts (a wrong frame size or stride) |
+//! | frozen | more than `max_flat_fraction` of the blocks one exact, lit value (a decoder filling a truncated frame) |
+//! | combed | neighbouring rows more unlike than rows two apart, by more than `max_comb_ratio` (another pixel format read as RGB) |
+//! | tiled | the frame matches itself a half, third or quarter width along, below `max_repeat_gain` (grey read as RGB) |
 //! | dark | mean luminance below `dark_mean_luma` |
 //! | overexposed | mean luminance above `bright_mean_luma`, or too many clipped pixels |
 //! | blurred | variance of the Laplacian of luminance below `min_sharpness` |
@@ -37,10 +43,62 @@ pub struct FrameStats {
     /// Variance of the 4-neighbour Laplacian of the 8-bit luminance over the interior pixels
     /// (the usual focus measure: blur removes the high frequencies it responds to).
     pub sharpness: f32,
+    /// Fraction of the frame's [`BLOCK`] x [`BLOCK`] blocks that are incoherent: contrasty
+    /// (luminance standard deviation at least [`INCOHERENT_MIN_STD`]) yet with neighbouring
+    /// pixels about as unlike as any two pixels of the block (neighbour correlation below
+    /// [`INCOHERENT_MAX_CORRELATION`]). Natural images are smooth at the pixel scale (their
+    /// neighbour correlation is near 1: the spectrum of a natural image falls as 1/f^2, Field
+    /// 1987), so the flat blocks a real sensor's noise dominates are left out by the contrast
+    /// floor and a contrasty block without correlation is not a picture of anything: random
+    /// bytes from a broken cable, a decoder's garbage, a wrong pixel format.
+    pub incoherent_fraction: f32,
+    /// The horizontal shift, in pixels, at which each row best matches the row below it
+    /// (searched in -[`MAX_SHEAR_PX`]..=[`MAX_SHEAR_PX`], on every [`SHEAR_ROW_STEP`]th
+    /// pair of rows). 0 in a camera image, whose vertical structure lines up from row to
+    /// row; a frame read with the wrong row length (a stride or size mismatch) is sheared and
+    /// lines up at the row-length error.
+    pub shear_px: i32,
+    /// Mean absolute luminance difference of the row pairs at `shear_px`, over its median
+    /// over all the shifts searched: far below 1 where rows line up at one shift only (a
+    /// camera image at 0, a sheared frame elsewhere), near 1 where they line up nowhere
+    /// (noise, a blank wall), whose best shift is chance.
+    pub shear_gain: f32,
+    /// Fraction of the blocks whose luminance is one exact value, neither black nor clipped:
+    /// no camera's sensor noise leaves a lit block exactly flat, but a decoder that fills
+    /// what it lost (a truncated frame) does.
+    pub flat_fraction: f32,
+    /// Mean absolute luminance difference between neighbouring rows over the same two rows
+    /// apart (on the rows the shear search reads). Below 1 in a camera image, whose nearer
+    /// rows are the more alike; above 1 when alternate rows come from different places, as
+    /// when another pixel format's rows are read at the wrong length (YUYV read as RGB).
+    pub comb_ratio: f32,
+    /// How well the frame matches itself shifted by a half, a third or a quarter of its width
+    /// (mean absolute difference at that lag over the same 8 px further, the least of the
+    /// three). About 1 in a camera image; far below 1 for a frame tiled with copies of a
+    /// smaller one, as 8-bit grey read as RGB gives.
+    pub repeat_gain: f32,
 }
 
-/// Checks that `rgb` holds a `width` x `height` RGB frame (3 bytes a pixel) of at least 3 x 3
-/// pixels, the least the blur statistic's Laplacian reads.
+/// Side of the square blocks [`FrameStats::incoherent_fraction`] judges, pixels.
+pub const BLOCK: usize = 16;
+/// A block with less luminance standard deviation than this (8-bit steps) is flat: sensor
+/// noise may dominate it in any camera, so its correlation says nothing.
+pub const INCOHERENT_MIN_STD: f32 = 20.0;
+/// A contrasty block whose neighbouring pixels correlate less than this is incoherent.
+/// Independent noise correlates 0; the least smooth natural textures well above this.
+pub const INCOHERENT_MAX_CORRELATION: f32 = 0.3;
+/// Largest row-to-row shift [`FrameStats::shear_px`] searches, pixels.
+pub const MAX_SHEAR_PX: usize = 16;
+/// Rows between the row pairs the shear, comb and repeat statistics compare: a quarter of
+/// the rows keeps them under a millisecond at 512 x 260.
+pub const SHEAR_ROW_STEP: usize = 4;
+/// The tile widths [`FrameStats::repeat_gain`] looks for, as divisors of the frame width.
+const REPEAT_DIVISORS: [usize; 3] = [2, 3, 4];
+/// The lag beyond a tile width that [`FrameStats::repeat_gain`] compares with.
+const REPEAT_REFERENCE_PX: usize = 8;
+
+/// Checks that `rgb` holds a `width` x `height` RGB frame (3 bytes a pixel) of at least
+/// [`MIN_FRAME_WIDTH`] x [`MIN_FRAME_HEIGHT`] pixels.
 pub fn check_rgb(width: usize, height: usize, rgb: &[u8]) -> Result<(), GuideError> {
     let expected = width.checked_mul(height).and_then(|n| n.checked_mul(3));
     if expected != Some(rgb.len()) {
@@ -51,10 +109,62 @@ pub fn check_rgb(width: usize, height: usize, rgb: &[u8]) -> Result<(), GuideErr
             got: rgb.len(),
         });
     }
-    if width < 3 || height < 3 {
+    if width < MIN_FRAME_WIDTH || height < MIN_FRAME_HEIGHT {
         return Err(GuideError::FrameTooSmall { width, height });
     }
     Ok(())
+}
+
+/// The smallest frame the guide accepts, a quarter of the deployment input (512 x 260) each
+/// way: the perception network's coarsest features are 1/32 of the input, so 128 x 64 leaves
+/// them 4 x 2 cells, and a person 20 m away about 2 pixels wide at a 70-degree field of
+/// view. Smaller images are refused rather than upscaled into confident guesses.
+pub const MIN_FRAME_WIDTH: usize = wayguard_vision::MIN_INPUT_WIDTH;
+/// See [`MIN_FRAME_WIDTH`].
+pub const MIN_FRAME_HEIGHT: usize = wayguard_vision::MIN_INPUT_HEIGHT;
+
+/// Running sums of one block for [`FrameStats::incoherent_fraction`].
+#[derive(Clone, Copy)]
+struct BlockSums {
+    sum: i64,
+    sum_sq: i64,
+    /// Squared differences of horizontal and vertical neighbours inside the block.
+    diff_sq: i64,
+    pairs: i64,
+    min: i32,
+    max: i32,
+}
+
+impl Default for BlockSums {
+    fn default() -> Self {
+        Self {
+            sum: 0,
+            sum_sq: 0,
+            diff_sq: 0,
+            pairs: 0,
+            min: i32::MAX,
+            max: i32::MIN,
+        }
+    }
+}
+
+impl BlockSums {
+    fn incoherent(&self) -> bool {
+        let n = (BLOCK * BLOCK) as f64;
+        let mean = self.sum as f64 / n;
+        let var = self.sum_sq as f64 / n - mean * mean;
+        if var < (INCOHERENT_MIN_STD as f64).powi(2) {
+            return false;
+        }
+        // For a stationary signal E[(a - b)^2] = 2 var (1 - rho) for neighbours a, b.
+        let rho = 1.0 - self.diff_sq as f64 / self.pairs as f64 / (2.0 * var);
+        rho < INCOHERENT_MAX_CORRELATION as f64
+    }
+
+    /// One exact luminance, neither black nor within the clipping knee.
+    fn flat(&self) -> bool {
+        self.min == self.max && self.min > 2 && self.max < CLIP_LEVEL as i32
+    }
 }
 
 impl FrameStats {
@@ -66,6 +176,12 @@ impl FrameStats {
         let mut rows = vec![0i32; 3 * width];
         let (mut luma_sum, mut clipped) = (0u64, 0u64);
         let (mut lap_sum, mut lap_sq) = (0i64, 0i64);
+        let (blocks_x, blocks_y) = (width / BLOCK, height / BLOCK);
+        let mut blocks = vec![BlockSums::default(); blocks_x * blocks_y];
+        let shifts = 2 * MAX_SHEAR_PX + 1;
+        let mut shear_cost = vec![0i64; shifts];
+        let (mut near_rows, mut far_rows) = (0i64, 0i64);
+        let mut repeat = [(0i64, 0i64); REPEAT_DIVISORS.len()];
         for y in 0..height {
             let ring = y % 3;
             for x in 0..width {
@@ -75,6 +191,55 @@ impl FrameStats {
                 luma_sum += l as u64;
                 if p.iter().any(|&c| c >= CLIP_LEVEL) {
                     clipped += 1;
+                }
+            }
+            let row = &rows[ring * width..][..width];
+            let above = (y >= 1).then(|| &rows[((y - 1) % 3) * width..][..width]);
+            if y < blocks_y * BLOCK {
+                let block_row = &mut blocks[(y / BLOCK) * blocks_x..][..blocks_x];
+                for (bx, b) in block_row.iter_mut().enumerate() {
+                    let x0 = bx * BLOCK;
+                    for x in x0..x0 + BLOCK {
+                        let l = row[x] as i64;
+                        b.sum += l;
+                        b.sum_sq += l * l;
+                        b.min = b.min.min(row[x]);
+                        b.max = b.max.max(row[x]);
+                        if x + 1 < x0 + BLOCK {
+                            let d = l - row[x + 1] as i64;
+                            b.diff_sq += d * d;
+                            b.pairs += 1;
+                        }
+                        if let Some(up) = above.filter(|_| y % BLOCK != 0) {
+                            let d = l - up[x] as i64;
+                            b.diff_sq += d * d;
+                            b.pairs += 1;
+                        }
+                    }
+                }
+            }
+            if let Some(up) = above.filter(|_| y % SHEAR_ROW_STEP == 0) {
+                // Every other column: the shear is a property of whole rows.
+                for (k, cost) in shear_cost.iter_mut().enumerate() {
+                    let mut sad = 0i64;
+                    for x in (MAX_SHEAR_PX..width - MAX_SHEAR_PX).step_by(2) {
+                        sad += (row[x] - up[x + k - MAX_SHEAR_PX]).abs() as i64;
+                    }
+                    *cost += sad;
+                }
+                if y >= 2 {
+                    let two_up = &rows[((y - 2) % 3) * width..][..width];
+                    for x in (0..width).step_by(2) {
+                        near_rows += (row[x] - up[x]).abs() as i64;
+                        far_rows += (row[x] - two_up[x]).abs() as i64;
+                    }
+                }
+                for (d, (at_tile, beyond)) in REPEAT_DIVISORS.iter().zip(&mut repeat) {
+                    let lag = width / d;
+                    for x in (0..width - lag - REPEAT_REFERENCE_PX).step_by(2) {
+                        *at_tile += (row[x] - row[x + lag]).abs() as i64;
+                        *beyond += (row[x] - row[x + lag + REPEAT_REFERENCE_PX]).abs() as i64;
+                    }
                 }
             }
             if y >= 2 {
@@ -94,12 +259,43 @@ impl FrameStats {
         let n = (width * height) as f64;
         let interior = ((width - 2) * (height - 2)) as f64;
         let lap_mean = lap_sum as f64 / interior;
+        let incoherent = blocks.iter().filter(|b| b.incoherent()).count();
+        let flat = blocks.iter().filter(|b| b.flat()).count();
+        // A ratio of two sums of differences, 1 where the reference sum is 0 (a flat frame
+        // is judged by the other checks).
+        let ratio = |num: i64, den: i64| {
+            if den > 0 {
+                (num as f64 / den as f64) as f32
+            } else {
+                1.0
+            }
+        };
+        // The best shift; ties go to the smallest shift, so a frame that lines up nowhere
+        // (flat, or noise) reads as unsheared.
+        let median_cost = {
+            let mut sorted = shear_cost.clone();
+            sorted.sort_unstable();
+            sorted[shifts / 2]
+        };
+        let (best, best_cost) = (0..shifts)
+            .map(|k| (k as i32 - MAX_SHEAR_PX as i32, shear_cost[k]))
+            .min_by_key(|&(shift, cost)| (cost, shift.abs()))
+            .expect("at least one shift");
         Ok(Self {
             width,
             height,
             mean_luma: (luma_sum as f64 / n / 255.0) as f32,
             clipped_fraction: (clipped as f64 / n) as f32,
             sharpness: (lap_sq as f64 / interior - lap_mean * lap_mean).max(0.0) as f32,
+            incoherent_fraction: (incoherent as f64 / blocks.len().max(1) as f64) as f32,
+            shear_px: best,
+            shear_gain: ratio(best_cost, median_cost),
+            flat_fraction: (flat as f64 / blocks.len().max(1) as f64) as f32,
+            comb_ratio: ratio(near_rows, far_rows),
+            repeat_gain: repeat
+                .iter()
+                .map(|&(at_tile, beyond)| ratio(at_tile, beyond))
+                .fold(f32::INFINITY, f32::min),
         })
     }
 }
@@ -113,6 +309,25 @@ pub enum Fault {
     },
     StageError {
         message: String,
+    },
+    CameraLost {
+        message: String,
+    },
+    Garbled {
+        incoherent_fraction: f32,
+    },
+    Sheared {
+        shear_px: i32,
+        shear_gain: f32,
+    },
+    Frozen {
+        flat_fraction: f32,
+    },
+    Combed {
+        comb_ratio: f32,
+    },
+    Tiled {
+        repeat_gain: f32,
     },
     Dark {
         mean_luma: f32,
@@ -135,6 +350,12 @@ impl Fault {
         match self {
             Fault::NoFrame { .. } => "camera stopped",
             Fault::StageError { .. } => "system error",
+            Fault::CameraLost { .. } => "camera stopped",
+            Fault::Garbled { .. }
+            | Fault::Sheared { .. }
+            | Fault::Frozen { .. }
+            | Fault::Combed { .. }
+            | Fault::Tiled { .. } => "camera fault",
             Fault::Dark { .. } => "too dark",
             Fault::Overexposed { .. } => "too bright",
             Fault::Blurred { .. } => "picture blurred",
@@ -151,6 +372,40 @@ impl Fault {
                 c.max_frame_gap_s * 1e3
             ),
             Fault::StageError { message } => format!("stage error: {message}"),
+            Fault::CameraLost { message } => format!("camera lost: {message}"),
+            Fault::Garbled {
+                incoherent_fraction,
+            } => format!(
+                "frame is not a camera image: {incoherent_fraction:.3} of its blocks are \
+                 incoherent, like noise (limit {:.3}); a broken cable, a decoder fault or a \
+                 wrong pixel format?",
+                c.max_incoherent_fraction
+            ),
+            Fault::Sheared {
+                shear_px,
+                shear_gain,
+            } => format!(
+                "frame is sheared: its rows line up {shear_px} px apart (difference \
+                 {shear_gain:.3} of the median shift's, limit {:.3}); a wrong frame size or \
+                 stride?",
+                c.max_shear_gain
+            ),
+            Fault::Frozen { flat_fraction } => format!(
+                "frame is partly one flat colour, as no sensor gives: {flat_fraction:.3} of its \
+                 blocks (limit {:.3}); a truncated or frozen frame?",
+                c.max_flat_fraction
+            ),
+            Fault::Combed { comb_ratio } => format!(
+                "alternate rows of the frame come from different places (neighbouring rows \
+                 differ {comb_ratio:.2} times as much as rows two apart, limit {:.2}); another \
+                 pixel format read as RGB?",
+                c.max_comb_ratio
+            ),
+            Fault::Tiled { repeat_gain } => format!(
+                "frame repeats itself across its width (difference {repeat_gain:.3} at a tile \
+                 width, limit {:.3}); another pixel format read as RGB?",
+                c.max_repeat_gain
+            ),
             Fault::Dark { mean_luma } => format!(
                 "frame too dark (mean luminance {mean_luma:.3} < {:.3})",
                 c.dark_mean_luma
@@ -250,6 +505,17 @@ impl Watchdog {
         frame_fault(&self.config, s, f32::INFINITY)
     }
 
+    /// The camera stream ended or broke at `t_s` (a frame cut short, a read error): guidance
+    /// is withdrawn at once, whatever came before.
+    pub fn camera_lost(&mut self, t_s: f64, message: &str) -> Health {
+        self.apply(
+            t_s,
+            Some(Fault::CameraLost {
+                message: message.to_owned(),
+            }),
+        )
+    }
+
     /// Called between frames (a timer): finds a frame gap longer than `max_frame_gap_s`
     /// without waiting for the next frame, which may never come.
     pub fn poll(&mut self, t_s: f64) -> Health {
@@ -309,7 +575,29 @@ fn below(v: f32, floor: f32) -> bool {
 }
 
 fn frame_fault(c: &WatchdogConfig, s: &FrameStats, confidence: f32) -> Option<Fault> {
-    if below(s.mean_luma, c.dark_mean_luma) {
+    // A frame that is not a camera image first: its other statistics mean nothing.
+    if s.incoherent_fraction.is_nan() || s.incoherent_fraction > c.max_incoherent_fraction {
+        Some(Fault::Garbled {
+            incoherent_fraction: s.incoherent_fraction,
+        })
+    } else if s.shear_px != 0 && below(s.shear_gain, c.max_shear_gain) {
+        Some(Fault::Sheared {
+            shear_px: s.shear_px,
+            shear_gain: s.shear_gain,
+        })
+    } else if s.flat_fraction > c.max_flat_fraction {
+        Some(Fault::Frozen {
+            flat_fraction: s.flat_fraction,
+        })
+    } else if s.comb_ratio > c.max_comb_ratio {
+        Some(Fault::Combed {
+            comb_ratio: s.comb_ratio,
+        })
+    } else if below(s.repeat_gain, c.max_repeat_gain) {
+        Some(Fault::Tiled {
+            repeat_gain: s.repeat_gain,
+        })
+    } else if below(s.mean_luma, c.dark_mean_luma) {
         Some(Fault::Dark {
             mean_luma: s.mean_luma,
         })
@@ -333,43 +621,55 @@ fn frame_fault(c: &WatchdogConfig, s: &FrameStats, confidence: f32) -> Option<Fa
 mod tests {
     use super::*;
     use crate::GuideConfig;
+    use crate::testkit::street_like;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
-    /// A 64 x 48 frame of 8 x 8 checks between two grey levels: sharp edges everywhere.
-    fn checker(lo: u8, hi: u8) -> Vec<u8> {
-        let (w, h) = (64, 48);
-        let mut v = Vec::with_capacity(w * h * 3);
-        for y in 0..h {
-            for x in 0..w {
-                let g = if (x / 8 + y / 8) % 2 == 0 { lo } else { hi };
-                v.extend_from_slice(&[g, g, g]);
-            }
-        }
-        v
-    }
+    const W: usize = 128;
+    const H: usize = 64;
 
-    /// Box blur of a grey frame, `r` pixels each way, repeated: a defocused lens.
-    fn blurred(rgb: &[u8], w: usize, h: usize, r: usize, passes: usize) -> Vec<u8> {
-        let mut g: Vec<f32> = rgb.chunks(3).map(|p| p[0] as f32).collect();
+    /// Box blur of each channel, `r` pixels each way, repeated: a defocused lens.
+    fn blurred(rgb: &[u8], r: usize, passes: usize) -> Vec<u8> {
+        let mut g: Vec<f32> = rgb.iter().map(|&v| v as f32).collect();
         for _ in 0..passes {
             let src = g.clone();
-            for y in 0..h {
-                for x in 0..w {
-                    let (mut s, mut n) = (0.0, 0.0);
-                    for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-                        for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
-                            s += src[yy * w + xx];
-                            n += 1.0;
+            for y in 0..H {
+                for x in 0..W {
+                    for c in 0..3 {
+                        let (mut s, mut n) = (0.0, 0.0);
+                        for yy in y.saturating_sub(r)..(y + r + 1).min(H) {
+                            for xx in x.saturating_sub(r)..(x + r + 1).min(W) {
+                                s += src[(yy * W + xx) * 3 + c];
+                                n += 1.0;
+                            }
                         }
+                        g[(y * W + x) * 3 + c] = s / n;
                     }
-                    g[y * w + x] = s / n;
                 }
             }
         }
-        g.iter().flat_map(|v| [*v as u8; 3]).collect()
+        g.iter().map(|v| *v as u8).collect()
+    }
+
+    /// The street image with every level mapped into lo..=hi.
+    fn squeezed(lo: u8, hi: u8) -> Vec<u8> {
+        let span = (hi - lo) as f32 / 255.0;
+        street_like(W, H, 0)
+            .iter()
+            .map(|&v| lo + (v as f32 * span) as u8)
+            .collect()
+    }
+
+    fn stats_of(w: usize, h: usize, rgb: &[u8]) -> FrameStats {
+        FrameStats::of_rgb(w, h, rgb).unwrap()
     }
 
     fn stats(rgb: &[u8]) -> FrameStats {
-        FrameStats::of_rgb(64, 48, rgb).unwrap()
+        stats_of(W, H, rgb)
+    }
+
+    fn good() -> FrameStats {
+        stats(&street_like(W, H, 0))
     }
 
     fn dog() -> Watchdog {
@@ -378,38 +678,53 @@ mod tests {
 
     #[test]
     fn statistics_of_known_frames() {
-        let flat = stats(&[128u8; 64 * 48 * 3]);
+        let flat = stats(&[128u8; W * H * 3]);
         assert!((flat.mean_luma - 128.0 / 255.0).abs() < 1e-3);
         assert_eq!((flat.clipped_fraction, flat.sharpness), (0.0, 0.0));
-        let sharp = stats(&checker(60, 190));
-        let soft = stats(&blurred(&checker(60, 190), 64, 48, 3, 4));
+        assert_eq!(flat.flat_fraction, 1.0);
+        let sharp = good();
+        let soft = stats(&blurred(&street_like(W, H, 0), 3, 4));
         assert!(
-            sharp.sharpness > 1000.0 && soft.sharpness < 15.0,
+            sharp.sharpness > 15.0 && soft.sharpness < 15.0,
             "{sharp:?} {soft:?}"
         );
-        assert_eq!(stats(&[255u8; 64 * 48 * 3]).clipped_fraction, 1.0);
-        assert!(FrameStats::of_rgb(64, 48, &[0u8; 10]).is_err());
-        assert!(FrameStats::of_rgb(2, 2, &[0u8; 12]).is_err());
+        assert_eq!(
+            (sharp.incoherent_fraction, sharp.shear_px, sharp.flat_fraction),
+            (0.0, 0, 0.0),
+            "{sharp:?}"
+        );
+        let limits = GuideConfig::default().watchdog;
+        assert!(
+            sharp.comb_ratio < 1.0 && sharp.repeat_gain > limits.max_repeat_gain,
+            "{sharp:?}"
+        );
+        assert_eq!(stats(&[255u8; W * H * 3]).clipped_fraction, 1.0);
+        assert!(FrameStats::of_rgb(W, H, &[0u8; 10]).is_err());
         assert!(FrameStats::of_rgb(usize::MAX, 3, &[]).is_err());
+        // The least frame accepted, and one pixel less each way.
+        assert!(FrameStats::of_rgb(MIN_FRAME_WIDTH, MIN_FRAME_HEIGHT, &street_like(W, H, 0)).is_ok());
+        let e = FrameStats::of_rgb(W - 1, H, &vec![0u8; (W - 1) * H * 3]).unwrap_err();
+        assert!(e.to_string().contains("at least 128 x 64"), "{e}");
+        assert!(FrameStats::of_rgb(W, H - 1, &vec![0u8; W * (H - 1) * 3]).is_err());
+        assert!(FrameStats::of_rgb(8, 8, &[0u8; 192]).is_err());
     }
 
     #[test]
     fn each_trigger_stops_with_its_fault() {
-        let good = stats(&checker(60, 190));
         let cases: [(Result<FrameStats, &str>, f32, &str); 5] = [
-            (Ok(stats(&checker(2, 12))), 0.9, "too dark"),
-            (Ok(stats(&checker(240, 255))), 0.9, "too bright"),
+            (Ok(stats(&squeezed(0, 30))), 0.9, "too dark"),
+            (Ok(stats(&squeezed(225, 255))), 0.9, "too bright"),
             (
-                Ok(stats(&blurred(&checker(60, 190), 64, 48, 3, 4))),
+                Ok(stats(&blurred(&street_like(W, H, 0), 3, 4))),
                 0.9,
                 "picture blurred",
             ),
-            (Ok(good), 0.2, "scene unclear"),
+            (Ok(good()), 0.2, "scene unclear"),
             (Err("perception failed"), 0.9, "system error"),
         ];
         for (frame, conf, spoken) in cases {
             let mut w = dog();
-            assert!(w.check(0.0, Ok(&good), 0.9).available);
+            assert!(w.check(0.0, Ok(&good()), 0.9).available);
             let h = w.check(0.1, frame.as_ref().map_err(|e| *e), conf);
             assert!(!h.available && h.advice() == Some(Action::Stop), "{h:?}");
             assert_eq!(h.fault.as_ref().map(Fault::spoken), Some(spoken), "{h:?}");
@@ -417,9 +732,66 @@ mod tests {
         }
     }
 
+    /// The bytes a broken camera link delivers, judged as the frame they are declared as.
+    #[test]
+    fn a_broken_camera_signal_is_a_camera_fault_whatever_the_network_thinks() {
+        let clean = street_like(W, H, 0);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let noise: Vec<u8> = (0..W * H * 3).map(|_| rng.random()).collect();
+        let mut half_grey = clean.clone();
+        half_grey[3 * W * H / 2..].fill(128);
+        // A stream of clean frames read with rows 8 px too long.
+        let stream: Vec<u8> = clean.iter().chain(&clean).copied().collect();
+        let sheared = &stream[..3 * (W + 8) * H];
+        // YUYV (2 bytes a pixel: luma, chroma alternating) read as RGB.
+        let yuyv: Vec<u8> = clean
+            .chunks_exact(3)
+            .enumerate()
+            .flat_map(|(i, p)| [p[1], if i % 2 == 0 { 110 } else { 150 }])
+            .cycle()
+            .take(3 * W * H)
+            .collect();
+        // 8-bit grey read as RGB: three frames' bytes in one.
+        let grey: Vec<u8> = clean.chunks_exact(3).map(|p| p[1]).cycle().take(3 * W * H).collect();
+        let c = GuideConfig::default().watchdog;
+        // Each corruption, and the statistic that must see it (others may see it first).
+        let cases: [(FrameStats, &dyn Fn(&FrameStats) -> bool, &str); 5] = [
+            (stats(&noise), &|s| s.incoherent_fraction > c.max_incoherent_fraction, "noise"),
+            (stats(&half_grey), &|s| s.flat_fraction > c.max_flat_fraction, "grey half"),
+            (
+                stats_of(W + 8, H, sheared),
+                &|s| s.shear_px == 8 && s.shear_gain < c.max_shear_gain,
+                "rows 8 px long",
+            ),
+            (stats(&yuyv), &|s| s.comb_ratio > c.max_comb_ratio, "YUYV"),
+            (stats(&grey), &|s| s.repeat_gain < c.max_repeat_gain, "grey"),
+        ];
+        for (s, seen, fault) in cases {
+            assert!(seen(&s), "{fault}: {s:?}");
+            let mut w = dog();
+            assert!(w.check(0.0, Ok(&good()), 0.9).available);
+            // A network confident in nonsense does not bring guidance back.
+            let h = w.check(0.1, Ok(&s), 1.0);
+            assert!(!h.available && h.advice() == Some(Action::Stop), "{fault}: {s:?}");
+            let f = h.fault.as_ref().unwrap();
+            assert_eq!(f.spoken(), "camera fault", "{fault}: {s:?}");
+            assert!(w.image_fault(&s).is_some());
+        }
+    }
+
+    #[test]
+    fn a_lost_camera_stops_at_once() {
+        let mut w = dog();
+        assert!(w.check(0.0, Ok(&good()), 0.9).available);
+        let h = w.camera_lost(0.1, "frame 3 cut short");
+        assert!(!h.available && h.advice() == Some(Action::Stop), "{h:?}");
+        assert_eq!(h.fault.as_ref().map(Fault::spoken), Some("camera stopped"));
+        assert!(h.reason.contains("frame 3 cut short"), "{}", h.reason);
+    }
+
     #[test]
     fn missing_frames_are_found_between_frames_and_at_the_next() {
-        let good = stats(&checker(60, 190));
+        let good = good();
         let mut w = dog();
         assert!(w.check(0.0, Ok(&good), 0.9).available);
         assert!(w.poll(0.25).available);
@@ -437,8 +809,8 @@ mod tests {
 
     #[test]
     fn recovery_needs_consecutive_good_frames() {
-        let good = stats(&checker(60, 190));
-        let dark = stats(&checker(2, 12));
+        let good = good();
+        let dark = stats(&squeezed(0, 30));
         let mut w = dog();
         let n = GuideConfig::default().watchdog.recovery_frames;
         w.check(0.0, Ok(&dark), 0.9);
@@ -466,7 +838,7 @@ mod tests {
 
     #[test]
     fn nonsense_inputs_fail_safe() {
-        let good = stats(&checker(60, 190));
+        let good = good();
         let mut w = dog();
         assert!(!w.check(0.0, Ok(&good), f32::NAN).available);
         let mut w = dog();

@@ -6,6 +6,14 @@ use crate::model::PanopticNet;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 
+/// The smallest image perception accepts, a quarter of the deployment input (260 x 512) each
+/// way: the network's coarsest features are 1/32 of its input, which leaves a 128 x 64 image
+/// 4 x 2 cells of context, and a person 20 m away about 2 pixels wide at a 70-degree field of
+/// view. A smaller image is refused rather than upscaled into a confident guess.
+pub const MIN_INPUT_WIDTH: usize = 128;
+/// See [`MIN_INPUT_WIDTH`].
+pub const MIN_INPUT_HEIGHT: usize = 64;
+
 /// The network's outputs for one image as plain arrays at the network input size.
 #[derive(Clone, Debug)]
 pub struct RawOutput {
@@ -148,6 +156,19 @@ impl Panoptic {
 
     /// The raw network output at the network input size; only ONNX Runtime can fail.
     pub fn raw(&self, rgb: &[u8], width: usize, height: usize) -> anyhow::Result<RawOutput> {
+        if width < MIN_INPUT_WIDTH || height < MIN_INPUT_HEIGHT {
+            anyhow::bail!(
+                "image of {width} x {height} is smaller than the {MIN_INPUT_WIDTH} x \
+                 {MIN_INPUT_HEIGHT} perception accepts"
+            );
+        }
+        if Some(rgb.len()) != width.checked_mul(height).and_then(|n| n.checked_mul(3)) {
+            anyhow::bail!(
+                "image of {width} x {height} RGB needs {} bytes, got {}",
+                width.saturating_mul(height).saturating_mul(3),
+                rgb.len()
+            );
+        }
         let (h, w) = self.input;
         let resized = if (width, height) == (w, h) {
             normalise(rgb, w, h)

@@ -25,4 +25,5 @@ pub mod vistas;
 pub mod weights;
 
 pub use burn::tensor::Device;
+pub use infer::{MIN_INPUT_HEIGHT, MIN_INPUT_WIDTH};
 pub use model::{ModelConfig, NetOutput, PanopticNet, ParamCounts};
