@@ -27,16 +27,19 @@ use wayguard_vision::Device;
     [camera]\n  height_m = 1.5\n  pitch_deg = -10.0\n  hfov_deg = 70.0")]
 pub struct GuideArgs {
     /// Folder of camera frames: every .png, .jpg and .jpeg directly in it, in file-name
-    /// order, of any size (the network resizes). Unreadable or too small images are skipped
-    /// with a warning.
+    /// order, of any size from 128 x 64 up (the network resizes). Unreadable images and
+    /// smaller ones are skipped with a warning; a folder with no usable image is an error.
     #[arg(long, required_unless_present = "stdin", conflicts_with = "stdin")]
     frames: Option<PathBuf>,
     /// Read raw frames from standard input instead, for embedding in another program: each
-    /// frame WIDTHxHEIGHT interleaved 8-bit RGB (width * height * 3 bytes, no header), until
-    /// end of input. One JSON line of advice per frame goes to standard output (frame, t_s,
-    /// executed, proposed, shield_reason, available, reason, messages with their haptic
-    /// patterns), written by a separate thread so that a slow reader never stalls the loop;
-    /// notes and the closing summary go to standard error; nothing is written to --out.
+    /// frame WIDTHxHEIGHT (at least 128x64) interleaved 8-bit RGB (width * height * 3 bytes,
+    /// no header), until end of input. One JSON line of advice per frame goes to standard
+    /// output (frame, t_s, executed, proposed, shield_reason, available, reason, messages
+    /// with their haptic patterns), written by a separate thread so that a slow reader never
+    /// stalls the loop; notes and the closing summary go to standard error; nothing is
+    /// written to --out. A stream that ends abnormally (a frame cut short, a read error, no
+    /// frame at all) ends with an advice line that says STOP, guidance unavailable and why,
+    /// and the command fails.
     #[arg(long, value_name = "WIDTHxHEIGHT")]
     stdin: Option<String>,
     /// Output folder: frames/NNNN.png (NNNN: the image's place in --frames), cues.jsonl,
@@ -293,6 +296,15 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if let Some(first) = skipped.first().filter(|_| skipped.len() == images.len()) {
+        bail!(
+            "--frames {}: none of the {} images could be used (the first, {}: {})",
+            frames_dir.display(),
+            images.len(),
+            first.file,
+            first.reason
+        );
+    }
     let run = recorder.finish(&pipeline, notes, started)?;
     let summary = GuideSummary {
         frames_dir: frames_dir.display().to_string(),
@@ -398,6 +410,13 @@ fn stream(
 ) -> Result<usize> {
     let (width, height) =
         crate::sim_cmd::parse_size(size).with_context(|| format!("--stdin {size}"))?;
+    let (min_w, min_h) = (
+        wayguard_guide::watchdog::MIN_FRAME_WIDTH,
+        wayguard_guide::watchdog::MIN_FRAME_HEIGHT,
+    );
+    if width < min_w || height < min_h {
+        bail!("--stdin {size}: frames must be at least {min_w}x{min_h}");
+    }
     let (mut pipeline, notes) = build_pipeline(a, 1.0 / a.fps)?;
     pipeline.reset(0);
     for n in &notes {
@@ -426,8 +445,22 @@ fn stream(
             }
             frames += 1;
         }
+        if frames == 0 {
+            bail!("--stdin: no frames: the input ended before the first one");
+        }
         Ok(())
     })();
+    // A stream that ends abnormally ends on STOP: its last line says guidance is unavailable
+    // and why, so that a reader of the advice alone never keeps the last FORWARD.
+    if let Err(e) = &outcome {
+        let advice = pipeline.camera_lost(frames as f64 / a.fps, &format!("{e:#}"));
+        if let Ok(line) = AdviceLine::new(frames, &advice)
+            .and_then(|l| serde_json::to_string(&l).map_err(Into::into))
+        {
+            // Standard output may be what failed; the error below says so either way.
+            let _ = send.send(line);
+        }
+    }
     drop(send);
     let written = writer
         .join()
