@@ -129,7 +129,10 @@ fn watchdog(a: WatchdogArgs, json: bool) -> Result<()> {
     )?;
     bar.finish_and_clear();
     if let Some(path) = &a.out {
-        wayguard_vision::train::write_atomic(path, serde_json::to_string_pretty(&eval)?.as_bytes())?;
+        wayguard_vision::train::write_atomic(
+            path,
+            serde_json::to_string_pretty(&eval)?.as_bytes(),
+        )?;
     }
     let mut out = std::io::stdout().lock();
     if json {

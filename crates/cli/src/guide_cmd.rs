@@ -564,17 +564,9 @@ mod tests {
         models
     }
 
-    /// Sharp vertical stripes: an image the watchdog accepts.
-    fn stripes(w: usize, h: usize) -> Vec<u8> {
-        (0..w * h)
-            .flat_map(|i| {
-                [if ((i % w) / 4).is_multiple_of(2) {
-                    60
-                } else {
-                    190
-                }; 3]
-            })
-            .collect()
+    /// An image the watchdog accepts, at the smallest size the guide takes.
+    fn street() -> Vec<u8> {
+        wayguard_guide::testkit::street_like(128, 64, 0)
     }
 
     #[test]
@@ -583,22 +575,17 @@ mod tests {
         let models = tiny_models(&dir);
         let frames = dir.join("frames");
         std::fs::create_dir_all(&frames).unwrap();
-        write_rgb(&frames.join("0000.png"), 64, 32, &stripes(64, 32)).unwrap();
+        write_rgb(&frames.join("0000.png"), 128, 64, &street()).unwrap();
         std::fs::write(frames.join("0001.png"), b"not a PNG").unwrap();
         let mut jpeg = Vec::new();
         jpeg_encoder::Encoder::new(&mut jpeg, 90)
-            .encode(&stripes(64, 32), 64, 32, jpeg_encoder::ColorType::Rgb)
+            .encode(&street(), 128, 64, jpeg_encoder::ColorType::Rgb)
             .unwrap();
         std::fs::write(frames.join("0002.JPG"), jpeg).unwrap();
-        write_rgb(&frames.join("0003.png"), 2, 2, &[128; 12]).unwrap();
+        write_rgb(&frames.join("0003.png"), 8, 8, &[128; 192]).unwrap();
         // The smallest frame the pipeline takes, in grey.
-        write_gray8(
-            &frames.join("0004.png"),
-            3,
-            3,
-            &[0, 255, 0, 255, 0, 255, 0, 255, 0],
-        )
-        .unwrap();
+        let grey: Vec<u8> = street().chunks_exact(3).map(|p| p[1]).collect();
+        write_gray8(&frames.join("0004.png"), 128, 64, &grey).unwrap();
         std::fs::write(frames.join("notes.txt"), "not an image").unwrap();
         let out = dir.join("out");
         guide(args(&frames, &out, &models, &[]), true).unwrap();
@@ -618,7 +605,7 @@ mod tests {
         for needle in [
             "## Skipped images (2)",
             "| 0001 | 0001.png | not a readable PNG",
-            "| 0003 | 0003.png | frame of 2 x 2 is too small",
+            "| 0003 | 0003.png | frame of 8 x 8 is smaller than the guide accepts (at least 128 x 64)",
             "frames processed: 3; dropped by the real-time rule: 0 (off); skipped: 2",
             "1 other files ignored",
             "perception: learned",
@@ -632,23 +619,23 @@ mod tests {
     }
 
     #[test]
-    fn raw_frames_on_stdin_give_one_advice_line_each_and_a_cut_frame_is_named() {
+    fn raw_frames_on_stdin_give_one_advice_line_each_and_an_abnormal_end_says_stop() {
         let dir = scratch("stdin");
         let models = tiny_models(&dir);
         let a = Cli::try_parse_from([
             "guide",
             "--stdin",
-            "64x32",
+            "128x64",
             "--models",
             &models.display().to_string(),
         ])
         .unwrap()
         .args;
-        let frame = stripes(64, 32);
+        let frame = street();
         let three: Vec<u8> = frame.iter().chain(&frame).chain(&frame).copied().collect();
         let lines = dir.join("advice.jsonl");
         let out = || std::fs::File::create(&lines).unwrap();
-        assert_eq!(stream(&a, "64x32", three.as_slice(), out()).unwrap(), 3);
+        assert_eq!(stream(&a, "128x64", three.as_slice(), out()).unwrap(), 3);
         let text = std::fs::read_to_string(&lines).unwrap();
         let parsed: Vec<serde_json::Value> = text
             .lines()
@@ -665,18 +652,48 @@ mod tests {
         // An untrained network is unsure of everything: the fail-safe says STOP.
         assert_eq!(parsed[0]["executed"], "stop");
 
+        // A frame cut short, and a stream with no frame at all: an error, and the last line
+        // of advice says STOP, guidance unavailable and why.
+        let last_line = || {
+            let text = std::fs::read_to_string(&lines).unwrap();
+            let lines: Vec<serde_json::Value> = text
+                .lines()
+                .map(|l| serde_json::from_str(l).unwrap())
+                .collect();
+            (lines.len(), lines.last().cloned().unwrap())
+        };
         let cut = &three[..2 * frame.len() + 100];
-        let e = format!("{:#}", stream(&a, "64x32", cut, out()).unwrap_err());
+        let e = format!("{:#}", stream(&a, "128x64", cut, out()).unwrap_err());
         assert!(
-            e.contains("frame 2 cut short") && e.contains("100 of 6144"),
+            e.contains("frame 2 cut short") && e.contains("100 of 24576"),
             "{e}"
         );
-        assert_eq!(std::fs::read_to_string(&lines).unwrap().lines().count(), 2);
-        let e = format!(
-            "{:#}",
-            stream(&a, "64by32", three.as_slice(), out()).unwrap_err()
+        let (n, last) = last_line();
+        assert_eq!(n, 3);
+        assert_eq!(
+            (&last["executed"], &last["available"]),
+            (&"stop".into(), &false.into())
         );
-        assert!(e.contains("--stdin 64by32"), "{e}");
+        let reason = last["reason"].as_str().unwrap();
+        assert!(
+            reason.starts_with("guidance unavailable: camera lost") && reason.contains("cut short"),
+            "{reason}"
+        );
+        let e = format!("{:#}", stream(&a, "128x64", &[][..], out()).unwrap_err());
+        assert!(e.contains("no frames"), "{e}");
+        let (n, last) = last_line();
+        assert_eq!((n, &last["executed"]), (1, &"stop".into()));
+        assert!(
+            last["reason"].as_str().unwrap().contains("no frames"),
+            "{last}"
+        );
+        for (size, needle) in [("128by64", "--stdin 128by64"), ("64x32", "at least 128x64")] {
+            let e = format!(
+                "{:#}",
+                stream(&a, size, three.as_slice(), out()).unwrap_err()
+            );
+            assert!(e.contains(needle), "{e}");
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 
@@ -703,7 +720,7 @@ mod tests {
 
         let frames = dir.join("frames");
         std::fs::create_dir_all(&frames).unwrap();
-        write_rgb(&frames.join("a.png"), 8, 8, &stripes(8, 8)).unwrap();
+        write_rgb(&frames.join("a.png"), 128, 64, &street()).unwrap();
         let e = error(args(&frames, &out, &models, &[]));
         let model = crate::demo_cmd::perception_model(&models);
         assert!(
@@ -717,6 +734,17 @@ mod tests {
         assert!(
             !out.exists(),
             "nothing is written before the inputs are checked"
+        );
+
+        // Footage of which no image can be used is an error, not a run of nothing.
+        let broken = dir.join("broken");
+        std::fs::create_dir_all(&broken).unwrap();
+        std::fs::write(broken.join("0.png"), b"not a PNG").unwrap();
+        write_rgb(&broken.join("1.png"), 8, 8, &[128; 192]).unwrap();
+        let e = error(args(&broken, &out, &tiny_models(&dir), &[]));
+        assert!(
+            e.contains("none of the 2 images could be used") && e.contains("0.png"),
+            "{e}"
         );
         let _ = std::fs::remove_dir_all(&dir);
     }

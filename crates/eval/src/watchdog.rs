@@ -70,7 +70,9 @@ impl Corruption {
 
     pub fn description(&self) -> String {
         match self {
-            Corruption::Noise => "every byte random (a broken cable, a decoder reading garbage)".into(),
+            Corruption::Noise => {
+                "every byte random (a broken cable, a decoder reading garbage)".into()
+            }
             Corruption::LowerHalfNoise => "lower half random bytes (a decoder fault)".into(),
             Corruption::LowerHalfGrey => {
                 "lower half flat grey (a truncated JPEG, as libjpeg fills it)".into()
@@ -97,9 +99,8 @@ impl Corruption {
         rng: &mut impl Rng,
     ) -> (usize, usize, Vec<u8>) {
         let n = width * height;
-        let luma = |p: &[u8]| {
-            ((77 * p[0] as u32 + 150 * p[1] as u32 + 29 * p[2] as u32 + 128) >> 8) as u8
-        };
+        let luma =
+            |p: &[u8]| ((77 * p[0] as u32 + 150 * p[1] as u32 + 29 * p[2] as u32 + 128) >> 8) as u8;
         // The first `len` bytes of an endless repetition of `stream`.
         let repeated = |stream: Vec<u8>, len: usize| -> Vec<u8> {
             stream.iter().copied().cycle().take(len).collect()
@@ -312,7 +313,10 @@ pub fn evaluate(
         .map(|(i, name)| -> anyhow::Result<PerFrame> {
             let image = dataset::read_png(&name.image(root))?;
             if image.channels < 3 || !image.data16.is_empty() {
-                anyhow::bail!("{}: expected an 8-bit RGB image", name.image(root).display());
+                anyhow::bail!(
+                    "{}: expected an 8-bit RGB image",
+                    name.image(root).display()
+                );
             }
             let rgb: Vec<u8> = image
                 .data8
@@ -350,11 +354,13 @@ pub fn evaluate(
     let mut false_alarms = 0;
     for (cond, clean, _) in &judged {
         let (t, w) = cond.clone().unwrap_or(("unknown".into(), "unknown".into()));
-        let row = conditions.entry((t.clone(), w.clone())).or_insert(ConditionRow {
-            time_of_day: t,
-            weather: w,
-            ..ConditionRow::default()
-        });
+        let row = conditions
+            .entry((t.clone(), w.clone()))
+            .or_insert(ConditionRow {
+                time_of_day: t,
+                weather: w,
+                ..ConditionRow::default()
+            });
         row.frames += 1;
         if let Some(f) = &clean.fault {
             row.any_fault += 1;
@@ -382,8 +388,12 @@ pub fn evaluate(
     let mut shear_gain_when_shifted = BTreeMap::new();
     let (mut flat_fraction, mut comb_ratio, mut repeat_gain) =
         (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
-    let labels = std::iter::once(("clean".to_owned(), None))
-        .chain(CORRUPTIONS.iter().enumerate().map(|(k, c)| (c.name(), Some(k))));
+    let labels = std::iter::once(("clean".to_owned(), None)).chain(
+        CORRUPTIONS
+            .iter()
+            .enumerate()
+            .map(|(k, c)| (c.name(), Some(k))),
+    );
     for (label, which) in labels {
         if let Some(q) = quantiles(&incoherent, which) {
             incoherent_fraction.insert(label.clone(), q);

@@ -16,8 +16,8 @@ fn scores_every_frame_reproducibly() {
     let spec = GenSpec {
         scenario: wayguard_sim::Scenario::load("signalized-crossing", None).unwrap(),
         frames: 3,
-        width: 64,
-        height: 32,
+        width: 128,
+        height: 64,
         every: 6,
         per_sequence: 3,
         val_every: 1,
@@ -26,7 +26,7 @@ fn scores_every_frame_reproducibly() {
     generate(&spec, &root, || {}).unwrap();
     let device = Device::flex();
     device.seed(1);
-    let model = Panoptic::new(ModelConfig::tiny().init(&device), (32, 64), device);
+    let model = Panoptic::new(ModelConfig::tiny().init(&device), (64, 128), device);
     let run = || {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         evaluate(&model, &root, "val", None, 50, &mut rng, |_| {}).unwrap()

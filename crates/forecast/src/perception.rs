@@ -179,8 +179,8 @@ mod tests {
         let spec = wayguard_sim::dataset::GenSpec {
             scenario: wayguard_sim::Scenario::load("crowded-sidewalk", None).unwrap(),
             frames: 7,
-            width: 64,
-            height: 32,
+            width: 128,
+            height: 64,
             every: 1,
             per_sequence: 7,
             val_every: 0,
@@ -190,7 +190,7 @@ mod tests {
         let d = Device::flex();
         let _rng = crate::rng_test_lock();
         let net = ModelConfig::tiny().init(&d);
-        let model = Panoptic::new(net, (32, 64), d);
+        let model = Panoptic::new(net, (64, 128), d);
         let ps = PerceptionSpec {
             root: &root,
             split: "train",

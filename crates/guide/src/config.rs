@@ -192,7 +192,10 @@ impl GuideConfig {
         )?;
         unit(w.max_clipped_fraction, "watchdog.max_clipped_fraction")?;
         non_negative(w.min_sharpness as f64, "watchdog.min_sharpness")?;
-        unit(w.max_incoherent_fraction, "watchdog.max_incoherent_fraction")?;
+        unit(
+            w.max_incoherent_fraction,
+            "watchdog.max_incoherent_fraction",
+        )?;
         unit(w.max_shear_gain, "watchdog.max_shear_gain")?;
         unit(w.max_flat_fraction, "watchdog.max_flat_fraction")?;
         positive(w.max_comb_ratio as f64, "watchdog.max_comb_ratio")?;

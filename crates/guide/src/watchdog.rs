@@ -689,7 +689,11 @@ mod tests {
             "{sharp:?} {soft:?}"
         );
         assert_eq!(
-            (sharp.incoherent_fraction, sharp.shear_px, sharp.flat_fraction),
+            (
+                sharp.incoherent_fraction,
+                sharp.shear_px,
+                sharp.flat_fraction
+            ),
             (0.0, 0, 0.0),
             "{sharp:?}"
         );
@@ -702,7 +706,9 @@ mod tests {
         assert!(FrameStats::of_rgb(W, H, &[0u8; 10]).is_err());
         assert!(FrameStats::of_rgb(usize::MAX, 3, &[]).is_err());
         // The least frame accepted, and one pixel less each way.
-        assert!(FrameStats::of_rgb(MIN_FRAME_WIDTH, MIN_FRAME_HEIGHT, &street_like(W, H, 0)).is_ok());
+        assert!(
+            FrameStats::of_rgb(MIN_FRAME_WIDTH, MIN_FRAME_HEIGHT, &street_like(W, H, 0)).is_ok()
+        );
         let e = FrameStats::of_rgb(W - 1, H, &vec![0u8; (W - 1) * H * 3]).unwrap_err();
         assert!(e.to_string().contains("at least 128 x 64"), "{e}");
         assert!(FrameStats::of_rgb(W, H - 1, &vec![0u8; W * (H - 1) * 3]).is_err());
@@ -752,12 +758,26 @@ mod tests {
             .take(3 * W * H)
             .collect();
         // 8-bit grey read as RGB: three frames' bytes in one.
-        let grey: Vec<u8> = clean.chunks_exact(3).map(|p| p[1]).cycle().take(3 * W * H).collect();
+        let grey: Vec<u8> = clean
+            .chunks_exact(3)
+            .map(|p| p[1])
+            .cycle()
+            .take(3 * W * H)
+            .collect();
         let c = GuideConfig::default().watchdog;
         // Each corruption, and the statistic that must see it (others may see it first).
-        let cases: [(FrameStats, &dyn Fn(&FrameStats) -> bool, &str); 5] = [
-            (stats(&noise), &|s| s.incoherent_fraction > c.max_incoherent_fraction, "noise"),
-            (stats(&half_grey), &|s| s.flat_fraction > c.max_flat_fraction, "grey half"),
+        type Seen<'a> = &'a dyn Fn(&FrameStats) -> bool;
+        let cases: [(FrameStats, Seen, &str); 5] = [
+            (
+                stats(&noise),
+                &|s| s.incoherent_fraction > c.max_incoherent_fraction,
+                "noise",
+            ),
+            (
+                stats(&half_grey),
+                &|s| s.flat_fraction > c.max_flat_fraction,
+                "grey half",
+            ),
             (
                 stats_of(W + 8, H, sheared),
                 &|s| s.shear_px == 8 && s.shear_gain < c.max_shear_gain,
@@ -772,7 +792,10 @@ mod tests {
             assert!(w.check(0.0, Ok(&good()), 0.9).available);
             // A network confident in nonsense does not bring guidance back.
             let h = w.check(0.1, Ok(&s), 1.0);
-            assert!(!h.available && h.advice() == Some(Action::Stop), "{fault}: {s:?}");
+            assert!(
+                !h.available && h.advice() == Some(Action::Stop),
+                "{fault}: {s:?}"
+            );
             let f = h.fault.as_ref().unwrap();
             assert_eq!(f.spoken(), "camera fault", "{fault}: {s:?}");
             assert!(w.image_fault(&s).is_some());
