@@ -220,6 +220,9 @@ pub struct WatchdogEval {
     /// `shear_gain` of the frames whose rows line up shifted (`shear_px` not 0), clean and
     /// per corruption.
     pub shear_gain_when_shifted: BTreeMap<String, Quantiles>,
+    /// Median wall time of [`FrameStats::of_rgb`] on the first (up to) 50 clean frames, one
+    /// after another, milliseconds: what the watchdog adds to every frame.
+    pub stats_ms_median: f64,
     /// `flat_fraction`, `comb_ratio` and `repeat_gain`, clean and per corruption.
     pub flat_fraction: BTreeMap<String, Quantiles>,
     pub comb_ratio: BTreeMap<String, Quantiles>,
@@ -349,6 +352,19 @@ pub fn evaluate(
         .collect::<anyhow::Result<_>>()?;
 
     let frames = judged.len();
+    let mut stats_ms = Vec::new();
+    for name in names.iter().take(50) {
+        let image = dataset::read_png(&name.image(root))?;
+        let rgb: Vec<u8> = image
+            .data8
+            .chunks_exact(image.channels)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        let start = std::time::Instant::now();
+        let _ = std::hint::black_box(FrameStats::of_rgb(image.width, image.height, &rgb));
+        stats_ms.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    stats_ms.sort_by(f64::total_cmp);
     let mut conditions: BTreeMap<(String, String), ConditionRow> = BTreeMap::new();
     let mut clean_any_fault = BTreeMap::new();
     let mut false_alarms = 0;
@@ -443,6 +459,7 @@ pub fn evaluate(
         false_alarms,
         false_alarm_rate: false_alarms as f64 / frames as f64,
         false_alarm_ci95: wilson_interval(false_alarms, frames, 1.96),
+        stats_ms_median: stats_ms[stats_ms.len() / 2],
         clean_any_fault,
         conditions: conditions.into_values().collect(),
         corruptions,
@@ -479,7 +496,8 @@ impl WatchdogEval {
             out,
             "False alarms of the signal checks (garbled, sheared, frozen, combed, tiled) on \
              clean frames: {} of {} \
-             ({} %, 95 % CI {} %). Clean frames with any image fault: {}.\n",
+             ({} %, 95 % CI {} %). Clean frames with any image fault: {}. The statistics \
+             cost {:.2} ms a frame (median of {} clean frames, one after another).\n",
             self.false_alarms,
             self.frames,
             pct(self.false_alarm_rate),
@@ -492,7 +510,9 @@ impl WatchdogEval {
                     .map(|(f, n)| format!("{f} {n}"))
                     .collect::<Vec<_>>()
                     .join(", ")
-            }
+            },
+            self.stats_ms_median,
+            self.frames.min(50)
         );
         let _ = writeln!(
             out,
