@@ -501,10 +501,14 @@ pub struct EvalPolicyArgs {
     /// Observation source: privileged (the simulator's state, as trained) or learned (the
     /// guide's whole pipeline on the rendered camera frames: the shipped perception network,
     /// the road users and signal it sees tracked into the policy's observation, the forecast
-    /// and the shield on what the camera sees; needs --shield pipeline). Learned runs one
-    /// episode at a time, about 0.1 s per decision with ONNX Runtime.
+    /// and the shield on what the camera sees; needs --shield pipeline). Learned runs
+    /// --threads episodes at a time, each about 0.1 s per decision with ONNX Runtime.
     #[arg(long, default_value = "privileged", value_parser = ["privileged", "learned"])]
     obs: String,
+    /// Episodes run at once for --obs learned, each with its own pipeline (0: one per core).
+    /// The results do not depend on it, but for the measured inference times.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
     /// The action shield at deployment: off, gt (fed with the simulator's exact futures) or
     /// pipeline (the deployed guide's, fed by perception and the forecast; --obs learned).
     #[arg(long, default_value = "off", value_parser = ["off", "gt", "pipeline"])]
@@ -657,17 +661,19 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
 /// `eval policy --obs learned`: each evaluation episode through the guide's pipeline on the
 /// rendered head-camera frames (every frame processed, as if perception kept up), the policy
 /// reading the learned observation and the pipeline's shield judging each decision.
+///
+/// Episodes run in parallel on `threads` threads (0: one per core), each with its own
+/// simulator, renderer and pipeline: episode e is a function of (seed, e) alone, and the
+/// results come back in episode order, so they do not depend on the number of threads or on
+/// which finishes first (only the measured inference times do).
 fn learned_episodes(
     a: &EvalPolicyArgs,
     model: &str,
     scenario: &Scenario,
-    progress: impl Fn(),
+    progress: impl Fn() + Sync,
 ) -> Result<Vec<wayguard_eval::shielded::ShieldedEpisode>> {
-    use crate::demo_cmd::{ConfigArgs, StageArgs, advise_live, build_pipeline, camera_config};
-    use wayguard_eval::rollout::DecisionLog;
-    use wayguard_eval::shielded::{ShieldCounts, ShieldedEpisode};
-    use wayguard_sim::render::Renderer;
-    use wayguard_sim::render::shade::Appearance;
+    use crate::demo_cmd::{ConfigArgs, StageArgs};
+    use rayon::prelude::*;
     let stages = StageArgs {
         models: a.models.clone(),
         policy: model.to_owned(),
@@ -686,47 +692,136 @@ fn learned_episodes(
             perception.display()
         );
     }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads)
+        .build()
+        .context("--threads: cannot start the thread pool")?;
+    pool.install(|| {
+        (0..a.episodes as u64)
+            .into_par_iter()
+            .map(|e| {
+                let episode = learned_episode(&stages, scenario, a.seed, e)
+                    .with_context(|| format!("episode {e}"));
+                progress();
+                episode
+            })
+            .collect()
+    })
+}
+
+/// Evaluation episode `e` of seed `seed` through its own pipeline (see [`learned_episodes`]).
+fn learned_episode(
+    stages: &crate::demo_cmd::StageArgs,
+    scenario: &Scenario,
+    seed: u64,
+    e: u64,
+) -> Result<wayguard_eval::shielded::ShieldedEpisode> {
+    use crate::demo_cmd::{advise_live, build_pipeline, camera_config};
+    use wayguard_eval::rollout::DecisionLog;
+    use wayguard_eval::shielded::{ShieldCounts, ShieldedEpisode};
+    use wayguard_guide::PipelineStage;
+    use wayguard_sim::render::Renderer;
+    use wayguard_sim::render::shade::Appearance;
     let mut env = wayguard_sim::Env::new(scenario.clone())?;
-    let mut out = Vec::with_capacity(a.episodes);
-    for e in 0..a.episodes as u64 {
-        let seed = derive_seed(a.seed, 0, e);
-        let mut obs = env.reset(seed)?;
-        let world = env.world().context("world after reset")?;
-        // Built per episode: a mixed scenario's variants differ in the person and timing.
-        let (mut pipeline, _) = build_pipeline(&stages, world, false)?;
-        pipeline.reset(derive_seed(a.seed, 1, e));
-        let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
-        let appearance = Appearance::draw(seed);
-        let camera = camera_config(&env);
-        let (mut counts, mut log) = (ShieldCounts::default(), DecisionLog::default());
-        let start_s = obs.time_s;
-        loop {
-            let (advice, _) = advise_live(
-                &mut pipeline,
-                &env,
-                &renderer,
-                &camera,
-                &appearance,
-                &obs,
-                obs.time_s - start_s,
-            )?;
-            if let Some(d) = &advice.decision {
-                counts.add(d);
-            }
-            let policy_s = advice.timings.ms[5].unwrap_or(0.0) * 1e-3;
-            let step = env.step(advice.executed);
-            log.record(advice.executed, step.cost, policy_s);
-            obs = step.obs;
-            if step.terminated || step.truncated {
-                break;
-            }
+    let episode_seed = derive_seed(seed, 0, e);
+    let mut obs = env.reset(episode_seed)?;
+    let world = env.world().context("world after reset")?;
+    // Built per episode: a mixed scenario's variants differ in the person and timing.
+    let (mut pipeline, _) = build_pipeline(stages, world, false)?;
+    pipeline.reset(derive_seed(seed, 1, e));
+    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
+    let appearance = Appearance::draw(episode_seed);
+    let camera = camera_config(&env);
+    let (mut counts, mut log) = (ShieldCounts::default(), DecisionLog::default());
+    let start_s = obs.time_s;
+    loop {
+        let (advice, _) = advise_live(
+            &mut pipeline,
+            &env,
+            &renderer,
+            &camera,
+            &appearance,
+            &obs,
+            obs.time_s - start_s,
+        )?;
+        if let Some(d) = &advice.decision {
+            counts.add(d);
         }
-        out.push(ShieldedEpisode {
-            stats: env.stats().clone(),
-            shield: counts,
-            log,
-        });
-        progress();
+        let policy_s = advice.timings.ms[PipelineStage::Proposal as usize].unwrap_or(0.0) * 1e-3;
+        let step = env.step(advice.executed);
+        log.record(advice.executed, step.cost, policy_s);
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            break;
+        }
     }
-    Ok(out)
+    Ok(ShieldedEpisode {
+        stats: env.stats().clone(),
+        shield: counts,
+        log,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: EvalPolicyArgs,
+    }
+
+    /// Learned-observation episodes with the shipped models on 1 and on 2 threads: the same
+    /// episodes, in the same order, decision for decision (all but the measured times).
+    #[test]
+    fn learned_episodes_do_not_depend_on_the_number_of_threads() {
+        let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+        let policy = models.join("policy/policy.safetensors");
+        let mut scenario = Scenario::load("crowded-sidewalk", None).unwrap();
+        // Short walks, so that the episodes take seconds on the pure-Rust runtime.
+        for v in &mut scenario.variants {
+            v.episode.goal_distance_m = wayguard_sim::scenario::Range { lo: 5.0, hi: 7.0 };
+            v.episode.timeout_factor = 1.0;
+            v.episode.timeout_min_s = 2.0;
+            v.episode.warmup_s = 0.0;
+        }
+        let run = |threads: &str| {
+            let a = Cli::try_parse_from([
+                "eval",
+                "--model",
+                &policy.display().to_string(),
+                "--obs",
+                "learned",
+                "--shield",
+                "pipeline",
+                "--episodes",
+                "2",
+                "--runtime",
+                "flex",
+                "--threads",
+                threads,
+                "--models",
+                &models.display().to_string(),
+            ])
+            .unwrap()
+            .args;
+            let episodes = learned_episodes(&a, &a.model, &scenario, || {}).unwrap();
+            episodes
+                .iter()
+                .map(|e| {
+                    format!(
+                        "{:?} {:?} {:?} {}",
+                        e.stats, e.shield, e.log.actions, e.log.risky
+                    )
+                })
+                .collect::<Vec<_>>()
+        };
+        let one = run("1");
+        assert_eq!(one.len(), 2);
+        // Different episodes: an order mixed up between threads would show.
+        assert!(one[0] != one[1], "{one:#?}");
+        assert_eq!(one, run("2"));
+    }
 }
