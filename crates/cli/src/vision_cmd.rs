@@ -590,6 +590,13 @@ pub struct EvalPerceptionArgs {
     /// Bootstrap replicates.
     #[arg(long, default_value_t = wayguard_eval::report::BOOTSTRAP_REPLICATES)]
     replicates: usize,
+    /// Instance grouping: the center heatmap's threshold (default: the post-processor's).
+    #[arg(long)]
+    center_threshold: Option<f32>,
+    /// Instance grouping: the side of the max-pool window that keeps one center per peak,
+    /// pixels, odd (default: the post-processor's).
+    #[arg(long)]
+    nms_kernel: Option<usize>,
     /// Also write the JSON report here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -680,6 +687,18 @@ impl ShipMetric {
 
 pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
     anyhow::ensure!(a.replicates > 0, "--replicates must be at least 1");
+    let mut post = wayguard_vision::postprocess::PostConfig::default();
+    if let Some(t) = a.center_threshold {
+        anyhow::ensure!(
+            t > 0.0 && t < 1.0,
+            "--center-threshold must lie strictly between 0 and 1, got {t}"
+        );
+        post.center_threshold = t;
+    }
+    if let Some(k) = a.nms_kernel {
+        anyhow::ensure!(k % 2 == 1, "--nms-kernel must be odd, got {k}");
+        post.nms_kernel = k;
+    }
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
     let data = expand_home(&a.data);
@@ -687,7 +706,8 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
         use rand_chacha::rand_core::SeedableRng;
         let (net, config) = wayguard_vision::checkpoint::load(model_path, &device)?;
         let params = net.param_counts().params;
-        let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
+        let mut model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
+        model.post = post.clone();
         let total = a
             .limit
             .unwrap_or(usize::MAX)
