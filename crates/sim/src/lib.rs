@@ -3,8 +3,9 @@
 //!
 //! It owns the town (map and queries), signals, vehicles, walkers, the guided ego and its
 //! motion primitives, the surrogate safety measures (TTC, PET) and CMDP costs, episodes and
-//! vectorised environments, scenario presets and configuration, baseline policies, and a
-//! top-down debug view. It depends on no other wayguard crate; every later stage may depend
+//! vectorised environments, scenario presets and configuration, baseline policies, a
+//! top-down debug view, and the checks every writer of user-named output paths makes first
+//! ([`output`]). It depends on no other wayguard crate; every later stage may depend
 //! on it. Units are metres, seconds and radians; right-handed with z up; every random draw
 //! comes from a seeded ChaCha generator passed down explicitly.
 
@@ -16,6 +17,7 @@ pub mod futures;
 pub mod geom;
 pub mod labels;
 pub mod math;
+pub mod output;
 pub mod policy;
 pub mod render;
 pub mod route;
