@@ -19,15 +19,12 @@ use wayguard_vision::train::{TrainError, Validator};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PerceptionEvalError {
-    #[error("{0}")]
+    #[error(transparent)]
     Data(#[from] DataError),
-    #[error("{0}")]
+    #[error(transparent)]
     Dataset(#[from] dataset::DatasetError),
-    #[error("{frame}: {source}")]
-    Panoptic {
-        frame: String,
-        source: PanopticError,
-    },
+    #[error("{frame}: {cause}")]
+    Panoptic { frame: String, cause: PanopticError },
     #[error("{frame}: {message}")]
     Network { frame: String, message: String },
 }
@@ -61,9 +58,9 @@ pub fn evaluate(
                 frame: name.stem(),
                 message: e.to_string(),
             })?;
-        let wrap = |source| PerceptionEvalError::Panoptic {
+        let wrap = |cause| PerceptionEvalError::Panoptic {
             frame: name.stem(),
-            source,
+            cause,
         };
         semantic
             .add(&gt_train, &frame.semantic)
@@ -77,10 +74,10 @@ pub fn evaluate(
         panoptic.add(&categories, &gt, &pred).map_err(wrap)?;
         on_frame(i + 1);
     }
-    EvalReport::new(&categories, &semantic, &panoptic, replicates, rng).map_err(|source| {
+    EvalReport::new(&categories, &semantic, &panoptic, replicates, rng).map_err(|cause| {
         PerceptionEvalError::Panoptic {
             frame: root.display().to_string(),
-            source,
+            cause,
         }
     })
 }

@@ -56,7 +56,7 @@ pub enum ForecastError {
     #[error("step {step}: loss is not finite ({what}); lower optim.lr or check the data")]
     Diverged { step: u64, what: String },
     /// Run-directory and checkpoint bookkeeping, shared with perception training.
-    #[error("{0}")]
+    #[error(transparent)]
     Run(#[from] wayguard_vision::train::TrainError),
 }
 

@@ -72,9 +72,9 @@ impl AudioTrack<std::io::BufWriter<std::fs::File>> {
     ) -> Result<Self, GuideError> {
         let origin = path.display().to_string();
         let spec = spec(&config);
-        let writer = hound::WavWriter::create(path, spec).map_err(|source| GuideError::Wav {
+        let writer = hound::WavWriter::create(path, spec).map_err(|cause| GuideError::Wav {
             path: origin.clone(),
-            source,
+            cause,
         })?;
         Ok(Self::with_writer(writer, origin, config, hazards))
     }
@@ -89,9 +89,9 @@ impl<W: Write + Seek> AudioTrack<W> {
         hazards: HazardConfig,
     ) -> Result<Self, GuideError> {
         let writer =
-            hound::WavWriter::new(out, spec(&config)).map_err(|source| GuideError::Wav {
+            hound::WavWriter::new(out, spec(&config)).map_err(|cause| GuideError::Wav {
                 path: origin.to_owned(),
-                source,
+                cause,
             })?;
         Ok(Self::with_writer(
             writer,
@@ -199,9 +199,9 @@ impl<W: Write + Seek> AudioTrack<W> {
                 let v = (m.clamp(-1.0, 1.0) * i16::MAX as f64).round() as i16;
                 self.writer
                     .write_sample(v)
-                    .map_err(|source| GuideError::Wav {
+                    .map_err(|cause| GuideError::Wav {
                         path: self.origin.clone(),
-                        source,
+                        cause,
                     })?;
             }
         }
@@ -211,9 +211,9 @@ impl<W: Write + Seek> AudioTrack<W> {
 
     /// Writes the WAV header's lengths and flushes.
     pub fn finish(self) -> Result<(), GuideError> {
-        self.writer.finalize().map_err(|source| GuideError::Wav {
+        self.writer.finalize().map_err(|cause| GuideError::Wav {
             path: self.origin,
-            source,
+            cause,
         })
     }
 }

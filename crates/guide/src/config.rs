@@ -109,9 +109,9 @@ impl GuideConfig {
             None => Self::from_parts(None),
             Some(path) => {
                 let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|source| GuideError::Io {
+                let text = std::fs::read_to_string(path).map_err(|cause| GuideError::Io {
                     path: origin.clone(),
-                    source,
+                    cause,
                 })?;
                 Self::from_parts(Some((&origin, &text)))
             }

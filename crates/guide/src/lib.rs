@@ -38,11 +38,9 @@ pub use watchdog::{Fault, FrameStats, Health, Watchdog};
 
 #[derive(Debug, thiserror::Error)]
 pub enum GuideError {
-    #[error("cannot read guide config {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The OS error is in the message, not a `source`, which would print it twice in a chain.
+    #[error("cannot read guide config {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{origin}: TOML syntax error: {message}")]
     Syntax { origin: String, message: String },
     #[error("{origin}: field `{field}`: {message}")]
@@ -62,8 +60,8 @@ pub enum GuideError {
         "frame of {width} x {height} is too small for the sharpness statistic (3 x 3 at least)"
     )]
     FrameTooSmall { width: usize, height: usize },
-    #[error("audio track {path}: {source}")]
-    Wav { path: String, source: hound::Error },
+    #[error("audio track {path}: {cause}")]
+    Wav { path: String, cause: hound::Error },
     #[error("speech: {message}")]
     Speech { message: String },
     #[error(

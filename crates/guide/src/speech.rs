@@ -140,9 +140,9 @@ pub fn write_track(
         .collect::<Result<Vec<_>, _>>()
         .map_err(speech_error)?;
     let (track, cut) = lay_out(messages, &voices, rate, duration_s);
-    let wav_error = |source| GuideError::Wav {
+    let wav_error = |cause| GuideError::Wav {
         path: path.display().to_string(),
-        source,
+        cause,
     };
     let spec = hound::WavSpec {
         channels: 1,

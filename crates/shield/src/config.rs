@@ -87,9 +87,9 @@ impl ShieldConfig {
             None => Self::preset(preset),
             Some(path) => {
                 let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|source| ShieldError::Io {
+                let text = std::fs::read_to_string(path).map_err(|cause| ShieldError::Io {
                     path: origin.clone(),
-                    source,
+                    cause,
                 })?;
                 Self::from_parts(preset, Some((&origin, &text)))
             }

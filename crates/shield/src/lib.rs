@@ -39,11 +39,9 @@ pub use wayguard_sim::Action;
 pub enum ShieldError {
     #[error("unknown shield preset `{name}`; known presets: {known}")]
     UnknownPreset { name: String, known: String },
-    #[error("cannot read shield config {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The OS error is in the message, not a `source`, which would print it twice in a chain.
+    #[error("cannot read shield config {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{origin}: TOML syntax error: {message}")]
     Syntax { origin: String, message: String },
     #[error("{origin}: field `{field}`: {message}")]

@@ -17,11 +17,10 @@ use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The OS error is part of the message and not a `source`: a source would print it a
+    // second time in an error chain.
+    #[error("{path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{path}: not a readable PNG: {message}")]
     Png { path: String, message: String },
     #[error("{path}: {message}")]
@@ -29,9 +28,9 @@ pub enum DatasetError {
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
-    move |source| DatasetError::Io {
+    move |cause| DatasetError::Io {
         path: path.display().to_string(),
-        source,
+        cause,
     }
 }
 

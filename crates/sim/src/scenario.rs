@@ -43,11 +43,9 @@ pub fn preset_names() -> Vec<&'static str> {
 pub enum ConfigError {
     #[error("unknown scenario `{name}`; known scenarios: {known}")]
     UnknownScenario { name: String, known: String },
-    #[error("cannot read config file {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The OS error is in the message, not a `source`, which would print it twice in a chain.
+    #[error("cannot read config file {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{origin}: TOML syntax error: {message}")]
     Syntax { origin: String, message: String },
     #[error("{origin}: field `{field}`: {message}")]
@@ -262,9 +260,9 @@ impl Scenario {
         let user = match overrides {
             Some(path) => {
                 let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+                let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
                     path: origin.clone(),
-                    source,
+                    cause,
                 })?;
                 Some((origin, parse_table(&text, &path.display().to_string())?))
             }

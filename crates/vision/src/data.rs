@@ -53,9 +53,9 @@ pub fn targets_at(
 
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
-    #[error("{0}")]
+    #[error(transparent)]
     Dataset(#[from] dataset::DatasetError),
-    #[error("{0}")]
+    #[error(transparent)]
     Vistas(#[from] vistas::VistasError),
     #[error("{path}: no frames found (expected leftImg8bit/<split>/<city>/*_leftImg8bit.png)")]
     Empty { path: String },

@@ -163,7 +163,7 @@ impl SignalSamples {
 
 #[derive(Debug, thiserror::Error)]
 pub enum SignalError {
-    #[error("{0}")]
+    #[error(transparent)]
     Dataset(#[from] dataset::DatasetError),
     #[error("{path}: {message}")]
     Sidecar { path: String, message: String },

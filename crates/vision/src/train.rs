@@ -207,11 +207,11 @@ pub struct ResolutionStage {
 pub enum TrainError {
     #[error("{path}: {message}")]
     Config { path: String, message: String },
-    #[error("{0}")]
+    #[error(transparent)]
     Data(#[from] DataError),
-    #[error("{0}")]
+    #[error(transparent)]
     Model(#[from] ModelFileError),
-    #[error("{0}")]
+    #[error(transparent)]
     Import(#[from] crate::weights::ImportError),
     #[error("{path}: {message}")]
     Io { path: String, message: String },

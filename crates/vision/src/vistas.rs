@@ -184,11 +184,9 @@ pub fn cityscapes_train_id(name: &str) -> Option<u8> {
 
 #[derive(Debug, thiserror::Error)]
 pub enum VistasError {
-    #[error("{path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The OS error is in the message, not a `source`, which would print it twice in a chain.
+    #[error("{path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{path}: {message}")]
     Config { path: String, message: String },
     #[error(
@@ -215,9 +213,9 @@ pub enum VistasError {
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> VistasError + '_ {
-    move |source| VistasError::Io {
+    move |cause| VistasError::Io {
         path: path.display().to_string(),
-        source,
+        cause,
     }
 }
 
