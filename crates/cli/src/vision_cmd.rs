@@ -440,7 +440,8 @@ pub struct InferPerceptionArgs {
     /// Model file (safetensors with its config).
     #[arg(long)]
     model: PathBuf,
-    /// A PNG image or a folder searched recursively for *.png.
+    /// A PNG image or a folder searched recursively for *.png; an image over 8000 px a side
+    /// is refused from its header, before it is decoded.
     #[arg(long)]
     input: PathBuf,
     /// Output folder: overlays, *_pred_labelTrainIds.png, and COCO panoptic (panoptic.json +

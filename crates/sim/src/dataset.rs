@@ -25,6 +25,17 @@ pub enum DatasetError {
     Png { path: String, message: String },
     #[error("{path}: {message}")]
     Format { path: String, message: String },
+    #[error(
+        "{path}: a {width}x{height} px image is over the limit of {max} px a side; it is not decoded"
+    )]
+    TooLarge {
+        path: String,
+        width: u32,
+        height: u32,
+        max: u32,
+    },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
@@ -32,6 +43,26 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
         path: path.display().to_string(),
         cause,
     }
+}
+
+/// The largest image side, in pixels, that wayguard decodes or draws. An image file's header
+/// is read first and a larger image refused before its pixels are allocated: a compressed
+/// file of 1 MB can declare 20000x20000 px and take gigabytes to decode. The largest images
+/// wayguard reads (Mapillary Vistas, up to about 5000 px wide) fit with room to spare; at
+/// the limit an RGBA image takes 256 MB.
+pub const MAX_IMAGE_SIDE: u32 = 8000;
+
+/// Refuses an image whose header declares a side over [`MAX_IMAGE_SIDE`].
+pub fn check_image_size(path: &Path, width: u32, height: u32) -> Result<(), DatasetError> {
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+        return Err(DatasetError::TooLarge {
+            path: path.display().to_string(),
+            width,
+            height,
+            max: MAX_IMAGE_SIDE,
+        });
+    }
+    Ok(())
 }
 
 /// Where one frame's files live.
@@ -172,6 +203,8 @@ pub fn read_png(path: &Path) -> Result<Image, DatasetError> {
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::EXPAND);
     let mut reader = dec.read_info().map_err(png_err)?;
+    let header = reader.info();
+    check_image_size(path, header.width, header.height)?;
     let mut buf = vec![
         0;
         reader

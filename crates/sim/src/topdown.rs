@@ -108,8 +108,9 @@ pub enum SnapshotError {
     Write { path: String, message: String },
 }
 
-/// Largest image side; beyond it the PNG is too big to look at and slow to encode.
-const MAX_SIDE: u32 = 8000;
+/// Largest image side; beyond it the PNG is too big to look at and slow to encode. The same
+/// limit as for the images wayguard reads.
+const MAX_SIDE: u32 = crate::dataset::MAX_IMAGE_SIDE;
 
 /// Draws the world, with `route` if given, as `opts` asks: the map where [`map_area`] says,
 /// the title strip above it and the legend panel to its right.

@@ -22,6 +22,7 @@ use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use wayguard_sim::dataset::check_image_size;
 use zune_jpeg::JpegDecoder;
 use zune_jpeg::zune_core::bytestream::ZCursor;
 use zune_jpeg::zune_core::colorspace::ColorSpace;
@@ -208,6 +209,8 @@ pub enum VistasError {
     Png { path: String, message: String },
     #[error("{path}: not a readable JPEG: {message}")]
     Jpeg { path: String, message: String },
+    #[error(transparent)]
+    TooLarge(wayguard_sim::dataset::DatasetError),
     #[error("{path}: {message}")]
     Format { path: String, message: String },
 }
@@ -409,16 +412,25 @@ pub fn list_frames(
 /// Decodes a JPEG to interleaved 8-bit RGB.
 pub fn read_jpeg(path: &Path) -> Result<(usize, usize, Vec<u8>), VistasError> {
     let bytes = std::fs::read(path).map_err(io_err(path))?;
-    let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+    // The decoder's own size limits are lifted so that `check_image_size` judges every image
+    // by wayguard's one limit, with its message.
+    let options = DecoderOptions::default()
+        .jpeg_set_out_colorspace(ColorSpace::RGB)
+        .set_max_width(usize::from(u16::MAX))
+        .set_max_height(usize::from(u16::MAX));
     let mut dec = JpegDecoder::new_with_options(ZCursor::new(&bytes), options);
     let jpeg_err = |message: String| VistasError::Jpeg {
         path: path.display().to_string(),
         message,
     };
-    let rgb = dec.decode().map_err(|e| jpeg_err(e.to_string()))?;
+    // The header first: a small file can declare an image too large to decode.
+    dec.decode_headers().map_err(|e| jpeg_err(e.to_string()))?;
     let info = dec
         .info()
         .ok_or_else(|| jpeg_err("no image header".into()))?;
+    check_image_size(path, u32::from(info.width), u32::from(info.height))
+        .map_err(VistasError::TooLarge)?;
+    let rgb = dec.decode().map_err(|e| jpeg_err(e.to_string()))?;
     let (w, h) = (info.width as usize, info.height as usize);
     if rgb.len() != w * h * 3 {
         return Err(jpeg_err(format!(
@@ -448,6 +460,8 @@ fn read_png_raw(path: &Path) -> Result<RawPng, VistasError> {
     let mut dec = png::Decoder::new(std::io::BufReader::new(file));
     dec.set_transformations(png::Transformations::IDENTITY);
     let mut reader = dec.read_info().map_err(|e| png_err(e.to_string()))?;
+    let header = reader.info();
+    check_image_size(path, header.width, header.height).map_err(VistasError::TooLarge)?;
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| png_err("image too large".into()))?;
@@ -865,6 +879,25 @@ mod tests {
         std::fs::remove_file(root.join(CONFIG_FILE)).unwrap();
         let e = err(Classes::load(&root).unwrap_err());
         assert!(e.contains(&config), "{e}");
+        let _ = std::fs::remove_dir_all(root);
+    }
+
+    #[test]
+    fn a_jpeg_over_the_size_limit_is_refused_from_its_header() {
+        let root = temp("jpeg-limit");
+        std::fs::create_dir_all(&root).unwrap();
+        let wide = root.join("wide.jpg");
+        let side = wayguard_sim::dataset::MAX_IMAGE_SIDE as usize + 1;
+        std::fs::write(&wide, jpeg(side, 1)).unwrap();
+        let e = read_jpeg(&wide).unwrap_err().to_string();
+        assert!(
+            e.contains("wide.jpg") && e.contains(&format!("{side}x1 px")),
+            "{e}"
+        );
+        assert!(e.contains("over the limit"), "{e}");
+        let fine = root.join("fine.jpg");
+        std::fs::write(&fine, jpeg(16, 8)).unwrap();
+        assert_eq!(read_jpeg(&fine).unwrap().0, 16);
         let _ = std::fs::remove_dir_all(root);
     }
 
