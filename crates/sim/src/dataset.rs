@@ -139,20 +139,28 @@ fn write_png(
         std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     }
     // Write to a temporary name and rename, so an interrupted run never leaves a torn file.
+    // Errors name `path`, the file the caller asked for, and a failed write removes the
+    // temporary.
     let tmp = path.with_extension("png.partial");
-    let file = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-    enc.set_color(color);
-    enc.set_depth(depth);
-    enc.set_compression(png::Compression::Fast);
-    let png_err = |e: png::EncodingError| DatasetError::Png {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
-    let mut w = enc.write_header().map_err(png_err)?;
-    w.write_image_data(data).map_err(png_err)?;
-    w.finish().map_err(png_err)?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    let written = (|| {
+        let file = std::fs::File::create(&tmp).map_err(io_err(path))?;
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
+        enc.set_color(color);
+        enc.set_depth(depth);
+        enc.set_compression(png::Compression::Fast);
+        let png_err = |e: png::EncodingError| DatasetError::Png {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let mut w = enc.write_header().map_err(png_err)?;
+        w.write_image_data(data).map_err(png_err)?;
+        w.finish().map_err(png_err)?;
+        std::fs::rename(&tmp, path).map_err(io_err(path))
+    })();
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 pub fn write_rgb(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), DatasetError> {
@@ -395,9 +403,7 @@ pub fn write_frame(
         path: path.display().to_string(),
         message: e.to_string(),
     })?;
-    let tmp = path.with_extension("json.partial");
-    std::fs::write(&tmp, text).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, &path).map_err(io_err(&path))
+    Ok(crate::output::write_atomic(&path, text.as_bytes())?)
 }
 
 /// What `check` found.

@@ -217,6 +217,10 @@ pub enum TrainError {
     Io { path: String, message: String },
     #[error("step {step}: loss is not finite ({what}); lower optim.lr or check the data")]
     Diverged { step: u64, what: String },
+    #[error(transparent)]
+    Output(#[from] wayguard_sim::output::OutputError),
+    #[error("{path}: {message}")]
+    RunDir { path: String, message: String },
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
@@ -475,14 +479,10 @@ fn keep_rows_up_to(
 }
 
 /// Writes through a `.partial` file and a rename, so a reader (or a resume after a crash)
-/// finds the old file or the new one, never half of one.
+/// finds the old file or the new one, never half of one
+/// ([`wayguard_sim::output::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    }
-    let tmp = path.with_extension("partial");
-    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    Ok(wayguard_sim::output::write_atomic(path, bytes)?)
 }
 
 /// A batch as tensors on `device`: the image and the loss targets.
