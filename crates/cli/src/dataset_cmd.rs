@@ -80,7 +80,8 @@ pub struct GenArgs {
     val_every: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Output folder (created).
+    /// Output folder (created). A folder that holds anything but a dataset of this very
+    /// recipe (its wayguard-dataset.json) is refused; the same recipe is written again.
     #[arg(long)]
     out: PathBuf,
 }

@@ -13,6 +13,7 @@
 use crate::labels::{self, LABELS};
 use crate::render::Frame;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -376,9 +377,118 @@ pub struct Sidecar {
     pub traffic_lights: Vec<crate::render::VisibleLight>,
     /// The episode's time of day, weather and camera response.
     pub conditions: crate::render::shade::Conditions,
+    /// The [`Recipe::id`] of the `generate` run that wrote the frame; absent in frames written
+    /// before recipes were recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recipe: Option<String>,
 }
 
 pub const SIDECAR_FORMAT: &str = "wayguard-frame-1";
+
+/// The file at a generated dataset's root that holds its [`Recipe`].
+pub const RECIPE_FILE: &str = "wayguard-dataset.json";
+pub const RECIPE_FORMAT: &str = "wayguard-dataset-1";
+
+/// Everything a generated dataset is a function of, written to [`RECIPE_FILE`] before the
+/// first frame. [`generate`] writes into a folder only the frames of the recipe it already
+/// holds (a folder of mixed seeds or sizes passes every per-frame check and silently skews
+/// what is trained on it), each frame's sidecar names its recipe's id, and [`check`] reports
+/// a folder whose frames come from more than one recipe.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Recipe {
+    pub format: String,
+    pub scenario: String,
+    /// The scenario's configurations as loaded: its preset with any user file merged over it.
+    pub variants: Vec<crate::SimConfig>,
+    pub frames: usize,
+    pub width: usize,
+    pub height: usize,
+    pub every: usize,
+    pub per_sequence: usize,
+    pub val_every: usize,
+    pub seed: u64,
+}
+
+impl Recipe {
+    /// The recipe as [`RECIPE_FILE`] holds it.
+    pub fn text(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a recipe serialises") + "\n"
+    }
+
+    /// The recipe's id: 16 hex digits of the FNV-1a hash of its [`Recipe::text`].
+    pub fn id(&self) -> String {
+        recipe_id(self.text().as_bytes())
+    }
+}
+
+/// The id of a recipe file's bytes. Ids are taken from the text, not from re-serialised
+/// values: a float read back from JSON need not print the same.
+fn recipe_id(text: &[u8]) -> String {
+    let hash = text.iter().fold(0xcbf2_9ce4_8422_2325_u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    format!("{hash:016x}")
+}
+
+/// Makes `root` the home of `recipe`'s frames before one is rendered: a missing or empty
+/// folder gets the recipe file; a folder that holds the same recipe (an interrupted or
+/// repeated run) is written again, frame for frame the same; anything else is refused.
+fn claim(root: &Path, recipe: &Recipe) -> Result<(), DatasetError> {
+    crate::output::dir(root)?;
+    let path = root.join(RECIPE_FILE);
+    let wanted = recipe.text();
+    let refuse = |message: String| DatasetError::Format {
+        path: root.display().to_string(),
+        message,
+    };
+    match std::fs::read_to_string(&path) {
+        Ok(held) if held == wanted => Ok(()),
+        Ok(held) => Err(refuse(format!(
+            "holds a dataset of another recipe ({}; see its {RECIPE_FILE}); write to an empty \
+             or new folder, or remove this one first",
+            recipe_differences(&held, &wanted)
+        ))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if std::fs::read_dir(root)
+                .map_err(io_err(root))?
+                .next()
+                .is_some()
+            {
+                return Err(refuse(format!(
+                    "is not empty and holds no {RECIPE_FILE}, so its files may be of another \
+                     recipe; write to an empty or new folder"
+                )));
+            }
+            Ok(crate::output::write_atomic(&path, wanted.as_bytes())?)
+        }
+        Err(e) => Err(io_err(&path)(e)),
+    }
+}
+
+/// How a held recipe differs from the one asked for, field by field, in words.
+fn recipe_differences(held: &str, wanted: &str) -> String {
+    let (Ok(serde_json::Value::Object(held)), Ok(serde_json::Value::Object(wanted))) = (
+        serde_json::from_str::<serde_json::Value>(held),
+        serde_json::from_str::<serde_json::Value>(wanted),
+    ) else {
+        return "its recipe file is not a recipe".into();
+    };
+    let differences: Vec<String> = wanted
+        .iter()
+        .filter(|(key, value)| held.get(*key) != Some(value))
+        .map(|(key, value)| match (key.as_str(), held.get(key)) {
+            ("variants", _) => "the scenario's configuration".to_owned(),
+            (_, Some(old)) => format!("{key} {old} there, {value} asked"),
+            (_, None) => format!("no {key} there"),
+        })
+        .collect();
+    if differences.is_empty() {
+        // Equal values in different text: a recipe file of another wayguard version.
+        "a recipe file of another wayguard version".into()
+    } else {
+        differences.join(", ")
+    }
+}
 
 /// Writes all files of one rendered frame.
 pub fn write_frame(
@@ -417,7 +527,8 @@ pub struct CheckReport {
 
 /// Validates a Cityscapes-layout folder: every image has its label and instance files, sizes
 /// agree, ids are valid, instance ids agree with label ids, train ids (when present) follow
-/// from label ids. Problems are collected, not fatal.
+/// from label ids, and the frames are of one size and (by their sidecars) of one [`Recipe`].
+/// Problems are collected, not fatal.
 pub fn check(root: &Path) -> Result<CheckReport, DatasetError> {
     let frames = list_frames(root)?;
     let mut report = CheckReport {
@@ -431,7 +542,14 @@ pub fn check(root: &Path) -> Result<CheckReport, DatasetError> {
             root.display()
         ));
     }
+    // Frames of several sizes or recipes pass every per-frame check: they are counted here.
+    let mut sizes: BTreeMap<(usize, usize), usize> = BTreeMap::new();
+    let mut recipes: BTreeMap<Option<String>, usize> = BTreeMap::new();
     for name in &frames {
+        let sidecar = name.sidecar(root);
+        if sidecar.is_file() {
+            *recipes.entry(frame_recipe(&sidecar)).or_default() += 1;
+        }
         for kind in ["labelIds", "instanceIds"] {
             let p = name.gt(root, kind);
             if !p.is_file() {
@@ -450,6 +568,7 @@ pub fn check(root: &Path) -> Result<CheckReport, DatasetError> {
                 continue;
             }
         };
+        *sizes.entry((sample.width, sample.height)).or_default() += 1;
         let lab_path = name.gt(root, "labelIds").display().to_string();
         let mut bad_label = None;
         let mut mismatch = None;
@@ -507,6 +626,20 @@ pub fn check(root: &Path) -> Result<CheckReport, DatasetError> {
             }
         }
     }
+    if sizes.len() > 1 {
+        let counts: Vec<String> = sizes
+            .iter()
+            .map(|((w, h), n)| format!("{w}x{h} px ({n} frames)"))
+            .collect();
+        report.problems.push(format!(
+            "{}: mixed sizes: {}",
+            root.display(),
+            counts.join(", ")
+        ));
+    }
+    if let Some(problem) = mixed_recipes(root, &recipes) {
+        report.problems.push(problem);
+    }
     report.pixels_per_label.truncate(
         LABELS.len().max(
             report
@@ -517,6 +650,43 @@ pub fn check(root: &Path) -> Result<CheckReport, DatasetError> {
         ),
     );
     Ok(report)
+}
+
+/// The recipe id a frame's sidecar names, if it names one.
+fn frame_recipe(sidecar: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(sidecar).ok()?;
+    let value: serde_json::Value = serde_json::from_str(&text).ok()?;
+    value.get("recipe")?.as_str().map(str::to_owned)
+}
+
+/// The problem of a folder whose frames (counted by the recipe id their sidecars name) are
+/// not all of one recipe: of the folder's [`RECIPE_FILE`] where it has one, else of any one.
+fn mixed_recipes(root: &Path, recipes: &BTreeMap<Option<String>, usize>) -> Option<String> {
+    let describe = |(id, n): (&Option<String>, &usize)| match id {
+        Some(id) => format!("{n} of recipe {id}"),
+        None => format!("{n} without a recipe"),
+    };
+    match std::fs::read(root.join(RECIPE_FILE)) {
+        Ok(text) => {
+            let own = recipe_id(&text);
+            let others: Vec<String> = recipes
+                .iter()
+                .filter(|(id, _)| id.as_deref() != Some(own.as_str()))
+                .map(describe)
+                .collect();
+            (!others.is_empty()).then(|| {
+                format!(
+                    "{}: mixed recipes: frames not of the recipe in its {RECIPE_FILE} ({own}): {}",
+                    root.display(),
+                    others.join(", ")
+                )
+            })
+        }
+        Err(_) => (recipes.len() > 1).then(|| {
+            let all: Vec<String> = recipes.iter().map(describe).collect();
+            format!("{}: mixed recipes: {}", root.display(), all.join(", "))
+        }),
+    }
 }
 
 /// What `generate` writes.
@@ -535,6 +705,23 @@ pub struct GenSpec {
     pub seed: u64,
 }
 
+impl GenSpec {
+    pub fn recipe(&self) -> Recipe {
+        Recipe {
+            format: RECIPE_FORMAT.into(),
+            scenario: self.scenario.name.clone(),
+            variants: self.scenario.variants.clone(),
+            frames: self.frames,
+            width: self.width,
+            height: self.height,
+            every: self.every,
+            per_sequence: self.per_sequence,
+            val_every: self.val_every,
+            seed: self.seed,
+        }
+    }
+}
+
 /// Counts of what `generate` wrote.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct GenReport {
@@ -546,7 +733,8 @@ pub struct GenReport {
 
 /// Runs episodes of the heuristic planner and writes a frame every `every` decisions.
 /// Sequence `s` uses the episode seed `derive_seed(seed, 0, s)`, so the output is a function
-/// of the spec alone. `on_frame` is called after each frame is written.
+/// of the spec alone. A folder that already holds anything but this spec's [`Recipe`] is
+/// refused before the first frame. `on_frame` is called after each frame is written.
 pub fn generate(
     spec: &GenSpec,
     root: &Path,
@@ -555,6 +743,9 @@ pub fn generate(
     use crate::policy::{EgoPolicy, HeuristicPolicy};
     use crate::render::shade::Appearance;
     let mut env = crate::Env::new(spec.scenario.clone())?;
+    let recipe = spec.recipe();
+    claim(root, &recipe)?;
+    let recipe_id = recipe.id();
     let mut renderers = crate::render::RendererCache::default();
     let mut report = GenReport::default();
     let mut seq = 0u32;
@@ -614,6 +805,7 @@ pub fn generate(
                 visible: frame.visible.clone(),
                 traffic_lights: frame.lights.clone(),
                 conditions: appearance.conditions,
+                recipe: Some(recipe_id.clone()),
             };
             write_frame(root, &name, &frame, &sidecar)?;
             on_frame();
@@ -803,6 +995,120 @@ mod tests {
             }
         }
         let _ = (std::fs::remove_dir_all(&a), std::fs::remove_dir_all(&b));
+    }
+
+    #[test]
+    fn a_folder_of_another_recipe_is_refused_and_the_same_recipe_is_written_again() {
+        let root = temp("recipe");
+        generate(&spec(2), &root, || {}).unwrap();
+        let before = list_frames(&root).unwrap();
+        let other = GenSpec {
+            seed: 5,
+            width: 64,
+            height: 32,
+            ..spec(2)
+        };
+        let e = generate(&other, &root, || {}).unwrap_err().to_string();
+        assert!(e.contains("another recipe"), "{e}");
+        assert!(e.contains("seed 4 there, 5 asked"), "{e}");
+        assert!(e.contains("width 96 there, 64 asked"), "{e}");
+        assert_eq!(list_frames(&root).unwrap(), before);
+        // The same recipe again (an interrupted run repeated) writes the same frames.
+        generate(&spec(2), &root, || {}).unwrap();
+        assert_eq!(list_frames(&root).unwrap(), before);
+        assert!(check(&root).unwrap().problems.is_empty());
+        // A folder with files but no recipe may hold anything: refused too.
+        let foreign = temp("recipe-foreign");
+        std::fs::create_dir_all(&foreign).unwrap();
+        std::fs::write(foreign.join("notes.txt"), "mine").unwrap();
+        let e = generate(&spec(2), &foreign, || {}).unwrap_err().to_string();
+        assert!(e.contains("not empty") && e.contains(RECIPE_FILE), "{e}");
+        let _ = (
+            std::fs::remove_dir_all(&root),
+            std::fs::remove_dir_all(&foreign),
+        );
+    }
+
+    /// Copies every file under `from` into `to`, over what is there: a mix as an older
+    /// wayguard wrote it, which had no recipe check.
+    fn copy_over(from: &Path, to: &Path) {
+        for entry in std::fs::read_dir(from).unwrap() {
+            let entry = entry.unwrap();
+            let target = to.join(entry.file_name());
+            if entry.path().is_dir() {
+                std::fs::create_dir_all(&target).unwrap();
+                copy_over(&entry.path(), &target);
+            } else if entry.file_name() != RECIPE_FILE {
+                std::fs::copy(entry.path(), &target).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn check_reports_a_folder_of_mixed_sizes_and_recipes() {
+        let (root, other) = (temp("mixed"), temp("mixed-other"));
+        generate(&spec(2), &root, || {}).unwrap();
+        let second = GenSpec {
+            seed: 5,
+            width: 64,
+            height: 32,
+            every: 5,
+            ..spec(3)
+        };
+        generate(&second, &other, || {}).unwrap();
+        copy_over(&other, &root);
+        let all = check(&root).unwrap().problems.join("\n");
+        assert!(
+            all.contains("mixed sizes") && all.contains("64x32 px"),
+            "{all}"
+        );
+        assert!(all.contains("96x48 px"), "{all}");
+        assert!(
+            all.contains("mixed recipes") && all.contains(&second.recipe().id()),
+            "{all}"
+        );
+        // Without the folder's recipe file the mix is still seen.
+        std::fs::remove_file(root.join(RECIPE_FILE)).unwrap();
+        let all = check(&root).unwrap().problems.join("\n");
+        assert!(
+            all.contains("mixed recipes") && all.contains(&spec(2).recipe().id()),
+            "{all}"
+        );
+        let _ = (
+            std::fs::remove_dir_all(&root),
+            std::fs::remove_dir_all(&other),
+        );
+    }
+
+    #[test]
+    fn an_image_over_the_size_limit_is_refused_from_its_header() {
+        let root = temp("huge");
+        std::fs::create_dir_all(&root).unwrap();
+        // A valid header for 20000x20000 px and a token of pixel data: decoding it would need
+        // 1.2 GB.
+        let path = root.join("huge.png");
+        let file = std::fs::File::create(&path).unwrap();
+        let mut enc = png::Encoder::new(file, 20_000, 20_000);
+        enc.set_color(png::ColorType::Rgb);
+        let mut w = enc.write_header().unwrap();
+        w.write_chunk(png::chunk::IDAT, &[0; 16]).unwrap();
+        drop(w);
+        let e = read_png(&path).unwrap_err().to_string();
+        assert!(e.contains("huge.png") && e.contains("20000x20000"), "{e}");
+        assert!(e.contains(&format!("limit of {MAX_IMAGE_SIDE} px")), "{e}");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn a_failed_png_write_names_the_file_asked_for_and_leaves_no_temporary() {
+        let root = temp("write");
+        let taken = root.join("sheet.png");
+        std::fs::create_dir_all(taken.join("inside")).unwrap();
+        let e = write_rgb(&taken, 1, 1, &[0, 0, 0]).unwrap_err().to_string();
+        assert!(e.starts_with(&format!("{}:", taken.display())), "{e}");
+        assert!(!e.contains(".partial"), "{e}");
+        assert!(!root.join("sheet.png.partial").exists());
+        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]
