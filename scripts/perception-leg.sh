@@ -45,10 +45,18 @@ train)
             --per-sequence 5 --val-every 1 --seed 1 --out "$DATA/sim-val"
         touch "$DATA/sim-val/.complete"
     fi
-    resume=()
-    [[ ! -f $RUN/checkpoint/state.json ]] || resume=(--resume)
+    # A leg with a checkpoint resumes from it; one stopped before its first checkpoint has
+    # nothing to resume and starts again (--force discards its run.json and curves; the
+    # trainer refuses a run directory that holds a run otherwise). A fresh leg's folder holds
+    # only recipe.sh, which is no run.
+    start=()
+    if [[ -f $RUN/checkpoint/state.json ]]; then
+        start=(--resume)
+    elif [[ -f $RUN/run.json ]]; then
+        start=(--force)
+    fi
     exec nice -n 19 "$WAYGUARD" train perception --config configs/perception-leg.toml \
-        --run-dir "$RUN" "${resume[@]}"
+        --run-dir "$RUN" "${start[@]}"
     ;;
 ship)
     "$WAYGUARD" eval perception --model "$RUN/best.safetensors" --data "$DATA/sim-val" \

@@ -4,7 +4,8 @@
 # twins from their unshielded twin (100k more with the shield in the loop). For the 50-number
 # vector state and for the vector-map observation (the same and the navigation map's
 # clearance rays), whose PPO-Lagrangian + shield is the shipped policy.
-# A finished run is skipped; one cut short is resumed from its last checkpoint.
+# A finished run is skipped; one cut short is resumed from its last checkpoint, or started
+# again (--force) when it stopped before its first one.
 #
 # About 8 min per 1M unshielded decisions and 16 min per 100k shielded ones on 2 cores.
 set -euo pipefail
@@ -17,9 +18,13 @@ train() {
     local run=$1
     shift
     [ -f "$RUNS/$run/policy.safetensors" ] && [ -f "$RUNS/$run/trained" ] && return 0
-    local resume=()
-    [ -f "$RUNS/$run/checkpoint/state.json" ] && resume=(--resume)
-    "$WAYGUARD" train policy --config "$CONFIG" --run-dir "$RUNS/$run" "${resume[@]}" "$@"
+    local start=()
+    if [ -f "$RUNS/$run/checkpoint/state.json" ]; then
+        start=(--resume)
+    elif [ -f "$RUNS/$run/run.json" ]; then
+        start=(--force)
+    fi
+    "$WAYGUARD" train policy --config "$CONFIG" --run-dir "$RUNS/$run" "${start[@]}" "$@"
     touch "$RUNS/$run/trained"
 }
 for obs in vector vector-map; do

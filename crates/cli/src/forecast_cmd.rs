@@ -11,7 +11,7 @@ use wayguard_forecast::centroid_gru::CentroidGru;
 use wayguard_forecast::data::{SeqSet, Source};
 use wayguard_forecast::oracle::OracleMotion;
 use wayguard_forecast::train::{
-    RunDir, TrainConfig, TrainJob, checkpoint_step, expand_home, train,
+    RunDir, RunStart, TrainConfig, TrainJob, checkpoint_step, expand_home, train,
 };
 use wayguard_forecast::{ConvGruForecaster, Device, Forecaster, MaskFrame};
 
@@ -45,8 +45,13 @@ pub struct TrainForecastArgs {
     #[arg(long, default_value = "~/.cache/wayguard/runs/forecast")]
     run_dir: PathBuf,
     /// Continue from the run directory's last checkpoint.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "force")]
     resume: bool,
+    /// Discard the run already in --run-dir (or, with --centroid-gru, the baseline in
+    /// RUN_DIR/centroid_gru/) and start again; without --resume or --force a run directory
+    /// that holds a run is refused.
+    #[arg(long)]
+    force: bool,
     /// Stop after this many steps of this invocation (with a checkpoint); resume later.
     #[arg(long)]
     max_steps: Option<u64>,
@@ -60,6 +65,21 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
     let (config, text) = load_config(a.config.as_deref())?;
     let run = RunDir {
         root: expand_home(&a.run_dir),
+    };
+    // Before the sequences are built: a run directory that holds a run and no --resume or
+    // --force is refused at once. The centroid-GRU baseline trains in one go into a folder
+    // of its own, with the same rule.
+    let start = if a.centroid_gru {
+        anyhow::ensure!(
+            !a.resume,
+            "--resume: the centroid-GRU baseline trains in one go and cannot resume"
+        );
+        RunDir {
+            root: run.root.join("centroid_gru"),
+        }
+        .prepare(false, a.force)?
+    } else {
+        run.prepare(a.resume, a.force)?
     };
     let building = bar(
         0,
@@ -113,7 +133,7 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
         "train forecast {pos}/{len} [{bar:30}] ETA {eta} {msg}",
         false,
     );
-    if a.resume
+    if start == RunStart::Resume
         && let Some(s) = checkpoint_step(&run)
     {
         b.set_position(s);
@@ -123,7 +143,7 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
         config: &config,
         config_text: &text,
         run: &run,
-        resume: a.resume,
+        start,
         git_commit: &commit,
         max_steps: a.max_steps,
     };

@@ -14,7 +14,7 @@ use wayguard_rl::policy::PolicyMeta;
 use wayguard_rl::ppo::{Agent, learn};
 use wayguard_rl::sim_env::{ACTIONS, SimVecEnv};
 use wayguard_sim::{Scenario, derive_seed};
-use wayguard_vision::train::{CheckpointState, RunDir, expand_home, save_resume_state};
+use wayguard_vision::train::{CheckpointState, RunDir, RunStart, expand_home, save_resume_state};
 
 const DEFAULT_CONFIG: &str = include_str!("../../../configs/policy.toml");
 
@@ -52,8 +52,12 @@ pub struct TrainPolicyArgs {
     #[arg(long, default_value = "~/.cache/wayguard/runs/policy")]
     run_dir: PathBuf,
     /// Continue the run in --run-dir from its last checkpoint.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "force")]
     resume: bool,
+    /// Discard the run already in --run-dir (its checkpoint, policy, curves) and start again;
+    /// without --resume or --force a run directory that holds a run is refused.
+    #[arg(long)]
+    force: bool,
     /// Stop after this many updates in this invocation (the run resumes later).
     #[arg(long)]
     max_updates: Option<u64>,
@@ -152,8 +156,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
     let run = RunDir {
         root: expand_home(&a.run_dir),
     };
-    std::fs::create_dir_all(&run.root)
-        .with_context(|| format!("{}: cannot create", run.root.display()))?;
+    let start = run.prepare(a.resume, a.force)?;
     let device = wayguard_vision::Device::flex();
     let mut agent = Agent::new(
         config.ppo.clone(),
@@ -171,7 +174,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
     let mut env_steps = 0u64;
     let state_path = run.checkpoint_state();
     let agent_path = run.root.join("checkpoint").join("agent.json");
-    if a.resume && state_path.exists() {
+    if start == RunStart::Resume {
         let read = |p: &std::path::Path| {
             std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))
         };

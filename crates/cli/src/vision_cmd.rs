@@ -87,8 +87,12 @@ pub struct TrainPerceptionArgs {
     #[arg(long, default_value = "~/.cache/wayguard/runs/perception")]
     run_dir: PathBuf,
     /// Continue from the run directory's last checkpoint.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "force")]
     resume: bool,
+    /// Discard the run already in --run-dir (its checkpoint, best model, curves) and start
+    /// again; without --resume or --force a run directory that holds a run is refused.
+    #[arg(long)]
+    force: bool,
     /// Backend that trains: flex (pure Rust), libtorch or libtorch-cuda (built with
     /// `--features tch`), cuda (built with `--features cuda`).
     #[arg(long, default_value = "flex")]
@@ -221,6 +225,9 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
     let run = RunDir {
         root: expand_home(&a.run_dir),
     };
+    // Before the validation frames are read: a run directory that is a file, or one that
+    // holds a run and no --resume or --force, is refused at once.
+    let start = run.prepare(a.resume, a.force)?;
     let device = a.backend.device()?;
     let last_stage = config.resolution.last().expect("validated");
     let mut validator = SemanticValidator::new(
@@ -242,7 +249,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
         config: &config,
         config_text: &text,
         run: &run,
-        resume: a.resume,
+        start,
         git_commit: &commit,
     };
     let net = train(&job, &device, &mut validator, &mut |r| {

@@ -29,7 +29,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 pub use wayguard_vision::train::{
-    CheckpointState, Decay, OptimConfig, RunDir, expand_home, load_resume_weights,
+    CheckpointState, Decay, OptimConfig, RunDir, RunStart, expand_home, load_resume_weights,
     save_resume_state, seeded_init,
 };
 
@@ -290,7 +290,8 @@ pub struct TrainJob<'a> {
     /// The config file's text, copied into the run directory as it was.
     pub config_text: &'a str,
     pub run: &'a RunDir,
-    pub resume: bool,
+    /// Start or resume, as [`RunDir::prepare`] decided.
+    pub start: RunStart,
     /// Recorded in `run.json`.
     pub git_commit: &'a str,
     /// Stop (with a checkpoint) after this many steps of this invocation, for runs sliced
@@ -312,12 +313,11 @@ pub fn train(
         config,
         config_text,
         run,
-        resume,
+        start,
         git_commit,
         max_steps,
     } = *job;
     let m = &config.model;
-    std::fs::create_dir_all(&run.root).map_err(io_err(&run.root))?;
     let train_device = device.clone().autodiff();
     let mut net = seeded_init(&train_device, config.seed, || m.init(&train_device));
     let mut optim = config.optim.adamw().init();
@@ -328,7 +328,7 @@ pub fn train(
         best_metric: None,
     };
     let state_path = run.checkpoint_state();
-    if resume && state_path.exists() {
+    if start == RunStart::Resume {
         let text = std::fs::read_to_string(&state_path).map_err(io_err(&state_path))?;
         state = serde_json::from_str(&text).map_err(|e| ForecastError::Config {
             path: state_path.display().to_string(),
@@ -619,14 +619,14 @@ mod tests {
     fn test_job<'a>(
         config: &'a TrainConfig,
         run: &'a RunDir,
-        resume: bool,
+        start: RunStart,
         max_steps: Option<u64>,
     ) -> TrainJob<'a> {
         TrainJob {
             config,
             config_text: "test",
             run,
-            resume,
+            start,
             git_commit: "test",
             max_steps,
         }
@@ -679,7 +679,7 @@ teacher_forcing_start = 0.0
         let run = RunDir {
             root: root.join("run"),
         };
-        let job = test_job(&cfg, &run, false, None);
+        let job = test_job(&cfg, &run, RunStart::Fresh, None);
         let mut losses = Vec::new();
         let net = train(
             &job,
@@ -721,7 +721,7 @@ teacher_forcing_start = 0.0
         let weights = |run: &RunDir, slices: &[Option<u64>]| {
             for (i, &max_steps) in slices.iter().enumerate() {
                 let (src, _) = cfg.sources(&mut || {}).unwrap();
-                let job = test_job(&cfg, run, i > 0, max_steps);
+                let job = test_job(&cfg, run, run.prepare(i > 0, false).unwrap(), max_steps);
                 train(&job, src, &Device::flex(), &mut NoValidation, &mut |_| {}).unwrap();
             }
             let (net, _) =
@@ -764,7 +764,7 @@ teacher_forcing_start = 0.0
         let run = RunDir {
             root: root.join("run"),
         };
-        let job = test_job(&cfg, &run, false, None);
+        let job = test_job(&cfg, &run, RunStart::Fresh, None);
         let e = train(&job, src, &Device::flex(), &mut NoValidation, &mut |_| {})
             .expect_err("moving squares have no instance values")
             .to_string();

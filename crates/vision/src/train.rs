@@ -368,7 +368,88 @@ pub struct RunDir {
     pub root: PathBuf,
 }
 
+/// The files and folders a trainer writes into a run directory (the perception, forecast and
+/// policy trainers share the layout; the forecaster's centroid-GRU baseline writes
+/// `curves.csv` and its model into a folder of its own). Any of them means the directory
+/// holds a run; `--force` removes exactly these and leaves everything else (a leg's
+/// `recipe.sh`, notes) where it is.
+const RUN_FILES: [&str; 9] = [
+    "config.toml",
+    "run.json",
+    "curves.csv",
+    "validation.jsonl",
+    "checkpoint",
+    "best.safetensors",
+    "policy.safetensors",
+    "command.txt",
+    "centroid_gru.safetensors",
+];
+
+/// How a trainer begins in its run directory, as [`RunDir::prepare`] decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunStart {
+    /// No run there (or `--force` removed it): start one.
+    Fresh,
+    /// Continue from the run's checkpoint.
+    Resume,
+}
+
 impl RunDir {
+    /// Decides, before any work, whether a trainer starts or resumes here, and refuses the
+    /// two ways of losing work: starting over a previous run (its best model and checkpoint
+    /// would be overwritten) and `resume` where there is no checkpoint (the run would
+    /// silently start from scratch). `force` discards a previous run's files (only those of
+    /// [`RUN_FILES`]) and starts afresh. The directory is made if missing.
+    pub fn prepare(&self, resume: bool, force: bool) -> Result<RunStart, TrainError> {
+        wayguard_sim::output::dir(&self.root)?;
+        let refuse = |message: String| TrainError::RunDir {
+            path: self.root.display().to_string(),
+            message,
+        };
+        let found: Vec<&str> = RUN_FILES
+            .into_iter()
+            .filter(|f| self.root.join(f).exists())
+            .collect();
+        match (resume, force) {
+            (true, true) => Err(refuse(
+                "--resume continues the run and --force discards it: give one".into(),
+            )),
+            (true, false) if self.checkpoint_state().is_file() => Ok(RunStart::Resume),
+            (true, false) if found.is_empty() => Err(refuse(
+                "--resume: no run here to resume (no checkpoint/state.json); leave out \
+                 --resume to start one"
+                    .into(),
+            )),
+            (true, false) => Err(refuse(format!(
+                "--resume: the run here ({}) stopped before its first checkpoint \
+                 (checkpoint/state.json), so there is nothing to resume; start it again with \
+                 --force",
+                found.join(", ")
+            ))),
+            (false, _) if found.is_empty() => Ok(RunStart::Fresh),
+            (false, false) => Err(refuse(format!(
+                "holds a previous run ({}); give --resume to continue it, another --run-dir \
+                 to start a new one, or --force to discard it and start again",
+                found.join(", ")
+            ))),
+            (false, true) => {
+                for f in found {
+                    let path = self.root.join(f);
+                    let removed = if path.is_dir() {
+                        std::fs::remove_dir_all(&path)
+                    } else {
+                        std::fs::remove_file(&path)
+                    };
+                    removed.map_err(|e| TrainError::RunDir {
+                        path: path.display().to_string(),
+                        message: format!("--force cannot remove it: {e}"),
+                    })?;
+                }
+                Ok(RunStart::Fresh)
+            }
+        }
+    }
+
     pub fn checkpoint_model(&self) -> PathBuf {
         self.root.join("checkpoint").join("model.safetensors")
     }
@@ -522,8 +603,8 @@ pub struct TrainJob<'a> {
     /// The config file's text, copied into the run directory as it was.
     pub config_text: &'a str,
     pub run: &'a RunDir,
-    /// Continue from the run directory's checkpoint when there is one.
-    pub resume: bool,
+    /// Start or resume, as [`RunDir::prepare`] decided.
+    pub start: RunStart,
     /// Recorded in `run.json`.
     pub git_commit: &'a str,
 }
@@ -539,10 +620,10 @@ pub fn train(
         config,
         config_text,
         run,
-        resume,
+        start,
         git_commit,
     } = *job;
-    std::fs::create_dir_all(&run.root).map_err(io_err(&run.root))?;
+    let resume = start == RunStart::Resume;
     let data = &config.data;
     let skip = match data.layout {
         Layout::Cityscapes => crate::vistas::SkipList::default(),
@@ -588,9 +669,8 @@ pub fn train(
             report.unused.len()
         );
     }
-    let starts_fresh = !(resume && run.checkpoint_state().exists());
     if let Some(init) = &config.init
-        && starts_fresh
+        && !resume
     {
         let init = expand_home(init);
         let stored = checkpoint::read_config(&init)?;
@@ -614,7 +694,7 @@ pub fn train(
         best_metric: None,
     };
     let state_path = run.checkpoint_state();
-    if resume && state_path.exists() {
+    if resume {
         let text = std::fs::read_to_string(&state_path).map_err(io_err(&state_path))?;
         state = serde_json::from_str(&text).map_err(|e| TrainError::Config {
             path: state_path.display().to_string(),
@@ -850,6 +930,54 @@ pub fn load_resume_weights<M: Module>(net: &mut M, path: &Path) -> Result<(), Tr
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn temp_run(name: &str) -> RunDir {
+        let root =
+            std::env::temp_dir().join(format!("wayguard-rundir-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        RunDir { root }
+    }
+
+    #[test]
+    fn a_previous_run_is_never_overwritten_and_resume_needs_a_checkpoint() {
+        let run = temp_run("prepare");
+        // A leg's folder that holds only its recipe is no run: it starts.
+        std::fs::create_dir_all(&run.root).unwrap();
+        std::fs::write(run.root.join("recipe.sh"), "# how the data was made\n").unwrap();
+        assert_eq!(run.prepare(false, false).unwrap(), RunStart::Fresh);
+        let e = run.prepare(true, false).unwrap_err().to_string();
+        assert!(e.contains("no run here to resume"), "{e}");
+        // A run that started: refused without --resume or --force, and --resume finds no
+        // checkpoint yet.
+        run.start("seed = 1\n", 1, "abc", "step\n").unwrap();
+        let e = run.prepare(false, false).unwrap_err().to_string();
+        assert!(
+            e.contains("holds a previous run") && e.contains("run.json"),
+            "{e}"
+        );
+        assert!(e.contains("--resume") && e.contains("--force"), "{e}");
+        let e = run.prepare(true, false).unwrap_err().to_string();
+        assert!(e.contains("before its first checkpoint"), "{e}");
+        // With a checkpoint it resumes; --force discards the run and keeps the recipe.
+        write_atomic(&run.checkpoint_state(), b"{}").unwrap();
+        write_atomic(&run.best_model(), b"weights").unwrap();
+        assert_eq!(run.prepare(true, false).unwrap(), RunStart::Resume);
+        assert!(run.prepare(true, true).is_err());
+        assert_eq!(run.prepare(false, true).unwrap(), RunStart::Fresh);
+        assert!(!run.best_model().exists() && !run.checkpoint_state().exists());
+        assert!(!run.root.join("run.json").exists());
+        assert!(run.root.join("recipe.sh").is_file());
+        let _ = std::fs::remove_dir_all(&run.root);
+    }
+
+    #[test]
+    fn a_run_dir_that_is_a_file_is_named_as_one() {
+        let run = temp_run("file");
+        std::fs::write(&run.root, "not a folder").unwrap();
+        let e = run.prepare(false, false).unwrap_err().to_string();
+        assert!(e.ends_with("is a file, not a directory"), "{e}");
+        let _ = std::fs::remove_file(&run.root);
+    }
 
     #[test]
     fn sample_order_depends_only_on_seed_and_step_and_covers_each_epoch() {

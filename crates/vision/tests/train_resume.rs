@@ -6,7 +6,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use wayguard_sim::dataset::{GenSpec, generate};
 use wayguard_vision::data::FrameList;
-use wayguard_vision::train::{RunDir, TrainConfig, TrainError, TrainJob, Validator, train};
+use wayguard_vision::train::{
+    RunDir, RunStart, TrainConfig, TrainError, TrainJob, Validator, train,
+};
 use wayguard_vision::{Device, PanopticNet};
 
 fn temp(name: &str) -> PathBuf {
@@ -99,7 +101,7 @@ fn trains_checkpoints_and_resumes() {
         config: &config,
         config_text: &text,
         run: &run,
-        resume: false,
+        start: RunStart::Fresh,
         git_commit: "test",
     };
     let mut v = CountingValidator(0);
@@ -136,7 +138,7 @@ fn trains_checkpoints_and_resumes() {
     let config6 = TrainConfig::from_toml(Path::new("tiny.toml"), &text6).unwrap();
     let job6 = TrainJob {
         config: &config6,
-        resume: true,
+        start: RunStart::Resume,
         config_text: &text6,
         ..job
     };
@@ -157,7 +159,7 @@ fn trains_checkpoints_and_resumes() {
     let run2 = RunDir { root: temp("run2") };
     let job2 = TrainJob {
         run: &run2,
-        resume: false,
+        start: RunStart::Fresh,
         ..job
     };
     let mut skipped = 0;
@@ -225,7 +227,7 @@ fn a_leg_starts_from_its_init_weights_and_refuses_another_architecture() {
             config: &config,
             config_text: text,
             run: &run,
-            resume: false,
+            start: RunStart::Fresh,
             git_commit: "test",
         };
         train(&job, &device, &mut CountingValidator(0), &mut |_| {})?;
