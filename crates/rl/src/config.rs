@@ -103,10 +103,8 @@ impl Default for ShieldInLoop {
 impl PolicyTrainConfig {
     pub fn from_toml(path: &Path, text: &str) -> Result<Self, RlError> {
         let p = path.display().to_string();
-        let de = toml::Deserializer::parse(text)
-            .map_err(|e| RlError::Config(format!("{p}: TOML syntax error: {e}")))?;
-        let mut cfg: Self = serde_path_to_error::deserialize(de)
-            .map_err(|e| RlError::Config(format!("{p}: field `{}`: {}", e.path(), e.inner())))?;
+        let mut cfg: Self = wayguard_sim::toml_config::deserialize(text)
+            .map_err(|message| RlError::Config(format!("{p}: {message}")))?;
         cfg.set_observation(cfg.observation)
             .map_err(|m| RlError::Config(format!("{p}: {m}")))?;
         if cfg.checkpoint_every == 0 {

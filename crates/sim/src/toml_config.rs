@@ -5,6 +5,36 @@
 /// A rejected field and why.
 pub type FieldError = (String, String);
 
+/// Reads a whole config from TOML text into `T`; the error names the field by its dotted path
+/// and says what is wrong with it, e.g. "field `optim.batch_size` is missing" or "field
+/// `optim.lr` (line 12): invalid type: string \"fast\", expected f64". (serde names a missing
+/// key only by the table that lacks it, `.` at the top, and the TOML error's excerpt would
+/// show that table's first line instead of the field.)
+pub fn deserialize<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, String> {
+    let de = toml::Deserializer::parse(text).map_err(|e| format!("TOML syntax error: {e}"))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let table = e.path().to_string();
+        let inner = e.inner();
+        let message = inner.message();
+        let missing = message
+            .strip_prefix("missing field `")
+            .and_then(|rest| rest.strip_suffix('`'));
+        match missing {
+            Some(key) if table == "." => format!("field `{key}` is missing"),
+            Some(key) => format!("field `{table}.{key}` is missing"),
+            None => {
+                let line = inner
+                    .span()
+                    .map(|span| text[..span.start.min(text.len())].matches('\n').count() + 1);
+                match line {
+                    Some(line) => format!("field `{table}` (line {line}): {message}"),
+                    None => format!("field `{table}`: {message}"),
+                }
+            }
+        }
+    })
+}
+
 /// Recursively overwrites `base` with `over`; tables merge, everything else replaces.
 pub fn merge(base: &mut toml::Table, over: &toml::Table) {
     for (key, value) in over {
@@ -54,6 +84,35 @@ mod tests {
         let over: toml::Table = "a = 3\n[t]\ny = 5\n".parse().unwrap();
         merge(&mut base, &over);
         assert_eq!(base.to_string(), "a = 3\n\n[t]\nx = 1\ny = 5\n");
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    struct Config {
+        seed: u64,
+        optim: Optim,
+    }
+
+    #[derive(Debug, serde::Deserialize)]
+    struct Optim {
+        steps: u64,
+        lr: f64,
+    }
+
+    #[test]
+    fn typed_configs_name_the_missing_or_bad_field_by_its_path() {
+        let e = deserialize::<Config>("[optim]\nsteps = 3\nlr = 0.1\n").unwrap_err();
+        assert_eq!(e, "field `seed` is missing");
+        let e = deserialize::<Config>("seed = 1\n[optim]\nsteps = 3\n").unwrap_err();
+        assert_eq!(e, "field `optim.lr` is missing");
+        let e = deserialize::<Config>("seed = 1\n[optim]\nsteps = 3\nlr = \"x\"\n").unwrap_err();
+        assert!(
+            e.starts_with("field `optim.lr` (line 4): invalid type"),
+            "{e}"
+        );
+        let e = deserialize::<Config>("seed = \n").unwrap_err();
+        assert!(e.starts_with("TOML syntax error"), "{e}");
+        let ok = deserialize::<Config>("seed = 1\n[optim]\nsteps = 3\nlr = 0.1\n").unwrap();
+        assert_eq!((ok.seed, ok.optim.steps, ok.optim.lr), (1, 3, 0.1));
     }
 
     #[test]

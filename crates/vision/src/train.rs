@@ -259,14 +259,11 @@ impl TrainConfig {
     /// Parses and validates a config file; errors name the file and the field.
     pub fn from_toml(path: &Path, text: &str) -> Result<Self, TrainError> {
         let p = path.display().to_string();
-        let de = toml::Deserializer::parse(text).map_err(|e| TrainError::Config {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
-        let cfg: Self = serde_path_to_error::deserialize(de).map_err(|e| TrainError::Config {
-            path: p.clone(),
-            message: format!("field `{}`: {}", e.path(), e.inner()),
-        })?;
+        let cfg: Self =
+            wayguard_sim::toml_config::deserialize(text).map_err(|message| TrainError::Config {
+                path: p.clone(),
+                message,
+            })?;
         cfg.validate()
             .map_err(|message| TrainError::Config { path: p, message })?;
         Ok(cfg)
