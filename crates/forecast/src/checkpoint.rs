@@ -74,8 +74,11 @@ pub fn save_module<M: Module, C: Serialize>(
 /// Loads weights into a module of the right architecture: every tensor must be present and
 /// used, and finite.
 pub fn load_module_into<M: Module>(module: &mut M, path: &Path) -> Result<(), ForecastError> {
+    // Partial and unvalidated, so that what does not fit is named in one sentence instead of
+    // the store's report of every tensor.
     let mut store = SafetensorsStore::from_file(path)
         .allow_partial(true)
+        .validate(false)
         .with_from_adapter(FloatCastAdapter::to(DType::F32));
     let result = module.load_from(&mut store).map_err(|e| {
         model_err(
@@ -83,19 +86,10 @@ pub fn load_module_into<M: Module>(module: &mut M, path: &Path) -> Result<(), Fo
             format!("cannot load the weights (another architecture, or a damaged file): {e}"),
         )
     })?;
-    if !result.missing.is_empty() || !result.unused.is_empty() || !result.errors.is_empty() {
+    if let Some(misfit) = wayguard_vision::checkpoint::misfit(&result) {
         return Err(model_err(
             path,
-            format!(
-                "weights do not fit the architecture in its own config: missing {:?}, unused {:?}, errors {:?}",
-                result.missing.iter().map(|(m, _)| m).collect::<Vec<_>>(),
-                result.unused,
-                result
-                    .errors
-                    .iter()
-                    .map(|e| e.to_string())
-                    .collect::<Vec<_>>()
-            ),
+            format!("the weights do not fit the architecture in its own config: {misfit}"),
         ));
     }
     if let Some(tensor) = wayguard_vision::checkpoint::first_non_finite(module) {
@@ -161,7 +155,9 @@ mod tests {
         let mut other = ModelConfig::default().init(&d);
         let e = load_module_into(&mut other, &p32).unwrap_err().to_string();
         assert!(
-            e.contains("m32.safetensors") && e.contains("another architecture"),
+            e.contains("m32.safetensors")
+                && e.contains("tensor `stem.patch.weight` is [8, 2, 2, 2]")
+                && e.contains("where the network wants [32, 2, 4, 4]"),
             "{e}"
         );
         let junk = dir.join("junk.safetensors");

@@ -6,7 +6,7 @@
 
 use crate::model::{ModelConfig, PanopticNet};
 use burn::module::Module;
-use burn::store::{FloatCastAdapter, ModuleSnapshot, SafetensorsStore};
+use burn::store::{ApplyError, ApplyResult, FloatCastAdapter, ModuleSnapshot, SafetensorsStore};
 use burn::tensor::{DType, Device};
 use std::path::Path;
 
@@ -22,15 +22,8 @@ pub enum ModelFileError {
     NoConfig { path: String },
     #[error("{path}: bad `{CONFIG_KEY}`: {message}")]
     BadConfig { path: String, message: String },
-    #[error(
-        "{path}: weights do not fit the architecture in its own config: missing {missing:?}, unused {unused:?}, errors {errors:?}"
-    )]
-    Mismatch {
-        path: String,
-        missing: Vec<String>,
-        unused: Vec<String>,
-        errors: Vec<String>,
-    },
+    #[error("{path}: the weights do not fit the architecture in its own config: {misfit}")]
+    Mismatch { path: String, misfit: String },
     #[error("{path}: tensor `{tensor}` holds NaN or infinite values")]
     NonFinite { path: String, tensor: String },
     #[error("{path}: cannot write: {message}")]
@@ -105,8 +98,11 @@ pub fn load(path: &Path, device: &Device) -> Result<(PanopticNet, ModelConfig), 
 /// Loads weights into an existing network of the right architecture.
 pub fn load_into(net: &mut PanopticNet, path: &Path) -> Result<(), ModelFileError> {
     let p = path.display().to_string();
+    // Partial and unvalidated, so that what does not fit comes back as data for `misfit`
+    // instead of the store's own report, which lists every tensor.
     let mut store = SafetensorsStore::from_file(path)
         .allow_partial(true)
+        .validate(false)
         .with_from_adapter(FloatCastAdapter::to(DType::F32));
     let result = net
         .load_from(&mut store)
@@ -114,18 +110,75 @@ pub fn load_into(net: &mut PanopticNet, path: &Path) -> Result<(), ModelFileErro
             path: p.clone(),
             message: e.to_string(),
         })?;
-    if !result.missing.is_empty() || !result.unused.is_empty() || !result.errors.is_empty() {
-        return Err(ModelFileError::Mismatch {
-            path: p,
-            missing: result.missing.into_iter().map(|(m, _)| m).collect(),
-            unused: result.unused,
-            errors: result.errors.iter().map(|e| e.to_string()).collect(),
-        });
+    if let Some(misfit) = misfit(&result) {
+        return Err(ModelFileError::Mismatch { path: p, misfit });
     }
     if let Some(tensor) = first_non_finite(net) {
         return Err(ModelFileError::NonFinite { path: p, tensor });
     }
     Ok(())
+}
+
+/// What keeps a file's tensors from fitting a network, in one short sentence: the first
+/// problem by tensor name (with both shapes where a shape differs) and, when there are more,
+/// how many tensors do not fit in all; `None` when every tensor fits. (A whole report of a
+/// wrong file runs to kilobytes.)
+pub fn misfit(result: &ApplyResult) -> Option<String> {
+    let first = match (
+        result.errors.first(),
+        result.missing.first(),
+        result.unused.first(),
+    ) {
+        (
+            Some(ApplyError::ShapeMismatch {
+                path,
+                expected,
+                found,
+            }),
+            _,
+            _,
+        ) => {
+            format!("tensor `{path}` is {found} in the file where the network wants {expected}")
+        }
+        (
+            Some(ApplyError::DTypeMismatch {
+                path,
+                expected,
+                found,
+            }),
+            _,
+            _,
+        ) => {
+            format!("tensor `{path}` is {found:?} in the file where the network wants {expected:?}")
+        }
+        (
+            Some(
+                ApplyError::AdapterError { path, message }
+                | ApplyError::LoadError { path, message },
+            ),
+            _,
+            _,
+        ) => format!("tensor `{path}`: {message}"),
+        (None, Some((path, _)), _) => format!("tensor `{path}` is missing from the file"),
+        (None, None, Some(path)) => {
+            format!("tensor `{path}` of the file is not part of the network")
+        }
+        (None, None, None) => return None,
+    };
+    let (bad, missing, unused) = (
+        result.errors.len(),
+        result.missing.len(),
+        result.unused.len(),
+    );
+    Some(if bad + missing + unused == 1 {
+        first
+    } else {
+        format!(
+            "{first}; {} tensors do not fit ({bad} of another shape or type, {missing} missing, \
+             {unused} not part of the network)",
+            bad + missing + unused
+        )
+    })
 }
 
 /// The path of the first parameter holding a NaN or infinity, if any.
@@ -197,9 +250,16 @@ mod tests {
         }
 
         // A file of another architecture: loading it into the default network fails by name.
+        // It names the first tensor that does not fit with both shapes, in a line or two.
         let mut other = ModelConfig::default().init(&device);
         let err = load_into(&mut other, &path).unwrap_err().to_string();
         assert!(err.contains("m.safetensors"), "{err}");
+        assert!(
+            err.contains("tensor `") && err.contains("where the network wants ["),
+            "{err}"
+        );
+        assert!(err.contains("tensors do not fit"), "{err}");
+        assert!(err.len() < 400, "{} bytes: {err}", err.len());
 
         // A model whose weights hold a NaN.
         let mut broken = config.init(&device);

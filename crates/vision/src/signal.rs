@@ -386,7 +386,11 @@ pub fn save(net: &SignalNet, path: &Path) -> Result<(), SignalError> {
 
 pub fn load(path: &Path, device: &Device) -> Result<SignalNet, SignalError> {
     let mut net = SignalNet::new(device);
-    let mut store = SafetensorsStore::from_file(path);
+    // Partial and unvalidated: what does not fit comes back as data, named in one sentence,
+    // instead of the store's "Tensor not found" and its table of every tensor.
+    let mut store = SafetensorsStore::from_file(path)
+        .allow_partial(true)
+        .validate(false);
     let r = net.load_from(&mut store).map_err(|e| SignalError::Model {
         path: path.display().to_string(),
         message: e.to_string(),
@@ -394,7 +398,10 @@ pub fn load(path: &Path, device: &Device) -> Result<SignalNet, SignalError> {
     if !r.missing.is_empty() || !r.errors.is_empty() {
         return Err(SignalError::Model {
             path: path.display().to_string(),
-            message: format!("not a signal classifier: missing {:?}", r.missing),
+            message: format!(
+                "not a traffic-light state classifier (`wayguard train signals`): {}",
+                crate::checkpoint::misfit(&r).unwrap_or_default()
+            ),
         });
     }
     Ok(net)

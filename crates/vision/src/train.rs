@@ -906,7 +906,10 @@ fn save_resume_weights<M: Module>(net: &M, path: &Path) -> Result<(), TrainError
 /// Loads weights with their parameter ids from a run's `model.bpk`.
 pub fn load_resume_weights<M: Module>(net: &mut M, path: &Path) -> Result<(), TrainError> {
     use burn::store::{BurnpackStore, ModuleSnapshot};
-    let mut store = BurnpackStore::from_file(path);
+    // Partial and unvalidated, so that what does not fit is named in one sentence.
+    let mut store = BurnpackStore::from_file(path)
+        .allow_partial(true)
+        .validate(false);
     let r = net.load_from(&mut store).map_err(|e| TrainError::Config {
         path: path.display().to_string(),
         message: format!("cannot resume from it: {e}"),
@@ -915,9 +918,8 @@ pub fn load_resume_weights<M: Module>(net: &mut M, path: &Path) -> Result<(), Tr
         return Err(TrainError::Config {
             path: path.display().to_string(),
             message: format!(
-                "does not fit the configured model: missing {:?}, errors {:?}",
-                r.missing.iter().map(|(m, _)| m).collect::<Vec<_>>(),
-                r.errors.iter().map(|e| e.to_string()).collect::<Vec<_>>()
+                "does not fit the configured model: {}",
+                checkpoint::misfit(&r).unwrap_or_default()
             ),
         });
     }
