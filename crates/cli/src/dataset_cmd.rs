@@ -235,7 +235,8 @@ fn seq_turns_cmd(a: SeqTurnsArgs, json: bool) -> Result<()> {
 }
 
 fn check_cmd(a: CheckArgs, json: bool) -> Result<()> {
-    let report = check(&a.dir).with_context(|| format!("cannot check {}", a.dir.display()))?;
+    // The error names the folder already.
+    let report = check(&a.dir)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -275,8 +276,9 @@ fn show_cmd(a: ShowArgs, json: bool) -> Result<()> {
     if a.frames == 0 || a.columns == 0 || a.tile_width < 16 {
         bail!("--frames and --columns must be at least 1, --tile-width at least 16");
     }
-    let (w, h, rgb) = contact_sheet(&a.dir, a.frames, a.columns, a.tile_width)
-        .with_context(|| format!("cannot show {}", a.dir.display()))?;
+    wayguard_sim::output::png_file(&a.out).context("--out")?;
+    // The error names the folder or file already.
+    let (w, h, rgb) = contact_sheet(&a.dir, a.frames, a.columns, a.tile_width)?;
     write_rgb(&a.out, w, h, &rgb)?;
     if json {
         println!(
@@ -323,6 +325,7 @@ fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    wayguard_sim::output::dir(&a.out).context("--out")?;
     let started = std::time::Instant::now();
     let index =
         generate_sequences(&spec, &a.out, || bar.inc(1)).map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -214,6 +214,10 @@ pub struct EvalForecastArgs {
 
 pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
     let device = Device::flex();
+    a.ship.check()?;
+    if let Some(out) = &a.out {
+        wayguard_sim::output::dir(out).context("--out")?;
+    }
     let (mut model, mut cgru) = (a.model.clone(), a.centroid_gru.clone());
     let sweep = match &a.tune_threshold {
         Some(val) => {
@@ -233,8 +237,6 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         None => None,
     };
     if let Some(dir) = &a.ship.ship {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create", dir.display()))?;
         let (net, mut config) = wayguard_forecast::checkpoint::load(&model, &device)?;
         if let Some(s) = &sweep {
             config.threshold = s.best;
@@ -279,8 +281,6 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         value["threshold_sweep"] = serde_json::json!({ "data": val, "sweep": s });
     }
     if let Some(out) = &a.out {
-        std::fs::create_dir_all(out)
-            .with_context(|| format!("{}: cannot create", out.display()))?;
         std::fs::write(
             out.join("report.json"),
             serde_json::to_string_pretty(&value)?,

@@ -418,6 +418,9 @@ pub fn ablation(a: AblationArgs, json: bool) -> Result<()> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    if let Some(out) = &a.out {
+        wayguard_sim::output::file(out).context("--out")?;
+    }
     let scenario = Scenario::load(&a.scenario, None)?;
     let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
     let mut rows = Vec::new();
@@ -540,7 +543,6 @@ fn ship_policy(a: &EvalPolicyArgs) -> Result<Option<(PathBuf, serde_json::Value)
     };
     let from = expand_home(std::path::Path::new(&a.model));
     let meta = wayguard_rl::policy::read_meta(&from)?;
-    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let to = dir.join("policy.safetensors");
     std::fs::copy(&from, &to)
         .with_context(|| format!("{} -> {}: cannot copy", from.display(), to.display()))?;
@@ -581,6 +583,11 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     if !a.cost_limit.is_finite() {
         bail!("--cost-limit must be a finite number, got {}", a.cost_limit);
     }
+    // The outputs are checked before the episodes, which may take hours.
+    if let Some(out) = &a.out {
+        wayguard_sim::output::file(out).context("--out")?;
+    }
+    a.ship.check()?;
     let scenario = Scenario::load(&a.scenario, None)?;
     let lambda = match PolicySource::parse(&a.model)? {
         PolicySource::Learned { path, .. } => {

@@ -56,19 +56,32 @@ pub struct ShieldArgs {
 }
 
 impl ShieldArgs {
-    /// Whether the shield is on; `--audit` without it is an error.
-    pub fn active(&self) -> Result<bool> {
-        if self.shield == ShieldSource::Off && self.audit.is_some() {
-            bail!("--audit needs --shield gt");
+    /// The shield's configuration when it is on, `None` when it is off. The preset and
+    /// `--shield-config` are loaded and validated either way: a bad file is a mistake to
+    /// hear of now, not on the day the shield is turned on. `--audit` needs the shield and a
+    /// path that can be written, checked before any episode runs.
+    pub fn resolve(&self) -> Result<Option<ShieldConfig>> {
+        let config = ShieldConfig::load(&self.shield_preset, self.shield_config.as_deref())?;
+        if let Some(audit) = &self.audit {
+            if self.shield == ShieldSource::Off {
+                bail!("--audit needs --shield gt");
+            }
+            wayguard_sim::output::file(audit).context("--audit")?;
         }
-        Ok(self.shield != ShieldSource::Off)
+        Ok((self.shield != ShieldSource::Off).then_some(config))
     }
 
-    fn config(&self) -> Result<ShieldConfig> {
-        Ok(ShieldConfig::load(
-            &self.shield_preset,
-            self.shield_config.as_deref(),
-        )?)
+    /// [`ShieldArgs::resolve`] for `sim table`, which writes no audit log.
+    pub fn resolve_without_audit(&self) -> Result<Option<ShieldConfig>> {
+        if self.audit.is_some() {
+            bail!("--audit works with `sim run` only");
+        }
+        self.resolve()
+    }
+
+    /// Where `--audit` writes, if anywhere.
+    pub fn audit(&self) -> Option<&std::path::Path> {
+        self.audit.as_deref()
     }
 }
 
@@ -190,17 +203,18 @@ fn print_shield(s: &ShieldedSummary) {
     );
 }
 
-/// `sim run --shield gt`.
+/// `sim run --shield gt`; the output paths are checked by the caller.
+#[allow(clippy::too_many_arguments)] // `sim run`'s own arguments, passed on one by one.
 pub fn sim_run(
     scenario: &Scenario,
-    shield: &ShieldArgs,
+    config: &ShieldConfig,
+    audit: Option<&std::path::Path>,
     policy: &str,
     episodes: usize,
     seed: u64,
     per_episode: Option<&std::path::Path>,
     json: bool,
 ) -> Result<()> {
-    let config = shield.config()?;
     let source = wayguard_eval::rollout::PolicySource::parse(policy)?;
     let bar = crate::sim_cmd::progress(
         episodes as u64,
@@ -212,14 +226,14 @@ pub fn sim_run(
     let runs = run_shielded(
         scenario,
         &source,
-        &config,
+        config,
         episodes,
         seed,
-        shield.audit.is_some(),
+        audit.is_some(),
         || bar.inc(1),
     )?;
     bar.finish_and_clear();
-    if let Some(path) = &shield.audit {
+    if let Some(path) = audit {
         let mut out = std::io::BufWriter::new(
             std::fs::File::create(path)
                 .with_context(|| format!("cannot write {}", path.display()))?,
@@ -254,16 +268,12 @@ pub fn sim_run(
 
 /// `sim table --shield gt`: every scenario preset, one Markdown row each.
 pub fn table(
-    shield: &ShieldArgs,
+    config: &ShieldConfig,
     episodes: usize,
     policy: &str,
     seed: u64,
     json: bool,
 ) -> Result<()> {
-    if shield.audit.is_some() {
-        bail!("--audit works with `sim run` only");
-    }
-    let config = shield.config()?;
     let source = wayguard_eval::rollout::PolicySource::parse(policy)?;
     let names = wayguard_sim::scenario::preset_names();
     let bar = crate::sim_cmd::progress(
@@ -276,7 +286,7 @@ pub fn table(
     let mut summaries = Vec::new();
     for name in names {
         let scenario = Scenario::load(name, None)?;
-        let runs = run_shielded(&scenario, &source, &config, episodes, seed, false, || {
+        let runs = run_shielded(&scenario, &source, config, episodes, seed, false, || {
             bar.inc(1)
         })?;
         let eps: Vec<_> = runs.into_iter().map(|(e, _)| e).collect();
@@ -360,8 +370,8 @@ mod tests {
         )
         .unwrap();
         let a = args(ShieldSource::Gt, Some(log.clone()));
-        assert!(a.active().unwrap());
-        sim_run(&scenario, &a, "random", 1, 3, None, true).unwrap();
+        let config = a.resolve().unwrap().expect("the shield is on");
+        sim_run(&scenario, &config, a.audit(), "random", 1, 3, None, true).unwrap();
         let text = std::fs::read_to_string(&log).unwrap();
         let lines = text.lines().count();
         assert!(lines > 10, "{lines} audit lines");
@@ -385,9 +395,31 @@ mod tests {
     fn audit_without_the_shield_is_an_error() {
         assert!(
             args(ShieldSource::Off, Some("x.jsonl".into()))
-                .active()
+                .resolve()
                 .is_err()
         );
-        assert!(!args(ShieldSource::Off, None).active().unwrap());
+        assert!(args(ShieldSource::Off, None).resolve().unwrap().is_none());
+    }
+
+    #[test]
+    fn a_bad_shield_config_is_an_error_with_the_shield_off_too() {
+        let dir = std::env::temp_dir().join(format!("wayguard-shield-off-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[thresholds]\nstatic_block = 7.0\n").unwrap();
+        for source in [ShieldSource::Off, ShieldSource::Gt] {
+            let a = ShieldArgs {
+                shield_config: Some(bad.clone()),
+                ..args(source, None)
+            };
+            let e = format!("{:#}", a.resolve().unwrap_err());
+            assert!(e.contains("bad.toml"), "{e}");
+        }
+        let unknown = ShieldArgs {
+            shield_preset: "paranoid".into(),
+            ..args(ShieldSource::Off, None)
+        };
+        assert!(unknown.resolve().is_err());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

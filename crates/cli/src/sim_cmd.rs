@@ -227,10 +227,16 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    if args.shield.active()? {
+    // Every output is checked before the episodes run, so that a bad path cannot throw away
+    // a finished run.
+    if let Some(path) = &args.per_episode {
+        wayguard_sim::output::file(path).context("--per-episode")?;
+    }
+    if let Some(config) = args.shield.resolve()? {
         return crate::shield_cmd::sim_run(
             &scenario,
-            &args.shield,
+            &config,
+            args.shield.audit(),
             &args.policy,
             args.episodes,
             args.seed,
@@ -334,14 +340,8 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    if args.shield.active()? {
-        return crate::shield_cmd::table(
-            &args.shield,
-            args.episodes,
-            &args.policy,
-            args.seed,
-            json,
-        );
+    if let Some(config) = args.shield.resolve_without_audit()? {
+        return crate::shield_cmd::table(&config, args.episodes, &args.policy, args.seed, json);
     }
     let names = wayguard_sim::scenario::preset_names();
     let bar = progress(

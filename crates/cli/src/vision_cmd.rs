@@ -5,6 +5,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use wayguard_eval::perception::SemanticValidator;
+use wayguard_sim::output;
 use wayguard_vision::backend::Backend;
 use wayguard_vision::train::{RunDir, TrainConfig, TrainJob, expand_home, train};
 use wayguard_vision::{Device, ModelConfig};
@@ -432,6 +433,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         panels.extend(panels_from_jsonl(&val, "step")?);
     }
     let out = a.out.unwrap_or_else(|| dir.join("curves.png"));
+    output::png_file(&out).context("--out")?;
     draw(
         &panels,
         &format!("training curves: {}", dir.display()),
@@ -494,6 +496,7 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
     use wayguard_sim::dataset::{read_png, write_gray8, write_rgb};
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    output::dir(&a.out).context("--out")?;
     let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let mut model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
     if let Some(path) = &a.signals {
@@ -501,8 +504,6 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
         model.signals = Some((signals, wayguard_vision::signal::Thresholds::default()));
     }
     let inputs = pngs_under(&a.input)?;
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let mut lights = Vec::new();
     let categories = Categories::cityscapes();
     let mut coco = CocoWriter::new(
@@ -636,6 +637,14 @@ fn read_json(path: &Path) -> Result<serde_json::Value> {
 }
 
 impl ShipArgs {
+    /// Checks the --ship folder before the scoring that fills it.
+    pub fn check(&self) -> Result<()> {
+        match &self.ship {
+            Some(dir) => output::dir(dir).context("--ship"),
+            None => Ok(()),
+        }
+    }
+
     /// Writes `dir/manifest.json`: `fields` (format, files, config, ...), the evaluation that
     /// scored the shipped files, and what --manifest-from and --recipe name.
     pub fn write_manifest(
@@ -690,6 +699,10 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
     anyhow::ensure!(a.replicates > 0, "--replicates must be at least 1");
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    a.ship.check()?;
+    if let Some(out) = &a.out {
+        output::file(out).context("--out")?;
+    }
     let data = expand_home(&a.data);
     let score = |model_path: &Path, what: &str| -> Result<_> {
         use rand_chacha::rand_core::SeedableRng;
@@ -729,7 +742,6 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
         let (report, _, _) = score(&a.model, "model")?;
         return print_report(&report, a.out.as_deref(), json);
     };
-    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let shipped = dir.join("perception.safetensors");
     let manifest_path = dir.join("manifest.json");
     let previous_manifest = manifest_path
@@ -827,6 +839,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
     use wayguard_vision::postprocess::{PanopticFrame, PostConfig, panoptic};
     anyhow::ensure!(a.frames > 0, "--frames must be at least 1");
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    output::png_file(&a.out).context("--out")?;
     let device = Device::flex();
     let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
@@ -923,6 +936,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
 fn export_onnx(a: ExportOnnxArgs) -> Result<()> {
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    output::file(&a.out).context("--out")?;
     let net = match &a.model {
         Some(m) => wayguard_vision::checkpoint::load(m, &device)?.0,
         None => ModelConfig::default().init(&device),
