@@ -190,8 +190,8 @@ pub struct EvalForecastArgs {
     /// MC dropout passes (default: the model file's).
     #[arg(long)]
     mc_samples: Option<usize>,
-    /// Score only the first N sequences.
-    #[arg(long)]
+    /// Score only the first N sequences (at least 1).
+    #[arg(long, value_parser = crate::at_least_one)]
     limit: Option<usize>,
     /// Folder for report.json, iou_per_horizon.png and reliability.png.
     #[arg(long)]

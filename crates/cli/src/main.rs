@@ -11,7 +11,7 @@ mod shield_cmd;
 mod sim_cmd;
 mod vision_cmd;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
 
 #[derive(Parser)]
@@ -114,8 +114,33 @@ enum BenchCommand {
     Guide(demo_cmd::BenchGuideArgs),
 }
 
+/// A count option's parser: at least 1, since `--limit 0` would score nothing and report it.
+pub(crate) fn at_least_one(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Lets every option's value begin with a minus sign, so that `--episodes -1` is judged by
+/// the option's own parser ("invalid value '-1' for '--episodes'") instead of being taken for
+/// an unknown flag; `--crop-m -5` reaches its range check the same way.
+fn with_negative_values(command: clap::Command) -> clap::Command {
+    command
+        .mut_args(|arg| {
+            if arg.get_action().takes_values() {
+                arg.allow_negative_numbers(true)
+            } else {
+                arg
+            }
+        })
+        .mut_subcommands(with_negative_values)
+}
+
 fn main() {
-    let cli = Cli::parse();
+    let matches = with_negative_values(Cli::command()).get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let default_level = match cli.verbose {
         0 => "warn",
         1 => "info",

@@ -141,12 +141,41 @@ pub struct SnapshotArgs {
     /// Ego policy while simulating.
     #[arg(long, default_value = "heuristic")]
     policy: String,
-    /// Resolution.
+    /// Resolution, in 0.5..=100 px/m (the image may be at most 8000 px a side).
     #[arg(long, default_value_t = 3.0)]
     pixels_per_m: f64,
-    /// Draw only a square of this half-size (m) around the ego; 0 draws the whole town.
+    /// Draw only a square of this half-size (m, at least 1) around the ego; 0 draws the whole
+    /// town.
     #[arg(long, default_value_t = 0.0)]
     crop_m: f64,
+}
+
+/// `--pixels-per-m` bounds: below, a whole town is a few pixels and nothing can be told
+/// apart; above, a person's footprint is over a hundred pixels and crops beg the question.
+const PIXELS_PER_M: std::ops::RangeInclusive<f64> = 0.5..=100.0;
+/// The narrowest `--crop-m` half-size: about a person's reach either way.
+const MIN_CROP_M: f64 = 1.0;
+
+impl SnapshotArgs {
+    /// Refuses a scale or crop that is not a number, negative or absurd, before simulating.
+    fn check(&self) -> Result<()> {
+        if !PIXELS_PER_M.contains(&self.pixels_per_m) {
+            bail!(
+                "--pixels-per-m must lie in {}..={} px/m, got {}",
+                PIXELS_PER_M.start(),
+                PIXELS_PER_M.end(),
+                self.pixels_per_m
+            );
+        }
+        if !(self.crop_m == 0.0 || (self.crop_m.is_finite() && self.crop_m >= MIN_CROP_M)) {
+            bail!(
+                "--crop-m must be 0 (the whole town) or a half-size of at least {MIN_CROP_M} m, \
+                 got {}",
+                self.crop_m
+            );
+        }
+        wayguard_sim::output::png_file(&self.out).context("--out")
+    }
 }
 
 #[derive(Args)]
@@ -294,6 +323,7 @@ pub fn parse_size(text: &str) -> Result<(usize, usize)> {
 fn camera(args: CameraArgs, json: bool) -> Result<()> {
     use wayguard_sim::render::{Renderer, shade::Appearance};
     let scenario = args.scenario.load()?;
+    wayguard_sim::output::png_file(&args.out).context("--out")?;
     let mut env = Env::new(scenario)?;
     let episode_seed = args.at.env_seed();
     let mut obs = env.reset(episode_seed)?;
@@ -455,12 +485,7 @@ pub(crate) fn print_summary(s: &RolloutSummary) {
 
 fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {
     let scenario = args.scenario.load()?;
-    if !(args.pixels_per_m.is_finite() && args.pixels_per_m > 0.0) {
-        bail!(
-            "--pixels-per-m must be a positive number, got {}",
-            args.pixels_per_m
-        );
-    }
+    args.check()?;
     let mut env = Env::new(scenario.clone())?;
     // The same seeds as episode `--episode` of `sim run --seed <seed>` (see eval::rollout).
     let mut obs = env.reset(args.at.env_seed())?;

@@ -587,8 +587,8 @@ pub struct EvalPerceptionArgs {
     /// Split inside the folder.
     #[arg(long, default_value = "val")]
     split: String,
-    /// Score only the first N frames.
-    #[arg(long)]
+    /// Score only the first N frames (at least 1).
+    #[arg(long, value_parser = crate::at_least_one)]
     limit: Option<usize>,
     /// Network input size WIDTHxHEIGHT.
     #[arg(long, default_value = "512x260")]
@@ -969,8 +969,8 @@ pub struct TrainSignalsArgs {
     val: PathBuf,
     #[arg(long, default_value = "val")]
     val_split: String,
-    /// Use only the first N frames of the training split.
-    #[arg(long)]
+    /// Use only the first N frames of the training split (at least 1).
+    #[arg(long, value_parser = crate::at_least_one)]
     limit: Option<usize>,
     #[arg(long, default_value_t = 3000)]
     steps: usize,
@@ -987,6 +987,16 @@ pub struct TrainSignalsArgs {
 
 pub fn train_signals(a: TrainSignalsArgs, json: bool) -> Result<()> {
     use wayguard_vision::signal::{Thresholds, predict, samples, save, score, train};
+    anyhow::ensure!(
+        a.steps > 0 && a.batch_size > 0,
+        "--steps and --batch-size must be at least 1"
+    );
+    anyhow::ensure!(
+        a.lr.is_finite() && a.lr > 0.0,
+        "--lr must be a positive number, got {}",
+        a.lr
+    );
+    output::file(&a.out).context("--out")?;
     let device = Device::flex();
     let train_set = samples(&expand_home(&a.data), &a.split, a.limit)?;
     let val_set = samples(&expand_home(&a.val), &a.val_split, None)?;

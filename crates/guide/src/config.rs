@@ -255,13 +255,26 @@ impl GuideConfig {
         )?;
         positive(a.unavailable_period_s, "audio.unavailable_period_s")?;
         positive(self.pipeline.budget_ms, "pipeline.budget_ms")?;
+        // The simulator's ranges: the shield's ground projection is judged only there, and a
+        // pitch of 89 degrees (a typo for -8.9?) would put every hazard in the wrong place.
         let m = &self.camera;
-        positive(m.height_m, "camera.height_m")?;
-        check(
-            m.pitch_deg.is_finite() && m.pitch_deg.abs() < 90.0,
-            "camera.pitch_deg",
-            || format!("must lie in (-90, 90) degrees, got {}", m.pitch_deg),
-        )?;
+        let (height, pitch) = (CAMERA_HEIGHT_M, CAMERA_PITCH_DEG);
+        check(height.contains(&m.height_m), "camera.height_m", || {
+            format!(
+                "must lie in [{}, {}] m (the simulator's range), got {}",
+                height.start(),
+                height.end(),
+                m.height_m
+            )
+        })?;
+        check(pitch.contains(&m.pitch_deg), "camera.pitch_deg", || {
+            format!(
+                "must lie in [{}, {}] degrees (the simulator's range; negative looks down), got {}",
+                pitch.start(),
+                pitch.end(),
+                m.pitch_deg
+            )
+        })?;
         check(
             m.hfov_deg.is_finite() && m.hfov_deg > 0.0 && m.hfov_deg < 180.0,
             "camera.hfov_deg",
@@ -271,6 +284,7 @@ impl GuideConfig {
     }
 }
 
+use wayguard_sim::scenario::{CAMERA_HEIGHT_M, CAMERA_PITCH_DEG};
 pub use wayguard_sim::toml_config::FieldError;
 use wayguard_sim::toml_config::{check, merge, non_negative, positive, unit_interval};
 
@@ -305,6 +319,15 @@ mod tests {
         assert!(e.to_string().contains("syntax"), "{e}");
         let e = GuideConfig::with_text("[camera]\npitch_deg = 95.0\n").unwrap_err();
         assert!(e.to_string().contains("camera.pitch_deg"), "{e}");
+        // Inside (-90, 90) but outside the simulator's [-60, 30]: refused too.
+        let e = GuideConfig::with_text("[camera]\npitch_deg = 89.0\n").unwrap_err();
+        assert!(
+            e.to_string().contains("camera.pitch_deg") && e.to_string().contains("[-60, 30]"),
+            "{e}"
+        );
+        let e = GuideConfig::with_text("[camera]\nheight_m = 4.0\n").unwrap_err();
+        assert!(e.to_string().contains("camera.height_m"), "{e}");
+        assert!(GuideConfig::with_text("[camera]\npitch_deg = -30.0\n").is_ok());
         let e = GuideConfig::with_text("[pipeline]\nlate = true\n").unwrap_err();
         assert!(e.to_string().contains("late"), "{e}");
         let ok = GuideConfig::with_text("[watchdog]\nrecovery_frames = 2\n").unwrap();

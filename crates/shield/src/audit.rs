@@ -115,7 +115,8 @@ pub fn reason_template(reason: &str) -> String {
     out
 }
 
-/// Summarises an audit log; a line that is not an audit record is an error naming it.
+/// Summarises an audit log; a line that is not an audit record is an error naming it, and a
+/// log without decisions is an error too.
 pub fn explain(log: impl BufRead, top: usize) -> Result<Explanation, ShieldError> {
     let mut decisions = 0usize;
     let mut interventions = 0usize;
@@ -175,7 +176,12 @@ pub fn explain(log: impl BufRead, top: usize) -> Result<Explanation, ShieldError
             }
         }
     }
-    let n = decisions.max(1) as f64;
+    // Rates over no decisions are no rates: an agreement of 0 % would read as a shield that
+    // overrode everything.
+    if decisions == 0 {
+        return Err(ShieldError::EmptyAudit);
+    }
+    let n = decisions as f64;
     let mut top_reasons: Vec<(String, usize)> = reasons.into_iter().collect();
     top_reasons.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
     top_reasons.truncate(top);
@@ -275,7 +281,14 @@ mod tests {
     fn a_bad_line_is_named() {
         let e = explain("{\"not\": 1}\n".as_bytes(), 5).unwrap_err();
         assert!(e.to_string().contains("line 1"), "{e}");
-        let empty = explain("".as_bytes(), 5).unwrap();
-        assert_eq!(empty.decisions, 0);
+    }
+
+    #[test]
+    fn a_log_without_decisions_is_an_error_not_zero_agreement() {
+        for log in ["", "\n  \n"] {
+            let e = explain(log.as_bytes(), 5).unwrap_err();
+            assert!(matches!(e, ShieldError::EmptyAudit), "{e}");
+            assert!(e.to_string().contains("no decisions"), "{e}");
+        }
     }
 }

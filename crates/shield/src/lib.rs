@@ -66,4 +66,9 @@ pub enum ShieldError {
     Invalid(String),
     #[error("audit log line {line}: {message}")]
     AuditLine { line: usize, message: String },
+    #[error(
+        "the audit log holds no decisions, so there is nothing to explain (a shielded run \
+         writes one: `sim run --shield gt --audit LOG`)"
+    )]
+    EmptyAudit,
 }

@@ -247,6 +247,12 @@ pub struct CostWeights {
     pub unsafe_proximity: f64,
 }
 
+/// The head camera's heights above the ground (m) that the simulator renders and the shield's
+/// ground projection is judged at; the guide's mount for recorded frames is held to them too.
+pub const CAMERA_HEIGHT_M: std::ops::RangeInclusive<f64> = 0.5..=2.5;
+/// The head camera's pitches (degrees, negative looks down), as [`CAMERA_HEIGHT_M`].
+pub const CAMERA_PITCH_DEG: std::ops::RangeInclusive<f64> = -60.0..=30.0;
+
 /// One or more configurations an environment draws its episodes from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -532,7 +538,7 @@ impl SimConfig {
         )?;
         let cam = &self.camera;
         check(
-            (0.5..=2.5).contains(&cam.height_m),
+            CAMERA_HEIGHT_M.contains(&cam.height_m),
             "camera.height_m",
             || format!("must lie in [0.5, 2.5] m, got {}", cam.height_m),
         )?;
@@ -542,7 +548,7 @@ impl SimConfig {
             || format!("must lie in (10, 170) degrees, got {}", cam.hfov_deg),
         )?;
         check(
-            (-60.0..=30.0).contains(&cam.pitch_deg),
+            CAMERA_PITCH_DEG.contains(&cam.pitch_deg),
             "camera.pitch_deg",
             || format!("must lie in [-60, 30] degrees, got {}", cam.pitch_deg),
         )?;
