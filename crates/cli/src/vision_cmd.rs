@@ -5,6 +5,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use wayguard_eval::perception::SemanticValidator;
+use wayguard_sim::output;
 use wayguard_vision::backend::Backend;
 use wayguard_vision::train::{RunDir, TrainConfig, TrainJob, expand_home, train};
 use wayguard_vision::{Device, ModelConfig};
@@ -87,8 +88,12 @@ pub struct TrainPerceptionArgs {
     #[arg(long, default_value = "~/.cache/wayguard/runs/perception")]
     run_dir: PathBuf,
     /// Continue from the run directory's last checkpoint.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "force")]
     resume: bool,
+    /// Discard the run already in --run-dir (its checkpoint, best model, curves) and start
+    /// again; without --resume or --force a run directory that holds a run is refused.
+    #[arg(long)]
+    force: bool,
     /// Backend that trains: flex (pure Rust), libtorch or libtorch-cuda (built with
     /// `--features tch`), cuda (built with `--features cuda`).
     #[arg(long, default_value = "flex")]
@@ -221,6 +226,9 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
     let run = RunDir {
         root: expand_home(&a.run_dir),
     };
+    // Before the validation frames are read: a run directory that is a file, or one that
+    // holds a run and no --resume or --force, is refused at once.
+    let start = run.prepare(a.resume, a.force)?;
     let device = a.backend.device()?;
     let last_stage = config.resolution.last().expect("validated");
     let mut validator = SemanticValidator::new(
@@ -242,7 +250,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
         config: &config,
         config_text: &text,
         run: &run,
-        resume: a.resume,
+        start,
         git_commit: &commit,
     };
     let net = train(&job, &device, &mut validator, &mut |r| {
@@ -425,6 +433,7 @@ pub fn plot(a: PlotArgs) -> Result<()> {
         panels.extend(panels_from_jsonl(&val, "step")?);
     }
     let out = a.out.unwrap_or_else(|| dir.join("curves.png"));
+    output::png_file(&out).context("--out")?;
     draw(
         &panels,
         &format!("training curves: {}", dir.display()),
@@ -440,7 +449,8 @@ pub struct InferPerceptionArgs {
     /// Model file (safetensors with its config).
     #[arg(long)]
     model: PathBuf,
-    /// A PNG image or a folder searched recursively for *.png.
+    /// A PNG image or a folder searched recursively for *.png; an image over 8000 px a side
+    /// is refused from its header, before it is decoded.
     #[arg(long)]
     input: PathBuf,
     /// Output folder: overlays, *_pred_labelTrainIds.png, and COCO panoptic (panoptic.json +
@@ -486,6 +496,7 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
     use wayguard_sim::dataset::{read_png, write_gray8, write_rgb};
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    output::dir(&a.out).context("--out")?;
     let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let mut model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
     if let Some(path) = &a.signals {
@@ -493,8 +504,6 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
         model.signals = Some((signals, wayguard_vision::signal::Thresholds::default()));
     }
     let inputs = pngs_under(&a.input)?;
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("{}: cannot create", a.out.display()))?;
     let mut lights = Vec::new();
     let categories = Categories::cityscapes();
     let mut coco = CocoWriter::new(
@@ -578,8 +587,8 @@ pub struct EvalPerceptionArgs {
     /// Split inside the folder.
     #[arg(long, default_value = "val")]
     split: String,
-    /// Score only the first N frames.
-    #[arg(long)]
+    /// Score only the first N frames (at least 1).
+    #[arg(long, value_parser = crate::at_least_one)]
     limit: Option<usize>,
     /// Network input size WIDTHxHEIGHT.
     #[arg(long, default_value = "512x260")]
@@ -635,6 +644,14 @@ fn read_json(path: &Path) -> Result<serde_json::Value> {
 }
 
 impl ShipArgs {
+    /// Checks the --ship folder before the scoring that fills it.
+    pub fn check(&self) -> Result<()> {
+        match &self.ship {
+            Some(dir) => output::dir(dir).context("--ship"),
+            None => Ok(()),
+        }
+    }
+
     /// Writes `dir/manifest.json`: `fields` (format, files, config, ...), the evaluation that
     /// scored the shipped files, and what --manifest-from and --recipe name.
     pub fn write_manifest(
@@ -701,6 +718,10 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
     }
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    a.ship.check()?;
+    if let Some(out) = &a.out {
+        output::file(out).context("--out")?;
+    }
     let data = expand_home(&a.data);
     let score = |model_path: &Path, what: &str| -> Result<_> {
         use rand_chacha::rand_core::SeedableRng;
@@ -741,7 +762,6 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
         let (report, _, _) = score(&a.model, "model")?;
         return print_report(&report, a.out.as_deref(), json);
     };
-    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let shipped = dir.join("perception.safetensors");
     let manifest_path = dir.join("manifest.json");
     let previous_manifest = manifest_path
@@ -839,6 +859,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
     use wayguard_vision::postprocess::{PanopticFrame, PostConfig, panoptic};
     anyhow::ensure!(a.frames > 0, "--frames must be at least 1");
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    output::png_file(&a.out).context("--out")?;
     let device = Device::flex();
     let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
@@ -935,6 +956,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
 fn export_onnx(a: ExportOnnxArgs) -> Result<()> {
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    output::file(&a.out).context("--out")?;
     let net = match &a.model {
         Some(m) => wayguard_vision::checkpoint::load(m, &device)?.0,
         None => ModelConfig::default().init(&device),
@@ -967,8 +989,8 @@ pub struct TrainSignalsArgs {
     val: PathBuf,
     #[arg(long, default_value = "val")]
     val_split: String,
-    /// Use only the first N frames of the training split.
-    #[arg(long)]
+    /// Use only the first N frames of the training split (at least 1).
+    #[arg(long, value_parser = crate::at_least_one)]
     limit: Option<usize>,
     #[arg(long, default_value_t = 3000)]
     steps: usize,
@@ -985,6 +1007,16 @@ pub struct TrainSignalsArgs {
 
 pub fn train_signals(a: TrainSignalsArgs, json: bool) -> Result<()> {
     use wayguard_vision::signal::{Thresholds, predict, samples, save, score, train};
+    anyhow::ensure!(
+        a.steps > 0 && a.batch_size > 0,
+        "--steps and --batch-size must be at least 1"
+    );
+    anyhow::ensure!(
+        a.lr.is_finite() && a.lr > 0.0,
+        "--lr must be a positive number, got {}",
+        a.lr
+    );
+    output::file(&a.out).context("--out")?;
     let device = Device::flex();
     let train_set = samples(&expand_home(&a.data), &a.split, a.limit)?;
     let val_set = samples(&expand_home(&a.val), &a.val_split, None)?;

@@ -43,11 +43,9 @@ pub fn preset_names() -> Vec<&'static str> {
 pub enum ConfigError {
     #[error("unknown scenario `{name}`; known scenarios: {known}")]
     UnknownScenario { name: String, known: String },
-    #[error("cannot read config file {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    // The OS error is in the message, not a `source`, which would print it twice in a chain.
+    #[error("cannot read config file {path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{origin}: TOML syntax error: {message}")]
     Syntax { origin: String, message: String },
     #[error("{origin}: field `{field}`: {message}")]
@@ -249,6 +247,12 @@ pub struct CostWeights {
     pub unsafe_proximity: f64,
 }
 
+/// The head camera's heights above the ground (m) that the simulator renders and the shield's
+/// ground projection is judged at; the guide's mount for recorded frames is held to them too.
+pub const CAMERA_HEIGHT_M: std::ops::RangeInclusive<f64> = 0.5..=2.5;
+/// The head camera's pitches (degrees, negative looks down), as [`CAMERA_HEIGHT_M`].
+pub const CAMERA_PITCH_DEG: std::ops::RangeInclusive<f64> = -60.0..=30.0;
+
 /// One or more configurations an environment draws its episodes from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -262,9 +266,9 @@ impl Scenario {
         let user = match overrides {
             Some(path) => {
                 let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+                let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
                     path: origin.clone(),
-                    source,
+                    cause,
                 })?;
                 Some((origin, parse_table(&text, &path.display().to_string())?))
             }
@@ -534,7 +538,7 @@ impl SimConfig {
         )?;
         let cam = &self.camera;
         check(
-            (0.5..=2.5).contains(&cam.height_m),
+            CAMERA_HEIGHT_M.contains(&cam.height_m),
             "camera.height_m",
             || format!("must lie in [0.5, 2.5] m, got {}", cam.height_m),
         )?;
@@ -544,7 +548,7 @@ impl SimConfig {
             || format!("must lie in (10, 170) degrees, got {}", cam.hfov_deg),
         )?;
         check(
-            (-60.0..=30.0).contains(&cam.pitch_deg),
+            CAMERA_PITCH_DEG.contains(&cam.pitch_deg),
             "camera.pitch_deg",
             || format!("must lie in [-60, 30] degrees, got {}", cam.pitch_deg),
         )?;
