@@ -146,6 +146,52 @@ impl Corruption {
     }
 }
 
+/// Qualities of the JPEG round trips that are judged as clean frames too: recorded footage is
+/// compressed, and a codec's smoothed blocks must not read as a broken signal.
+pub const JPEG_QUALITIES: [u8; 2] = [50, 90];
+
+/// `rgb` through a JPEG encoder at `quality` and back, as recorded footage reaches the guide.
+fn jpeg_round_trip(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    quality: u8,
+) -> anyhow::Result<Vec<u8>> {
+    use zune_jpeg::zune_core::bytestream::ZCursor;
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+    let mut bytes = Vec::new();
+    let side =
+        |v: usize| u16::try_from(v).map_err(|_| anyhow::anyhow!("{v} px is too wide for JPEG"));
+    jpeg_encoder::Encoder::new(&mut bytes, quality).encode(
+        rgb,
+        side(width)?,
+        side(height)?,
+        jpeg_encoder::ColorType::Rgb,
+    )?;
+    let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+    let decoded = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(&bytes), options)
+        .decode()
+        .map_err(|e| anyhow::anyhow!("JPEG round trip: {e}"))?;
+    anyhow::ensure!(
+        decoded.len() == rgb.len(),
+        "JPEG round trip changed the size"
+    );
+    Ok(decoded)
+}
+
+/// The clean frames after a JPEG round trip.
+#[derive(Clone, Debug, Serialize)]
+pub struct JpegRow {
+    pub quality: u8,
+    pub frames: usize,
+    /// Frames the signal checks called broken.
+    pub false_alarms: usize,
+    pub false_alarm_ci95: (f64, f64),
+    /// Frames with any image fault, by fault.
+    pub any_fault: BTreeMap<String, usize>,
+}
+
 /// Clean frames of one time of day and weather.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct ConditionRow {
@@ -213,6 +259,8 @@ pub struct WatchdogEval {
     pub false_alarm_ci95: (f64, f64),
     /// Clean frames with any image fault (dark night frames are meant to stop).
     pub clean_any_fault: BTreeMap<String, usize>,
+    /// The clean frames after a JPEG round trip at each of [`JPEG_QUALITIES`].
+    pub jpeg: Vec<JpegRow>,
     pub conditions: Vec<ConditionRow>,
     pub corruptions: Vec<CorruptionRow>,
     /// `incoherent_fraction` on clean frames and on each corruption.
@@ -223,8 +271,8 @@ pub struct WatchdogEval {
     /// Median wall time of [`FrameStats::of_rgb`] on the first (up to) 50 clean frames, one
     /// after another, milliseconds: what the watchdog adds to every frame.
     pub stats_ms_median: f64,
-    /// `flat_fraction`, `comb_ratio` and `repeat_gain`, clean and per corruption.
-    pub flat_fraction: BTreeMap<String, Quantiles>,
+    /// `filled_fraction`, `comb_ratio` and `repeat_gain`, clean and per corruption.
+    pub filled_fraction: BTreeMap<String, Quantiles>,
     pub comb_ratio: BTreeMap<String, Quantiles>,
     pub repeat_gain: BTreeMap<String, Quantiles>,
 }
@@ -246,7 +294,7 @@ fn judge(dog: &Watchdog, width: usize, height: usize, rgb: &[u8]) -> Judged {
                 Some(
                     Fault::Garbled { .. }
                         | Fault::Sheared { .. }
-                        | Fault::Frozen { .. }
+                        | Fault::Filled { .. }
                         | Fault::Combed { .. }
                         | Fault::Tiled { .. }
                 )
@@ -270,7 +318,7 @@ fn judge(dog: &Watchdog, width: usize, height: usize, rgb: &[u8]) -> Judged {
                 incoherent_fraction: f32::NAN,
                 shear_px: 0,
                 shear_gain: f32::NAN,
-                flat_fraction: f32::NAN,
+                filled_fraction: f32::NAN,
                 comb_ratio: f32::NAN,
                 repeat_gain: f32::NAN,
             },
@@ -309,7 +357,7 @@ pub fn evaluate(
         );
     }
     let dog = Watchdog::new(config);
-    type PerFrame = (Option<(String, String)>, Judged, Vec<Judged>);
+    type PerFrame = (Option<(String, String)>, Judged, Vec<Judged>, Vec<Judged>);
     let judged: Vec<PerFrame> = names
         .par_iter()
         .enumerate()
@@ -346,8 +394,12 @@ pub fn evaluate(
                     judge(&dog, cw, ch, &bytes)
                 })
                 .collect();
+            let compressed = JPEG_QUALITIES
+                .iter()
+                .map(|&q| Ok(judge(&dog, w, h, &jpeg_round_trip(&rgb, w, h, q)?)))
+                .collect::<anyhow::Result<_>>()?;
             on_frame();
-            Ok((conditions, judge(&dog, w, h, &rgb), corrupted))
+            Ok((conditions, judge(&dog, w, h, &rgb), corrupted, compressed))
         })
         .collect::<anyhow::Result<_>>()?;
 
@@ -368,7 +420,7 @@ pub fn evaluate(
     let mut conditions: BTreeMap<(String, String), ConditionRow> = BTreeMap::new();
     let mut clean_any_fault = BTreeMap::new();
     let mut false_alarms = 0;
-    for (cond, clean, _) in &judged {
+    for (cond, clean, _, _) in &judged {
         let (t, w) = cond.clone().unwrap_or(("unknown".into(), "unknown".into()));
         let row = conditions
             .entry((t.clone(), w.clone()))
@@ -391,18 +443,18 @@ pub fn evaluate(
         Quantiles::of(
             judged
                 .iter()
-                .filter_map(|(_, clean, corrupted)| pick(which.map_or(clean, |k| &corrupted[k])))
+                .filter_map(|(_, clean, corrupted, _)| pick(which.map_or(clean, |k| &corrupted[k])))
                 .collect(),
         )
     };
     let incoherent = |j: &Judged| Some(j.stats.incoherent_fraction as f64);
     let shear = |j: &Judged| (j.stats.shear_px != 0).then_some(j.stats.shear_gain as f64);
-    let flat = |j: &Judged| Some(j.stats.flat_fraction as f64);
+    let flat = |j: &Judged| Some(j.stats.filled_fraction as f64);
     let comb = |j: &Judged| Some(j.stats.comb_ratio as f64);
     let repeat = |j: &Judged| Some(j.stats.repeat_gain as f64);
     let mut incoherent_fraction = BTreeMap::new();
     let mut shear_gain_when_shifted = BTreeMap::new();
-    let (mut flat_fraction, mut comb_ratio, mut repeat_gain) =
+    let (mut filled_fraction, mut comb_ratio, mut repeat_gain) =
         (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
     let labels = std::iter::once(("clean".to_owned(), None)).chain(
         CORRUPTIONS
@@ -418,7 +470,10 @@ pub fn evaluate(
             shear_gain_when_shifted.insert(label.clone(), q);
         }
         for (pick, table) in [
-            (&flat as &dyn Fn(&Judged) -> Option<f64>, &mut flat_fraction),
+            (
+                &flat as &dyn Fn(&Judged) -> Option<f64>,
+                &mut filled_fraction,
+            ),
             (&comb, &mut comb_ratio),
             (&repeat, &mut repeat_gain),
         ] {
@@ -433,7 +488,7 @@ pub fn evaluate(
         .map(|(k, c)| {
             let mut caught_by = BTreeMap::new();
             let mut missed = 0;
-            for (_, _, corrupted) in &judged {
+            for (_, _, corrupted, _) in &judged {
                 match &corrupted[k].fault {
                     Some(f) => *caught_by.entry(f.clone()).or_insert(0) += 1,
                     None => missed += 1,
@@ -450,6 +505,27 @@ pub fn evaluate(
             }
         })
         .collect();
+    let jpeg = JPEG_QUALITIES
+        .iter()
+        .enumerate()
+        .map(|(k, &quality)| {
+            let mut any_fault = BTreeMap::new();
+            let mut false_alarms = 0;
+            for (_, _, _, compressed) in &judged {
+                if let Some(f) = &compressed[k].fault {
+                    *any_fault.entry(f.clone()).or_insert(0) += 1;
+                }
+                false_alarms += compressed[k].signal_fault as usize;
+            }
+            JpegRow {
+                quality,
+                frames,
+                false_alarms,
+                false_alarm_ci95: wilson_interval(false_alarms, frames, 1.96),
+                any_fault,
+            }
+        })
+        .collect();
     Ok(WatchdogEval {
         data: root.display().to_string(),
         split: split.to_owned(),
@@ -461,11 +537,12 @@ pub fn evaluate(
         false_alarm_ci95: wilson_interval(false_alarms, frames, 1.96),
         stats_ms_median: stats_ms[stats_ms.len() / 2],
         clean_any_fault,
+        jpeg,
         conditions: conditions.into_values().collect(),
         corruptions,
         incoherent_fraction,
         shear_gain_when_shifted,
-        flat_fraction,
+        filled_fraction,
         comb_ratio,
         repeat_gain,
     })
@@ -480,7 +557,7 @@ impl WatchdogEval {
         let _ = writeln!(
             out,
             "Watchdog on {} frames of `{}` (split `{}`), corruption seed {}; signal limits: \
-             max_incoherent_fraction {}, max_shear_gain {}, max_flat_fraction {}, \
+             max_incoherent_fraction {}, max_shear_gain {}, max_filled_fraction {}, \
              max_comb_ratio {}, max_repeat_gain {}.\n",
             self.frames,
             self.data,
@@ -488,13 +565,13 @@ impl WatchdogEval {
             self.seed,
             self.config.max_incoherent_fraction,
             self.config.max_shear_gain,
-            self.config.max_flat_fraction,
+            self.config.max_filled_fraction,
             self.config.max_comb_ratio,
             self.config.max_repeat_gain
         );
         let _ = writeln!(
             out,
-            "False alarms of the signal checks (garbled, sheared, frozen, combed, tiled) on \
+            "False alarms of the signal checks (garbled, sheared, filled, combed, tiled) on \
              clean frames: {} of {} \
              ({} %, 95 % CI {} %). Clean frames with any image fault: {}. The statistics \
              cost {:.2} ms a frame (median of {} clean frames, one after another).\n",
@@ -514,6 +591,26 @@ impl WatchdogEval {
             self.stats_ms_median,
             self.frames.min(50)
         );
+        for j in &self.jpeg {
+            let _ = writeln!(
+                out,
+                "After a JPEG round trip at quality {}: {} signal false alarms of {} (95 % CI \
+                 {} %); any image fault: {}.\n",
+                j.quality,
+                j.false_alarms,
+                j.frames,
+                ci(j.false_alarm_ci95),
+                if j.any_fault.is_empty() {
+                    "none".to_owned()
+                } else {
+                    j.any_fault
+                        .iter()
+                        .map(|(f, n)| format!("{f} {n}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                }
+            );
+        }
         let _ = writeln!(
             out,
             "| time of day | weather | frames | any image fault | signal false alarms |\n\
@@ -556,7 +653,7 @@ impl WatchdogEval {
                 "shear_gain (frames whose rows line up shifted)",
                 &self.shear_gain_when_shifted,
             ),
-            ("flat_fraction", &self.flat_fraction),
+            ("filled_fraction", &self.filled_fraction),
             ("comb_ratio", &self.comb_ratio),
             ("repeat_gain", &self.repeat_gain),
         ] {

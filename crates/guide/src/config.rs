@@ -68,7 +68,7 @@ pub struct WatchdogConfig {
     pub min_sharpness: f32,
     pub max_incoherent_fraction: f32,
     pub max_shear_gain: f32,
-    pub max_flat_fraction: f32,
+    pub max_filled_fraction: f32,
     pub max_comb_ratio: f32,
     pub max_repeat_gain: f32,
     pub min_confidence: f32,
@@ -197,7 +197,7 @@ impl GuideConfig {
             "watchdog.max_incoherent_fraction",
         )?;
         unit(w.max_shear_gain, "watchdog.max_shear_gain")?;
-        unit(w.max_flat_fraction, "watchdog.max_flat_fraction")?;
+        unit(w.max_filled_fraction, "watchdog.max_filled_fraction")?;
         positive(w.max_comb_ratio as f64, "watchdog.max_comb_ratio")?;
         unit(w.max_repeat_gain, "watchdog.max_repeat_gain")?;
         unit(w.min_confidence, "watchdog.min_confidence")?;

@@ -11,7 +11,7 @@
 //! | camera lost | the camera stream ended or broke (a frame cut short, a read error): [`Watchdog::camera_lost`] |
 //! | garbled | more than `max_incoherent_fraction` of the frame's blocks are incoherent (noise, a decoder's garbage, a wrong pixel format) |
 //! | sheared | the rows line up best shifted (`shear_px` not 0), with a mean difference under `max_shear_gain` of the median over all shifts (a wrong frame size or stride) |
-//! | frozen | more than `max_flat_fraction` of the blocks one exact, lit value (a decoder filling a truncated frame) |
+//! | filled | more than `max_filled_fraction` of the frame's height, from the bottom, one exact lit value (a decoder filling a truncated frame) |
 //! | combed | neighbouring rows more unlike than rows two apart, by more than `max_comb_ratio` (another pixel format read as RGB) |
 //! | tiled | the frame matches itself a half, third or quarter width along, below `max_repeat_gain` (grey read as RGB) |
 //! | dark | mean luminance below `dark_mean_luma` |
@@ -63,10 +63,12 @@ pub struct FrameStats {
     /// camera image at 0, a sheared frame elsewhere), near 1 where they line up nowhere
     /// (noise, a blank wall), whose best shift is chance.
     pub shear_gain: f32,
-    /// Fraction of the blocks whose luminance is one exact value, neither black nor clipped:
-    /// no camera's sensor noise leaves a lit block exactly flat, but a decoder that fills
-    /// what it lost (a truncated frame) does.
-    pub flat_fraction: f32,
+    /// Fraction of the frame's rows of blocks, counted from the bottom, that are one exact
+    /// luminance throughout, neither black nor clipped: what a decoder leaves where a
+    /// truncated frame ended (libjpeg fills it grey). No sensor's noise leaves whole rows so;
+    /// a strong codec smooths single blocks flat (a sky at JPEG quality 50), not the bottom
+    /// of the frame at one value.
+    pub filled_fraction: f32,
     /// Mean absolute luminance difference between neighbouring rows over the same two rows
     /// apart (on the rows the shear search reads). Below 1 in a camera image, whose nearer
     /// rows are the more alike; above 1 when alternate rows come from different places, as
@@ -260,7 +262,13 @@ impl FrameStats {
         let interior = ((width - 2) * (height - 2)) as f64;
         let lap_mean = lap_sum as f64 / interior;
         let incoherent = blocks.iter().filter(|b| b.incoherent()).count();
-        let flat = blocks.iter().filter(|b| b.flat()).count();
+        // Rows of blocks from the bottom up while each is flat at the one value of the lowest.
+        let fill = blocks.last().filter(|b| b.flat()).map(|b| b.min);
+        let filled_rows = blocks
+            .chunks_exact(blocks_x.max(1))
+            .rev()
+            .take_while(|row| row.iter().all(|b| b.flat() && Some(b.min) == fill))
+            .count();
         // A ratio of two sums of differences, 1 where the reference sum is 0 (a flat frame
         // is judged by the other checks).
         let ratio = |num: i64, den: i64| {
@@ -290,7 +298,7 @@ impl FrameStats {
             incoherent_fraction: (incoherent as f64 / blocks.len().max(1) as f64) as f32,
             shear_px: best,
             shear_gain: ratio(best_cost, median_cost),
-            flat_fraction: (flat as f64 / blocks.len().max(1) as f64) as f32,
+            filled_fraction: (filled_rows as f64 / blocks_y.max(1) as f64) as f32,
             comb_ratio: ratio(near_rows, far_rows),
             repeat_gain: repeat
                 .iter()
@@ -320,8 +328,8 @@ pub enum Fault {
         shear_px: i32,
         shear_gain: f32,
     },
-    Frozen {
-        flat_fraction: f32,
+    Filled {
+        filled_fraction: f32,
     },
     Combed {
         comb_ratio: f32,
@@ -353,7 +361,7 @@ impl Fault {
             Fault::CameraLost { .. } => "camera stopped",
             Fault::Garbled { .. }
             | Fault::Sheared { .. }
-            | Fault::Frozen { .. }
+            | Fault::Filled { .. }
             | Fault::Combed { .. }
             | Fault::Tiled { .. } => "camera fault",
             Fault::Dark { .. } => "too dark",
@@ -390,10 +398,10 @@ impl Fault {
                  stride?",
                 c.max_shear_gain
             ),
-            Fault::Frozen { flat_fraction } => format!(
-                "frame is partly one flat colour, as no sensor gives: {flat_fraction:.3} of its \
-                 blocks (limit {:.3}); a truncated or frozen frame?",
-                c.max_flat_fraction
+            Fault::Filled { filled_fraction } => format!(
+                "the lower {filled_fraction:.3} of the frame is one flat colour, as no sensor \
+                 gives (limit {:.3}); a truncated frame?",
+                c.max_filled_fraction
             ),
             Fault::Combed { comb_ratio } => format!(
                 "alternate rows of the frame come from different places (neighbouring rows \
@@ -585,9 +593,9 @@ fn frame_fault(c: &WatchdogConfig, s: &FrameStats, confidence: f32) -> Option<Fa
             shear_px: s.shear_px,
             shear_gain: s.shear_gain,
         })
-    } else if s.flat_fraction > c.max_flat_fraction {
-        Some(Fault::Frozen {
-            flat_fraction: s.flat_fraction,
+    } else if s.filled_fraction > c.max_filled_fraction {
+        Some(Fault::Filled {
+            filled_fraction: s.filled_fraction,
         })
     } else if s.comb_ratio > c.max_comb_ratio {
         Some(Fault::Combed {
@@ -681,7 +689,7 @@ mod tests {
         let flat = stats(&[128u8; W * H * 3]);
         assert!((flat.mean_luma - 128.0 / 255.0).abs() < 1e-3);
         assert_eq!((flat.clipped_fraction, flat.sharpness), (0.0, 0.0));
-        assert_eq!(flat.flat_fraction, 1.0);
+        assert_eq!(flat.filled_fraction, 1.0);
         let sharp = good();
         let soft = stats(&blurred(&street_like(W, H, 0), 3, 4));
         assert!(
@@ -692,7 +700,7 @@ mod tests {
             (
                 sharp.incoherent_fraction,
                 sharp.shear_px,
-                sharp.flat_fraction
+                sharp.filled_fraction
             ),
             (0.0, 0, 0.0),
             "{sharp:?}"
@@ -775,7 +783,7 @@ mod tests {
             ),
             (
                 stats(&half_grey),
-                &|s| s.flat_fraction > c.max_flat_fraction,
+                &|s| s.filled_fraction > c.max_filled_fraction,
                 "grey half",
             ),
             (
