@@ -579,15 +579,7 @@ impl WatchdogEval {
             self.frames,
             pct(self.false_alarm_rate),
             ci(self.false_alarm_ci95),
-            if self.clean_any_fault.is_empty() {
-                "none".to_owned()
-            } else {
-                self.clean_any_fault
-                    .iter()
-                    .map(|(f, n)| format!("{f} {n}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            },
+            fault_counts(&self.clean_any_fault),
             self.stats_ms_median,
             self.frames.min(50)
         );
@@ -600,15 +592,7 @@ impl WatchdogEval {
                 j.false_alarms,
                 j.frames,
                 ci(j.false_alarm_ci95),
-                if j.any_fault.is_empty() {
-                    "none".to_owned()
-                } else {
-                    j.any_fault
-                        .iter()
-                        .map(|(f, n)| format!("{f} {n}"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                }
+                fault_counts(&j.any_fault)
             );
         }
         let _ = writeln!(
@@ -629,12 +613,7 @@ impl WatchdogEval {
              |---|---|---|---|---|"
         );
         for r in &self.corruptions {
-            let caught = r
-                .caught_by
-                .iter()
-                .map(|(f, n)| format!("{f} {n}"))
-                .collect::<Vec<_>>()
-                .join(", ");
+            let caught = fault_counts(&r.caught_by);
             let _ = writeln!(
                 out,
                 "| {} | {} | {} of {} | {} ({}) | {} |",
@@ -671,6 +650,18 @@ impl WatchdogEval {
         }
         out
     }
+}
+
+/// Counts by fault as "fault n, fault n", or "none".
+fn fault_counts(counts: &BTreeMap<String, usize>) -> String {
+    if counts.is_empty() {
+        return "none".to_owned();
+    }
+    counts
+        .iter()
+        .map(|(f, n)| format!("{f} {n}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 #[cfg(test)]
