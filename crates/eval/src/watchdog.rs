@@ -200,7 +200,8 @@ pub struct ConditionRow {
     pub frames: usize,
     /// Frames with any image fault (dark, overexposed and blurred included).
     pub any_fault: usize,
-    /// Frames the signal checks (garbled, sheared) called broken: the false alarms.
+    /// Frames the signal checks (garbled, sheared, filled, combed, tiled) called broken: the
+    /// false alarms.
     pub false_alarms: usize,
 }
 
@@ -333,6 +334,21 @@ fn fault_name(f: &wayguard_guide::watchdog::Fault) -> String {
         .unwrap_or_else(|| "fault".into())
 }
 
+/// A frame's camera image as interleaved 8-bit RGB (alpha dropped).
+fn read_rgb(root: &Path, name: &FrameName) -> anyhow::Result<(usize, usize, Vec<u8>)> {
+    let path = name.image(root);
+    let image = dataset::read_png(&path)?;
+    if image.channels < 3 || !image.data16.is_empty() {
+        anyhow::bail!("{}: expected an 8-bit RGB image", path.display());
+    }
+    let rgb = image
+        .data8
+        .chunks_exact(image.channels)
+        .flat_map(|p| [p[0], p[1], p[2]])
+        .collect();
+    Ok((image.width, image.height, rgb))
+}
+
 /// Scores the watchdog with `config` on up to `max_frames` frames of `split` in the
 /// Cityscapes-layout folder `root` (frames with wayguard sidecars give their conditions);
 /// corruptions draw from a ChaCha8 generator seeded by `seed` and the frame's index, so the
@@ -362,19 +378,7 @@ pub fn evaluate(
         .par_iter()
         .enumerate()
         .map(|(i, name)| -> anyhow::Result<PerFrame> {
-            let image = dataset::read_png(&name.image(root))?;
-            if image.channels < 3 || !image.data16.is_empty() {
-                anyhow::bail!(
-                    "{}: expected an 8-bit RGB image",
-                    name.image(root).display()
-                );
-            }
-            let rgb: Vec<u8> = image
-                .data8
-                .chunks_exact(image.channels)
-                .flat_map(|p| [p[0], p[1], p[2]])
-                .collect();
-            let (w, h) = (image.width, image.height);
+            let (w, h, rgb) = read_rgb(root, name)?;
             let conditions = std::fs::read_to_string(name.sidecar(root))
                 .ok()
                 .and_then(|t| serde_json::from_str::<Sidecar>(&t).ok())
@@ -406,14 +410,9 @@ pub fn evaluate(
     let frames = judged.len();
     let mut stats_ms = Vec::new();
     for name in names.iter().take(50) {
-        let image = dataset::read_png(&name.image(root))?;
-        let rgb: Vec<u8> = image
-            .data8
-            .chunks_exact(image.channels)
-            .flat_map(|p| [p[0], p[1], p[2]])
-            .collect();
+        let (w, h, rgb) = read_rgb(root, name)?;
         let start = std::time::Instant::now();
-        let _ = std::hint::black_box(FrameStats::of_rgb(image.width, image.height, &rgb));
+        let _ = std::hint::black_box(FrameStats::of_rgb(w, h, &rgb));
         stats_ms.push(start.elapsed().as_secs_f64() * 1e3);
     }
     stats_ms.sort_by(f64::total_cmp);

@@ -197,6 +197,8 @@ impl FrameStats {
             }
             let row = &rows[ring * width..][..width];
             let above = (y >= 1).then(|| &rows[((y - 1) % 3) * width..][..width]);
+            // A block's vertical pairs stay inside it: none across its top edge.
+            let above_in_block = above.filter(|_| y % BLOCK != 0);
             if y < blocks_y * BLOCK {
                 let block_row = &mut blocks[(y / BLOCK) * blocks_x..][..blocks_x];
                 for (bx, b) in block_row.iter_mut().enumerate() {
@@ -212,7 +214,7 @@ impl FrameStats {
                             b.diff_sq += d * d;
                             b.pairs += 1;
                         }
-                        if let Some(up) = above.filter(|_| y % BLOCK != 0) {
+                        if let Some(up) = above_in_block {
                             let d = l - up[x] as i64;
                             b.diff_sq += d * d;
                             b.pairs += 1;
