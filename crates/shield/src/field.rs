@@ -801,6 +801,19 @@ impl DangerField {
                 person[base + c] = mp[px] * conf[px];
             }
         }
+        // A world model's ground-plane predictions: each disc at its step, vehicles on
+        // ground they may drive on only (as above).
+        for g in forecast.ground() {
+            let base = g.step * n;
+            grid.for_disc(g.centre, g.radius_m, |c| {
+                let (layer, p) = match g.class {
+                    DangerClass::Vehicle => (&mut vehicle, g.probability * drivable[c]),
+                    DangerClass::Person => (&mut person, g.probability),
+                };
+                layer[base + c] = layer[base + c].max(p);
+                confidence[base + c] = confidence[base + c].max(g.probability);
+            });
+        }
         Self {
             grid,
             steps,

@@ -45,6 +45,58 @@ pub trait DangerForecast {
     fn confidence(&self, step: usize) -> &[f32];
     /// Mean epistemic uncertainty at step `step` (reported in the audit).
     fn uncertainty(&self, step: usize) -> f32;
+    /// Road users predicted on the ground rather than in the image: a world model's tracks,
+    /// which outlive the current frame (a person who walked out of view a second ago). The
+    /// field marks them beside the projected masks. An image-space forecast has none.
+    fn ground(&self) -> &[GroundThing] {
+        &[]
+    }
+}
+
+/// A road user's predicted place at one forecast step, on the ground in the person's frame
+/// of this decision (x forward, y left, metres): a disc that the danger field marks with
+/// `probability` (a vehicle's body is several discs along its heading).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GroundThing {
+    pub class: DangerClass,
+    /// 0-based forecast step: `(step + 1) * step_s()` seconds ahead.
+    pub step: usize,
+    pub centre: wayguard_sim::math::Vec2,
+    pub radius_m: f64,
+    pub probability: f32,
+}
+
+/// An image-space forecast with a world model's ground-plane predictions beside it.
+pub struct WithGround<'a> {
+    pub image: &'a dyn DangerForecast,
+    pub ground: Vec<GroundThing>,
+}
+
+impl DangerForecast for WithGround<'_> {
+    fn width(&self) -> usize {
+        self.image.width()
+    }
+    fn height(&self) -> usize {
+        self.image.height()
+    }
+    fn steps(&self) -> usize {
+        self.image.steps()
+    }
+    fn step_s(&self) -> f64 {
+        self.image.step_s()
+    }
+    fn mask(&self, step: usize, class: DangerClass) -> &[f32] {
+        self.image.mask(step, class)
+    }
+    fn confidence(&self, step: usize) -> &[f32] {
+        self.image.confidence(step)
+    }
+    fn uncertainty(&self, step: usize) -> f32 {
+        self.image.uncertainty(step)
+    }
+    fn ground(&self) -> &[GroundThing] {
+        &self.ground
+    }
 }
 
 /// One step of an owned forecast.
@@ -217,6 +269,20 @@ pub fn check_forecast(
         if !(u.is_finite() && u >= 0.0) {
             return Err(ShieldError::Invalid(format!(
                 "forecast step {k}: uncertainty must be finite and >= 0, got {u}"
+            )));
+        }
+    }
+    for (i, g) in f.ground().iter().enumerate() {
+        let fine = g.step < f.steps()
+            && g.centre.x.is_finite()
+            && g.centre.y.is_finite()
+            && g.radius_m.is_finite()
+            && (0.0..=20.0).contains(&g.radius_m)
+            && (0.0..=1.0).contains(&g.probability);
+        if !fine {
+            return Err(ShieldError::Invalid(format!(
+                "forecast ground thing {i} is not a disc at a forecast step with a \
+                 probability: {g:?}"
             )));
         }
     }

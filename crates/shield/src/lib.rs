@@ -6,7 +6,8 @@
 //! stages of Algorithm 3 of the reference thesis and returns a [`Decision`] that says what to
 //! do and, in one sentence, why.
 //!
-//! It owns the forecast trait ([`DangerForecast`]), the ground projection and danger field,
+//! It owns the forecast trait ([`DangerForecast`], whose ground-plane predictions a world
+//! model adds beside the masks), the ground projection and danger field,
 //! the footprint sweep, Algorithm 3 with hysteresis, the decision record and the audit-log
 //! summary. It depends only on `wayguard-sim` (the ego's actions, its exact motion primitives
 //! and the camera model) and on no deep-learning crate; it reads no clock and keeps no global
@@ -32,7 +33,9 @@ pub use decide::{
 };
 pub use field::{CameraMount, DangerField, GroundProjector};
 pub use footprint::{ActionRisk, StaticKind};
-pub use forecast::{DangerClass, DangerForecast, Forecast, ForecastStep, StaticMasks};
+pub use forecast::{
+    DangerClass, DangerForecast, Forecast, ForecastStep, GroundThing, StaticMasks, WithGround,
+};
 pub use wayguard_sim::Action;
 
 #[derive(Debug, thiserror::Error)]
