@@ -18,6 +18,8 @@ pub struct GuideConfig {
     pub audio: AudioConfig,
     pub pipeline: PipelineConfig,
     pub camera: MountConfig,
+    /// The local world model: `configs/tracker.toml`, overridden under `[tracker]`.
+    pub tracker: wayguard_track::TrackerConfig,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -130,6 +132,10 @@ impl GuideConfig {
 
     fn from_parts(user: Option<(&str, &str)>) -> Result<Self, GuideError> {
         let mut table = parse(BASE_CONFIG, "configs/guide.toml")?;
+        table.insert(
+            "tracker".into(),
+            toml::Value::Table(parse(wayguard_track::BASE_CONFIG, "configs/tracker.toml")?),
+        );
         let origin = match user {
             Some((origin, text)) => {
                 merge(&mut table, &parse(text, origin)?);
@@ -293,7 +299,7 @@ impl GuideConfig {
             "camera.hfov_deg",
             || format!("must lie in (0, 180) degrees, got {}", m.hfov_deg),
         )?;
-        Ok(())
+        self.tracker.validate()
     }
 }
 

@@ -7,7 +7,8 @@
 //! It depends on every stage before it: `wayguard-sim` (actions, frames, and for live
 //! simulation the privileged world, planner and exact masks), `wayguard-vision` (the panoptic
 //! network and traffic-light states), `wayguard-forecast` (the danger forecasters and their
-//! masks), `wayguard-shield` (decisions) and `wayguard-rl` (the multi-input policy's raster,
+//! masks), `wayguard-track` (the local world model: road users tracked on the ground),
+//! `wayguard-shield` (decisions) and `wayguard-rl` (the multi-input policy's raster,
 //! built here from what the pipeline sees); nothing depends on it but the CLI and
 //! `wayguard-eval`, which scores its watchdog.
 //!

@@ -10,7 +10,10 @@
 //!    privileged);
 //! 3. masks: the dynamic masks (vehicles; people and riders) at the forecaster's size, and its
 //!    static context if it was trained with one;
-//! 4. forecast: any [`Forecaster`] (the ConvGRU, or the copy-last baseline), one push a frame;
+//! 4. forecast: any [`Forecaster`] (the ConvGRU, or the copy-last baseline), one push a frame,
+//!    and, with `[tracker] enabled`, the local world model ([`GroundTracker`]): the frame's
+//!    road users tracked on the ground, their predicted places handed to the shield beside
+//!    the image forecast, and remembered out of view;
 //! 5. static masks for the shield: from the semantic train ids ([`scene::static_masks`]), or
 //!    the simulator's exact scene masks with ground-truth perception;
 //! 6. proposal: four logits from a [`Proposer`];
@@ -40,7 +43,7 @@ use wayguard_forecast::perception::{dynamic_from_panoptic, resize_planes};
 use wayguard_forecast::{DYNAMIC_CHANNELS, Forecaster, MaskFrame};
 use wayguard_shield::{
     CameraMount, Decision, DecisionInput, GroundProjector, Selection, Shield, ShieldConfig,
-    StaticMasks, baseline_logits,
+    StaticMasks, WithGround, baseline_logits,
 };
 use wayguard_sim::futures::{ground_truth, height_above_ground};
 use wayguard_sim::math::wrap_angle;
@@ -51,6 +54,7 @@ use wayguard_sim::render::{Frame as SimFrame, Renderer};
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::world::World;
 use wayguard_sim::{Action, EgoParams, Observation, Pose};
+use wayguard_track::GroundTracker;
 use wayguard_vision::data::resize_nearest;
 use wayguard_vision::infer::Panoptic;
 use wayguard_vision::postprocess::PanopticFrame;
@@ -364,6 +368,8 @@ pub struct Pipeline {
     ego: EgoParams,
     perception: PerceptionSource,
     forecaster: Box<dyn Forecaster>,
+    /// The local world model (run when `config.tracker.enabled`).
+    tracker: GroundTracker,
     proposer: Proposer,
     shield: Shield,
     watchdog: Watchdog,
@@ -431,6 +437,7 @@ impl Pipeline {
             shield: Shield::new(shield)?,
             watchdog: Watchdog::new(config.watchdog),
             cues: CuePolicy::new(config.cues, config.hazards),
+            tracker: GroundTracker::new(config.tracker, 0),
             config,
             ego,
             perception,
@@ -453,6 +460,7 @@ impl Pipeline {
         self.cues = CuePolicy::new(self.config.cues, self.config.hazards);
         self.rhythm = SignalRhythm::default();
         self.forecaster.reset();
+        self.tracker.reset(seed);
         self.shield.reset();
         if let Proposer::Perceiving { tracker, .. } = &mut self.proposer {
             tracker.reset();
@@ -532,7 +540,7 @@ impl Pipeline {
             // confidence given here is never read.
             (self.watchdog.check(t, Ok(&stats), 1.0), None)
         } else {
-            match self.run_stages(frame, &mut times) {
+            match self.run_stages(frame, t, &mut times) {
                 Ok(o) => (self.watchdog.check(t, Ok(&stats), o.confidence), Some(o)),
                 Err(message) => (self.watchdog.check(t, Err(&message), 0.0), None),
             }
@@ -656,8 +664,13 @@ impl Pipeline {
         out
     }
 
-    /// Stages 2 to 7; an error is a stage's, in words.
-    fn run_stages(&mut self, frame: &Frame, times: &mut StageTimes) -> Result<Outputs, String> {
+    /// Stages 2 to 7 for the frame that arrived at `t`; an error is a stage's, in words.
+    fn run_stages(
+        &mut self,
+        frame: &Frame,
+        t: f64,
+        times: &mut StageTimes,
+    ) -> Result<Outputs, String> {
         let (w, h) = (frame.width, frame.height);
         let s = Instant::now();
         let (panoptic, confidence) = match (&self.perception, &frame.sim) {
@@ -711,17 +724,33 @@ impl Pipeline {
                 .map_err(|e| e.to_string())?,
             None => mask,
         };
-        let forecast = self
+        let image_forecast = self
             .forecaster
             .push(&mask)
             .map_err(|e| format!("forecast: {e}"))?;
-        let danger = scene::danger_heat(&forecast);
+        let danger = scene::danger_heat(&image_forecast);
+        let projector = GroundProjector::new(&mount).map_err(|e| format!("camera mount: {e}"))?;
+        let ground = if self.config.tracker.enabled {
+            let seen = wayguard_track::measurements(
+                &panoptic,
+                &projector,
+                &self.config.tracker.measurement,
+            );
+            self.tracker.update(&seen, motion, t, &projector);
+            self.tracker
+                .forecast(image_forecast.steps(), image_forecast.step_s())
+        } else {
+            Vec::new()
+        };
+        let forecast = WithGround {
+            image: &image_forecast,
+            ground,
+        };
         times.ms[3] = Some(ms(s));
 
         let s = Instant::now();
         // A learned policy gives its logits; a deterministic one its choice, which the shield
         // reads as `baseline_logits`.
-        let projector = GroundProjector::new(&mount).map_err(|e| format!("camera mount: {e}"))?;
         let perceived;
         let (mut policy, observation) = match (&mut self.proposer, &frame.sim) {
             (Proposer::Planner(p), Some(v)) => (Some(p), Some(v.observation)),

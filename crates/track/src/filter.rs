@@ -118,12 +118,17 @@ impl ConstantVelocity {
     }
 }
 
-/// Standard deviation along the major axis of a 2x2 covariance.
-pub fn major_sigma(c: &Matrix2<f64>) -> f64 {
+/// The uncertainty ellipse of a 2x2 covariance: standard deviations along its major and
+/// minor axes and the major axis' direction (radians).
+pub fn ellipse(c: &Matrix2<f64>) -> (f64, f64, f64) {
     let (a, b, d) = (c[(0, 0)], c[(0, 1)], c[(1, 1)]);
     let mean = 0.5 * (a + d);
     let spread = (0.25 * (a - d) * (a - d) + b * b).sqrt();
-    (mean + spread).max(0.0).sqrt()
+    (
+        (mean + spread).max(0.0).sqrt(),
+        (mean - spread).max(0.0).sqrt(),
+        0.5 * (2.0 * b).atan2(a - d),
+    )
 }
 
 #[cfg(test)]
@@ -149,7 +154,7 @@ mod tests {
         let ahead = f.predicted(2.0);
         assert!((ahead.position() - Vector2::new(1.4 * 6.0, 0.0)).norm() < 0.5);
         // Uncertainty grows with the horizon.
-        assert!(major_sigma(&ahead.position_covariance()) > major_sigma(&f.position_covariance()));
+        assert!(ellipse(&ahead.position_covariance()).0 > ellipse(&f.position_covariance()).0);
     }
 
     #[test]
@@ -167,13 +172,17 @@ mod tests {
     }
 
     #[test]
-    fn speed_is_capped_and_the_major_axis_is_found() {
+    fn speed_is_capped_and_the_ellipse_is_found() {
         let mut f = ConstantVelocity::new(Vector2::new(0.0, 0.0), Matrix2::identity(), 1.0, 0.1);
         f.state.z = 6.0;
         f.state.w = 8.0;
         f.cap_speed(2.0);
         assert!((f.velocity() - Vector2::new(1.2, 1.6)).norm() < 1e-12);
-        let c = Matrix2::new(4.0, 0.0, 0.0, 1.0);
-        assert!((major_sigma(&c) - 2.0).abs() < 1e-12);
+        let (major, minor, angle) = ellipse(&Matrix2::new(4.0, 0.0, 0.0, 1.0));
+        assert!((major - 2.0).abs() < 1e-12 && (minor - 1.0).abs() < 1e-12 && angle.abs() < 1e-12);
+        // Elongated along the diagonal.
+        let (major, minor, angle) = ellipse(&Matrix2::new(2.5, 1.5, 1.5, 2.5));
+        assert!((major - 2.0).abs() < 1e-12 && (minor - 1.0).abs() < 1e-12);
+        assert!((angle - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
     }
 }

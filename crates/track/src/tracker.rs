@@ -7,7 +7,7 @@
 //! class, predicting all the while with its uncertainty growing: the person a blind
 //! pedestrian just passed is still there, beside them, where the camera no longer looks.
 
-use crate::filter::{ConstantVelocity, major_sigma};
+use crate::filter::{ConstantVelocity, ellipse};
 use crate::measure::{Measurement, vector};
 use crate::odometry::Odometry;
 use crate::{ClassModel, TrackerConfig};
@@ -248,15 +248,21 @@ impl GroundTracker {
     }
 
     /// The confirmed tracks' predicted places over `steps` steps of `step_s`, in the
-    /// person's frame now, as the discs the shield's field marks: the body grown by the
-    /// prediction's uncertainty (`spread_sigmas` standard deviations, at most
-    /// `max_spread_m`), with the probability that the track is still there, which halves
-    /// every `half_life_s` out of sight.
+    /// person's frame now, as the discs the shield's field marks, with the probability that
+    /// the track is still there, which halves every `half_life_s` out of sight.
+    ///
+    /// Each prediction is its body swept over its uncertainty ellipse: discs of the body's
+    /// radius grown by `spread_sigmas` minor-axis deviations, strung along the major axis to
+    /// `spread_sigmas` major-axis deviations either side (each spread at most
+    /// `max_spread_m`). The ellipse of a walker is long along their path (their speed is the
+    /// uncertain part) and narrow across it, so a walker passing at arm's length stays beside
+    /// the person's path instead of swelling over it.
     pub fn forecast(&self, steps: usize, step_s: f64) -> Vec<GroundThing> {
         let Some(now) = self.time_s else {
             return Vec::new();
         };
         let f = &self.config.footprint;
+        let heading = self.odometry.pose().heading;
         let mut out = Vec::new();
         for t in self.tracks.iter().filter(|t| t.confirmed) {
             let model = self.model(t.class);
@@ -267,40 +273,49 @@ impl GroundTracker {
                 let ahead = t.filter.predicted((k + 1) as f64 * step_s);
                 let p = ahead.position();
                 let centre = self.odometry.to_person(Vec2::new(p.x, p.y));
-                let spread = (f.spread_sigmas * major_sigma(&ahead.position_covariance()))
-                    .min(f.max_spread_m);
+                let (major, minor, angle) = ellipse(&ahead.position_covariance());
+                let along_major = Vec2::from_angle(angle - heading);
+                let reach_major = (f.spread_sigmas * major).min(f.max_spread_m);
+                let grow = (f.spread_sigmas * minor).min(f.max_spread_m);
                 let v = ahead.velocity();
-                let heading = self.odometry.pose().heading;
                 let along = Vec2::new(v.x, v.y).in_frame(heading);
-                // A moving vehicle is a row of discs along its heading, a person one disc.
-                let offsets: &[f64] = if t.class == DangerClass::Vehicle
+                // A moving vehicle's body is a row of discs along its heading; a person's, or a
+                // still vehicle's (heading unknown), one disc.
+                let (radius, body) = if t.class == DangerClass::Vehicle
                     && along.norm() >= f.vehicle_heading_speed_m_s
                 {
-                    &[-1.0, 0.0, 1.0]
+                    let reach = model.half_length_m - model.body_radius_m;
+                    (model.body_radius_m, (along.normalized(), reach))
                 } else {
-                    &[0.0]
-                };
-                let (radius, reach) = if offsets.len() > 1 {
                     (
-                        model.body_radius_m,
-                        model.half_length_m - model.body_radius_m,
+                        model.half_length_m.max(model.body_radius_m),
+                        (Vec2::new(1.0, 0.0), 0.0),
                     )
-                } else {
-                    (model.half_length_m.max(model.body_radius_m), 0.0)
                 };
-                let dir = if along.norm() > 1e-9 {
-                    along.normalized()
-                } else {
-                    Vec2::new(1.0, 0.0)
+                let radius = radius + grow;
+                let spaced = |reach: f64| -> Vec<f64> {
+                    // Discs no further apart than their radius leave no gap between them.
+                    let n = (2.0 * reach / radius).ceil().max(0.0) as usize;
+                    (0..=n)
+                        .map(|i| {
+                            if n == 0 {
+                                0.0
+                            } else {
+                                -reach + 2.0 * reach * i as f64 / n as f64
+                            }
+                        })
+                        .collect()
                 };
-                for &o in offsets {
-                    out.push(GroundThing {
-                        class: t.class,
-                        step: k,
-                        centre: centre + dir * (o * reach),
-                        radius_m: radius + spread,
-                        probability,
-                    });
+                for a in spaced(body.1) {
+                    for b in spaced(reach_major) {
+                        out.push(GroundThing {
+                            class: t.class,
+                            step: k,
+                            centre: centre + body.0 * a + along_major * b,
+                            radius_m: radius,
+                            probability,
+                        });
+                    }
                 }
             }
         }
@@ -418,20 +433,19 @@ mod tests {
         let f = t.forecast(12, 0.25);
         assert!(!f.is_empty());
         // Now (3.25 s) at about x = 1.1, beside the person; a second on, behind them.
-        let first = f.iter().find(|g| g.step == 0).unwrap();
-        assert!(
-            first
-                .centre
-                .distance(Vec2::new(5.0 - 1.2 * (time + 0.25), 1.0))
-                < 0.3,
-            "{first:?}"
-        );
-        let later = f.iter().find(|g| g.step == 11).unwrap();
-        assert!(
-            later.radius_m > first.radius_m,
-            "uncertainty grows with the horizon"
-        );
-        assert!(first.probability < cfg.person.seen_probability as f32);
+        let at = |k: usize| f.iter().filter(move |g| g.step == k);
+        let expected = Vec2::new(5.0 - 1.2 * (time + 0.25), 1.0);
+        assert!(at(0).any(|g| g.centre.distance(expected) < 0.3), "{f:?}");
+        // The swept area grows with the horizon.
+        let reach = |k: usize| {
+            let n = at(k).count() as f64;
+            let mean = at(k).fold(Vec2::new(0.0, 0.0), |s, g| s + g.centre) * (1.0 / n);
+            at(k)
+                .map(|g| g.centre.distance(mean) + g.radius_m)
+                .fold(0.0, f64::max)
+        };
+        assert!(reach(11) > reach(0) + 0.5, "{} {}", reach(0), reach(11));
+        assert!(at(0).all(|g| g.probability < cfg.person.seen_probability as f32));
         // Past the class's memory it is gone.
         t.update(&[], None, time + cfg.person.memory_s + 0.5, &p);
         assert!(t.tracks().is_empty());
