@@ -5,8 +5,8 @@
 //! interpolation), the COCO panoptic file format and a report with Markdown tables, and the
 //! guide's watchdog against corrupted camera frames ([`watchdog`]).
 //!
-//! It may depend on every stage crate (sim, shield, vision, forecast, rl, guide); no stage
-//! depends on it.
+//! It depends on every stage crate (sim, shield, vision, forecast, rl, guide); no stage
+//! depends on it, only the CLI.
 
 pub mod ap;
 pub mod bench;

@@ -12,8 +12,8 @@
 //!
 //! It may depend on `wayguard-sim` (the `wayguard-seq-1` sequence format and labels),
 //! `wayguard-vision` (the panoptic network whose outputs the perception mode trains on) and
-//! `wayguard-shield` (whose [`DangerForecast`] trait every [`Forecast`] implements); `rl`,
-//! `guide` and `eval` depend on it. Deep learning is burn 0.22 on the pure-Rust `flex` backend.
+//! `wayguard-shield` (whose [`DangerForecast`] trait every [`Forecast`] implements); `guide`,
+//! `eval` and the CLI depend on it. Deep learning is burn 0.22 on the pure-Rust `flex` backend.
 
 pub mod baselines;
 pub mod centroid_gru;

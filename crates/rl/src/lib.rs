@@ -4,11 +4,12 @@
 //! filters the policy's logits during training, and the CartPole port that checks the PPO
 //! implementation against CleanRL's and Stable-Baselines3's results.
 //!
-//! It may depend on `wayguard-sim` (the environment, its rewards and CMDP costs) and, for the
-//! observation sources and the shield in the loop, on the perception, forecast and shield
-//! stages before it; `guide`, `eval` and the CLI depend on it. Deep learning is burn 0.22 on
-//! the pure-Rust `flex` backend; the networks are small, so the rollout batches every
-//! environment's forward pass into one call.
+//! It depends on `wayguard-sim` (the environment, its rewards and CMDP costs) and
+//! `wayguard-shield` (the shield in the training loop, and the danger field that the raster
+//! observation is drawn from), and on no perception or forecast crate: the learned observation
+//! source lives in `wayguard-guide`. `guide`, `eval` and the CLI depend on it. Deep learning is
+//! burn 0.22 on the pure-Rust `flex` backend; the networks are small, so the rollout batches
+//! every environment's forward pass into one call.
 
 pub mod cartpole;
 pub mod config;

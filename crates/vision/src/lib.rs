@@ -3,9 +3,9 @@
 //! loop and data loaders (Cityscapes layout, Mapillary Vistas), the NMS-free post-processing into
 //! a panoptic map, and the torchvision weight importer.
 //!
-//! It may depend on `wayguard-sim` (the Cityscapes label table and the dataset reader); later
-//! stages (forecast, rl, guide, eval) depend on it. Deep learning is burn 0.22 on the pure-Rust
-//! `flex` CPU backend; tensors carry their backend in their `Device`.
+//! It depends on `wayguard-sim` (the Cityscapes label table and the dataset reader); later
+//! stages (forecast, guide, eval) and the CLI depend on it. Deep learning is burn 0.22 on the
+//! pure-Rust `flex` CPU backend; tensors carry their backend in their `Device`.
 
 pub mod backend;
 pub mod checkpoint;
