@@ -232,6 +232,13 @@ pub(crate) fn build_pipeline(
     };
     let (forecaster, note) = forecaster(&stages.models, world.config.timing.decision_s, &device)?;
     notes.push(note);
+    notes.push(if config.tracker.enabled {
+        "world model: road users tracked on the ground, their predicted places given to the \
+         shield beside the forecast ([tracker] of the guide config)"
+            .into()
+    } else {
+        "world model: off ([tracker] enabled = false): the shield sees the forecast alone".into()
+    });
     let planner =
         wayguard_eval::rollout::PolicySource::parse(&stages.policy)?.make(world.ego_params);
     let proposer = match stages.obs.as_str() {

@@ -511,6 +511,15 @@ pub struct EvalPolicyArgs {
     /// --threads episodes at a time, each about 0.1 s per decision with ONNX Runtime.
     #[arg(long, default_value = "privileged", value_parser = ["privileged", "learned"])]
     obs: String,
+    /// Perception for --obs learned: learned (the shipped network) or ground-truth (the
+    /// simulator's exact labels and instances, privileged: every later stage as it would run
+    /// with perfect perception, at a fraction of the cost).
+    #[arg(long, default_value = "learned", value_parser = ["learned", "ground-truth"])]
+    perception: String,
+    /// TOML file merged over configs/guide.toml for --obs learned (e.g. `[tracker]
+    /// enabled = false` to run the pipeline without its world model).
+    #[arg(long)]
+    guide_config: Option<PathBuf>,
     /// Episodes run at once for --obs learned, each with its own pipeline (0: one per core).
     /// The results do not depend on it, but for the measured inference times.
     #[arg(long, default_value_t = 0)]
@@ -688,15 +697,15 @@ fn learned_episodes(
         models: a.models.clone(),
         policy: model.to_owned(),
         obs: "learned".into(),
-        perception: "learned".into(),
+        perception: a.perception.clone(),
         configs: ConfigArgs {
-            guide_config: None,
+            guide_config: a.guide_config.clone(),
             shield_preset: a.shield_preset.clone(),
             runtime: a.runtime,
         },
     };
     let perception = crate::demo_cmd::perception_model(&a.models);
-    if !perception.exists() {
+    if a.perception == "learned" && !perception.exists() {
         bail!(
             "{}: --obs learned needs the shipped perception model",
             perception.display()
@@ -757,9 +766,13 @@ fn learned_episode(
         if let Some(d) = &advice.decision {
             counts.add(d);
         }
+        let world = env.world().context("world before the step")?;
+        let near = wayguard_eval::shielded::road_users_near(world);
+        let hfov_rad = world.config.camera.hfov_deg.to_radians();
         let policy_s = advice.timings.ms[PipelineStage::Proposal as usize].unwrap_or(0.0) * 1e-3;
         let step = env.step(advice.executed);
         log.record(advice.executed, step.cost, policy_s);
+        counts.add_contacts(&near, &step.info.collisions, hfov_rad);
         obs = step.obs;
         if step.terminated || step.truncated {
             break;

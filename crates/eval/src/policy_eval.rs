@@ -226,6 +226,13 @@ pub fn markdown(r: &PolicyReport) -> String {
             "policy-shield agreement %".into(),
             pct(sh.policy_shield_agreement),
         ));
+        rows.push((
+            "walker contacts (of them out of the camera's view)".into(),
+            format!(
+                "{} ({})",
+                sh.walker_contacts, sh.walker_contacts_out_of_view
+            ),
+        ));
     } else {
         rows.push(("shield".into(), "off".into()));
     }

@@ -57,9 +57,34 @@ pub struct ShieldCounts {
     pub all_moves_blocked: u32,
     /// Decisions that carried the evade flag.
     pub evade: u32,
+    /// Walkers touched, and of them those outside the head camera's horizontal view (or
+    /// behind the person) when the decision that led to the contact was taken.
+    pub walker_contacts: u32,
+    pub walker_contacts_out_of_view: u32,
 }
 
 impl ShieldCounts {
+    /// Counts the walker contacts of one decision: `near` is [`road_users_near`] at the
+    /// decision, `hfov_rad` the head camera's horizontal view.
+    pub fn add_contacts(
+        &mut self,
+        near: &HashMap<(bool, u32), Vec2>,
+        collisions: &[wayguard_sim::world::Collision],
+        hfov_rad: f64,
+    ) {
+        for c in collisions {
+            if let ContactTarget::Walker { id } = c.target {
+                self.walker_contacts += 1;
+                let seen = near
+                    .get(&(false, id))
+                    .is_some_and(|p| p.x > 0.0 && p.y.atan2(p.x).abs() <= 0.5 * hfov_rad);
+                if !seen {
+                    self.walker_contacts_out_of_view += 1;
+                }
+            }
+        }
+    }
+
     pub fn add(&mut self, d: &wayguard_shield::Decision) {
         self.decisions += 1;
         if d.overridden {
@@ -149,6 +174,8 @@ pub fn run_shielded_episode(
             motion,
         })?;
         counts.add(&decision);
+        let near = road_users_near(world);
+        let hfov_rad = world.config.camera.hfov_deg.to_radians();
         let record = audit.is_some().then(|| {
             (
                 AuditRecord {
@@ -161,12 +188,13 @@ pub fn run_shielded_episode(
                     decision: decision.clone(),
                     contacts: Vec::new(),
                 },
-                road_users_near(world),
+                near.clone(),
             )
         });
         policy.executed(decision.executed);
         let step = env.step(decision.executed);
         log.record(decision.executed, step.cost, policy_s);
+        counts.add_contacts(&near, &step.info.collisions, hfov_rad);
         if let (Some((episode, lines)), Some((mut record, near))) = (&mut audit, record) {
             record.episode = *episode;
             record.contacts = step
@@ -234,7 +262,7 @@ fn contact_position(
 /// Where the walkers and vehicles near the person are, in the person's frame, keyed by
 /// (is a vehicle, id). One decision walks well under 2 m, and a vehicle covers at most ~4 m
 /// in it, so nothing farther can be touched before the next.
-fn road_users_near(world: &World) -> HashMap<(bool, u32), Vec2> {
+pub fn road_users_near(world: &World) -> HashMap<(bool, u32), Vec2> {
     let ego = world.ego;
     let rel = |p: Vec2| (p - ego.pos).in_frame(ego.heading);
     let mut near = HashMap::new();
@@ -308,6 +336,9 @@ pub struct ShieldSummary {
     pub active_rate: f64,
     pub all_moves_blocked_rate: f64,
     pub evade_rate: f64,
+    /// Walkers touched, and of them those out of the camera's view at the decision before.
+    pub walker_contacts: u64,
+    pub walker_contacts_out_of_view: u64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -349,6 +380,8 @@ pub fn summarize_shielded(
             active_rate: sum(&|c| c.active) as f64 / n,
             all_moves_blocked_rate: sum(&|c| c.all_moves_blocked) as f64 / n,
             evade_rate: sum(&|c| c.evade) as f64 / n,
+            walker_contacts: sum(&|c| c.walker_contacts),
+            walker_contacts_out_of_view: sum(&|c| c.walker_contacts_out_of_view),
         },
     }
 }
