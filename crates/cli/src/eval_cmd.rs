@@ -56,6 +56,35 @@ pub enum EvalCommand {
         scripts/watchdog-results.sh):
   wayguard eval watchdog --data ~/.cache/wayguard/data/sim-val --split val --out watchdog.json")]
     Watchdog(WatchdogArgs),
+    /// The local world model against the simulator's road users, the classical planner
+    /// walking: MOTA and identity switches, ground-plane displacement at 1, 2 and 3 s against
+    /// holding the last place (copy-last), and the share of walkers near the person but out
+    /// of the camera's view that a track still covers.
+    #[command(
+        after_help = "Example (results/track.md is made so, by scripts/track-results.sh):
+  wayguard eval tracker --scenario mixed --episodes 100 --seed 1 --out tracker.json"
+    )]
+    Tracker(TrackerArgs),
+}
+
+#[derive(Args)]
+pub struct TrackerArgs {
+    #[arg(long, default_value = "mixed")]
+    scenario: String,
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    episodes: u64,
+    /// Evaluation seed: episode e uses derive_seed(seed, 0, e).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Size of the rendered camera frames, WIDTHxHEIGHT.
+    #[arg(long, default_value = "512x260", value_parser = crate::sim_cmd::parse_size)]
+    size: (usize, usize),
+    /// Guide config (TOML) merged over configs/guide.toml: its `[tracker]` is the one tested.
+    #[arg(long)]
+    guide_config: Option<PathBuf>,
+    /// Also write the result as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -110,7 +139,39 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
         EvalCommand::Ablation(args) => crate::policy_cmd::ablation(args, json),
         EvalCommand::Policy(args) => crate::policy_cmd::eval_policy(args, json),
         EvalCommand::Watchdog(args) => watchdog(args, json),
+        EvalCommand::Tracker(args) => tracker(args, json),
     }
+}
+
+fn tracker(a: TrackerArgs, json: bool) -> Result<()> {
+    let config = wayguard_guide::GuideConfig::load(a.guide_config.as_deref())?.tracker;
+    let scenario = wayguard_sim::Scenario::load(&a.scenario, None)?;
+    let bar = crate::sim_cmd::progress(a.episodes, "eval tracker");
+    if json {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let report = wayguard_eval::tracking::evaluate_tracking(
+        &scenario,
+        config,
+        a.size,
+        a.episodes as usize,
+        a.seed,
+        || bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    if let Some(path) = &a.out {
+        wayguard_vision::train::write_atomic(
+            path,
+            serde_json::to_string_pretty(&report)?.as_bytes(),
+        )?;
+    }
+    let mut out = std::io::stdout().lock();
+    if json {
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
+    } else {
+        write!(out, "{}", wayguard_eval::tracking::markdown(&report))?;
+    }
+    Ok(())
 }
 
 fn watchdog(a: WatchdogArgs, json: bool) -> Result<()> {

@@ -2,10 +2,11 @@
 //! interval statistics (Wilson, exact Poisson, normal means, percentile bootstrap),
 //! throughput benchmarks, and the perception metrics that must agree with the public tools:
 //! mIoU (cityscapesScripts), PQ/SQ/DQ (panopticapi `pq_compute`), AP@0.5 (COCO
-//! interpolation), the COCO panoptic file format and a report with Markdown tables, and the
-//! guide's watchdog against corrupted camera frames ([`watchdog`]).
+//! interpolation), the COCO panoptic file format and a report with Markdown tables, the
+//! guide's watchdog against corrupted camera frames ([`watchdog`]), and the local world
+//! model's tracks against the simulator's road users ([`tracking`]).
 //!
-//! It depends on every stage crate (sim, shield, vision, forecast, rl, guide); no stage
+//! It depends on every stage crate (sim, shield, vision, forecast, track, rl, guide); no stage
 //! depends on it, only the CLI.
 
 pub mod ap;
@@ -21,4 +22,5 @@ pub mod rollout;
 pub mod segmentation;
 pub mod shielded;
 pub mod stats;
+pub mod tracking;
 pub mod watchdog;

@@ -22,6 +22,9 @@ pub enum RolloutError {
     /// The multi-input policy's raster could not be made.
     #[error("raster observation: {0}")]
     Raster(String),
+    /// The head camera's mount could not be projected.
+    #[error("camera mount: {0}")]
+    Camera(String),
 }
 
 /// The policy a rollout runs: a simulator baseline by name, or a trained policy file.

@@ -1,0 +1,470 @@
+//! The local world model measured against the simulator's road users: tracking quality
+//! (CLEAR-MOT's MOTA and identity switches, Bernardin and Stiefelhagen 2008), prediction
+//! error on the ground at 1, 2 and 3 s against holding the last place (what copy-last
+//! predicts), and memory: how many of the walkers near the person but out of the camera's
+//! view a track still covers.
+//!
+//! The person walks with the classical planner (privileged, so the walk does not depend on
+//! what is measured); each decision the head camera's frame is rendered, its exact panoptic
+//! frame (or, later, a network's) is measured and tracked with the odometry noise of the
+//! configuration. Ground truth is the simulator's state: the road users whose instance shows
+//! in the frame (at least `min_pixels`) are the objects to be tracked in it; a confirmed track
+//! in view matched to none is a false positive. Matches are within 1 m for people and 2.5 m
+//! for vehicles (a vehicle's measured centre is its near side pushed half a width on),
+//! assigned globally.
+
+use crate::rollout::{PolicySource, RolloutError};
+use crate::stats::{MeanCi, Z95, mean_ci, wilson_interval};
+use pathfinding::kuhn_munkres::kuhn_munkres_min;
+use pathfinding::matrix::Matrix;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::sync::Arc;
+use wayguard_shield::{CameraMount, DangerClass, GroundProjector};
+use wayguard_sim::episode::derive_seed;
+use wayguard_sim::futures::height_above_ground;
+use wayguard_sim::labels::id;
+use wayguard_sim::math::Vec2;
+use wayguard_sim::render::Renderer;
+use wayguard_sim::render::shade::Appearance;
+use wayguard_sim::scenario::CameraConfig;
+use wayguard_sim::world::World;
+use wayguard_sim::{Env, Pose, Scenario};
+use wayguard_track::{GroundTracker, TrackerConfig};
+
+/// Prediction horizons, seconds.
+pub const HORIZONS_S: [f64; 3] = [1.0, 2.0, 3.0];
+/// Out-of-view walkers nearer than this count for memory.
+const NEAR_M: f64 = 3.0;
+
+/// A road user of the simulator: (is a vehicle, id); parked vehicles are ids 500 and up, as
+/// in the instance image.
+type Key = (bool, u32);
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DisplacementRow {
+    pub class: DangerClass,
+    pub horizon_s: f64,
+    /// Matched (track, road user) pairs with a future that long in the episode.
+    pub pairs: usize,
+    /// Metres: the tracker's prediction, and the place the track has now held still.
+    pub tracker_m: MeanCi,
+    pub hold_m: MeanCi,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrackingReport {
+    pub scenario: String,
+    pub episodes: usize,
+    pub seed: u64,
+    pub decisions: usize,
+    pub width: usize,
+    pub height: usize,
+    /// Road-user appearances in the frames (the objects to track), misses, false positives
+    /// and identity switches, and MOTA = 1 - (misses + false positives + switches) / objects.
+    pub objects: usize,
+    pub misses: usize,
+    pub false_positives: usize,
+    pub id_switches: usize,
+    pub mota: f64,
+    /// Of the matched objects, people and vehicles apart: matched share (recall).
+    pub person_recall: f64,
+    pub vehicle_recall: f64,
+    pub displacement: Vec<DisplacementRow>,
+    /// Walkers within 3 m of the person and out of the camera's view, and the share of them
+    /// a confirmed person track covers (within 1 m), with its 95 % interval.
+    pub near_out_of_view: usize,
+    pub near_out_of_view_covered: f64,
+    pub near_out_of_view_covered_ci95: (f64, f64),
+}
+
+/// What one episode contributes.
+#[derive(Default)]
+struct EpisodeCounts {
+    decisions: usize,
+    objects: [usize; 2],
+    matched: [usize; 2],
+    false_positives: usize,
+    id_switches: usize,
+    /// (class, horizon index, tracker error, hold error).
+    errors: Vec<(DangerClass, usize, f64, f64)>,
+    near_out_of_view: usize,
+    near_covered: usize,
+}
+
+fn class_index(c: DangerClass) -> usize {
+    match c {
+        DangerClass::Person => 0,
+        DangerClass::Vehicle => 1,
+    }
+}
+
+/// The road users whose instance shows with at least `min_pixels` pixels.
+fn visible(instances: &[u16], min_pixels: usize) -> Vec<(Key, DangerClass)> {
+    let mut count: HashMap<u32, usize> = HashMap::new();
+    for &v in instances {
+        if v >= 1000 {
+            *count.entry(u32::from(v)).or_default() += 1;
+        }
+    }
+    let mut out: Vec<(Key, DangerClass)> = count
+        .into_iter()
+        .filter(|&(_, n)| n >= min_pixels)
+        .filter_map(|(v, _)| {
+            let (label, k) = ((v / 1000) as u8, v % 1000);
+            match label {
+                id::PERSON => Some(((false, k), DangerClass::Person)),
+                id::CAR | id::TRUCK | id::BUS | id::MOTORCYCLE | id::BICYCLE => {
+                    Some(((true, k), DangerClass::Vehicle))
+                }
+                _ => None,
+            }
+        })
+        .collect();
+    out.sort_by_key(|(k, _)| *k);
+    out.dedup_by_key(|(k, _)| *k);
+    out
+}
+
+/// Every road user's place in the world.
+fn places(world: &World) -> HashMap<Key, Vec2> {
+    let mut out = HashMap::new();
+    for w in &world.crowd.walkers {
+        out.insert((false, w.id), w.pos);
+    }
+    for v in &world.traffic.vehicles {
+        out.insert((true, wayguard_sim::render::vehicle_instance(v.id)), v.pos);
+    }
+    for (i, p) in world.traffic.parked.iter().enumerate() {
+        out.insert(
+            (true, wayguard_sim::render::parked_instance(i)),
+            p.footprint.center,
+        );
+    }
+    out
+}
+
+/// Pairs of (object index, track index) within the gate of their class, assigned to
+/// minimise the summed distance.
+fn match_objects(
+    objects: &[(DangerClass, Vec2)],
+    tracks: &[(DangerClass, Vec2)],
+) -> Vec<(usize, usize)> {
+    if objects.is_empty() || tracks.is_empty() {
+        return Vec::new();
+    }
+    let gate = |c: DangerClass| match c {
+        DangerClass::Person => 1.0,
+        DangerClass::Vehicle => 2.5,
+    };
+    const SCALE: f64 = 1e4;
+    let forbidden = (10.0 * SCALE) as i64 * (objects.len() as i64 + 2);
+    let columns = tracks.len() + objects.len();
+    let mut w = Matrix::new(objects.len(), columns, forbidden);
+    for (i, (c, p)) in objects.iter().enumerate() {
+        for (j, (tc, q)) in tracks.iter().enumerate() {
+            let d = p.distance(*q);
+            if c == tc && d <= gate(*c) {
+                w[(i, j)] = (d * SCALE) as i64;
+            }
+        }
+        w[(i, tracks.len() + i)] = (gate(*c) * SCALE) as i64 + 1;
+    }
+    let (_, cols) = kuhn_munkres_min(&w);
+    cols.into_iter()
+        .enumerate()
+        .filter(|&(_, j)| j < tracks.len())
+        .collect()
+}
+
+/// One episode of `seed`'s stream `e`.
+fn episode(
+    scenario: &Scenario,
+    config: TrackerConfig,
+    size: (usize, usize),
+    seed: u64,
+    e: u64,
+    min_pixels: usize,
+) -> Result<EpisodeCounts, RolloutError> {
+    let mut env = Env::new(scenario.clone())?;
+    let episode_seed = derive_seed(seed, 0, e);
+    let mut obs = env.reset(episode_seed)?;
+    let world = env.world().expect("reset");
+    let mut planner = PolicySource::parse("heuristic")?.make(world.ego_params);
+    planner.reset(derive_seed(seed, 1, e));
+    let renderer = Renderer::new(Arc::clone(env.town()));
+    let appearance = Appearance::draw(episode_seed);
+    let camera = CameraConfig {
+        width: size.0,
+        height: size.1,
+        ..env.config().camera.clone()
+    };
+    let decision_s = world.config.timing.decision_s;
+    let hfov = camera.hfov_deg.to_radians();
+    let mut tracker = GroundTracker::new(config, derive_seed(seed, 2, e));
+    let mut counts = EpisodeCounts::default();
+    let mut previous: Option<Pose> = None;
+    let mut last_match: HashMap<Key, u32> = HashMap::new();
+    // Per decision: the true places, and each matched pair's predictions (key, class, held
+    // place, predicted places at the horizons), all in the world frame.
+    let mut history: Vec<HashMap<Key, Vec2>> = Vec::new();
+    let mut pending: Vec<(usize, Key, DangerClass, Vec2, [Vec2; 3])> = Vec::new();
+    let mut t = 0.0;
+    loop {
+        let world = env.world().expect("reset");
+        let frame = renderer.render(world, &camera, &appearance);
+        let cam = Renderer::camera(world, &camera);
+        let mount =
+            CameraMount::of_camera(&cam, height_above_ground(world, &cam), world.ego.heading);
+        let projector =
+            GroundProjector::new(&mount).map_err(|e| RolloutError::Camera(e.to_string()))?;
+        let panoptic = wayguard_guide::scene::ground_truth_panoptic(&frame);
+        let seen = wayguard_track::measurements(&panoptic, &projector, &config.measurement);
+        let motion = previous.map(|p| Pose {
+            pos: (world.ego.pos - p.pos).in_frame(p.heading),
+            heading: wayguard_sim::math::wrap_angle(world.ego.heading - p.heading),
+        });
+        previous = Some(world.ego);
+        tracker.update(&seen, motion, t, &projector);
+        let ego = world.ego;
+        let odometry = tracker.ego();
+        // A track's place in the world: where it is relative to the person (as the tracker
+        // believes, odometry noise and all), put at the person's true pose.
+        let to_world = |p: Vec2| {
+            let rel = (p - odometry.pos).in_frame(odometry.heading);
+            ego.pos + rel.rotated(ego.heading)
+        };
+        let truth = places(world);
+        let objects: Vec<(Key, DangerClass, Vec2)> = visible(&frame.instances, min_pixels)
+            .into_iter()
+            .filter_map(|(k, c)| truth.get(&k).map(|p| (k, c, *p)))
+            .collect();
+        let confirmed: Vec<_> = tracker.tracks().iter().filter(|t| t.confirmed).collect();
+        let track_places: Vec<(DangerClass, Vec2)> = confirmed
+            .iter()
+            .map(|t| (t.class, to_world(t.position())))
+            .collect();
+        let pairs = match_objects(
+            &objects.iter().map(|(_, c, p)| (*c, *p)).collect::<Vec<_>>(),
+            &track_places,
+        );
+        counts.decisions += 1;
+        let mut track_matched = vec![false; confirmed.len()];
+        for (_, c, _) in &objects {
+            counts.objects[class_index(*c)] += 1;
+        }
+        for &(i, j) in &pairs {
+            let (key, class, _) = objects[i];
+            counts.matched[class_index(class)] += 1;
+            track_matched[j] = true;
+            let id = confirmed[j].id;
+            if last_match.insert(key, id).is_some_and(|old| old != id) {
+                counts.id_switches += 1;
+            }
+            let held = track_places[j].1;
+            let predicted = HORIZONS_S.map(|h| {
+                let p = confirmed[j].filter.predicted(h).position();
+                to_world(Vec2::new(p.x, p.y))
+            });
+            pending.push((history.len(), key, class, held, predicted));
+        }
+        // False positives: confirmed tracks the camera should see now, matched to nothing.
+        for (j, t) in confirmed.iter().enumerate() {
+            let here = (to_world(t.position()) - ego.pos).in_frame(ego.heading);
+            let in_view = here.x > 0.0
+                && here.y.atan2(here.x).abs() <= 0.5 * hfov
+                && here.norm() <= config.view_range_m;
+            if in_view && !track_matched[j] {
+                counts.false_positives += 1;
+            }
+        }
+        // Memory: walkers near the person, out of view, and whether a person track is there.
+        for w in &world.crowd.walkers {
+            let rel = (w.pos - ego.pos).in_frame(ego.heading);
+            let in_view = rel.x > 0.0 && rel.y.atan2(rel.x).abs() <= 0.5 * hfov;
+            if rel.norm() <= NEAR_M && !in_view {
+                counts.near_out_of_view += 1;
+                let covered = track_places
+                    .iter()
+                    .any(|(c, p)| *c == DangerClass::Person && p.distance(w.pos) <= 1.0);
+                counts.near_covered += usize::from(covered);
+            }
+        }
+        history.push(truth);
+        let action = planner.act(&obs, env.town());
+        planner.executed(action);
+        let step = env.step(action);
+        obs = step.obs;
+        t += decision_s;
+        if step.terminated || step.truncated {
+            break;
+        }
+    }
+    for (k, key, class, held, predicted) in pending {
+        for (h, horizon) in HORIZONS_S.iter().enumerate() {
+            let later = k + (horizon / decision_s).round() as usize;
+            if let Some(p) = history.get(later).and_then(|m| m.get(&key)) {
+                counts
+                    .errors
+                    .push((class, h, predicted[h].distance(*p), held.distance(*p)));
+            }
+        }
+    }
+    Ok(counts)
+}
+
+/// Tracks `episodes` episodes of `scenario` (seed stream `seed`, rendered at `size`) and
+/// scores them; episodes run in parallel, each a function of (seed, e) alone.
+pub fn evaluate_tracking(
+    scenario: &Scenario,
+    config: TrackerConfig,
+    size: (usize, usize),
+    episodes: usize,
+    seed: u64,
+    on_done: impl Fn() + Sync,
+) -> Result<TrackingReport, RolloutError> {
+    // 20 pixels of a 512 x 260 frame, scaled with the frame's area.
+    let min_pixels = ((20.0 * (size.0 * size.1) as f64 / (512.0 * 260.0)).round() as usize).max(1);
+    let all: Vec<EpisodeCounts> = (0..episodes as u64)
+        .into_par_iter()
+        .map(|e| {
+            let c = episode(scenario, config, size, seed, e, min_pixels);
+            on_done();
+            c
+        })
+        .collect::<Result<_, _>>()?;
+    let sum = |f: &dyn Fn(&EpisodeCounts) -> usize| all.iter().map(f).sum::<usize>();
+    let objects = sum(&|c| c.objects[0] + c.objects[1]);
+    let matched = sum(&|c| c.matched[0] + c.matched[1]);
+    let (false_positives, id_switches) = (sum(&|c| c.false_positives), sum(&|c| c.id_switches));
+    let misses = objects - matched;
+    let recall = |i: usize| sum(&|c| c.matched[i]) as f64 / sum(&|c| c.objects[i]).max(1) as f64;
+    let mut displacement = Vec::new();
+    for class in DangerClass::ALL {
+        for (h, horizon) in HORIZONS_S.iter().enumerate() {
+            let rows: Vec<(f64, f64)> = all
+                .iter()
+                .flat_map(|c| c.errors.iter())
+                .filter(|(c, i, _, _)| *c == class && *i == h)
+                .map(|&(_, _, a, b)| (a, b))
+                .collect();
+            displacement.push(DisplacementRow {
+                class,
+                horizon_s: *horizon,
+                pairs: rows.len(),
+                tracker_m: mean_ci(&rows.iter().map(|r| r.0).collect::<Vec<_>>()),
+                hold_m: mean_ci(&rows.iter().map(|r| r.1).collect::<Vec<_>>()),
+            });
+        }
+    }
+    let near = sum(&|c| c.near_out_of_view);
+    let covered = sum(&|c| c.near_covered);
+    Ok(TrackingReport {
+        scenario: scenario.name.clone(),
+        episodes,
+        seed,
+        decisions: sum(&|c| c.decisions),
+        width: size.0,
+        height: size.1,
+        objects,
+        misses,
+        false_positives,
+        id_switches,
+        mota: 1.0 - (misses + false_positives + id_switches) as f64 / objects.max(1) as f64,
+        person_recall: recall(0),
+        vehicle_recall: recall(1),
+        displacement,
+        near_out_of_view: near,
+        near_out_of_view_covered: covered as f64 / near.max(1) as f64,
+        near_out_of_view_covered_ci95: wilson_interval(covered, near, Z95),
+    })
+}
+
+/// The report as Markdown tables.
+pub fn markdown(r: &TrackingReport) -> String {
+    let mut s = format!(
+        "Tracking on `{}`, {} episodes of seed {} ({} decisions, the classical planner \
+         walking, exact panoptic frames at {}x{}):\n\n",
+        r.scenario, r.episodes, r.seed, r.decisions, r.width, r.height
+    );
+    s += "| objects | misses | false positives | ID switches | MOTA | person recall | vehicle recall |\n|---|---|---|---|---|---|---|\n";
+    s += &format!(
+        "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} |\n\n",
+        r.objects,
+        r.misses,
+        r.false_positives,
+        r.id_switches,
+        r.mota,
+        r.person_recall,
+        r.vehicle_recall
+    );
+    s += "Displacement on the ground of matched tracks (mean m, 95 % interval):\n\n| class | horizon s | pairs | tracker | hold the last place (copy-last) |\n|---|---|---|---|---|\n";
+    for d in &r.displacement {
+        s += &format!(
+            "| {} | {:.0} | {} | {:.2} ({:.2}-{:.2}) | {:.2} ({:.2}-{:.2}) |\n",
+            d.class.name(),
+            d.horizon_s,
+            d.pairs,
+            d.tracker_m.mean,
+            d.tracker_m.lo95,
+            d.tracker_m.hi95,
+            d.hold_m.mean,
+            d.hold_m.lo95,
+            d.hold_m.hi95
+        );
+    }
+    s += &format!(
+        "\nWalkers within 3 m of the person, out of the camera's view: {} decision-walker \
+         pairs, {:.1} % covered by a person track within 1 m ({:.1}-{:.1} %; the image \
+         forecast covers none of them).\n",
+        r.near_out_of_view,
+        100.0 * r.near_out_of_view_covered,
+        100.0 * r.near_out_of_view_covered_ci95.0,
+        100.0 * r.near_out_of_view_covered_ci95.1
+    );
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn objects_are_matched_globally_within_their_class_gate() {
+        let objects = [
+            (DangerClass::Person, Vec2::new(0.0, 0.0)),
+            (DangerClass::Person, Vec2::new(0.8, 0.0)),
+            (DangerClass::Vehicle, Vec2::new(10.0, 0.0)),
+        ];
+        let tracks = [
+            (DangerClass::Person, Vec2::new(0.5, 0.0)),
+            (DangerClass::Person, Vec2::new(1.2, 0.0)),
+            (DangerClass::Person, Vec2::new(10.0, 0.0)),
+        ];
+        // Greedy would give the first track to the nearer second object and leave the first
+        // unmatched; the vehicle has no vehicle track.
+        let mut m = match_objects(&objects, &tracks);
+        m.sort();
+        assert_eq!(m, vec![(0, 0), (1, 1)]);
+    }
+
+    #[test]
+    fn visible_road_users_come_from_the_instance_image() {
+        let person = id::PERSON as u16 * 1000 + 7;
+        let car = id::CAR as u16 * 1000 + 3;
+        let parked = id::CAR as u16 * 1000 + 501;
+        let mut inst = vec![person; 30];
+        inst.extend(vec![car; 5]);
+        inst.extend(vec![parked; 40]);
+        inst.extend(vec![id::ROAD as u16; 100]);
+        let v = visible(&inst, 20);
+        assert_eq!(
+            v,
+            vec![
+                ((false, 7), DangerClass::Person),
+                ((true, 501), DangerClass::Vehicle)
+            ]
+        );
+    }
+}
