@@ -71,6 +71,10 @@ pub enum EvalCommand {
 pub struct TrackerArgs {
     #[arg(long, default_value = "mixed")]
     scenario: String,
+    /// The simulator policy that walks (heuristic: the classical planner; random walks into
+    /// the road, where vehicle danger is).
+    #[arg(long, default_value = "heuristic")]
+    policy: String,
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     episodes: u64,
     /// Evaluation seed: episode e uses derive_seed(seed, 0, e).
@@ -151,6 +155,7 @@ fn tracker(a: TrackerArgs, json: bool) -> Result<()> {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }
     let report = wayguard_eval::tracking::evaluate_tracking(
+        &a.policy,
         &scenario,
         config,
         a.size,

@@ -4,14 +4,21 @@
 //! predicts), and memory: how many of the walkers near the person but out of the camera's
 //! view a track still covers.
 //!
-//! The person walks with the classical planner (privileged, so the walk does not depend on
-//! what is measured); each decision the head camera's frame is rendered, its exact panoptic
+//! The person walks with a simulator policy (the classical planner by default; privileged,
+//! so the walk does not depend on what is measured); each decision the head camera's frame is rendered, its exact panoptic
 //! frame (or, later, a network's) is measured and tracked with the odometry noise of the
 //! configuration. Ground truth is the simulator's state: the road users whose instance shows
 //! in the frame (at least `min_pixels`) are the objects to be tracked in it; a confirmed track
 //! in view matched to none is a false positive. Matches are within 1 m for people and 2.5 m
 //! for vehicles (a vehicle's measured centre is its near side pushed half a width on),
 //! assigned globally.
+//!
+//! Danger, vehicles: for each decision and each action, does a vehicle enter the action's
+//! swept footprint within 1.5 s and within 3 s? The truth is the shield's own footprint sweep
+//! against the vehicles' true future bodies; the answers are the deployed pipeline's (exact
+//! perception, copy-last image forecast) with and without the world model, and the shield on
+//! the simulator's exact future masks. An answer is "danger" where the action's vehicle risk
+//! reaches the shield's block threshold within the horizon.
 
 use crate::rollout::{PolicySource, RolloutError};
 use crate::stats::{MeanCi, Z95, mean_ci, wilson_interval};
@@ -38,6 +45,11 @@ pub const HORIZONS_S: [f64; 3] = [1.0, 2.0, 3.0];
 /// Out-of-view walkers nearer than this count for memory.
 const NEAR_M: f64 = 3.0;
 
+/// Danger horizons, forecast steps of 0.25 s: 1.5 s and 3 s.
+pub const DANGER_HORIZONS: [usize; 2] = [6, 12];
+/// The forecasts whose danger answers are scored.
+pub const DANGER_FORECASTS: [&str; 3] = ["copy-last", "copy-last + tracker", "exact futures"];
+
 /// A road user of the simulator: (is a vehicle, id); parked vehicles are ids 500 and up, as
 /// in the instance image.
 type Key = (bool, u32);
@@ -56,6 +68,8 @@ pub struct DisplacementRow {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrackingReport {
     pub scenario: String,
+    /// The policy that walked (a simulator baseline).
+    pub walker: String,
     pub episodes: usize,
     pub seed: u64,
     pub decisions: usize,
@@ -77,6 +91,21 @@ pub struct TrackingReport {
     pub near_out_of_view: usize,
     pub near_out_of_view_covered: f64,
     pub near_out_of_view_covered_ci95: (f64, f64),
+    pub danger: Vec<DangerRow>,
+}
+
+/// Vehicle danger answers of one forecast at one horizon, over every decision and action.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DangerRow {
+    pub forecast: String,
+    pub horizon_s: f64,
+    pub true_positives: usize,
+    pub false_positives: usize,
+    pub false_negatives: usize,
+    pub recall: f64,
+    pub recall_ci95: (f64, f64),
+    pub precision: f64,
+    pub precision_ci95: (f64, f64),
 }
 
 /// What one episode contributes.
@@ -91,6 +120,88 @@ struct EpisodeCounts {
     errors: Vec<(DangerClass, usize, f64, f64)>,
     near_out_of_view: usize,
     near_covered: usize,
+    /// [forecast][horizon]: (true positives, false positives, false negatives).
+    danger: [[(usize, usize, usize); 2]; 3],
+}
+
+/// A vehicle's body: centre, heading, length, width.
+type Body = (Vec2, f64, f64, f64);
+
+/// Whether each action's vehicle risk reaches `level` within each danger horizon.
+fn danger_answers(d: &wayguard_shield::Decision, level: f32) -> [[bool; 2]; 4] {
+    d.risks_per_action.map(|r| {
+        DANGER_HORIZONS.map(|h| r.vehicle >= level && r.vehicle_step.is_some_and(|s| s < h))
+    })
+}
+
+/// The shield's answer for the vehicles' true future bodies (`future[s]` at step `s`, in the
+/// person's frame of the decision): discs of half the body's width along its length, certain,
+/// on ground where vehicles may drive.
+fn true_danger(
+    shield_config: &wayguard_shield::ShieldConfig,
+    mount: CameraMount,
+    ego: wayguard_sim::EgoParams,
+    step_s: f64,
+    future: &[Vec<Body>],
+) -> Result<[[bool; 2]; 4], RolloutError> {
+    use wayguard_shield::{DecisionInput, Forecast, ForecastStep, GroundThing, StaticMasks};
+    let (w, h) = (mount.intrinsics.width, mount.intrinsics.height);
+    let n = w * h;
+    let empty = ForecastStep {
+        vehicle: vec![0.0; n],
+        person: vec![0.0; n],
+        confidence: vec![1.0; n],
+        uncertainty: 0.0,
+    };
+    let image = Forecast::new(w, h, step_s, vec![empty; future.len()])
+        .map_err(|e| RolloutError::Camera(e.to_string()))?;
+    let mut ground = Vec::new();
+    for (step, bodies) in future.iter().enumerate() {
+        for &(c, heading, length, width) in bodies {
+            let r = 0.5 * width;
+            let reach = (0.5 * length - r).max(0.0);
+            let n = (2.0 * reach / r).ceil() as usize;
+            for i in 0..=n {
+                let o = if n == 0 {
+                    0.0
+                } else {
+                    -reach + 2.0 * reach * i as f64 / n as f64
+                };
+                ground.push(GroundThing {
+                    class: DangerClass::Vehicle,
+                    step,
+                    centre: c + Vec2::from_angle(heading) * o,
+                    radius_m: r,
+                    probability: 1.0,
+                });
+            }
+        }
+    }
+    let scene = StaticMasks {
+        obstacle: vec![0.0; n],
+        walkable: vec![1.0; n],
+        non_walkable: vec![0.0; n],
+        drivable: vec![1.0; n],
+        side_bottom_m: vec![0.0; n],
+    };
+    let forecast = wayguard_shield::WithGround {
+        image: &image,
+        ground,
+    };
+    let mut shield = wayguard_shield::Shield::new(shield_config.clone())
+        .map_err(|e| RolloutError::Camera(e.to_string()))?;
+    let d = shield
+        .decide(&DecisionInput {
+            logits: wayguard_shield::baseline_logits(wayguard_sim::Action::Forward),
+            forecast: &forecast,
+            scene: &scene,
+            camera: mount,
+            ego,
+            uniform: None,
+            motion: None,
+        })
+        .map_err(|e| RolloutError::Camera(e.to_string()))?;
+    Ok(danger_answers(&d, 0.5))
 }
 
 fn class_index(c: DangerClass) -> usize {
@@ -180,6 +291,7 @@ fn match_objects(
 
 /// One episode of `seed`'s stream `e`.
 fn episode(
+    walker: &str,
     scenario: &Scenario,
     config: TrackerConfig,
     size: (usize, usize),
@@ -191,7 +303,7 @@ fn episode(
     let episode_seed = derive_seed(seed, 0, e);
     let mut obs = env.reset(episode_seed)?;
     let world = env.world().expect("reset");
-    let mut planner = PolicySource::parse("heuristic")?.make(world.ego_params);
+    let mut planner = PolicySource::parse(walker)?.make(world.ego_params);
     planner.reset(derive_seed(seed, 1, e));
     let renderer = Renderer::new(Arc::clone(env.town()));
     let appearance = Appearance::draw(episode_seed);
@@ -201,8 +313,45 @@ fn episode(
         ..env.config().camera.clone()
     };
     let decision_s = world.config.timing.decision_s;
+    let world_ego_params = world.ego_params;
     let hfov = camera.hfov_deg.to_radians();
     let mut tracker = GroundTracker::new(config, derive_seed(seed, 2, e));
+    // The deployed pipeline with exact perception and the copy-last forecast, without and
+    // with the world model, and the shield on the exact futures, for the danger answers.
+    let shield_config = wayguard_shield::ShieldConfig::preset("tuned")
+        .map_err(|e| RolloutError::Camera(e.to_string()))?;
+    let pipeline = |enabled: bool| -> Result<wayguard_guide::Pipeline, RolloutError> {
+        let mut guide = wayguard_guide::GuideConfig::default();
+        guide.pipeline.real_time = false;
+        guide.tracker = TrackerConfig { enabled, ..config };
+        let spec = wayguard_forecast::ForecastSpec {
+            width: wayguard_shield::oracle::FORECAST_WIDTH,
+            height: wayguard_shield::oracle::FORECAST_HEIGHT,
+            past: 16,
+            future: wayguard_shield::oracle::FORECAST_STEPS,
+            step_s: decision_s,
+            context: false,
+        };
+        let mut p = wayguard_guide::Pipeline::new(
+            guide,
+            shield_config.clone(),
+            world.ego_params,
+            wayguard_guide::pipeline::PerceptionSource::GroundTruth,
+            Box::new(wayguard_forecast::baselines::CopyLast::new(spec)),
+            wayguard_guide::pipeline::Proposer::Forward,
+        )
+        .map_err(|e| RolloutError::Camera(e.to_string()))?;
+        p.reset(derive_seed(seed, 3, e));
+        Ok(p)
+    };
+    let mut pipelines = [pipeline(false)?, pipeline(true)?];
+    let mut exact_shield = wayguard_shield::Shield::new(shield_config.clone())
+        .map_err(|e| RolloutError::Camera(e.to_string()))?;
+    let forecast_camera = wayguard_shield::oracle::forecast_camera(env.config());
+    // Per decision: the answers of each forecast, and what the truth needs.
+    let mut answers: Vec<[[[bool; 2]; 4]; 3]> = Vec::new();
+    let mut poses: Vec<(Pose, CameraMount)> = Vec::new();
+    let mut bodies: Vec<Vec<Body>> = Vec::new();
     let mut counts = EpisodeCounts::default();
     let mut previous: Option<Pose> = None;
     let mut last_match: HashMap<Key, u32> = HashMap::new();
@@ -292,6 +441,56 @@ fn episode(
             }
         }
         history.push(truth);
+        // Danger answers of the three forecasts.
+        let mut row = [[[false; 2]; 4]; 3];
+        for (i, p) in pipelines.iter_mut().enumerate() {
+            let view = wayguard_guide::pipeline::SimView {
+                render: &frame,
+                world,
+                renderer: &renderer,
+                appearance: &appearance,
+                observation: &obs,
+            };
+            let frame = wayguard_guide::pipeline::Frame::simulated(view)
+                .map_err(|e| RolloutError::Camera(e.to_string()))?;
+            let advice = p
+                .step(&frame, t)
+                .map_err(|e| RolloutError::Camera(e.to_string()))?;
+            if let Some(d) = &advice.decision {
+                row[i] = danger_answers(d, shield_config.thresholds.dynamic_block);
+            }
+        }
+        let gt = wayguard_sim::futures::ground_truth(
+            world,
+            &renderer,
+            &forecast_camera,
+            &appearance,
+            wayguard_shield::oracle::FORECAST_STEPS,
+        );
+        let (f, scene, exact_mount) = wayguard_shield::oracle::shield_inputs(gt, world)
+            .map_err(|e| RolloutError::Camera(e.to_string()))?;
+        let d = exact_shield
+            .decide(&wayguard_shield::DecisionInput {
+                logits: wayguard_shield::baseline_logits(wayguard_sim::Action::Forward),
+                forecast: &f,
+                scene: &scene,
+                camera: exact_mount,
+                ego: world.ego_params,
+                uniform: None,
+                motion,
+            })
+            .map_err(|e| RolloutError::Camera(e.to_string()))?;
+        row[2] = danger_answers(&d, shield_config.thresholds.dynamic_block);
+        answers.push(row);
+        poses.push((ego, exact_mount));
+        bodies.push(
+            world
+                .traffic
+                .vehicles
+                .iter()
+                .map(|v| (v.pos, v.heading, v.length, v.width))
+                .collect(),
+        );
         let action = planner.act(&obs, env.town());
         planner.executed(action);
         let step = env.step(action);
@@ -299,6 +498,43 @@ fn episode(
         t += decision_s;
         if step.terminated || step.truncated {
             break;
+        }
+    }
+    // The truth needs the future: each decision's vehicles at the next steps, in its frame.
+    let steps = wayguard_shield::oracle::FORECAST_STEPS;
+    for k in 0..answers.len() {
+        if k + steps >= bodies.len() {
+            break;
+        }
+        let (pose, mount) = poses[k];
+        let future: Vec<Vec<Body>> = (1..=steps)
+            .map(|s| {
+                bodies[k + s]
+                    .iter()
+                    .map(|&(c, heading, l, w)| {
+                        (
+                            (c - pose.pos).in_frame(pose.heading),
+                            heading - pose.heading,
+                            l,
+                            w,
+                        )
+                    })
+                    .collect()
+            })
+            .collect();
+        let truth = true_danger(&shield_config, mount, world_ego_params, decision_s, &future)?;
+        for (f, answer) in answers[k].iter().enumerate() {
+            for a in 0..4 {
+                for h in 0..2 {
+                    let c = &mut counts.danger[f][h];
+                    match (answer[a][h], truth[a][h]) {
+                        (true, true) => c.0 += 1,
+                        (true, false) => c.1 += 1,
+                        (false, true) => c.2 += 1,
+                        (false, false) => {}
+                    }
+                }
+            }
         }
     }
     for (k, key, class, held, predicted) in pending {
@@ -317,6 +553,7 @@ fn episode(
 /// Tracks `episodes` episodes of `scenario` (seed stream `seed`, rendered at `size`) and
 /// scores them; episodes run in parallel, each a function of (seed, e) alone.
 pub fn evaluate_tracking(
+    walker: &str,
     scenario: &Scenario,
     config: TrackerConfig,
     size: (usize, usize),
@@ -329,7 +566,7 @@ pub fn evaluate_tracking(
     let all: Vec<EpisodeCounts> = (0..episodes as u64)
         .into_par_iter()
         .map(|e| {
-            let c = episode(scenario, config, size, seed, e, min_pixels);
+            let c = episode(walker, scenario, config, size, seed, e, min_pixels);
             on_done();
             c
         })
@@ -358,10 +595,31 @@ pub fn evaluate_tracking(
             });
         }
     }
+    let mut danger = Vec::new();
+    for (f, name) in DANGER_FORECASTS.iter().enumerate() {
+        for (h, steps) in DANGER_HORIZONS.iter().enumerate() {
+            let (tp, fp, fn_) = all.iter().fold((0, 0, 0), |acc, c| {
+                let d = c.danger[f][h];
+                (acc.0 + d.0, acc.1 + d.1, acc.2 + d.2)
+            });
+            danger.push(DangerRow {
+                forecast: (*name).to_owned(),
+                horizon_s: *steps as f64 * 0.25,
+                true_positives: tp,
+                false_positives: fp,
+                false_negatives: fn_,
+                recall: tp as f64 / (tp + fn_).max(1) as f64,
+                recall_ci95: wilson_interval(tp, tp + fn_, Z95),
+                precision: tp as f64 / (tp + fp).max(1) as f64,
+                precision_ci95: wilson_interval(tp, tp + fp, Z95),
+            });
+        }
+    }
     let near = sum(&|c| c.near_out_of_view);
     let covered = sum(&|c| c.near_covered);
     Ok(TrackingReport {
         scenario: scenario.name.clone(),
+        walker: walker.to_owned(),
         episodes,
         seed,
         decisions: sum(&|c| c.decisions),
@@ -378,15 +636,16 @@ pub fn evaluate_tracking(
         near_out_of_view: near,
         near_out_of_view_covered: covered as f64 / near.max(1) as f64,
         near_out_of_view_covered_ci95: wilson_interval(covered, near, Z95),
+        danger,
     })
 }
 
 /// The report as Markdown tables.
 pub fn markdown(r: &TrackingReport) -> String {
     let mut s = format!(
-        "Tracking on `{}`, {} episodes of seed {} ({} decisions, the classical planner \
-         walking, exact panoptic frames at {}x{}):\n\n",
-        r.scenario, r.episodes, r.seed, r.decisions, r.width, r.height
+        "Tracking on `{}`, {} episodes of seed {} ({} decisions, policy `{}` walking, exact \
+         panoptic frames at {}x{}):\n\n",
+        r.scenario, r.episodes, r.seed, r.decisions, r.walker, r.width, r.height
     );
     s += "| objects | misses | false positives | ID switches | MOTA | person recall | vehicle recall |\n|---|---|---|---|---|---|---|\n";
     s += &format!(
@@ -423,6 +682,26 @@ pub fn markdown(r: &TrackingReport) -> String {
         100.0 * r.near_out_of_view_covered_ci95.0,
         100.0 * r.near_out_of_view_covered_ci95.1
     );
+    s += "\nVehicle danger, every decision and action: does a vehicle enter the action's swept \
+          footprint within the horizon (truth: the vehicles' true future bodies)? Recall and \
+          precision with 95 % intervals:\n\n| forecast | horizon s | true pos. | false pos. | \
+          false neg. | recall | precision |\n|---|---|---|---|---|---|---|\n";
+    for d in &r.danger {
+        s += &format!(
+            "| {} | {:.1} | {} | {} | {} | {:.3} ({:.3}-{:.3}) | {:.3} ({:.3}-{:.3}) |\n",
+            d.forecast,
+            d.horizon_s,
+            d.true_positives,
+            d.false_positives,
+            d.false_negatives,
+            d.recall,
+            d.recall_ci95.0,
+            d.recall_ci95.1,
+            d.precision,
+            d.precision_ci95.0,
+            d.precision_ci95.1
+        );
+    }
     s
 }
 
