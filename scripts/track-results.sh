@@ -9,7 +9,11 @@
 #   ROWS="ppo-mixed" EPISODES=50 scripts/track-results.sh
 #
 # Rows: ppo-mixed (the shipped policy on mixed), random-signalized, random-unsignalized,
-# random-occluded (the random policy on the crossings, with its unshielded rate beside).
+# random-occluded (the random policy on the crossings, with its unshielded rate beside);
+# tracking-mixed (`eval tracker`, the classical planner walking: MOTA, displacement, memory)
+# and danger-unsignalized (`eval tracker`, the random policy walking into the road: vehicle
+# danger per action), TRACK_EPISODES episodes each; latency (`bench guide`, the forecast
+# stage with and without the tracker, alternating runs).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WAYGUARD=${WAYGUARD:-target/release/wayguard}
@@ -17,6 +21,7 @@ OUT=${OUT:-$HOME/.cache/wayguard/track-eval}
 EPISODES=${EPISODES:-300}
 PERCEPTION=${PERCEPTION:-ground-truth}
 THREADS=${THREADS:-1}
+TRACK_EPISODES=${TRACK_EPISODES:-40}
 ROWS=${ROWS:-"ppo-mixed random-signalized random-unsignalized random-occluded"}
 mkdir -p "$OUT"
 off=$OUT/tracker-off.toml
@@ -47,6 +52,27 @@ for row in $ROWS; do
     random-signalized) run random-signalized random signalized-crossing ;;
     random-unsignalized) run random-unsignalized random unsignalized-crossing ;;
     random-occluded) run random-occluded random occluded-crossing ;;
+    tracking-mixed | danger-unsignalized)
+        json=$OUT/$row.json
+        if [[ ! -s $json ]]; then
+            if [[ $row == tracking-mixed ]]; then args=(--scenario mixed --policy heuristic)
+            else args=(--scenario unsignalized-crossing --policy random); fi
+            "$WAYGUARD" eval tracker "${args[@]}" --episodes "$TRACK_EPISODES" --seed 1 \
+                --out "$json.partial" >"$OUT/$row.md"
+            mv "$json.partial" "$json"
+        fi
+        ;;
+    latency)
+        # Timed: run on an otherwise idle machine. Alternating, so that drift shows.
+        for i in 1 2; do
+            for forecast in tracker copy-last; do
+                extra=()
+                [[ $forecast == copy-last ]] && extra=(--guide-config "$off")
+                "$WAYGUARD" bench guide --perception ground-truth --frames 200 --seed 3 \
+                    "${extra[@]}" --json >"$OUT/latency-$forecast-$i.json"
+            done
+        done
+        ;;
     *) echo "unknown row $row" >&2; exit 2 ;;
     esac
 done

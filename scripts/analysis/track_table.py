@@ -54,3 +54,31 @@ for name, policy, scenario in rows:
             f"{pct(d['vehicle_collision_episode_rate'], d['vehicle_collision_episode_rate_ci95'])} | "
             f"{contacts} | {out_of_view} | {interventions} |"
         )
+
+for row, title in [
+    ("tracking-mixed", "Tracking, prediction and memory"),
+    ("danger-unsignalized", "Vehicle danger per action"),
+]:
+    md = out / f"{row}.md"
+    if md.is_file():
+        print(f"\n## {title}\n")
+        print(md.read_text().strip())
+
+runs = sorted(out.glob("latency-*.json"))
+if runs:
+    print("\n## Cost\n")
+    print(
+        "`wayguard bench guide --perception ground-truth --frames 200 --seed 3` "
+        "(signalized-crossing, 512x260), alternating runs with and without the tracker on an "
+        "otherwise idle machine; the forecast stage holds the tracker (measurements, update, "
+        "forecast discs), the shield stage marks its discs.\n"
+    )
+    print("| run | forecast stage p50 / p95 / max ms | shield p50 ms | end to end p50 / p95 ms |")
+    print("|---|---|---|---|")
+    for f in runs:
+        d = json.loads(f.read_text())
+        fc, sh = d["stages"]["forecast"], d["stages"]["shield"]
+        print(
+            f"| {f.stem.removeprefix('latency-')} | {fc['p50_ms']:.2f} / {fc['p95_ms']:.2f} / "
+            f"{fc['max_ms']:.2f} | {sh['p50_ms']:.2f} | {d['p50_ms']:.2f} / {d['p95_ms']:.2f} |"
+        )

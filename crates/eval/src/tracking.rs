@@ -729,6 +729,38 @@ mod tests {
     }
 
     #[test]
+    fn the_truth_of_danger_is_the_footprint_sweep_against_the_true_bodies() {
+        let mount = CameraMount {
+            intrinsics: wayguard_sim::render::camera::Intrinsics::from_fov(
+                128,
+                64,
+                std::f64::consts::FRAC_PI_2,
+            ),
+            height_m: 1.6,
+            pitch_rad: (-5.0f64).to_radians(),
+            yaw_rad: 0.0,
+        };
+        let ego = wayguard_sim::EgoParams {
+            radius: 0.3,
+            walk_speed: 1.4,
+            turn: 20f64.to_radians(),
+            turn_speed_fraction: 0.5,
+            decision_s: 0.25,
+        };
+        let config = wayguard_shield::ShieldConfig::preset("tuned").unwrap();
+        // A car standing across the way 2 m ahead: walking on meets it within 1.5 s, standing
+        // does not; one 20 m away meets nothing.
+        let near = vec![vec![(Vec2::new(2.0, 0.0), std::f64::consts::FRAC_PI_2, 4.4, 1.8)]; 12];
+        let truth = true_danger(&config, mount, ego, 0.25, &near).unwrap();
+        let [forward, _, _, stop] = truth;
+        assert_eq!(forward, [true, true]);
+        assert_eq!(stop, [false, false]);
+        let far = vec![vec![(Vec2::new(20.0, 0.0), 0.0, 4.4, 1.8)]; 12];
+        let truth = true_danger(&config, mount, ego, 0.25, &far).unwrap();
+        assert!(truth.iter().flatten().all(|d| !d));
+    }
+
+    #[test]
     fn visible_road_users_come_from_the_instance_image() {
         let person = id::PERSON as u16 * 1000 + 7;
         let car = id::CAR as u16 * 1000 + 3;
