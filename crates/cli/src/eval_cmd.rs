@@ -164,17 +164,33 @@ fn tracker(a: TrackerArgs, json: bool) -> Result<()> {
         || bar.inc(1),
     )?;
     bar.finish_and_clear();
-    if let Some(path) = &a.out {
+    emit(
+        &report,
+        &wayguard_eval::tracking::markdown(&report),
+        a.out.as_deref(),
+        json,
+    )
+}
+
+/// Writes `report` as JSON to `out` (atomically) if given, and prints it: as JSON with
+/// `--json`, else as `markdown`.
+fn emit(
+    report: &impl serde::Serialize,
+    markdown: &str,
+    out: Option<&std::path::Path>,
+    json: bool,
+) -> Result<()> {
+    if let Some(path) = out {
         wayguard_vision::train::write_atomic(
             path,
-            serde_json::to_string_pretty(&report)?.as_bytes(),
+            serde_json::to_string_pretty(report)?.as_bytes(),
         )?;
     }
-    let mut out = std::io::stdout().lock();
+    let mut stdout = std::io::stdout().lock();
     if json {
-        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
+        writeln!(stdout, "{}", serde_json::to_string_pretty(report)?)?;
     } else {
-        write!(out, "{}", wayguard_eval::tracking::markdown(&report))?;
+        write!(stdout, "{markdown}")?;
     }
     Ok(())
 }
@@ -194,19 +210,7 @@ fn watchdog(a: WatchdogArgs, json: bool) -> Result<()> {
         || bar.inc(1),
     )?;
     bar.finish_and_clear();
-    if let Some(path) = &a.out {
-        wayguard_vision::train::write_atomic(
-            path,
-            serde_json::to_string_pretty(&eval)?.as_bytes(),
-        )?;
-    }
-    let mut out = std::io::stdout().lock();
-    if json {
-        writeln!(out, "{}", serde_json::to_string_pretty(&eval)?)?;
-    } else {
-        write!(out, "{}", eval.markdown())?;
-    }
-    Ok(())
+    emit(&eval, &eval.markdown(), a.out.as_deref(), json)
 }
 
 fn panoptic(a: PanopticArgs, json: bool) -> Result<()> {

@@ -144,16 +144,10 @@ fn true_danger(
     step_s: f64,
     future: &[Vec<Body>],
 ) -> Result<[[bool; 2]; 4], RolloutError> {
-    use wayguard_shield::{DecisionInput, Forecast, ForecastStep, GroundThing, StaticMasks};
+    use wayguard_shield::{DecisionInput, Forecast, GroundThing, StaticMasks};
     let (w, h) = (mount.intrinsics.width, mount.intrinsics.height);
     let n = w * h;
-    let empty = ForecastStep {
-        vehicle: vec![0.0; n],
-        person: vec![0.0; n],
-        confidence: vec![1.0; n],
-        uncertainty: 0.0,
-    };
-    let image = Forecast::new(w, h, step_s, vec![empty; future.len()])
+    let image = Forecast::empty(w, h, step_s, future.len())
         .map_err(|e| RolloutError::Camera(e.to_string()))?;
     let mut ground = Vec::new();
     for (step, bodies) in future.iter().enumerate() {

@@ -36,14 +36,7 @@ pub fn dynamic_from_panoptic(f: &PanopticFrame) -> Vec<u8> {
     let n = f.width * f.height;
     let mut out = vec![0u8; DYNAMIC_CHANNELS * n];
     for i in 0..n {
-        let class = match f.instance[i] {
-            0 => f.semantic[i],
-            id => f
-                .instances
-                .get(id as usize - 1)
-                .map_or(f.semantic[i], |inst| inst.train_id),
-        };
-        if let Some(c) = channel_of_train_id(class) {
+        if let Some(c) = channel_of_train_id(f.train_id_at(i)) {
             out[c * n + i] = 1;
         }
     }

@@ -133,6 +133,23 @@ impl Forecast {
         check_forecast(&f, width, height)?;
         Ok(f)
     }
+
+    /// A forecast of `steps` steps that sees no moving thing, with full confidence.
+    pub fn empty(
+        width: usize,
+        height: usize,
+        step_s: f64,
+        steps: usize,
+    ) -> Result<Self, ShieldError> {
+        let n = width * height;
+        let step = ForecastStep {
+            vehicle: vec![0.0; n],
+            person: vec![0.0; n],
+            confidence: vec![1.0; n],
+            uncertainty: 0.0,
+        };
+        Self::new(width, height, step_s, vec![step; steps])
+    }
 }
 
 impl DangerForecast for Forecast {

@@ -20,6 +20,22 @@ pub mod measure;
 pub mod odometry;
 pub mod tracker;
 
+/// The simulator's head camera at the forecast size, for the unit tests.
+#[cfg(test)]
+pub(crate) fn test_projector() -> wayguard_shield::GroundProjector {
+    wayguard_shield::GroundProjector::new(&wayguard_shield::CameraMount {
+        intrinsics: wayguard_sim::render::camera::Intrinsics::from_fov(
+            128,
+            64,
+            std::f64::consts::FRAC_PI_2,
+        ),
+        height_m: 1.6,
+        pitch_rad: (-5.0f64).to_radians(),
+        yaw_rad: 0.0,
+    })
+    .unwrap()
+}
+
 pub use measure::{Measurement, measurements};
 pub use tracker::{GroundTracker, Track};
 

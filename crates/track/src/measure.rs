@@ -60,17 +60,7 @@ struct Blob {
 fn blobs(frame: &PanopticFrame) -> Vec<Blob> {
     let (w, h) = (frame.width, frame.height);
     let n = w * h;
-    let class_at = |i: usize| -> Option<DangerClass> {
-        let train_id = match frame.instance[i] {
-            0 => frame.semantic[i],
-            id => frame
-                .instances
-                .get(id as usize - 1)
-                .map_or(frame.semantic[i], |inst| inst.train_id),
-        };
-        class_of_train_id(train_id)
-    };
-    let key = |i: usize| class_at(i).map(|c| (c, frame.instance[i]));
+    let key = |i: usize| class_of_train_id(frame.train_id_at(i)).map(|c| (c, frame.instance[i]));
     let mut seen = vec![false; n];
     let mut stack = Vec::new();
     let mut out = Vec::new();
@@ -234,19 +224,9 @@ pub fn vector(v: Vec2) -> Vector2<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wayguard_shield::CameraMount;
-    use wayguard_sim::render::camera::Intrinsics;
     use wayguard_vision::postprocess::Instance;
 
-    fn projector() -> GroundProjector {
-        GroundProjector::new(&CameraMount {
-            intrinsics: Intrinsics::from_fov(128, 64, std::f64::consts::FRAC_PI_2),
-            height_m: 1.6,
-            pitch_rad: (-5.0f64).to_radians(),
-            yaw_rad: 0.0,
-        })
-        .unwrap()
-    }
+    use crate::test_projector as projector;
 
     /// A 512 x 256 frame with `boxes` of (train id, x0, y0, x1, y1), each its own instance.
     fn frame(boxes: &[(u8, usize, usize, usize, usize)]) -> PanopticFrame {

@@ -327,18 +327,8 @@ impl GroundTracker {
 mod tests {
     use super::*;
     use crate::measure::Measurement;
-    use wayguard_shield::CameraMount;
-    use wayguard_sim::render::camera::Intrinsics;
 
-    pub(crate) fn projector() -> GroundProjector {
-        GroundProjector::new(&CameraMount {
-            intrinsics: Intrinsics::from_fov(128, 64, std::f64::consts::FRAC_PI_2),
-            height_m: 1.6,
-            pitch_rad: (-5.0f64).to_radians(),
-            yaw_rad: 0.0,
-        })
-        .unwrap()
-    }
+    use crate::test_projector as projector;
 
     fn seen(class: DangerClass, x: f64, y: f64) -> Measurement {
         Measurement {

@@ -4,8 +4,8 @@
 //! on stays allowed.
 
 use wayguard_shield::{
-    Action, CameraMount, DecisionInput, Forecast, ForecastStep, GroundProjector, Shield,
-    ShieldConfig, StaticMasks, WithGround,
+    Action, CameraMount, DecisionInput, Forecast, GroundProjector, Shield, ShieldConfig,
+    StaticMasks, WithGround,
 };
 use wayguard_sim::EgoParams;
 use wayguard_sim::math::Vec2;
@@ -33,18 +33,6 @@ fn ego() -> EgoParams {
         turn_speed_fraction: 0.5,
         decision_s: STEP_S,
     }
-}
-
-/// An image forecast that sees no moving thing (the walker is out of view).
-fn empty_forecast() -> Forecast {
-    let n = W * H;
-    let step = ForecastStep {
-        vehicle: vec![0.0; n],
-        person: vec![0.0; n],
-        confidence: vec![1.0; n],
-        uncertainty: 0.0,
-    };
-    Forecast::new(W, H, STEP_S, vec![step; 12]).unwrap()
 }
 
 /// Open sidewalk everywhere.
@@ -92,7 +80,8 @@ fn left_turn_after_the_walker_passed(with_tracker: bool) -> (Action, Action) {
     // The walker left the view about 0.75 s ago and is now beside the person, a little
     // behind.
     assert!(!in_view(walker(t)));
-    let image = empty_forecast();
+    // The image forecast sees no moving thing: the walker is out of view.
+    let image = Forecast::empty(W, H, STEP_S, 12).unwrap();
     let ground = if with_tracker {
         tracker.forecast(12, STEP_S)
     } else {

@@ -83,6 +83,20 @@ pub struct PanopticFrame {
     pub lights: Vec<crate::signal::TrafficLight>,
 }
 
+impl PanopticFrame {
+    /// The train id of pixel `i`: its instance's class where it belongs to one, else its
+    /// semantic class.
+    pub fn train_id_at(&self, i: usize) -> u8 {
+        match self.instance[i] {
+            0 => self.semantic[i],
+            id => self
+                .instances
+                .get(id as usize - 1)
+                .map_or(self.semantic[i], |inst| inst.train_id),
+        }
+    }
+}
+
 /// Separable max filter (rows then columns), window `k` (odd), edges clamped.
 fn max_filter(v: &[f32], w: usize, h: usize, k: usize) -> Vec<f32> {
     let r = k / 2;
