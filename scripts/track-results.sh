@@ -5,8 +5,8 @@
 # (--perception ground-truth), so that the rows differ only in the forecast the shield reads;
 # `PERCEPTION=learned` runs the shipped network instead (about 10 times the cost).
 #
-#   scripts/track-results.sh                 # every row below, then results/track.md
-#   ROWS="ppo-mixed" EPISODES=50 scripts/track-results.sh
+#   scripts/track-results.sh                 # the rows of results/track.md (about 2 h)
+#   ROWS="random-unsignalized" EPISODES=100 THREADS=2 scripts/track-results.sh
 #
 # Rows: ppo-mixed (the shipped policy on mixed), random-signalized, random-unsignalized,
 # random-occluded (the random policy on the crossings, with its unshielded rate beside);
@@ -21,8 +21,9 @@ OUT=${OUT:-$HOME/.cache/wayguard/track-eval}
 EPISODES=${EPISODES:-300}
 PERCEPTION=${PERCEPTION:-ground-truth}
 THREADS=${THREADS:-1}
-TRACK_EPISODES=${TRACK_EPISODES:-40}
-ROWS=${ROWS:-"ppo-mixed random-signalized random-unsignalized random-occluded"}
+TRACK_EPISODES=${TRACK_EPISODES:-20}
+# The rows of results/track.md (latency is timed: run it on an otherwise idle machine).
+ROWS=${ROWS:-"ppo-mixed tracking-mixed danger-unsignalized latency"}
 mkdir -p "$OUT"
 off=$OUT/tracker-off.toml
 printf '[tracker]\nenabled = false\n' >"$off"
