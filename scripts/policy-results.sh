@@ -5,7 +5,7 @@
 # learned observations through the deployed pipeline), all on evaluation seed 1, which no
 # training run draws from. Also ships the policy (models/policy/ with its manifest).
 #
-# RUNS holds the run directories of `wayguard train policy` (README: training recipe); each
+# RUNS holds the run directories of `wayguard train policy` (docs/rl.md, "Training recipe"); each
 # run's curves (CSV and PNG), config, command and run.json are kept in results/policy-runs/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -48,7 +48,7 @@ done
     --out results/ablation-map.md
 # The multi-input (raster) policies: PPO from scratch (models/policy-raster-ppo, update 220),
 # and the PPO-Lagrangian, PPO + shield and PPO-Lagrangian + shield fine-tunes trained from it
-# (README: training recipe).
+# (docs/rl.md, "Training recipe").
 "$WAYGUARD" eval ablation --scenario mixed --episodes "$RASTER_EPISODES" --seed 1 \
     --policy heuristic=heuristic \
     --policy raster-ppo=models/policy-raster-ppo/policy.safetensors \

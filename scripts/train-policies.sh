@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Trains every policy of table 5.7 (README: training recipe), seed 0 of configs/policy.toml:
+# Trains every policy of table 5.7 (docs/rl.md, "Training recipe"), seed 0 of configs/policy.toml:
 # PPO from scratch (1M decisions); PPO-Lagrangian and CPO from it (500k more); the shielded
 # twins from their unshielded twin (100k more with the shield in the loop). For the 50-number
 # vector state and for the vector-map observation (the same and the navigation map's

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """How predictable is the things' motion in `wayguard dataset gen-seq --instances` sequences?
 
-Research diagnostics behind the README's "Forecast" findings (not part of the binary; needs
+Research diagnostics behind the findings of docs/forecast.md (not part of the binary; needs
 numpy and safetensors). Each reads the first 200 sequences of DIR:
 
   floor DIR   The flow's motion loss (smooth L1, beta 1, every thing weighted alike, the

@@ -23,7 +23,7 @@ pub enum SimCommand {
     /// Cityscapes labels side by side (PNG).
     Camera(CameraArgs),
     /// Run `sim run` for every scenario preset and print one Markdown table row each (the
-    /// README's results table).
+    /// simulator baselines table of results/README.md).
     Table(TableArgs),
     /// List the scenario presets.
     Scenarios,

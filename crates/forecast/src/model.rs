@@ -83,7 +83,7 @@ pub struct ModelConfig {
     /// motion): before the cells read frame t, every state, which holds frames up to t - 1 in
     /// the camera of frame t - 1, is resampled into frame t's camera by the image warp of the
     /// turn (see [`turn_grid`]). Measured on the validation sequences, the person's turns, not
-    /// the things' own motion, dominate the past image motion (see the README); without this
+    /// the things' own motion, dominate the past image motion (docs/forecast.md); without this
     /// the cells must learn a heading-dependent global shift of their memory.
     #[serde(default)]
     pub turn_compensation: bool,
@@ -150,7 +150,7 @@ pub enum WarpSource {
     /// noise on these masks (rendered gait, partial occlusion, whole-pixel rounding of a median
     /// 4-pixel thing). On the fixed-camera validation sequences the best extrapolation of the
     /// observed centroids (6-frame velocity) lowers the one-step motion loss by only 8 % below
-    /// zero flow, the displacement since the last observed frame by 18 % (README, "Forecast"):
+    /// zero flow, the displacement since the last observed frame by 18 % (docs/forecast.md):
     /// the part a forecaster can predict grows with the horizon, the noise does not.
     LastObserved,
 }
@@ -1479,7 +1479,7 @@ mod tests {
     /// The motion loss alone trains the flow through the whole network: on a square moving
     /// one pixel per frame, 200 AdamW steps bring the loss from its zero-flow value to almost
     /// nothing (a check that the supervision path works, done because on real sequences the
-    /// motion loss barely moves; README, "Forecast").
+    /// motion loss barely moves; docs/forecast.md).
     #[test]
     fn the_motion_loss_alone_fits_the_flow_to_a_moving_square() {
         use burn::optim::{AdamWConfig, GradientsParams};

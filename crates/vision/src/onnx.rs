@@ -9,7 +9,7 @@
 //! Outputs: `semantic` [1, classes, H, W] logits, `center` [1, 1, H, W] logits, `offsets`
 //! [1, 2, H, W] (divided by the offset scale), the same tensors as `PanopticNet::forward`.
 //! `scripts/check_onnx.py` runs the file in ONNX Runtime and compares it with
-//! `wayguard vision dump-outputs` (see the README).
+//! `wayguard vision dump-outputs` (see docs/cli.md).
 
 use crate::model::PanopticNet;
 use crate::model::backbone::InvertedResidual;
