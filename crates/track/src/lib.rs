@@ -40,6 +40,7 @@ pub use measure::{Measurement, measurements};
 pub use tracker::{GroundTracker, Track};
 
 use serde::{Deserialize, Serialize};
+use wayguard_sim::toml_config::{FieldError, check, non_negative, positive, unit_interval};
 
 /// The defaults, fully documented.
 pub const BASE_CONFIG: &str = include_str!("../../../configs/tracker.toml");
@@ -132,29 +133,6 @@ impl Default for MeasurementConfig {
     }
 }
 
-/// A field's dotted name and what is wrong with it.
-pub type FieldError = (String, String);
-
-fn check(ok: bool, field: &str, message: impl FnOnce() -> String) -> Result<(), FieldError> {
-    if ok {
-        Ok(())
-    } else {
-        Err((field.to_owned(), message()))
-    }
-}
-
-fn positive(v: f64, field: &str) -> Result<(), FieldError> {
-    check(v.is_finite() && v > 0.0, field, || {
-        format!("must be finite and > 0, got {v}")
-    })
-}
-
-fn non_negative(v: f64, field: &str) -> Result<(), FieldError> {
-    check(v.is_finite() && v >= 0.0, field, || {
-        format!("must be finite and >= 0, got {v}")
-    })
-}
-
 impl TrackerConfig {
     /// Checks every range; the error names the field (under `tracker.`).
     pub fn validate(&self) -> Result<(), FieldError> {
@@ -172,11 +150,7 @@ impl TrackerConfig {
             non_negative(m.birth_speed_sigma_m_s, &f("birth_speed_sigma_m_s"))?;
             positive(m.max_speed_m_s, &f("max_speed_m_s"))?;
             non_negative(m.memory_s, &f("memory_s"))?;
-            check(
-                (0.0..=1.0).contains(&m.seen_probability),
-                &f("seen_probability"),
-                || format!("must lie in [0, 1], got {}", m.seen_probability),
-            )?;
+            unit_interval(m.seen_probability, &f("seen_probability"))?;
             positive(m.half_life_s, &f("half_life_s"))?;
         }
         let m = &self.measurement;
