@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# A behaviour fingerprint of the whole system: a fixed set of deterministic commands whose
+# outputs (JSON reports and images) are hashed into one file. A change that should leave
+# behaviour alone (a refactor, a crate split) must leave the fingerprint byte-identical:
+#
+#   scripts/fingerprint.sh DIR_BEFORE     # on the old commit
+#   scripts/fingerprint.sh DIR_AFTER      # on the new one
+#   diff DIR_BEFORE/sha256.txt DIR_AFTER/sha256.txt && echo identical
+#
+# What it covers: `sim run` on every scenario with the heuristic planner, the shipped policy
+# (with and without the ground-truth shield), a top-down snapshot and a head-camera frame,
+# `dataset gen` (every PNG and sidecar of a small folder), `eval perception` of the shipped
+# network on that folder, and two closed-loop episodes of the deployed pipeline. Timings are
+# not behaviour, so the timing fields (`*_ms`, `*_us`, `wall*`, `timings`) are dropped from the
+# JSON before hashing; `bench` commands, which report only timings, are left out.
+# MODELS names the models folder (default models/), so a fingerprint can be taken of a fixed
+# copy of the weights while a training leg ships new ones.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WAYGUARD=${WAYGUARD:-target/release/wayguard}
+MODELS=${MODELS:-models}
+out=${1:?give an output folder}
+mkdir -p "$out"
+out=$(cd "$out" && pwd)
+
+# JSON without its timing fields, keys sorted, so that only behaviour is compared.
+behaviour() {
+    python3 -c '
+import json, re, sys
+TIMING = re.compile(r"(_ms|_us|_s)$|^(wall|timings|elapsed|seconds|ms|us)")
+def strip(v):
+    if isinstance(v, dict):
+        return {k: strip(x) for k, x in v.items() if not TIMING.search(k)}
+    if isinstance(v, list):
+        return [strip(x) for x in v]
+    return v
+text = sys.stdin.read()
+docs = [json.loads(line) for line in text.splitlines() if line.strip()] if "\n{" in text else [json.loads(text)]
+for d in docs:
+    print(json.dumps(strip(d), sort_keys=True))
+'
+}
+
+policy=$MODELS/policy/policy.safetensors
+for scenario in crowded-sidewalk signalized-crossing unsignalized-crossing occluded-crossing mixed; do
+    "$WAYGUARD" sim run --json --scenario "$scenario" --episodes 6 --seed 7 --policy heuristic \
+        | behaviour >"$out/sim-run-$scenario-heuristic.json"
+    "$WAYGUARD" sim run --json --scenario "$scenario" --episodes 6 --seed 7 --policy "$policy" \
+        | behaviour >"$out/sim-run-$scenario-policy.json"
+done
+"$WAYGUARD" sim run --json --scenario mixed --episodes 6 --seed 7 --policy "$policy" --shield gt \
+    --audit "$out/sim-run-mixed-policy-shield-audit.jsonl" \
+    | behaviour >"$out/sim-run-mixed-policy-shield.json"
+"$WAYGUARD" sim snapshot --json --scenario mixed --seed 7 --steps 30 --crop-m 30 \
+    --out "$out/snapshot.png" >/dev/null
+"$WAYGUARD" sim camera --json --scenario mixed --seed 7 --steps 10 --out "$out/camera.png" >/dev/null
+
+data=$out/dataset
+rm -rf "$data"
+"$WAYGUARD" dataset gen --scenario mixed --frames 12 --size 256x130 --every 10 --per-sequence 3 \
+    --val-every 1 --seed 7 --out "$data" >/dev/null
+"$WAYGUARD" eval perception --json --model "$MODELS/perception/perception.safetensors" \
+    --data "$data" --split val --replicates 20 | behaviour >"$out/eval-perception.json"
+"$WAYGUARD" eval policy --json --obs learned --shield pipeline --perception ground-truth \
+    --model "$policy" --models "$MODELS" --scenario mixed --episodes 2 --seed 7 --threads 1 \
+    | behaviour >"$out/eval-policy-pipeline.json"
+
+# One line per output file, in a fixed order, paths relative to the folder.
+(cd "$out" && find . -type f ! -name sha256.txt | LC_ALL=C sort | xargs sha256sum) >"$out/sha256.txt"
+echo "$(wc -l <"$out/sha256.txt") files hashed into $out/sha256.txt"
