@@ -27,7 +27,7 @@ out=$(cd "$out" && pwd)
 behaviour() {
     python3 -c '
 import json, re, sys
-TIMING = re.compile(r"(_ms|_us|_s)$|^(wall|timings|elapsed|seconds|ms|us)")
+TIMING = re.compile(r"(_ms|_us)(_|$)|_s$|^(wall|timings|elapsed|seconds|ms|us)")
 def strip(v):
     if isinstance(v, dict):
         return {k: strip(x) for k, x in v.items() if not TIMING.search(k)}
