@@ -3,8 +3,9 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
+use wayguard_core::image::write_rgb;
+use wayguard_datagen::dataset::{GenSpec, check, contact_sheet, generate};
 use wayguard_sim::Scenario;
-use wayguard_sim::dataset::{GenSpec, check, contact_sheet, generate, write_rgb};
 
 #[derive(Subcommand)]
 pub enum DatasetCommand {
@@ -256,7 +257,7 @@ fn check_cmd(a: CheckArgs, json: bool) -> Result<()> {
         );
         for (id, &n) in report.pixels_per_label.iter().enumerate() {
             if n > 0 {
-                let name = wayguard_sim::labels::label(id as u8).map_or("(invalid)", |l| l.name);
+                let name = wayguard_core::labels::label(id as u8).map_or("(invalid)", |l| l.name);
                 println!(
                     "  {:<22} {:>14} {:>7.2} %",
                     format!("{name} ({id})"),
@@ -276,7 +277,7 @@ fn show_cmd(a: ShowArgs, json: bool) -> Result<()> {
     if a.frames == 0 || a.columns == 0 || a.tile_width < 16 {
         bail!("--frames and --columns must be at least 1, --tile-width at least 16");
     }
-    wayguard_sim::output::png_file(&a.out).context("--out")?;
+    wayguard_core::output::png_file(&a.out).context("--out")?;
     // The error names the folder or file already.
     let (w, h, rgb) = contact_sheet(&a.dir, a.frames, a.columns, a.tile_width)?;
     write_rgb(&a.out, w, h, &rgb)?;
@@ -292,7 +293,7 @@ fn show_cmd(a: ShowArgs, json: bool) -> Result<()> {
 }
 
 fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
-    use wayguard_sim::sequences::{FutureEgo, SeqSpec, generate as generate_sequences};
+    use wayguard_datagen::sequences::{FutureEgo, SeqSpec, generate as generate_sequences};
     let scenario = Scenario::load(&a.scenario, a.config.as_deref())?;
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
     if a.sequences == 0 || a.past == 0 || a.future == 0 {
@@ -325,7 +326,7 @@ fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    wayguard_sim::output::dir(&a.out).context("--out")?;
+    wayguard_core::output::dir(&a.out).context("--out")?;
     let started = std::time::Instant::now();
     let index =
         generate_sequences(&spec, &a.out, || bar.inc(1)).map_err(|e| anyhow::anyhow!("{e}"))?;

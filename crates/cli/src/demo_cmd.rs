@@ -15,11 +15,11 @@ use wayguard_guide::{
     Advice, AudioFrame, AudioTrack, Frame, GuideConfig, LatencyReport, PerceptionSource, Pipeline,
     Proposer, SimView,
 };
+use wayguard_render::Renderer;
+use wayguard_render::shade::Appearance;
+use wayguard_render::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_shield::ShieldConfig;
-use wayguard_sim::render::Renderer;
-use wayguard_sim::render::shade::Appearance;
 use wayguard_sim::scenario::CameraConfig;
-use wayguard_sim::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_sim::world::World;
 use wayguard_sim::{Env, Scenario, derive_seed};
 use wayguard_vision::Device;
@@ -271,7 +271,7 @@ pub(crate) fn advise_live(
     appearance: &Appearance,
     obs: &wayguard_sim::Observation,
     t: f64,
-) -> Result<(Advice, wayguard_sim::render::Frame)> {
+) -> Result<(Advice, wayguard_render::Frame)> {
     let world = env.world().context("world after reset")?;
     let render = renderer.render(world, camera, appearance);
     let frame = Frame::simulated(SimView {
@@ -411,7 +411,7 @@ impl Recorder {
         advice: &Advice,
     ) -> Result<()> {
         let pic = advice_picture(rgb, width, height, advice);
-        wayguard_sim::dataset::write_rgb(
+        wayguard_core::image::write_rgb(
             &self.frames.join(format!("{index:04}.png")),
             pic.width,
             pic.height,
@@ -585,8 +585,8 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
     // The map around the walk: the path's bounding square with a margin.
     let (lo, hi) = trail.iter().fold((trail[0], trail[0]), |(lo, hi), p| {
         (
-            wayguard_sim::math::Vec2::new(lo.x.min(p.x), lo.y.min(p.y)),
-            wayguard_sim::math::Vec2::new(hi.x.max(p.x), hi.y.max(p.y)),
+            wayguard_core::math::Vec2::new(lo.x.min(p.x), lo.y.min(p.y)),
+            wayguard_core::math::Vec2::new(hi.x.max(p.x), hi.y.max(p.y)),
         )
     });
     let centre = (lo + hi) * 0.5;

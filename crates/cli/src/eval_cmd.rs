@@ -181,7 +181,7 @@ fn emit(
     json: bool,
 ) -> Result<()> {
     if let Some(path) = out {
-        wayguard_vision::train::write_atomic(
+        wayguard_core::output::write_atomic(
             path,
             serde_json::to_string_pretty(report)?.as_bytes(),
         )?;

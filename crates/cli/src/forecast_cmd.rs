@@ -216,7 +216,7 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
     let device = Device::flex();
     a.ship.check()?;
     if let Some(out) = &a.out {
-        wayguard_sim::output::dir(out).context("--out")?;
+        wayguard_core::output::dir(out).context("--out")?;
     }
     let (mut model, mut cgru) = (a.model.clone(), a.centroid_gru.clone());
     let sweep = match &a.tune_threshold {

@@ -14,8 +14,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use wayguard_core::EgoParams;
 use wayguard_guide::{AudioFrame, Frame, Hazard, Pipeline, Proposer};
-use wayguard_sim::{EgoParams, Scenario};
+use wayguard_sim::Scenario;
 use wayguard_vision::Device;
 
 #[derive(Args)]
@@ -141,7 +142,7 @@ fn decode(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
     if kind(path) == Some(Kind::Jpeg) {
         return wayguard_vision::vistas::read_jpeg(path).map_err(|e| without_path(e.to_string()));
     }
-    let img = wayguard_sim::dataset::read_png(path).map_err(|e| without_path(e.to_string()))?;
+    let img = wayguard_core::image::read_png(path).map_err(|e| without_path(e.to_string()))?;
     let samples: Vec<u8> = if img.data16.is_empty() {
         img.data8
     } else {
@@ -347,8 +348,8 @@ struct AdviceLine {
     frame: usize,
     t_s: f64,
     dropped: bool,
-    executed: wayguard_sim::Action,
-    proposed: Option<wayguard_sim::Action>,
+    executed: wayguard_core::Action,
+    proposed: Option<wayguard_core::Action>,
     shield_reason: Option<String>,
     available: bool,
     reason: String,
@@ -522,7 +523,7 @@ fn summary_markdown(s: &GuideSummary) -> String {
 mod tests {
     use super::*;
     use clap::Parser;
-    use wayguard_sim::dataset::{write_gray8, write_rgb};
+    use wayguard_core::image::{write_gray8, write_rgb};
 
     #[derive(Parser)]
     struct Cli {

@@ -7,6 +7,7 @@ use clap::{Args, ValueEnum};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
+use wayguard_core::run::{CheckpointState, RunDir, RunStart, expand_home};
 use wayguard_rl::VecEnvironment;
 use wayguard_rl::config::{ObservationKind, PolicyTrainConfig};
 use wayguard_rl::oracle_env::{InLoopShield, OracleSimVecEnv};
@@ -14,7 +15,7 @@ use wayguard_rl::policy::PolicyMeta;
 use wayguard_rl::ppo::{Agent, learn};
 use wayguard_rl::sim_env::{ACTIONS, SimVecEnv};
 use wayguard_sim::{Scenario, derive_seed};
-use wayguard_vision::train::{CheckpointState, RunDir, RunStart, expand_home, save_resume_state};
+use wayguard_vision::train::save_resume_state;
 
 const DEFAULT_CONFIG: &str = include_str!("../../../configs/policy.toml");
 
@@ -199,7 +200,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
             CURVES_HEADER,
         )?;
         let command: Vec<String> = std::env::args().collect();
-        wayguard_vision::train::write_atomic(
+        wayguard_core::output::write_atomic(
             &run.root.join("command.txt"),
             format!("{}\n", command.join(" ")).as_bytes(),
         )?;
@@ -372,7 +373,7 @@ fn checkpoint(
         lagrange: agent.lagrange.clone(),
         env_steps,
     };
-    wayguard_vision::train::write_atomic(
+    wayguard_core::output::write_atomic(
         &run.root.join("checkpoint").join("agent.json"),
         serde_json::to_string_pretty(&agent_state)?.as_bytes(),
     )?;
@@ -419,7 +420,7 @@ pub fn ablation(a: AblationArgs, json: bool) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     if let Some(out) = &a.out {
-        wayguard_sim::output::file(out).context("--out")?;
+        wayguard_core::output::file(out).context("--out")?;
     }
     let scenario = Scenario::load(&a.scenario, None)?;
     let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
@@ -598,7 +599,7 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     }
     // The outputs are checked before the episodes, which may take hours.
     if let Some(out) = &a.out {
-        wayguard_sim::output::file(out).context("--out")?;
+        wayguard_core::output::file(out).context("--out")?;
     }
     a.ship.check()?;
     let scenario = Scenario::load(&a.scenario, None)?;
@@ -739,8 +740,8 @@ fn learned_episode(
     use wayguard_eval::rollout::DecisionLog;
     use wayguard_eval::shielded::{ShieldCounts, ShieldedEpisode};
     use wayguard_guide::PipelineStage;
-    use wayguard_sim::render::Renderer;
-    use wayguard_sim::render::shade::Appearance;
+    use wayguard_render::Renderer;
+    use wayguard_render::shade::Appearance;
     let mut env = wayguard_sim::Env::new(scenario.clone())?;
     let episode_seed = derive_seed(seed, 0, e);
     let mut obs = env.reset(episode_seed)?;

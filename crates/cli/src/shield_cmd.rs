@@ -66,7 +66,7 @@ impl ShieldArgs {
             if self.shield == ShieldSource::Off {
                 bail!("--audit needs --shield gt");
             }
-            wayguard_sim::output::file(audit).context("--audit")?;
+            wayguard_core::output::file(audit).context("--audit")?;
         }
         Ok((self.shield != ShieldSource::Off).then_some(config))
     }

@@ -6,9 +6,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use wayguard_eval::bench::{bench_camera, bench_sim};
 use wayguard_eval::rollout::{PolicySource, RolloutSummary, run_policy, summarize};
+use wayguard_render::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_sim::episode::Outcome;
 use wayguard_sim::policy::{BASELINES, baseline};
-use wayguard_sim::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_sim::{Env, Scenario, derive_seed};
 
 #[derive(Subcommand)]
@@ -174,7 +174,7 @@ impl SnapshotArgs {
                 self.crop_m
             );
         }
-        wayguard_sim::output::png_file(&self.out).context("--out")
+        wayguard_core::output::png_file(&self.out).context("--out")
     }
 }
 
@@ -259,7 +259,7 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
     // Every output is checked before the episodes run, so that a bad path cannot throw away
     // a finished run.
     if let Some(path) = &args.per_episode {
-        wayguard_sim::output::file(path).context("--per-episode")?;
+        wayguard_core::output::file(path).context("--per-episode")?;
     }
     if let Some(config) = args.shield.resolve()? {
         return crate::shield_cmd::sim_run(
@@ -321,9 +321,9 @@ pub fn parse_size(text: &str) -> Result<(usize, usize)> {
 }
 
 fn camera(args: CameraArgs, json: bool) -> Result<()> {
-    use wayguard_sim::render::{Renderer, shade::Appearance};
+    use wayguard_render::{Renderer, shade::Appearance};
     let scenario = args.scenario.load()?;
-    wayguard_sim::output::png_file(&args.out).context("--out")?;
+    wayguard_core::output::png_file(&args.out).context("--out")?;
     let mut env = Env::new(scenario)?;
     let episode_seed = args.at.env_seed();
     let mut obs = env.reset(episode_seed)?;

@@ -4,10 +4,11 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
+use wayguard_core::output;
+use wayguard_core::run::{RunDir, expand_home};
 use wayguard_eval::perception::SemanticValidator;
-use wayguard_sim::output;
 use wayguard_vision::backend::Backend;
-use wayguard_vision::train::{RunDir, TrainConfig, TrainJob, expand_home, train};
+use wayguard_vision::train::{TrainConfig, TrainJob, train};
 use wayguard_vision::{Device, ModelConfig};
 
 const DEFAULT_CONFIG: &str = include_str!("../../../configs/perception.toml");
@@ -491,9 +492,9 @@ fn pngs_under(path: &Path) -> Result<Vec<PathBuf>> {
 }
 
 pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
+    use wayguard_core::image::{read_png, write_gray8, write_rgb};
     use wayguard_eval::coco_panoptic::{CocoWriter, ImageId};
     use wayguard_eval::panoptic::{Categories, PanopticImage, Side};
-    use wayguard_sim::dataset::{read_png, write_gray8, write_rgb};
     let device = Device::flex();
     let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
     output::dir(&a.out).context("--out")?;
@@ -812,7 +813,7 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
         "config": config,
     });
     if let Some(run) = &a.ship.manifest_from {
-        let run = wayguard_vision::train::RunDir {
+        let run = wayguard_core::run::RunDir {
             root: expand_home(run),
         };
         let mut ledger = match &previous_manifest {
@@ -917,7 +918,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
         tiles.push(instance_branch::offsets(&offsets, full_length));
     }
     let (w, h, rgb) = instance_branch::sheet(&tiles, width, height, 6);
-    wayguard_sim::dataset::write_rgb(&a.out, w, h, &rgb)?;
+    wayguard_core::image::write_rgb(&a.out, w, h, &rgb)?;
     if json {
         let rows: Vec<_> = checks
             .iter()

@@ -41,11 +41,11 @@ fn rendered_frames(dir: &Path) -> Vec<Vec<u8>> {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let names = wayguard_sim::dataset::list_frames(&data).unwrap();
+    let names = wayguard_datagen::dataset::list_frames(&data).unwrap();
     names
         .iter()
         .map(|n| {
-            let img = wayguard_sim::dataset::read_png(&n.image(&data)).unwrap();
+            let img = wayguard_core::image::read_png(&n.image(&data)).unwrap();
             assert_eq!((img.width, img.height, img.channels), (W, H, 3));
             img.data8
         })
@@ -161,7 +161,7 @@ fn a_stream_that_ends_abnormally_ends_on_stop() {
 fn images_too_small_to_perceive_are_refused_by_name() {
     let dir = scratch("small");
     let tiny = dir.join("tiny.png");
-    wayguard_sim::dataset::write_rgb(&tiny, 1, 1, &[10, 20, 30]).unwrap();
+    wayguard_core::image::write_rgb(&tiny, 1, 1, &[10, 20, 30]).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_wayguard"))
         .args(["infer", "perception", "--model"])
         .arg(models().join("perception/perception.safetensors"))

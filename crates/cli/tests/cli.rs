@@ -551,7 +551,7 @@ fn with_model_config_field(model: &str, field: &str, value: u64, out: &std::path
 fn errors_name_the_tensor_the_field_and_the_path_once() {
     let dir = temp_dir("errors");
     let image = dir.join("small.png");
-    wayguard_sim::dataset::write_rgb(&image, 64, 32, &[90; 64 * 32 * 3]).unwrap();
+    wayguard_core::image::write_rgb(&image, 64, 32, &[90; 64 * 32 * 3]).unwrap();
     let out = dir.join("out");
     let infer = |model: &str, more: &[&str]| {
         let mut args = vec![

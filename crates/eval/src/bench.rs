@@ -8,7 +8,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
-use wayguard_sim::{Action, Env, Scenario, SimError, VecEnv};
+use wayguard_core::Action;
+use wayguard_sim::{Env, Scenario, SimError, VecEnv};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SimBench {
@@ -117,7 +118,7 @@ pub fn bench_camera(
     seed: u64,
     on_repeat: impl Fn(),
 ) -> Result<Vec<CameraBench>, SimError> {
-    use wayguard_sim::render::{Renderer, shade::Appearance};
+    use wayguard_render::{Renderer, shade::Appearance};
     let mut out = Vec::new();
     for &(width, height) in sizes {
         let mut rates = Vec::new();

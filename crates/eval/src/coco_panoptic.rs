@@ -19,7 +19,7 @@ use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
-use wayguard_sim::dataset::{DatasetError, read_png, write_rgb};
+use wayguard_core::image::{ImageError, read_png, write_rgb};
 
 /// The largest segment id an RGB PNG can hold.
 pub const MAX_SEGMENT_ID: u32 = 0xFF_FFFF;
@@ -39,7 +39,7 @@ pub enum CocoError {
     },
     /// An unreadable or unwritable PNG (the message names it).
     #[error("{0}")]
-    Png(DatasetError),
+    Png(ImageError),
     #[error("{path}: {message}")]
     PngKind { path: String, message: String },
     /// `context` names the PNG and its annotation in the JSON.

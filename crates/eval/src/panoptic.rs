@@ -39,7 +39,7 @@ use crate::segmentation::IGNORE;
 use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
 use std::fmt;
-use wayguard_sim::labels::{self, LABELS};
+use wayguard_core::labels::{self, LABELS};
 
 /// The segment id of unlabelled pixels.
 pub const VOID: u32 = 0;

@@ -10,7 +10,7 @@ use crate::segmentation::ConfusionMatrix;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
 use std::path::Path;
-use wayguard_sim::dataset;
+use wayguard_datagen::dataset;
 use wayguard_vision::PanopticNet;
 use wayguard_vision::data::{Augment, DataError, FrameList, make_batch};
 use wayguard_vision::infer::{Panoptic, run_batch};

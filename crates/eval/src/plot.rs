@@ -6,7 +6,7 @@ use std::path::Path;
 use tiny_skia::{
     Color, LineCap, Paint, PathBuilder, Pixmap, PremultipliedColorU8, Stroke, Transform,
 };
-use wayguard_sim::topdown::{blit_text, text_width};
+use wayguard_core::text::{blit_text, text_width};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {

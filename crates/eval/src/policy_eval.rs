@@ -315,7 +315,7 @@ pub fn markdown(r: &PolicyReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use wayguard_sim::Action;
+    use wayguard_core::Action;
     use wayguard_sim::episode::Outcome;
 
     fn episode(scenario: &str, cost: f64, collisions: u32, steps: u32) -> EpisodeStats {

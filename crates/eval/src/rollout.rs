@@ -7,9 +7,10 @@
 use crate::stats::{MeanCi, RatePerKm, Z95, mean_ci, rate_per_km, wilson_interval};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use wayguard_core::{Action, EgoParams};
 use wayguard_sim::episode::{EpisodeStats, Outcome};
 use wayguard_sim::policy::{EgoPolicy, baseline};
-use wayguard_sim::{Action, EgoParams, Env, Scenario, SimError, derive_seed};
+use wayguard_sim::{Env, Scenario, SimError, derive_seed};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RolloutError {
@@ -43,7 +44,7 @@ impl PolicySource {
     /// a leading `~/` is the home directory).
     pub fn parse(text: &str) -> Result<Self, RolloutError> {
         if text.ends_with(".safetensors") {
-            let path = wayguard_vision::train::expand_home(std::path::Path::new(text));
+            let path = wayguard_core::run::expand_home(std::path::Path::new(text));
             let (net, _, observation) = wayguard_rl::policy::load(&path, &burn_device())?;
             return Ok(Self::Learned {
                 path: text.to_owned(),
@@ -150,9 +151,9 @@ pub fn run_episode(
 /// episode's worth: the field geometry is the `tuned` shield preset's, the one `train policy`
 /// uses by default.
 pub struct RasterOracle {
-    renderers: wayguard_sim::render::RendererCache,
-    appearance: wayguard_sim::render::shade::Appearance,
-    previous_pose: Option<wayguard_sim::Pose>,
+    renderers: wayguard_render::RendererCache,
+    appearance: wayguard_render::shade::Appearance,
+    previous_pose: Option<wayguard_core::Pose>,
     tracker: wayguard_rl::raster::RasterTracker,
 }
 
@@ -163,7 +164,7 @@ impl RasterOracle {
             .field;
         Ok(Self {
             renderers: Default::default(),
-            appearance: wayguard_sim::render::shade::Appearance::draw(0),
+            appearance: wayguard_render::shade::Appearance::draw(0),
             previous_pose: None,
             tracker: wayguard_rl::raster::RasterTracker::new(field)?,
         })
@@ -192,7 +193,7 @@ impl RasterOracle {
         forecast: &dyn wayguard_shield::DangerForecast,
         scene: &wayguard_shield::StaticMasks,
         mount: &wayguard_shield::CameraMount,
-        motion: Option<wayguard_sim::Pose>,
+        motion: Option<wayguard_core::Pose>,
     ) -> Result<Vec<f32>, RolloutError> {
         self.tracker
             .next(forecast, scene, mount, motion)

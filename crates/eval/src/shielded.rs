@@ -1,5 +1,5 @@
 //! Closed-loop shielded rollouts: every action a baseline policy proposes goes through the
-//! action shield, fed with the simulator's ground-truth futures (`wayguard_sim::futures`),
+//! action shield, fed with the simulator's ground-truth futures (`wayguard_datagen::future_masks`),
 //! before the environment steps; and the shield's decision-time benchmark.
 //!
 //! Episode `e` of a run with seed `K` uses the same environment and policy seeds as the
@@ -14,16 +14,17 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::time::Instant;
+use wayguard_core::math::{Vec2, wrap_angle};
+use wayguard_core::{EgoParams, Pose};
+use wayguard_datagen::future_masks::ground_truth;
+use wayguard_render::RendererCache;
+use wayguard_render::shade::Appearance;
 use wayguard_shield::audit::{AuditContact, AuditRecord};
 use wayguard_shield::{DecisionInput, Shield, ShieldConfig, ShieldError, Stage};
 use wayguard_sim::episode::EpisodeStats;
-use wayguard_sim::futures::ground_truth;
-use wayguard_sim::math::{Vec2, wrap_angle};
 use wayguard_sim::policy::{EgoPolicy, baseline};
-use wayguard_sim::render::RendererCache;
-use wayguard_sim::render::shade::Appearance;
 use wayguard_sim::world::{ContactTarget, World};
-use wayguard_sim::{EgoParams, Env, Pose, Scenario, SimError, derive_seed};
+use wayguard_sim::{Env, Scenario, SimError, derive_seed};
 
 pub use wayguard_shield::oracle::{
     FORECAST_HEIGHT, FORECAST_STEPS, FORECAST_WIDTH, forecast_camera, shield_inputs,

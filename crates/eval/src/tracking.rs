@@ -28,16 +28,17 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::Arc;
+use wayguard_core::Pose;
+use wayguard_core::labels::id;
+use wayguard_core::math::Vec2;
+use wayguard_datagen::future_masks::height_above_ground;
+use wayguard_render::Renderer;
+use wayguard_render::shade::Appearance;
 use wayguard_shield::{CameraMount, DangerClass, GroundProjector};
 use wayguard_sim::episode::derive_seed;
-use wayguard_sim::futures::height_above_ground;
-use wayguard_sim::labels::id;
-use wayguard_sim::math::Vec2;
-use wayguard_sim::render::Renderer;
-use wayguard_sim::render::shade::Appearance;
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::world::World;
-use wayguard_sim::{Env, Pose, Scenario};
+use wayguard_sim::{Env, Scenario};
 use wayguard_track::{GroundTracker, TrackerConfig};
 
 /// Prediction horizons, seconds.
@@ -140,7 +141,7 @@ fn danger_answers(d: &wayguard_shield::Decision, level: f32) -> [[bool; 2]; 4] {
 fn true_danger(
     shield_config: &wayguard_shield::ShieldConfig,
     mount: CameraMount,
-    ego: wayguard_sim::EgoParams,
+    ego: wayguard_core::EgoParams,
     step_s: f64,
     future: &[Vec<Body>],
 ) -> Result<[[bool; 2]; 4], RolloutError> {
@@ -186,7 +187,7 @@ fn true_danger(
         .map_err(|e| RolloutError::Camera(e.to_string()))?;
     let d = shield
         .decide(&DecisionInput {
-            logits: wayguard_shield::baseline_logits(wayguard_sim::Action::Forward),
+            logits: wayguard_shield::baseline_logits(wayguard_core::Action::Forward),
             forecast: &forecast,
             scene: &scene,
             camera: mount,
@@ -239,11 +240,11 @@ fn places(world: &World) -> HashMap<Key, Vec2> {
         out.insert((false, w.id), w.pos);
     }
     for v in &world.traffic.vehicles {
-        out.insert((true, wayguard_sim::render::vehicle_instance(v.id)), v.pos);
+        out.insert((true, wayguard_render::vehicle_instance(v.id)), v.pos);
     }
     for (i, p) in world.traffic.parked.iter().enumerate() {
         out.insert(
-            (true, wayguard_sim::render::parked_instance(i)),
+            (true, wayguard_render::parked_instance(i)),
             p.footprint.center,
         );
     }
@@ -366,7 +367,7 @@ fn episode(
         let seen = wayguard_track::measurements(&panoptic, &projector, &config.measurement);
         let motion = previous.map(|p| Pose {
             pos: (world.ego.pos - p.pos).in_frame(p.heading),
-            heading: wayguard_sim::math::wrap_angle(world.ego.heading - p.heading),
+            heading: wayguard_core::math::wrap_angle(world.ego.heading - p.heading),
         });
         previous = Some(world.ego);
         tracker.update(&seen, motion, t, &projector);
@@ -454,7 +455,7 @@ fn episode(
                 row[i] = danger_answers(d, shield_config.thresholds.dynamic_block);
             }
         }
-        let gt = wayguard_sim::futures::ground_truth(
+        let gt = wayguard_datagen::future_masks::ground_truth(
             world,
             &renderer,
             &forecast_camera,
@@ -465,7 +466,7 @@ fn episode(
             .map_err(|e| RolloutError::Camera(e.to_string()))?;
         let d = exact_shield
             .decide(&wayguard_shield::DecisionInput {
-                logits: wayguard_shield::baseline_logits(wayguard_sim::Action::Forward),
+                logits: wayguard_shield::baseline_logits(wayguard_core::Action::Forward),
                 forecast: &f,
                 scene: &scene,
                 camera: exact_mount,
@@ -725,7 +726,7 @@ mod tests {
     #[test]
     fn the_truth_of_danger_is_the_footprint_sweep_against_the_true_bodies() {
         let mount = CameraMount {
-            intrinsics: wayguard_sim::render::camera::Intrinsics::from_fov(
+            intrinsics: wayguard_core::camera::Intrinsics::from_fov(
                 128,
                 64,
                 std::f64::consts::FRAC_PI_2,
@@ -734,7 +735,7 @@ mod tests {
             pitch_rad: (-5.0f64).to_radians(),
             yaw_rad: 0.0,
         };
-        let ego = wayguard_sim::EgoParams {
+        let ego = wayguard_core::EgoParams {
             radius: 0.3,
             walk_speed: 1.4,
             turn: 20f64.to_radians(),

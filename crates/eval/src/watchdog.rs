@@ -18,9 +18,9 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
+use wayguard_datagen::dataset::{self, FrameName, Sidecar};
 use wayguard_guide::config::WatchdogConfig;
 use wayguard_guide::watchdog::{FrameStats, Watchdog};
-use wayguard_sim::dataset::{self, FrameName, Sidecar};
 
 /// A camera-link fault, made from a clean frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -337,7 +337,7 @@ fn fault_name(f: &wayguard_guide::watchdog::Fault) -> String {
 /// A frame's camera image as interleaved 8-bit RGB (alpha dropped).
 fn read_rgb(root: &Path, name: &FrameName) -> anyhow::Result<(usize, usize, Vec<u8>)> {
     let path = name.image(root);
-    let image = dataset::read_png(&path)?;
+    let image = wayguard_core::image::read_png(&path)?;
     if image.channels < 3 || !image.data16.is_empty() {
         anyhow::bail!("{}: expected an 8-bit RGB image", path.display());
     }

@@ -3,6 +3,7 @@
 
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
+use wayguard_core::image::{write_gray8, write_rgb};
 use wayguard_eval::coco_panoptic::{
     CocoError, CocoEval, CocoWriter, ImageId, MAX_SEGMENT_ID, read_id_png, read_json,
 };
@@ -10,7 +11,6 @@ use wayguard_eval::panoptic::{
     Categories, Group, PanopticImage, PanopticStats, Segment, Side, cityscapes_panoptic,
 };
 use wayguard_eval::segmentation::ConfusionMatrix;
-use wayguard_sim::dataset::{write_gray8, write_rgb};
 
 /// A fresh scratch folder per test.
 fn scratch(name: &str) -> PathBuf {
@@ -40,8 +40,8 @@ fn cityscapes_frame(shift: u16) -> PanopticImage {
     let train: Vec<u8> = inst
         .iter()
         .map(|&v| {
-            wayguard_sim::labels::train_id(
-                wayguard_sim::labels::label_of_instance_value(v as u32) as u8
+            wayguard_core::labels::train_id(
+                wayguard_core::labels::label_of_instance_value(v as u32) as u8,
             )
         })
         .collect();
@@ -231,7 +231,7 @@ impl Fixture {
         let dir = scratch(name);
         write_ids(&dir.join("gt/f_gtFine_panoptic.png"), 4, 2, &GT_IDS);
         write_ids(&dir.join("pred/f.png"), 4, 2, &PRED_IDS);
-        let categories: Vec<Value> = wayguard_sim::labels::LABELS
+        let categories: Vec<Value> = wayguard_core::labels::LABELS
             .iter()
             .filter(|l| !l.ignore_in_eval)
             .map(|l| {

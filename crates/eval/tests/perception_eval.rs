@@ -4,8 +4,8 @@
 
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
+use wayguard_datagen::dataset::{GenSpec, generate};
 use wayguard_eval::perception::evaluate;
-use wayguard_sim::dataset::{GenSpec, generate};
 use wayguard_vision::infer::Panoptic;
 use wayguard_vision::{Device, ModelConfig};
 

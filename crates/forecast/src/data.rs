@@ -1,7 +1,7 @@
 //! Training and evaluation data: sequences of dynamic-object masks.
 //!
 //! The primary source is a `wayguard-seq-1` folder written by `wayguard dataset gen-seq`
-//! (`wayguard_sim::sequences`). Every file is checked against its index and the model before
+//! (`wayguard_datagen::sequences`). Every file is checked against its index and the model before
 //! the simulator's loader reads it: a truncated or foreign file is an error that names the
 //! file and what is wrong, never a panic. The second source is the perception-outputs mode
 //! (`perception`), whose sequences are built in memory, bit-packed like the files.
@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
-use wayguard_sim::sequences::{FORMAT, SeqIndex, read_sequence, unpack_masks};
+use wayguard_datagen::sequences::{FORMAT, SeqIndex, read_sequence, unpack_masks};
 
 /// Which static-context channel a Cityscapes train id belongs to: 0 walkable ground
 /// (sidewalk, terrain), 1 static obstacles (building, wall, fence, pole, traffic light and
@@ -291,7 +291,7 @@ impl PackedSeq {
         let row = self.width.div_ceil(8);
         let per = |v: &[u8], ch: usize| -> Vec<u8> {
             // Both channel groups have two channels, the count `unpack_masks` assumes.
-            debug_assert_eq!(ch, wayguard_sim::sequences::CHANNELS);
+            debug_assert_eq!(ch, wayguard_datagen::sequences::CHANNELS);
             v.chunks_exact(ch * self.height * row)
                 .flat_map(|f| unpack_masks(f, self.width, self.height))
                 .collect()
@@ -467,7 +467,7 @@ pub fn load_file(path: &Path, index: &SeqIndex) -> Result<SeqData, ForecastError
             .flat_map(|f| {
                 let train: Vec<u8> = f
                     .iter()
-                    .map(|&l| wayguard_sim::labels::train_id(l))
+                    .map(|&l| wayguard_core::labels::train_id(l))
                     .collect();
                 context_from_train_ids(&train, w, h)
             })

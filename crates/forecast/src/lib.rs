@@ -10,7 +10,8 @@
 //! upper bounds that read the things' true motion ([`oracle`]) and the measure of how much of
 //! the observed motion is the person's own turning ([`turns`]).
 //!
-//! It may depend on `wayguard-sim` (the `wayguard-seq-1` sequence format and labels),
+//! It may depend on `wayguard-core` (labels, run directories), `wayguard-sim` (the
+//! `wayguard-seq-1` sequence format),
 //! `wayguard-vision` (the panoptic network whose outputs the perception mode trains on) and
 //! `wayguard-shield` (whose [`DangerForecast`] trait every [`Forecast`] implements); `guide`,
 //! `eval` and the CLI depend on it. Deep learning is burn 0.22 on the pure-Rust `flex` backend.
@@ -35,7 +36,7 @@ pub use wayguard_shield::forecast::{DangerClass, DangerForecast};
 
 /// Dynamic channels: 0 vehicles (car, truck, bus, motorcycle, bicycle), 1 people and riders,
 /// as in the `wayguard-seq-1` files.
-pub const DYNAMIC_CHANNELS: usize = wayguard_sim::sequences::CHANNELS;
+pub const DYNAMIC_CHANNELS: usize = wayguard_datagen::sequences::CHANNELS;
 /// Optional static context channels: 0 walkable ground, 1 static obstacles.
 pub const CONTEXT_CHANNELS: usize = 2;
 
@@ -55,9 +56,12 @@ pub enum ForecastError {
     Io { path: String, message: String },
     #[error("step {step}: loss is not finite ({what}); lower optim.lr or check the data")]
     Diverged { step: u64, what: String },
-    /// Run-directory and checkpoint bookkeeping, shared with perception training.
+    /// Checkpoint bookkeeping (weights, optimiser state), shared with perception training.
     #[error(transparent)]
     Run(#[from] wayguard_vision::train::TrainError),
+    /// The run directory: refusing to overwrite a run, resuming one, its logs.
+    #[error(transparent)]
+    RunDir(#[from] wayguard_core::run::RunError),
 }
 
 /// Serialises this crate's tests that draw from burn's device generators: it is one per
@@ -163,7 +167,7 @@ impl MaskFrame {
         })
     }
 
-    /// A frame from 0/1 bytes `[C, H, W]` (as `wayguard_sim::sequences` unpacks them).
+    /// A frame from 0/1 bytes `[C, H, W]` (as `wayguard_datagen::sequences` unpacks them).
     pub fn from_bits(width: usize, height: usize, bits: &[u8]) -> Result<Self, ForecastError> {
         Self::new(
             width,

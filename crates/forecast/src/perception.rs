@@ -9,7 +9,7 @@
 //! ids, both resized (nearest neighbour, the only resize labels may get) to the forecaster's
 //! size. A pixel is dynamic when the thing instance it belongs to (or, outside any instance,
 //! its semantic class) is a vehicle (car, truck, bus, train, motorcycle, bicycle: channel 0)
-//! or a person or rider (channel 1), the channels of `wayguard_sim::sequences`.
+//! or a person or rider (channel 1), the channels of `wayguard_datagen::sequences`.
 //!
 //! Tested with an untrained tiny network only: no trained perception model exists yet.
 
@@ -17,7 +17,7 @@ use crate::data::{PackedSeq, SeqData, context_from_train_ids};
 use crate::{CONTEXT_CHANNELS, DYNAMIC_CHANNELS, ForecastError};
 use std::collections::BTreeMap;
 use std::path::Path;
-use wayguard_sim::dataset::{FrameName, list_frames, load};
+use wayguard_datagen::dataset::{FrameName, list_frames, load};
 use wayguard_vision::data::resize_nearest;
 use wayguard_vision::infer::Panoptic;
 use wayguard_vision::postprocess::PanopticFrame;
@@ -139,7 +139,7 @@ fn build_one(
             let n = s.width * s.height;
             let mut d = vec![0u8; DYNAMIC_CHANNELS * n];
             for (i, &l) in s.labels.iter().enumerate() {
-                if let Some(c) = wayguard_sim::sequences::channel_of(l) {
+                if let Some(c) = wayguard_datagen::sequences::channel_of(l) {
                     d[c * n + i] = 1;
                 }
             }
@@ -169,7 +169,7 @@ mod tests {
     fn an_untrained_perception_network_feeds_the_forecaster_sequences() {
         let root = std::env::temp_dir().join(format!("wayguard-fc-perc-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
-        let spec = wayguard_sim::dataset::GenSpec {
+        let spec = wayguard_datagen::dataset::GenSpec {
             scenario: wayguard_sim::Scenario::load("crowded-sidewalk", None).unwrap(),
             frames: 7,
             width: 128,
@@ -179,7 +179,7 @@ mod tests {
             val_every: 0,
             seed: 3,
         };
-        wayguard_sim::dataset::generate(&spec, &root, || {}).unwrap();
+        wayguard_datagen::dataset::generate(&spec, &root, || {}).unwrap();
         let d = Device::flex();
         let _rng = crate::rng_test_lock();
         let net = ModelConfig::tiny().init(&d);

@@ -28,9 +28,9 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+pub use wayguard_core::run::{CheckpointState, RunDir, RunStart, expand_home};
 pub use wayguard_vision::train::{
-    CheckpointState, Decay, OptimConfig, RunDir, RunStart, expand_home, load_resume_weights,
-    save_resume_state, seeded_init,
+    Decay, OptimConfig, load_resume_weights, save_resume_state, seeded_init,
 };
 
 /// `configs/forecast.toml`.
@@ -147,12 +147,11 @@ impl TrainConfig {
     /// Parses and validates a config file; errors name the file and the field.
     pub fn from_toml(path: &Path, text: &str) -> Result<Self, ForecastError> {
         let p = path.display().to_string();
-        let cfg: Self = wayguard_sim::toml_config::deserialize(text).map_err(|message| {
-            ForecastError::Config {
+        let cfg: Self =
+            wayguard_core::config::deserialize(text).map_err(|message| ForecastError::Config {
                 path: p.clone(),
                 message,
-            }
-        })?;
+            })?;
         cfg.validate()
             .map_err(|message| ForecastError::Config { path: p, message })?;
         Ok(cfg)

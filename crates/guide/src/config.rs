@@ -303,9 +303,9 @@ impl GuideConfig {
     }
 }
 
+pub use wayguard_core::config::FieldError;
+use wayguard_core::config::{check, merge, non_negative, positive, unit_interval};
 use wayguard_sim::scenario::{CAMERA_HEIGHT_M, CAMERA_PITCH_DEG};
-pub use wayguard_sim::toml_config::FieldError;
-use wayguard_sim::toml_config::{check, merge, non_negative, positive, unit_interval};
 
 fn unit(v: f32, field: &str) -> Result<(), FieldError> {
     unit_interval(f64::from(v), field)

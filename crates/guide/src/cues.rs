@@ -41,8 +41,8 @@ use crate::watchdog::{Fault, Health};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::f64::consts::PI;
+use wayguard_core::Action;
 use wayguard_shield::{DangerClass, Decision, Stage, StaticKind};
-use wayguard_sim::Action;
 use wayguard_vision::signal::{LightState, TrafficLight};
 
 /// A moving thing near the person, as the pipeline reads it off the danger field.

@@ -29,7 +29,7 @@
 
 use crate::cues::{CueKind, Message, Side, StopCause};
 use serde::Serialize;
-use wayguard_sim::Action;
+use wayguard_core::Action;
 use wayguard_vision::signal::LightState;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]

@@ -4,8 +4,8 @@
 //! silence when clear), the spatial-audio and haptic renderings, the fail-safe watchdog, the
 //! hazards read off the masks, and the demo's annotated camera pictures ([`picture`]).
 //!
-//! It depends on every stage before it: `wayguard-sim` (actions, frames, and for live
-//! simulation the privileged world, planner and exact masks), `wayguard-vision` (the panoptic
+//! It depends on every stage before it: `wayguard-core` (actions, the camera model, labels,
+//! config and text), `wayguard-sim` (rendered frames, and for live simulation the privileged world, planner and exact masks), `wayguard-vision` (the panoptic
 //! network and traffic-light states), `wayguard-forecast` (the danger forecasters and their
 //! masks), `wayguard-track` (the local world model: road users tracked on the ground),
 //! `wayguard-shield` (decisions) and `wayguard-rl` (the multi-input policy's raster,

@@ -15,13 +15,14 @@
 //! shield uses as well.
 
 use crate::scene::GroundBlob;
+use wayguard_core::Pose;
+use wayguard_core::math::Vec2;
 use wayguard_shield::DangerClass;
+use wayguard_sim::Observation;
 use wayguard_sim::episode::{ActorClass, ActorState};
-use wayguard_sim::math::Vec2;
 use wayguard_sim::safety::Actor;
 use wayguard_sim::signals::PedSignal;
 use wayguard_sim::traffic::VehicleKind;
-use wayguard_sim::{Observation, Pose};
 use wayguard_vision::signal::LightState;
 
 /// Largest distance (m) between a thing's place at one decision and the next at which the two

@@ -6,8 +6,8 @@
 
 use crate::pipeline::Advice;
 use tiny_skia::{Pixmap, PremultipliedColorU8};
-use wayguard_sim::Action;
-use wayguard_sim::topdown::blit_text;
+use wayguard_core::Action;
+use wayguard_core::text::blit_text;
 use wayguard_vision::signal::LightState;
 
 /// Text lines below the image, 10 px each at glyph scale 1.

@@ -39,21 +39,22 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
+use wayguard_core::camera::Intrinsics;
+use wayguard_core::math::wrap_angle;
+use wayguard_core::{Action, EgoParams, Pose};
+use wayguard_datagen::future_masks::{ground_truth, height_above_ground};
 use wayguard_forecast::perception::{dynamic_from_panoptic, resize_planes};
 use wayguard_forecast::{DYNAMIC_CHANNELS, Forecaster, MaskFrame};
+use wayguard_render::shade::Appearance;
+use wayguard_render::{Frame as SimFrame, Renderer};
 use wayguard_shield::{
     CameraMount, Decision, DecisionInput, GroundProjector, Selection, Shield, ShieldConfig,
     StaticMasks, WithGround, baseline_logits,
 };
-use wayguard_sim::futures::{ground_truth, height_above_ground};
-use wayguard_sim::math::wrap_angle;
+use wayguard_sim::Observation;
 use wayguard_sim::policy::EgoPolicy;
-use wayguard_sim::render::camera::Intrinsics;
-use wayguard_sim::render::shade::Appearance;
-use wayguard_sim::render::{Frame as SimFrame, Renderer};
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::world::World;
-use wayguard_sim::{Action, EgoParams, Observation, Pose};
 use wayguard_track::GroundTracker;
 use wayguard_vision::data::resize_nearest;
 use wayguard_vision::infer::Panoptic;
@@ -877,7 +878,7 @@ mod tests {
     use super::*;
     use wayguard_forecast::ForecastSpec;
     use wayguard_forecast::baselines::CopyLast;
-    use wayguard_sim::render::RendererCache;
+    use wayguard_render::RendererCache;
     use wayguard_sim::{Env, Scenario};
 
     fn copy_last(step_s: f64) -> Box<dyn Forecaster> {
@@ -997,7 +998,7 @@ mod tests {
         decisions: usize,
     ) -> (
         Vec<Vec<wayguard_sim::episode::ActorState>>,
-        wayguard_sim::math::Vec2,
+        wayguard_core::math::Vec2,
     ) {
         let scenario = Scenario::load("crowded-sidewalk", None).unwrap();
         let mut env = Env::new(scenario).unwrap();

@@ -4,10 +4,10 @@
 //! the demo draws.
 
 use crate::cues::Hazard;
+use wayguard_core::labels;
 use wayguard_forecast::{DangerForecast, MaskFrame};
+use wayguard_render::{Frame as SimFrame, SignalShown};
 use wayguard_shield::{Action, DangerClass, Decision, GroundProjector, StaticMasks};
-use wayguard_sim::labels;
-use wayguard_sim::render::{Frame as SimFrame, SignalShown};
 use wayguard_vision::postprocess::{Instance, PanopticFrame};
 use wayguard_vision::signal::{LightState, TrafficLight};
 
@@ -143,7 +143,7 @@ const MIN_PIXELS: usize = 3;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GroundBlob {
     pub class: DangerClass,
-    pub ground: wayguard_sim::math::Vec2,
+    pub ground: wayguard_core::math::Vec2,
 }
 
 /// The blobs of the vehicle and person channels of `mask`, each placed where its lowest row
@@ -273,8 +273,8 @@ pub fn danger_heat(f: &dyn DangerForecast) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use wayguard_core::camera::Intrinsics;
     use wayguard_shield::{ActionRisk, CameraMount, ShieldConfig};
-    use wayguard_sim::render::camera::Intrinsics;
 
     fn mount() -> CameraMount {
         CameraMount {

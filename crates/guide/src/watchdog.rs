@@ -25,7 +25,7 @@
 use crate::GuideError;
 use crate::config::WatchdogConfig;
 use serde::{Deserialize, Serialize};
-use wayguard_sim::Action;
+use wayguard_core::Action;
 
 /// An 8-bit channel value at or above which a pixel counts as clipped: where 8-bit sensors
 /// saturate, a little below 255 to include the knee of their response.

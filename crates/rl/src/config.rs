@@ -103,7 +103,7 @@ impl Default for ShieldInLoop {
 impl PolicyTrainConfig {
     pub fn from_toml(path: &Path, text: &str) -> Result<Self, RlError> {
         let p = path.display().to_string();
-        let mut cfg: Self = wayguard_sim::toml_config::deserialize(text)
+        let mut cfg: Self = wayguard_core::config::deserialize(text)
             .map_err(|message| RlError::Config(format!("{p}: {message}")))?;
         cfg.set_observation(cfg.observation)
             .map_err(|m| RlError::Config(format!("{p}: {m}")))?;

@@ -4,7 +4,8 @@
 //! filters the policy's logits during training, and the CartPole port that checks the PPO
 //! implementation against CleanRL's and Stable-Baselines3's results.
 //!
-//! It depends on `wayguard-sim` (the environment, its rewards and CMDP costs) and
+//! It depends on `wayguard-core` (actions, poses, config), `wayguard-sim` (the environment,
+//! its rewards and CMDP costs) and
 //! `wayguard-shield` (the shield in the training loop, and the danger field that the raster
 //! observation is drawn from), and on no perception or forecast crate: the learned observation
 //! source lives in `wayguard-guide`. `guide`, `eval` and the CLI depend on it. Deep learning is

@@ -27,16 +27,17 @@ use crate::sim_env::SimVecEnv;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use wayguard_core::Pose;
+use wayguard_core::math::wrap_angle;
+use wayguard_datagen::future_masks::ground_truth;
+use wayguard_render::RendererCache;
+use wayguard_render::shade::Appearance;
 use wayguard_shield::config::FieldConfig;
 use wayguard_shield::oracle::{FORECAST_STEPS, forecast_camera, shield_inputs};
 use wayguard_shield::{
     CameraMount, DecisionInput, Forecast, Selection, Shield, ShieldConfig, StaticMasks,
 };
-use wayguard_sim::futures::ground_truth;
-use wayguard_sim::math::wrap_angle;
-use wayguard_sim::render::RendererCache;
-use wayguard_sim::render::shade::Appearance;
-use wayguard_sim::{Env, Pose};
+use wayguard_sim::Env;
 
 /// The shield in the loop: one shield per environment and the cost of an override.
 pub struct InLoopShield {

@@ -15,8 +15,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use wayguard_core::{Action, EgoParams};
 use wayguard_sim::policy::EgoPolicy;
-use wayguard_sim::{Action, EgoParams, Observation, Town};
+use wayguard_sim::{Observation, Town};
 
 const META_KEY: &str = "wayguard.policy";
 

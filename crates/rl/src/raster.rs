@@ -31,13 +31,13 @@
 //! carriageway, distance to the next crossing, its signal, previous action. The road users'
 //! positions are not in it: the raster carries them.
 
+use wayguard_core::Pose;
 use wayguard_shield::config::FieldConfig;
 use wayguard_shield::field::{Grid, StaticMemory};
 use wayguard_shield::{
     CameraMount, DangerClass, DangerField, DangerForecast, GroundProjector, ShieldError,
     StaticMasks,
 };
-use wayguard_sim::Pose;
 
 /// Channels of the raster (see the module doc).
 pub const RASTER_CHANNELS: usize = 8;
@@ -190,10 +190,10 @@ pub fn join(vector_state: &[f32], raster: &[f32]) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use wayguard_core::camera::Intrinsics;
     use wayguard_shield::{
         CameraMount, Forecast, ForecastStep, GroundProjector, ShieldConfig, StaticMasks,
     };
-    use wayguard_sim::render::camera::Intrinsics;
 
     const W: usize = 128;
     const H: usize = 64;

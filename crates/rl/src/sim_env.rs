@@ -31,11 +31,12 @@
 
 use crate::RlError;
 use crate::env::{EpisodeEnd, Transition, VecEnvironment};
+use wayguard_core::math::Vec2;
+use wayguard_core::{Action, EgoParams};
 use wayguard_sim::episode::Outcome;
-use wayguard_sim::math::Vec2;
 use wayguard_sim::signals::PedSignal;
 use wayguard_sim::vec_env::FinishedEpisode;
-use wayguard_sim::{Action, EgoParams, Observation, Scenario, Town, VecEnv, derive_seed};
+use wayguard_sim::{Observation, Scenario, Town, VecEnv, derive_seed};
 
 pub const VECTOR_OBS_DIM: usize = 50;
 pub const NEAREST_ACTORS: usize = 10;
@@ -296,7 +297,7 @@ mod tests {
         assert!(ended >= 1, "no episode ended in 600 decisions");
     }
 
-    use wayguard_sim::Pose;
+    use wayguard_core::Pose;
 
     fn town_and_observation() -> (std::sync::Arc<Town>, Observation, EgoParams) {
         let scenario = Scenario::load("crowded-sidewalk", None).unwrap();

@@ -14,9 +14,9 @@ use crate::decide::{Decision, Stage};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::io::BufRead;
-use wayguard_sim::math::Vec2;
+use wayguard_core::math::Vec2;
+use wayguard_core::{Action, Pose};
 use wayguard_sim::world::ContactTarget;
-use wayguard_sim::{Action, Pose};
 
 /// One line of the audit log.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

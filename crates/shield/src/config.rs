@@ -206,7 +206,7 @@ impl ShieldConfig {
     }
 }
 
-use wayguard_sim::toml_config::{FieldError, check, merge, non_negative, positive, unit_interval};
+use wayguard_core::config::{FieldError, check, merge, non_negative, positive, unit_interval};
 
 /// A probability threshold.
 fn probability(v: f32, field: &str) -> Result<(), FieldError> {

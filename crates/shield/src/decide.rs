@@ -27,8 +27,8 @@ use crate::forecast::{
     DangerForecast, StaticMasks, check_forecast, check_static, mean_confidence, mean_uncertainty,
 };
 use serde::{Deserialize, Serialize};
-use wayguard_sim::math::Vec2;
-use wayguard_sim::{Action, EgoParams, Pose, motion_primitive};
+use wayguard_core::math::Vec2;
+use wayguard_core::{Action, EgoParams, Pose, motion_primitive};
 
 /// A stage of Algorithm 3 that can change the action.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -492,7 +492,7 @@ fn reason(d: &Decision, step_s: f64) -> String {
 mod tests {
     use super::*;
     use crate::testkit::{Scene, decide_scene as run, decision_input, ego, mount};
-    use wayguard_sim::math::Vec2;
+    use wayguard_core::math::Vec2;
 
     #[test]
     fn baseline_logits_prefer_the_choice_by_the_gap() {

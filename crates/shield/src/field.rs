@@ -44,9 +44,9 @@ use crate::ShieldError;
 use crate::config::FieldConfig;
 use crate::forecast::{DangerClass, DangerForecast, StaticMasks};
 use serde::{Deserialize, Serialize};
-use wayguard_sim::Pose;
-use wayguard_sim::math::{PI, Vec2, Vec3, cos, sin, wrap_angle};
-use wayguard_sim::render::camera::{Camera, CameraPose, Intrinsics};
+use wayguard_core::Pose;
+use wayguard_core::camera::{Camera, CameraPose, Intrinsics};
+use wayguard_core::math::{PI, Vec2, Vec3, cos, sin, wrap_angle};
 
 /// The head camera in the person's frame.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -63,7 +63,7 @@ pub struct CameraMount {
 impl CameraMount {
     /// The mount of a simulator head camera worn by a person heading `heading` (world frame),
     /// its optical centre `height_m` above the ground the person stands on
-    /// (`wayguard_sim::futures::height_above_ground`).
+    /// (`wayguard_datagen::future_masks::height_above_ground`).
     pub fn of_camera(camera: &Camera, height_m: f64, heading: f64) -> Self {
         Self {
             intrinsics: camera.intrinsics,
@@ -892,7 +892,7 @@ mod tests {
     use super::*;
     use crate::config::ShieldConfig;
     use crate::forecast::{Forecast, ForecastStep};
-    use wayguard_sim::math::PI;
+    use wayguard_core::math::PI;
 
     fn mount() -> CameraMount {
         CameraMount {

@@ -10,7 +10,7 @@
 //! (`person_horizon_steps`): they walk slowly, and a person told STOP stops. At forecast step k
 //! each sweep's footprint is the person's disc (radius + d_safe against vehicles, radius +
 //! a smaller clearance against people, who move slowly and give way) at every pose passed through
-//! between steps k - 1 and k (the exact primitive of `wayguard_sim::motion_primitive`),
+//! between steps k - 1 and k (the exact primitive of `wayguard_core::motion_primitive`),
 //! compared with the danger of step k and `time_window_steps` either side. The fallback sweep
 //! looks before it steps: the place the person will stand is ahead, where the camera looks,
 //! so a vehicle that will come to it is in view when it does, even one that a camera at that
@@ -33,8 +33,8 @@ use crate::config::FootprintConfig;
 use crate::field::DangerField;
 use crate::forecast::DangerClass;
 use serde::{Deserialize, Serialize};
-use wayguard_sim::math::Vec2;
-use wayguard_sim::{Action, EgoParams, Pose, motion_primitive};
+use wayguard_core::math::Vec2;
+use wayguard_core::{Action, EgoParams, Pose, motion_primitive};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

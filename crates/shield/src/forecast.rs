@@ -61,7 +61,7 @@ pub struct GroundThing {
     pub class: DangerClass,
     /// 0-based forecast step: `(step + 1) * step_s()` seconds ahead.
     pub step: usize,
-    pub centre: wayguard_sim::math::Vec2,
+    pub centre: wayguard_core::math::Vec2,
     pub radius_m: f64,
     pub probability: f32,
 }
@@ -203,19 +203,6 @@ pub struct StaticMasks {
     /// obstacle's base is placed where the ray under its lowest pixel comes down to this
     /// height: placed on the ground, a car's side would stand behind itself, under the car.
     pub side_bottom_m: Vec<f32>,
-}
-
-impl From<wayguard_sim::futures::SceneMasks> for StaticMasks {
-    /// The simulator's exact scene masks: what perfect perception would see.
-    fn from(s: wayguard_sim::futures::SceneMasks) -> Self {
-        Self {
-            obstacle: s.obstacle,
-            walkable: s.walkable,
-            non_walkable: s.non_walkable,
-            drivable: s.drivable,
-            side_bottom_m: s.side_bottom_m,
-        }
-    }
 }
 
 fn check_image(what: &str, values: &[f32], expected: usize) -> Result<(), ShieldError> {

@@ -9,17 +9,21 @@
 //! It owns the forecast trait ([`DangerForecast`], whose ground-plane predictions a world
 //! model adds beside the masks), the ground projection and danger field,
 //! the footprint sweep, Algorithm 3 with hysteresis, the decision record and the audit-log
-//! summary. It depends only on `wayguard-sim` (the ego's actions, its exact motion primitives
-//! and the camera model) and on no deep-learning crate; it reads no clock and keeps no global
+//! summary. It depends only on `wayguard-core` (the ego's actions, its exact motion primitives
+//! and the camera model) and on no deep-learning crate; the `sim` feature adds the oracle
+//! forecaster made from the simulator's exact futures ([`oracle`]) and the audit log of
+//! simulated runs ([`audit`]), the two parts that read the world (`wayguard-sim`); it reads no clock and keeps no global
 //! state: a decision is a pure function of the configuration, the previous decision's
 //! hysteresis state and the inputs.
 
+#[cfg(feature = "sim")]
 pub mod audit;
 pub mod config;
 pub mod decide;
 pub mod field;
 pub mod footprint;
 pub mod forecast;
+#[cfg(feature = "sim")]
 pub mod oracle;
 #[cfg(test)]
 mod properties;
@@ -36,7 +40,7 @@ pub use footprint::{ActionRisk, StaticKind};
 pub use forecast::{
     DangerClass, DangerForecast, Forecast, ForecastStep, GroundThing, StaticMasks, WithGround,
 };
-pub use wayguard_sim::Action;
+pub use wayguard_core::Action;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ShieldError {

@@ -4,8 +4,8 @@
 //! reads the world.
 
 use crate::{CameraMount, Forecast, ForecastStep, ShieldError, StaticMasks};
+use wayguard_datagen::future_masks::GroundTruthFutures;
 use wayguard_sim::SimConfig;
-use wayguard_sim::futures::GroundTruthFutures;
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::world::World;
 
@@ -45,5 +45,18 @@ pub fn forecast_camera(config: &SimConfig) -> CameraConfig {
         width: FORECAST_WIDTH,
         height: FORECAST_HEIGHT,
         ..config.camera.clone()
+    }
+}
+
+impl From<wayguard_datagen::future_masks::SceneMasks> for StaticMasks {
+    /// The simulator's exact scene masks: what perfect perception would see.
+    fn from(s: wayguard_datagen::future_masks::SceneMasks) -> Self {
+        Self {
+            obstacle: s.obstacle,
+            walkable: s.walkable,
+            non_walkable: s.non_walkable,
+            drivable: s.drivable,
+            side_bottom_m: s.side_bottom_m,
+        }
     }
 }

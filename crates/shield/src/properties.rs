@@ -11,8 +11,8 @@ use crate::field::{DangerField, GroundProjector, RememberedBase, StaticMemory};
 use crate::forecast::DangerClass;
 use crate::testkit::{Scene, decide_scene as run, ego, mount};
 use proptest::prelude::*;
-use wayguard_sim::math::Vec2;
-use wayguard_sim::{Action, Pose, motion_primitive};
+use wayguard_core::math::Vec2;
+use wayguard_core::{Action, Pose, motion_primitive};
 
 const STEPS: usize = 6;
 

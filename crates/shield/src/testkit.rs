@@ -4,10 +4,10 @@ use crate::config::ShieldConfig;
 use crate::decide::{Decision, DecisionInput, ShieldState, decide};
 use crate::field::{CameraMount, GroundProjector};
 use crate::forecast::{Forecast, ForecastStep, StaticMasks};
-use wayguard_sim::EgoParams;
-use wayguard_sim::futures::{Body, entry_depth};
-use wayguard_sim::math::{PI, Vec2, Vec3};
-use wayguard_sim::render::camera::Intrinsics;
+use wayguard_core::EgoParams;
+use wayguard_core::camera::Intrinsics;
+use wayguard_core::math::{PI, Vec2, Vec3};
+use wayguard_datagen::future_masks::{Body, entry_depth};
 
 /// wayguard's head camera at the forecast resolution, or a smaller one.
 pub fn mount(width: usize, height: usize, pitch_deg: f64) -> CameraMount {
@@ -164,7 +164,7 @@ impl Scene {
     }
 
     /// The pixels whose centre's ray meets `body` between heights `z0` and `z1` (the
-    /// simulator's own ray cast of bodies, `wayguard_sim::futures::entry_depth`).
+    /// simulator's own ray cast of bodies, `wayguard_datagen::future_masks::entry_depth`).
     fn hits(
         projector: &GroundProjector,
         n: usize,

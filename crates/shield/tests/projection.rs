@@ -8,12 +8,12 @@
 //!   (h - dz) / h, which is the geometry of a ray meeting a plane dz higher.
 
 use std::sync::Arc;
+use wayguard_core::labels::id;
+use wayguard_core::math::wrap_angle;
+use wayguard_render::raster::CURB_HEIGHT_M;
+use wayguard_render::{Renderer, shade::Appearance};
 use wayguard_shield::{CameraMount, GroundProjector};
-use wayguard_sim::labels::id;
-use wayguard_sim::math::wrap_angle;
 use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy};
-use wayguard_sim::render::raster::CURB_HEIGHT_M;
-use wayguard_sim::render::{Renderer, shade::Appearance};
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::{Env, Scenario};
 

@@ -8,7 +8,6 @@
 //! the walkway (sidewalks and crossings) and never moves into the ego's disc. Neighbours come
 //! from a spatial hash rebuilt every tick, so the cost is linear in the number of walkers.
 
-use crate::math::{PI, Vec2, exp};
 use crate::scenario::CrowdConfig;
 use crate::signals::{PedSignal, SignalPlan};
 use crate::town::{CrossingKind, Town, WalkEdgeKind};
@@ -17,6 +16,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BinaryHeap;
+use wayguard_core::math::{PI, Vec2, exp};
 
 /// Walkers notice each other within this distance.
 const NEIGHBOUR_RANGE_M: f64 = 2.0;
@@ -103,7 +103,7 @@ struct NeighbourGrid {
 const EMPTY: u32 = u32::MAX;
 
 impl NeighbourGrid {
-    fn new(bounds: crate::math::Rect) -> Self {
+    fn new(bounds: wayguard_core::math::Rect) -> Self {
         let width = (bounds.size().x / GRID_CELL_M) as usize + 1;
         let height = (bounds.size().y / GRID_CELL_M) as usize + 1;
         Self {

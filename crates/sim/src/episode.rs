@@ -5,8 +5,6 @@
 //! progress along the route and success; the cost c(s, a) counts safety events, each
 //! component reported on its own in [`StepInfo::cost`].
 
-use crate::ego::{Action, Pose};
-use crate::math::{Vec2, wrap_angle};
 use crate::route::{RouteTracker, candidate_crossings, sample_route};
 use crate::safety::Actor;
 use crate::scenario::{CrossingRequirement, Scenario, SimConfig};
@@ -18,6 +16,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use wayguard_core::ego::{Action, Pose};
+use wayguard_core::math::{Vec2, wrap_angle};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {

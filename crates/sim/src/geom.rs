@@ -6,8 +6,8 @@
 //! A disc meets a box when the disc's centre enters the box grown by the disc's radius (their
 //! Minkowski sum, a rounded rectangle), so every TTC here reduces to a ray cast.
 
-use crate::math::Vec2;
 use serde::{Deserialize, Serialize};
+use wayguard_core::math::Vec2;
 
 /// An oriented box: centre, half-extents along its own axes, heading of its x axis.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -314,7 +314,7 @@ impl Path {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::PI;
+    use wayguard_core::math::PI;
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-9

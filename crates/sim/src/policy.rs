@@ -6,7 +6,6 @@
 //! velocity, and drop plans that come too close to one, leave the walkway or hit a static
 //! obstacle; take the best remaining plan's first action; stop when none is safe.
 
-use crate::ego::{Action, EgoParams, Pose, motion_primitive};
 use crate::episode::{ActorClass, Observation};
 use crate::geom::Obb;
 use crate::signals::PedSignal;
@@ -14,6 +13,7 @@ use crate::town::Town;
 use crate::world::turn_meets_kerb;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use wayguard_core::ego::{Action, EgoParams, Pose, motion_primitive};
 
 /// Anything that chooses the ego's next action. `town` is the map (only map-based planners
 /// read it).

@@ -7,12 +7,12 @@
 
 use crate::crowd::{route_to, walk_distances};
 use crate::geom::Path;
-use crate::math::Vec2;
 use crate::scenario::{CrossingRequirement, Range};
 use crate::town::{CrossingKind, Town};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use wayguard_core::math::Vec2;
 
 /// A crossing on the route, with the arc-length span it occupies.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -14,12 +14,12 @@
 
 use crate::crowd::Crowd;
 use crate::geom::{Obb, obb_overlap, ttc_disc_disc, ttc_disc_obb};
-use crate::math::{Rect, Vec2};
 use crate::scenario::SafetyConfig;
 use crate::traffic::Vehicle;
 use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use wayguard_core::math::{Rect, Vec2};
 
 /// Which road user a measure refers to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
+use wayguard_core::EgoConfig;
 
 /// Named presets, in the order `--help` lists them, with their TOML source.
 pub const PRESETS: &[(&str, &str)] = &[
@@ -182,15 +183,6 @@ pub struct CrowdConfig {
     pub repulsion_n: f64,
     pub repulsion_range_m: f64,
     pub wall_repulsion_n: f64,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EgoConfig {
-    pub radius_m: f64,
-    pub walk_speed_mps: f64,
-    pub turn_deg: f64,
-    pub turn_speed_fraction: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -391,7 +383,7 @@ fn deserialize(table: toml::Table, origin: &str) -> Result<SimConfig, ConfigErro
     })
 }
 
-use crate::toml_config::{FieldError, check, merge, non_negative, positive};
+use wayguard_core::config::{FieldError, check, merge, non_negative, positive};
 
 fn probability(r: Range, field: &str) -> Result<(), FieldError> {
     check(r.lo >= 0.0 && r.hi <= 1.0, field, || {

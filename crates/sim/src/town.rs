@@ -10,11 +10,11 @@
 //! and what the ego's route is drawn from.
 
 use crate::geom::{Obb, Path};
-use crate::math::{PI, Rect, Vec2};
 use crate::scenario::TownPreset;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use wayguard_core::math::{PI, Rect, Vec2};
 
 pub const LANE_WIDTH: f64 = 3.25;
 /// Lane and parking widths are multiples of the 0.25 m ground raster, so that the raster and

@@ -14,13 +14,13 @@
 //! claims) and notices pedestrians only at short range.
 
 use crate::geom::Obb;
-use crate::math::Vec2;
 use crate::scenario::{TrafficConfig, VehicleMix};
 use crate::signals::{SignalPlan, VehicleSignal};
 use crate::town::{Axis, Lane, Town, Turn};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use wayguard_core::math::Vec2;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -5,12 +5,12 @@
 //! threads. A finished episode is reset inside `step`; its last observation, statistics and
 //! town are returned in [`VecStep::finished`].
 
-use crate::ego::Action;
 use crate::episode::{Env, EpisodeStats, Observation, SimError, StepResult, derive_seed};
 use crate::scenario::Scenario;
 use crate::town::Town;
 use rayon::prelude::*;
 use std::sync::Arc;
+use wayguard_core::ego::Action;
 
 pub struct VecEnv {
     envs: Vec<Env>,

@@ -2,9 +2,7 @@
 //! safety measures, in that order every tick.
 
 use crate::crowd::{Crowd, EgoDisc, Surroundings};
-use crate::ego::{Action, EgoParams, Pose, motion_primitive};
 use crate::geom::{Obb, ttc_disc_obb};
-use crate::math::Vec2;
 use crate::safety::{EgoMotion, SafetyMonitor, TickSafety};
 use crate::scenario::SimConfig;
 use crate::signals::{PedSignal, SignalPlan};
@@ -13,6 +11,8 @@ use crate::traffic::{DriverDraws, RoadPedestrian, Traffic, VehicleKind};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use wayguard_core::ego::{Action, EgoParams, Pose, motion_primitive};
+use wayguard_core::math::Vec2;
 
 /// What the ego touched.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

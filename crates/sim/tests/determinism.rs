@@ -1,7 +1,8 @@
 //! Same config and seed give bit-identical episodes; different seeds differ.
 
+use wayguard_core::{Action, EgoParams};
 use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy, RandomPolicy};
-use wayguard_sim::{Action, EgoParams, Env, Scenario, VecEnv};
+use wayguard_sim::{Env, Scenario, VecEnv};
 
 /// Everything that moves, as exact bit patterns.
 fn fingerprint(env: &Env) -> Vec<u64> {

@@ -4,17 +4,18 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
-use wayguard_sim::ego::{Pose, motion_primitive};
+use wayguard_core::Action;
+use wayguard_core::ego::{Pose, motion_primitive};
+use wayguard_core::math::Vec2;
 use wayguard_sim::episode::Outcome;
 use wayguard_sim::geom::obb_overlap;
-use wayguard_sim::math::Vec2;
 use wayguard_sim::policy::StopPolicy;
 use wayguard_sim::scenario::Scenario;
 use wayguard_sim::signals::VehicleSignal;
 use wayguard_sim::town::Ground;
 use wayguard_sim::traffic::Track;
 use wayguard_sim::world::World;
-use wayguard_sim::{Action, Env, Town};
+use wayguard_sim::{Env, Town};
 
 fn compliant_world(scenario: &str, seed: u64) -> World {
     let text = "[traffic]\ndriver_compliance = [1.0, 1.0]\nvehicles = 60\n";
@@ -389,7 +390,7 @@ fn a_turn_at_the_kerb_turns_on_the_spot_and_only_forward_steps_off() {
         assert!(!report.on_road, "turned off the kerb at {:?}", w.ego);
         assert!(report.collisions.is_empty());
     }
-    let turned = wayguard_sim::math::wrap_angle(w.ego.heading - start.heading);
+    let turned = wayguard_core::math::wrap_angle(w.ego.heading - start.heading);
     assert!(turned.abs() > 3.0, "turned {turned} rad");
     // Facing away now, a turn walks its arc again.
     let before = w.ego;

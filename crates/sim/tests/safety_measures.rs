@@ -1,7 +1,7 @@
 //! Post-encroachment time against a constructed crossing, and the conflict counting rules.
 
+use wayguard_core::math::Vec2;
 use wayguard_sim::crowd::Crowd;
-use wayguard_sim::math::Vec2;
 use wayguard_sim::safety::{EgoMotion, SafetyMonitor};
 use wayguard_sim::scenario::Scenario;
 use wayguard_sim::traffic::{Track, Vehicle, VehicleKind};

@@ -8,7 +8,7 @@
 //!
 //! It owns the measurement model, the odometry integration and its simulated noise, the
 //! filter, the association and the track lifecycle, and the forecast's discs. It depends on
-//! `wayguard-sim` (geometry, poses), `wayguard-shield` (the camera projection and the danger
+//! `wayguard-core` (geometry, poses, the camera model), `wayguard-shield` (the camera projection and the danger
 //! classes it forecasts into) and `wayguard-vision` (the panoptic frame it measures), and on
 //! no deep-learning code of its own; it reads no clock: every update is given its time.
 //!
@@ -24,7 +24,7 @@ pub mod tracker;
 #[cfg(test)]
 pub(crate) fn test_projector() -> wayguard_shield::GroundProjector {
     wayguard_shield::GroundProjector::new(&wayguard_shield::CameraMount {
-        intrinsics: wayguard_sim::render::camera::Intrinsics::from_fov(
+        intrinsics: wayguard_core::camera::Intrinsics::from_fov(
             128,
             64,
             std::f64::consts::FRAC_PI_2,
@@ -40,7 +40,7 @@ pub use measure::{Measurement, measurements};
 pub use tracker::{GroundTracker, Track};
 
 use serde::{Deserialize, Serialize};
-use wayguard_sim::toml_config::{FieldError, check, non_negative, positive, unit_interval};
+use wayguard_core::config::{FieldError, check, non_negative, positive, unit_interval};
 
 /// The defaults, fully documented.
 pub const BASE_CONFIG: &str = include_str!("../../../configs/tracker.toml");

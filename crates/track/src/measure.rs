@@ -17,8 +17,8 @@
 
 use crate::MeasurementConfig;
 use nalgebra::{Matrix2, Vector2};
+use wayguard_core::math::{PI, Vec2, sin, wrap_angle};
 use wayguard_shield::{DangerClass, GroundProjector};
-use wayguard_sim::math::{PI, Vec2, sin, wrap_angle};
 use wayguard_vision::postprocess::PanopticFrame;
 
 /// One road user seen now.

@@ -6,8 +6,8 @@
 use crate::OdometryNoise;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use wayguard_sim::Pose;
-use wayguard_sim::math::{Vec2, wrap_angle};
+use wayguard_core::Pose;
+use wayguard_core::math::{Vec2, wrap_angle};
 
 #[derive(Clone, Debug)]
 pub struct Odometry {

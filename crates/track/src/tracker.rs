@@ -14,9 +14,9 @@ use crate::{ClassModel, TrackerConfig};
 use nalgebra::{Matrix2, Vector2};
 use pathfinding::kuhn_munkres::kuhn_munkres_min;
 use pathfinding::matrix::Matrix;
+use wayguard_core::Pose;
+use wayguard_core::math::Vec2;
 use wayguard_shield::{DangerClass, GroundProjector, GroundThing};
-use wayguard_sim::Pose;
-use wayguard_sim::math::Vec2;
 
 /// One road user followed over time.
 #[derive(Clone, Debug, PartialEq)]

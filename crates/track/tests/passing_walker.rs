@@ -3,13 +3,13 @@
 //! forecast shows nothing, yet a turn to the left, into them, must be refused, while walking
 //! on stays allowed.
 
+use wayguard_core::EgoParams;
+use wayguard_core::camera::Intrinsics;
+use wayguard_core::math::Vec2;
 use wayguard_shield::{
     Action, CameraMount, DecisionInput, Forecast, GroundProjector, Shield, ShieldConfig,
     StaticMasks, WithGround,
 };
-use wayguard_sim::EgoParams;
-use wayguard_sim::math::Vec2;
-use wayguard_sim::render::camera::Intrinsics;
 use wayguard_track::{GroundTracker, Measurement, TrackerConfig};
 
 const W: usize = 128;

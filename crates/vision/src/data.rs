@@ -1,5 +1,5 @@
 //! Training data: Cityscapes-layout folders (the simulator's export and the real Cityscapes
-//! gtFine, read by `wayguard_sim::dataset`) and Mapillary Vistas v2.0 folders
+//! gtFine, read by `wayguard_datagen::dataset`) and Mapillary Vistas v2.0 folders
 //! ([`crate::vistas`]), the design's transforms (resize, horizontal flip
 //! p = 0.5, colour jitter, ImageNet normalisation; masks nearest-neighbour only), and a batch
 //! prefetcher that decodes and augments on a worker thread while the step runs (burn's
@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, sync_channel};
 use std::thread::JoinHandle;
-use wayguard_sim::dataset::{self, FrameName};
+use wayguard_datagen::dataset::{self, FrameName};
 
 /// ImageNet channel statistics (torchvision's `Normalize`).
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];

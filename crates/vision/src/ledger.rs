@@ -8,7 +8,9 @@
 //! records per leg. The manifest (`models/perception/manifest.json`) carries the ledger under
 //! `ledger`; a manifest written before ledgers existed gets its one run reconstructed as leg 1.
 
-use crate::train::{CheckpointState, ResolutionStage, RunInfo, TrainConfig};
+use wayguard_core::run::{CheckpointState, RunInfo};
+
+use crate::train::{ResolutionStage, TrainConfig};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -237,7 +239,7 @@ impl Ledger {
 /// The leg a run directory holds (its `config.toml`, `run.json` and checkpoint state), scored
 /// by `score`, its frames made by `data_recipe`.
 pub fn leg_of_run(
-    run: &crate::train::RunDir,
+    run: &wayguard_core::run::RunDir,
     score: LegScore,
     data_recipe: Option<String>,
 ) -> Result<Leg, LedgerError> {
@@ -360,7 +362,7 @@ width = 256
     #[test]
     fn a_run_directory_becomes_a_leg_with_its_config_and_cost() {
         let root = std::env::temp_dir().join(format!("wayguard-ledger-{}", std::process::id()));
-        let run = crate::train::RunDir { root: root.clone() };
+        let run = wayguard_core::run::RunDir { root: root.clone() };
         std::fs::create_dir_all(root.join("checkpoint")).unwrap();
         let leg_config = format!("init = \"m.safetensors\"\n{CONFIG}");
         std::fs::write(root.join("config.toml"), &leg_config).unwrap();

@@ -3,7 +3,7 @@
 
 use crate::postprocess::PanopticFrame;
 use crate::targets::IGNORE;
-use wayguard_sim::labels::LABELS;
+use wayguard_core::labels::LABELS;
 
 /// Cityscapes colour per train id (black for 255).
 pub fn train_id_colours() -> [[u8; 3]; 256] {

@@ -19,9 +19,9 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
-use wayguard_sim::dataset::{self, FrameName, Sidecar};
-use wayguard_sim::labels::id as label_id;
-use wayguard_sim::render::SignalShown;
+use wayguard_core::labels::id as label_id;
+use wayguard_datagen::dataset::{self, FrameName, Sidecar};
+use wayguard_render::SignalShown;
 
 pub const CROP_H: usize = 16;
 pub const CROP_W: usize = 8;

@@ -2,7 +2,7 @@
 //! `PanopticTargetGenerator`: semantic train ids (255 ignored), a Gaussian heatmap around each
 //! thing instance's center of mass, and per-pixel offsets from the pixel to its instance's center.
 
-use wayguard_sim::labels::LABELS;
+use wayguard_core::labels::LABELS;
 
 /// Train id that the losses ignore.
 pub const IGNORE: u8 = 255;

@@ -22,7 +22,7 @@ use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use wayguard_sim::dataset::check_image_size;
+use wayguard_core::image::check_image_size;
 use zune_jpeg::JpegDecoder;
 use zune_jpeg::zune_core::bytestream::ZCursor;
 use zune_jpeg::zune_core::colorspace::ColorSpace;
@@ -210,7 +210,7 @@ pub enum VistasError {
     #[error("{path}: not a readable JPEG: {message}")]
     Jpeg { path: String, message: String },
     #[error(transparent)]
-    TooLarge(wayguard_sim::dataset::DatasetError),
+    TooLarge(wayguard_core::image::ImageError),
     #[error("{path}: {message}")]
     Format { path: String, message: String },
 }
@@ -595,7 +595,8 @@ mod tests {
     use super::*;
     use crate::data::{Augment, FrameList, make_batch};
     use crate::targets::IGNORE;
-    use wayguard_sim::dataset::{FrameName, write_gray8, write_gray16, write_rgb};
+    use wayguard_core::image::{write_gray8, write_gray16, write_rgb};
+    use wayguard_datagen::dataset::FrameName;
 
     /// The fixture's labels, deliberately not in the official order: a car (thing with
     /// instances), the road (stuff), a person group (thing without instances: a crowd) and a
@@ -887,7 +888,7 @@ mod tests {
         let root = temp("jpeg-limit");
         std::fs::create_dir_all(&root).unwrap();
         let wide = root.join("wide.jpg");
-        let side = wayguard_sim::dataset::MAX_IMAGE_SIDE as usize + 1;
+        let side = wayguard_core::image::MAX_IMAGE_SIDE as usize + 1;
         std::fs::write(&wide, jpeg(side, 1)).unwrap();
         let e = read_jpeg(&wide).unwrap_err().to_string();
         assert!(

@@ -4,11 +4,10 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use wayguard_sim::dataset::{GenSpec, generate};
+use wayguard_core::run::{RunDir, RunStart};
+use wayguard_datagen::dataset::{GenSpec, generate};
 use wayguard_vision::data::FrameList;
-use wayguard_vision::train::{
-    RunDir, RunStart, TrainConfig, TrainError, TrainJob, Validator, train,
-};
+use wayguard_vision::train::{TrainConfig, TrainError, TrainJob, Validator, train};
 use wayguard_vision::{Device, PanopticNet};
 
 fn temp(name: &str) -> PathBuf {

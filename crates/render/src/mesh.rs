@@ -1,7 +1,7 @@
 //! Triangle meshes with per-triangle surfaces (Cityscapes label, instance, material), and the
 //! builders that turn the world's things into meshes.
 
-use crate::math::{Vec2, Vec3, cos, sin};
+use wayguard_core::math::{Vec2, Vec3, cos, sin};
 
 /// How a surface is textured by the shader (procedurally, from world coordinates).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,7 +117,7 @@ impl Mesh {
     ) {
         let ring: Vec<Vec2> = (0..sides)
             .map(|k| {
-                let a = 2.0 * crate::math::PI * k as f64 / sides as f64;
+                let a = 2.0 * wayguard_core::math::PI * k as f64 / sides as f64;
                 center + Vec2::new(cos(a), sin(a)) * radius
             })
             .collect();

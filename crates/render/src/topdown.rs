@@ -19,18 +19,18 @@
 //! Sizes are in metres scaled by `pixels_per_m`, with a floor in pixels so that small things
 //! (poles, walkers, the ego, markers) stay visible in a whole-town overview.
 
-use crate::geom::Obb;
-use crate::math::{Rect, Vec2, cos, sin};
-use crate::route::Route;
-use crate::signals::{PedSignal, VehicleSignal};
-use crate::town::{Axis, Ground, LANE_WIDTH, ObstacleKind, Raster, Shape};
-use crate::traffic::VehicleKind;
-use crate::world::World;
-use font8x8::UnicodeFonts;
 use tiny_skia::{
     ColorU8, FillRule, IntRect, LineCap, LineJoin, Paint, PathBuilder, Pixmap,
     PremultipliedColorU8, Stroke, Transform,
 };
+use wayguard_core::math::{Rect, Vec2, cos, sin};
+use wayguard_core::text::{blit_text, text_width};
+use wayguard_sim::geom::Obb;
+use wayguard_sim::route::Route;
+use wayguard_sim::signals::{PedSignal, VehicleSignal};
+use wayguard_sim::town::{Axis, Ground, LANE_WIDTH, ObstacleKind, Raster, Shape};
+use wayguard_sim::traffic::VehicleKind;
+use wayguard_sim::world::World;
 
 /// What a marker marks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -50,7 +50,7 @@ pub struct Marker {
 impl Marker {
     /// The markers one decision leaves: a TTC or PET conflict at the ego's position after the
     /// step, a collision where it happened.
-    pub fn from_step(step: &crate::episode::StepResult) -> Vec<Marker> {
+    pub fn from_step(step: &wayguard_sim::episode::StepResult) -> Vec<Marker> {
         let at = step.obs.ego.pos;
         let mut out = Vec::new();
         if step.info.ttc_conflicts > 0 {
@@ -110,7 +110,7 @@ pub enum SnapshotError {
 
 /// Largest image side; beyond it the PNG is too big to look at and slow to encode. The same
 /// limit as for the images wayguard reads.
-const MAX_SIDE: u32 = crate::dataset::MAX_IMAGE_SIDE;
+const MAX_SIDE: u32 = wayguard_core::image::MAX_IMAGE_SIDE;
 
 /// Draws the world, with `route` if given, as `opts` asks: the map where [`map_area`] says,
 /// the title strip above it and the legend panel to its right.
@@ -1189,49 +1189,6 @@ impl Canvas {
     }
 }
 
-/// Blits 8x8 `font8x8` glyphs, each set bit a `scale` x `scale` square; unknown characters
-/// show as '?'. Pixels outside the image are dropped. Shared by every picture wayguard draws.
-pub fn blit_text(
-    pixmap: &mut tiny_skia::Pixmap,
-    x: f32,
-    y: f32,
-    text: &str,
-    scale: u32,
-    colour: PremultipliedColorU8,
-) {
-    let (w, h) = (pixmap.width() as i64, pixmap.height() as i64);
-    let pixels = pixmap.pixels_mut();
-    let (x0, y0, s) = (x.round() as i64, y.round() as i64, scale as i64);
-    for (i, ch) in text.chars().enumerate() {
-        let glyph = font8x8::BASIC_FONTS
-            .get(ch)
-            .or_else(|| font8x8::BASIC_FONTS.get('?'))
-            .unwrap_or([0; 8]);
-        let gx = x0 + i as i64 * 8 * s;
-        for (row, bits) in glyph.iter().enumerate() {
-            for col in 0..8 {
-                if bits >> col & 1 == 0 {
-                    continue;
-                }
-                for dy in 0..s {
-                    for dx in 0..s {
-                        let px = gx + col * s + dx;
-                        let py = y0 + row as i64 * s + dy;
-                        if (0..w).contains(&px) && (0..h).contains(&py) {
-                            pixels[(py * w + px) as usize] = colour;
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Width in pixels of `text` drawn by [`blit_text`].
-pub fn text_width(text: &str, scale: u32) -> u32 {
-    text.chars().count() as u32 * 8 * scale
-}
-
 /// Glyph scale for a map `map_w` px wide: doubled from 600 px.
 fn text_scale(map_w: u32) -> u32 {
     if map_w >= 600 { 2 } else { 1 }
@@ -1303,8 +1260,9 @@ impl Legend {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::Env;
-    use crate::scenario::Scenario;
+    use font8x8::UnicodeFonts;
+    use wayguard_sim::episode::Env;
+    use wayguard_sim::scenario::Scenario;
 
     fn env() -> Env {
         let mut env = Env::new(Scenario::load("crowded-sidewalk", None).unwrap()).unwrap();
@@ -1613,7 +1571,7 @@ mod tests {
         let mut trail = Vec::new();
         for _ in 0..20 {
             trail.push(env.world().unwrap().ego.pos);
-            env.step(crate::ego::Action::Forward);
+            env.step(wayguard_core::ego::Action::Forward);
         }
         let world = env.world().unwrap();
         let route = env.route().map(|t| &t.route);
@@ -1664,7 +1622,7 @@ mod tests {
 
         // What `wayguard sim snapshot --crop-m 30 --pixels-per-m 7` shows: a 420 px crop
         // around the ego after 200 decisions of the heuristic policy.
-        use crate::policy::{EgoPolicy, HeuristicPolicy};
+        use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy};
         let mut env = Env::new(Scenario::load("signalized-crossing", None).unwrap()).unwrap();
         let mut obs = env.reset(1).unwrap();
         let mut policy = HeuristicPolicy::new(env.world().unwrap().ego_params);

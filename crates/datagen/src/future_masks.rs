@@ -19,17 +19,17 @@
 //! not walk on (sidewalks, crossings and terrain; road and parking outside crossings) and
 //! that vehicles drive on (road and crossings), decided from the ground point of each pixel.
 
-use crate::Action;
-use crate::labels::id;
-use crate::math::{Vec2, Vec3};
-use crate::render::camera::Camera;
-use crate::render::raster::CURB_HEIGHT_M;
-use crate::render::shade::Appearance;
-use crate::render::things::{BENCH_SIDE_BOTTOM_M, side_bottom_m};
-use crate::render::{Frame, Renderer};
-use crate::scenario::CameraConfig;
-use crate::town::Ground;
-use crate::world::World;
+use wayguard_core::Action;
+use wayguard_core::camera::Camera;
+use wayguard_core::labels::id;
+use wayguard_core::math::{Vec2, Vec3};
+use wayguard_render::raster::CURB_HEIGHT_M;
+use wayguard_render::shade::Appearance;
+use wayguard_render::things::{BENCH_SIDE_BOTTOM_M, side_bottom_m};
+use wayguard_render::{Frame, Renderer};
+use wayguard_sim::scenario::CameraConfig;
+use wayguard_sim::town::Ground;
+use wayguard_sim::world::World;
 
 /// Moving things farther than this from the camera are not drawn (at 128 px across a 90
 /// degree view a car 60 m away is 4 px wide, and the shield's field ends long before).
@@ -404,11 +404,11 @@ fn draw_bodies(world: &World, camera: &Camera, rays: &[Vec3], static_depth: &[f3
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::{Env, Observation};
-    use crate::policy::{EgoPolicy, HeuristicPolicy};
-    use crate::scenario::Scenario;
-    use crate::traffic::VehicleKind;
     use std::sync::Arc;
+    use wayguard_sim::episode::{Env, Observation};
+    use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy};
+    use wayguard_sim::scenario::Scenario;
+    use wayguard_sim::traffic::VehicleKind;
 
     /// Episode `seed` of `scenario` just reset, its first observation, the scenario's camera
     /// at `size`, a renderer of its town and the episode's appearance.

@@ -16,11 +16,11 @@
 //! `episode_seed`, `future_ego` (`moving` or `standing`, see [`FutureEgo`]). An `index.json` lists the files. Safetensors loads by memory map with no
 //! parsing beyond its JSON header, so training code reads a sequence in microseconds.
 
-use crate::labels::id;
-use crate::render::Frame;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
+use wayguard_core::labels::id;
+use wayguard_render::Frame;
 
 pub const FORMAT: &str = "wayguard-seq-1";
 pub const CHANNELS: usize = 2;
@@ -66,7 +66,7 @@ pub fn unpack_masks(bits: &[u8], width: usize, height: usize) -> Vec<u8> {
 
 #[derive(Clone, Debug)]
 pub struct SeqSpec {
-    pub scenario: crate::Scenario,
+    pub scenario: wayguard_sim::Scenario,
     pub sequences: usize,
     pub past: usize,
     pub future: usize,
@@ -142,11 +142,11 @@ type Error = Box<dyn std::error::Error + Send + Sync>;
 /// attempt `a` uses the episode seed `derive_seed(seed, 2, a)`; episodes too short for a
 /// whole sequence are skipped (and counted).
 pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<SeqIndex, Error> {
-    use crate::policy::{EgoPolicy, HeuristicPolicy};
-    use crate::render::shade::Appearance;
+    use wayguard_render::shade::Appearance;
+    use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy};
     std::fs::create_dir_all(root).map_err(|e| format!("{}: {e}", root.display()))?;
     let t_total = spec.past + spec.future;
-    let mut env = crate::Env::new(spec.scenario.clone())?;
+    let mut env = wayguard_sim::Env::new(spec.scenario.clone())?;
     let decision_s = env.scenario().variants[0].timing.decision_s;
     let mut index = SeqIndex {
         format: FORMAT.into(),
@@ -157,15 +157,15 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
         dt_s: decision_s,
         ..Default::default()
     };
-    let mut renderers = crate::render::RendererCache::default();
+    let mut renderers = wayguard_render::RendererCache::default();
     let mut attempt = 0u64;
     while index.files.len() < spec.sequences {
-        let episode_seed = crate::derive_seed(spec.seed, 2, attempt);
+        let episode_seed = wayguard_sim::derive_seed(spec.seed, 2, attempt);
         attempt += 1;
         let mut obs = env.reset(episode_seed)?;
         let renderer = renderers.get(env.town());
         let appearance = Appearance::draw(episode_seed);
-        let cam = crate::scenario::CameraConfig {
+        let cam = wayguard_sim::scenario::CameraConfig {
             width: spec.width,
             height: spec.height,
             ..env.config().camera.clone()
@@ -205,7 +205,7 @@ pub fn generate(spec: &SeqSpec, root: &Path, on_sequence: impl Fn()) -> Result<S
                     FutureEgo::Still => true,
                 };
                 let action = if stands {
-                    crate::Action::Stop
+                    wayguard_core::Action::Stop
                 } else {
                     policy.act(&obs, env.town())
                 };
@@ -377,7 +377,7 @@ mod tests {
         let root = std::env::temp_dir().join(format!("wayguard-seq-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let spec = SeqSpec {
-            scenario: crate::Scenario::load("crowded-sidewalk", None).unwrap(),
+            scenario: wayguard_sim::Scenario::load("crowded-sidewalk", None).unwrap(),
             sequences: 2,
             past: 4,
             future: 3,

@@ -10,11 +10,12 @@
 //! (RGB palette), plus wayguard's `_wayguard.json` sidecar (camera, visible instances,
 //! traffic-light states, the episode's look).
 
-use crate::labels::{self, LABELS};
-use crate::render::Frame;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use wayguard_core::image::{ImageError, read_png, write_gray8, write_gray16, write_rgb};
+use wayguard_core::labels::{self, LABELS};
+use wayguard_render::Frame;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
@@ -22,21 +23,12 @@ pub enum DatasetError {
     // second time in an error chain.
     #[error("{path}: {cause}")]
     Io { path: String, cause: std::io::Error },
-    #[error("{path}: not a readable PNG: {message}")]
-    Png { path: String, message: String },
     #[error("{path}: {message}")]
     Format { path: String, message: String },
-    #[error(
-        "{path}: a {width}x{height} px image is over the limit of {max} px a side; it is not decoded"
-    )]
-    TooLarge {
-        path: String,
-        width: u32,
-        height: u32,
-        max: u32,
-    },
     #[error(transparent)]
-    Output(#[from] crate::output::OutputError),
+    Image(#[from] ImageError),
+    #[error(transparent)]
+    Output(#[from] wayguard_core::output::OutputError),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
@@ -44,26 +36,6 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
         path: path.display().to_string(),
         cause,
     }
-}
-
-/// The largest image side, in pixels, that wayguard decodes or draws. An image file's header
-/// is read first and a larger image refused before its pixels are allocated: a compressed
-/// file of 1 MB can declare 20000x20000 px and take gigabytes to decode. The largest images
-/// wayguard reads (Mapillary Vistas, up to about 5000 px wide) fit with room to spare; at
-/// the limit an RGBA image takes 256 MB.
-pub const MAX_IMAGE_SIDE: u32 = 8000;
-
-/// Refuses an image whose header declares a side over [`MAX_IMAGE_SIDE`].
-pub fn check_image_size(path: &Path, width: u32, height: u32) -> Result<(), DatasetError> {
-    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
-        return Err(DatasetError::TooLarge {
-            path: path.display().to_string(),
-            width,
-            height,
-            max: MAX_IMAGE_SIDE,
-        });
-    }
-    Ok(())
 }
 
 /// Where one frame's files live.
@@ -116,136 +88,6 @@ impl FrameName {
             frame,
         })
     }
-}
-
-/// A decoded PNG: 8-bit samples in `data8` or 16-bit in `data16`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Image {
-    pub width: usize,
-    pub height: usize,
-    pub channels: usize,
-    pub data8: Vec<u8>,
-    pub data16: Vec<u16>,
-}
-
-fn write_png(
-    path: &Path,
-    width: usize,
-    height: usize,
-    color: png::ColorType,
-    depth: png::BitDepth,
-    data: &[u8],
-) -> Result<(), DatasetError> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    }
-    // Write to a temporary name and rename, so an interrupted run never leaves a torn file.
-    // Errors name `path`, the file the caller asked for, and a failed write removes the
-    // temporary.
-    let tmp = path.with_extension("png.partial");
-    let written = (|| {
-        let file = std::fs::File::create(&tmp).map_err(io_err(path))?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width as u32, height as u32);
-        enc.set_color(color);
-        enc.set_depth(depth);
-        enc.set_compression(png::Compression::Fast);
-        let png_err = |e: png::EncodingError| DatasetError::Png {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        };
-        let mut w = enc.write_header().map_err(png_err)?;
-        w.write_image_data(data).map_err(png_err)?;
-        w.finish().map_err(png_err)?;
-        std::fs::rename(&tmp, path).map_err(io_err(path))
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written
-}
-
-pub fn write_rgb(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<(), DatasetError> {
-    write_png(
-        path,
-        width,
-        height,
-        png::ColorType::Rgb,
-        png::BitDepth::Eight,
-        rgb,
-    )
-}
-
-pub fn write_gray8(path: &Path, width: usize, height: usize, v: &[u8]) -> Result<(), DatasetError> {
-    write_png(
-        path,
-        width,
-        height,
-        png::ColorType::Grayscale,
-        png::BitDepth::Eight,
-        v,
-    )
-}
-
-pub fn write_gray16(
-    path: &Path,
-    width: usize,
-    height: usize,
-    v: &[u16],
-) -> Result<(), DatasetError> {
-    let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_be_bytes()).collect();
-    write_png(
-        path,
-        width,
-        height,
-        png::ColorType::Grayscale,
-        png::BitDepth::Sixteen,
-        &bytes,
-    )
-}
-
-pub fn read_png(path: &Path) -> Result<Image, DatasetError> {
-    let file = std::fs::File::open(path).map_err(io_err(path))?;
-    let png_err = |e: png::DecodingError| DatasetError::Png {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
-    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
-    dec.set_transformations(png::Transformations::EXPAND);
-    let mut reader = dec.read_info().map_err(png_err)?;
-    let header = reader.info();
-    check_image_size(path, header.width, header.height)?;
-    let mut buf = vec![
-        0;
-        reader
-            .output_buffer_size()
-            .ok_or_else(|| DatasetError::Png {
-                path: path.display().to_string(),
-                message: "image too large".into()
-            })?
-    ];
-    let info = reader.next_frame(&mut buf).map_err(png_err)?;
-    buf.truncate(info.buffer_size());
-    let channels = info.color_type.samples();
-    let (width, height) = (info.width as usize, info.height as usize);
-    Ok(match info.bit_depth {
-        png::BitDepth::Sixteen => Image {
-            width,
-            height,
-            channels,
-            data8: Vec::new(),
-            data16: buf
-                .chunks_exact(2)
-                .map(|b| u16::from_be_bytes([b[0], b[1]]))
-                .collect(),
-        },
-        _ => Image {
-            width,
-            height,
-            channels,
-            data8: buf,
-            data16: Vec::new(),
-        },
-    })
 }
 
 /// One labelled frame as the loader returns it.
@@ -371,12 +213,12 @@ pub struct Sidecar {
     pub scenario: String,
     pub episode_seed: u64,
     pub time_s: f64,
-    pub intrinsics: crate::render::camera::Intrinsics,
-    pub pose: crate::render::camera::CameraPose,
-    pub visible: Vec<crate::render::VisibleInstance>,
-    pub traffic_lights: Vec<crate::render::VisibleLight>,
+    pub intrinsics: wayguard_core::camera::Intrinsics,
+    pub pose: wayguard_core::camera::CameraPose,
+    pub visible: Vec<wayguard_render::VisibleInstance>,
+    pub traffic_lights: Vec<wayguard_render::VisibleLight>,
     /// The episode's time of day, weather and camera response.
-    pub conditions: crate::render::shade::Conditions,
+    pub conditions: wayguard_render::shade::Conditions,
     /// The [`Recipe::id`] of the `generate` run that wrote the frame; absent in frames written
     /// before recipes were recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -399,7 +241,7 @@ pub struct Recipe {
     pub format: String,
     pub scenario: String,
     /// The scenario's configurations as loaded: its preset with any user file merged over it.
-    pub variants: Vec<crate::SimConfig>,
+    pub variants: Vec<wayguard_sim::SimConfig>,
     pub frames: usize,
     pub width: usize,
     pub height: usize,
@@ -434,7 +276,7 @@ fn recipe_id(text: &[u8]) -> String {
 /// folder gets the recipe file; a folder that holds the same recipe (an interrupted or
 /// repeated run) is written again, frame for frame the same; anything else is refused.
 fn claim(root: &Path, recipe: &Recipe) -> Result<(), DatasetError> {
-    crate::output::dir(root)?;
+    wayguard_core::output::dir(root)?;
     let path = root.join(RECIPE_FILE);
     let wanted = recipe.text();
     let refuse = |message: String| DatasetError::Format {
@@ -459,7 +301,10 @@ fn claim(root: &Path, recipe: &Recipe) -> Result<(), DatasetError> {
                      recipe; write to an empty or new folder"
                 )));
             }
-            Ok(crate::output::write_atomic(&path, wanted.as_bytes())?)
+            Ok(wayguard_core::output::write_atomic(
+                &path,
+                wanted.as_bytes(),
+            )?)
         }
         Err(e) => Err(io_err(&path)(e)),
     }
@@ -513,7 +358,7 @@ pub fn write_frame(
         path: path.display().to_string(),
         message: e.to_string(),
     })?;
-    Ok(crate::output::write_atomic(&path, text.as_bytes())?)
+    Ok(wayguard_core::output::write_atomic(&path, text.as_bytes())?)
 }
 
 /// What `check` found.
@@ -562,7 +407,7 @@ pub fn check(root: &Path) -> Result<CheckReport, DatasetError> {
         }
         let sample = match load(root, name) {
             Ok(s) => s,
-            Err(DatasetError::Io { .. }) => continue,
+            Err(DatasetError::Io { .. } | DatasetError::Image(ImageError::Io { .. })) => continue,
             Err(e) => {
                 report.problems.push(e.to_string());
                 continue;
@@ -692,7 +537,7 @@ fn mixed_recipes(root: &Path, recipes: &BTreeMap<Option<String>, usize>) -> Opti
 /// What `generate` writes.
 #[derive(Clone, Debug)]
 pub struct GenSpec {
-    pub scenario: crate::Scenario,
+    pub scenario: wayguard_sim::Scenario,
     pub frames: usize,
     pub width: usize,
     pub height: usize,
@@ -740,22 +585,22 @@ pub fn generate(
     root: &Path,
     on_frame: impl Fn() + Sync,
 ) -> Result<GenReport, Box<dyn std::error::Error + Send + Sync>> {
-    use crate::policy::{EgoPolicy, HeuristicPolicy};
-    use crate::render::shade::Appearance;
-    let mut env = crate::Env::new(spec.scenario.clone())?;
+    use wayguard_render::shade::Appearance;
+    use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy};
+    let mut env = wayguard_sim::Env::new(spec.scenario.clone())?;
     let recipe = spec.recipe();
     claim(root, &recipe)?;
     let recipe_id = recipe.id();
-    let mut renderers = crate::render::RendererCache::default();
+    let mut renderers = wayguard_render::RendererCache::default();
     let mut report = GenReport::default();
     let mut seq = 0u32;
     while report.frames < spec.frames {
-        let episode_seed = crate::derive_seed(spec.seed, 0, seq as u64);
+        let episode_seed = wayguard_sim::derive_seed(spec.seed, 0, seq as u64);
         let mut obs = env.reset(episode_seed)?;
         let renderer = renderers.get(env.town());
         let appearance = Appearance::draw(episode_seed);
         let config = env.config().clone();
-        let cam = crate::scenario::CameraConfig {
+        let cam = wayguard_sim::scenario::CameraConfig {
             width: spec.width,
             height: spec.height,
             ..config.camera.clone()
@@ -770,7 +615,7 @@ pub fn generate(
         // Step the episode and keep a copy of the world at every frame to take, then render
         // and write those frames in parallel: each depends only on its own copy.
         let wanted = spec.per_sequence.min(spec.frames - report.frames);
-        let mut shots: Vec<(u32, crate::world::World)> = Vec::with_capacity(wanted);
+        let mut shots: Vec<(u32, wayguard_sim::world::World)> = Vec::with_capacity(wanted);
         let mut decision = 0usize;
         loop {
             if decision.is_multiple_of(spec.every) {
@@ -902,7 +747,7 @@ mod tests {
 
     fn spec(frames: usize) -> GenSpec {
         GenSpec {
-            scenario: crate::Scenario::load("signalized-crossing", None).unwrap(),
+            scenario: wayguard_sim::Scenario::load("signalized-crossing", None).unwrap(),
             frames,
             width: 96,
             height: 48,
@@ -930,10 +775,10 @@ mod tests {
         assert_eq!(names.len(), 4);
         // Re-render the first frame and compare with what the loader reads.
         let s = spec(4);
-        let mut env = crate::Env::new(s.scenario.clone()).unwrap();
-        env.reset(crate::derive_seed(s.seed, 0, 0)).unwrap();
-        let renderer = crate::render::Renderer::new(std::sync::Arc::clone(env.town()));
-        let cam = crate::scenario::CameraConfig {
+        let mut env = wayguard_sim::Env::new(s.scenario.clone()).unwrap();
+        env.reset(wayguard_sim::derive_seed(s.seed, 0, 0)).unwrap();
+        let renderer = wayguard_render::Renderer::new(std::sync::Arc::clone(env.town()));
+        let cam = wayguard_sim::scenario::CameraConfig {
             width: s.width,
             height: s.height,
             ..env.config().camera.clone()
@@ -941,7 +786,7 @@ mod tests {
         let frame = renderer.render(
             env.world().unwrap(),
             &cam,
-            &crate::render::shade::Appearance::draw(crate::derive_seed(s.seed, 0, 0)),
+            &wayguard_render::shade::Appearance::draw(wayguard_sim::derive_seed(s.seed, 0, 0)),
         );
         let first = names.iter().find(|n| n.seq == 0 && n.frame == 0).unwrap();
         let sample = load(&root, first).unwrap();
@@ -1078,25 +923,6 @@ mod tests {
             std::fs::remove_dir_all(&root),
             std::fs::remove_dir_all(&other),
         );
-    }
-
-    #[test]
-    fn an_image_over_the_size_limit_is_refused_from_its_header() {
-        let root = temp("huge");
-        std::fs::create_dir_all(&root).unwrap();
-        // A valid header for 20000x20000 px and a token of pixel data: decoding it would need
-        // 1.2 GB.
-        let path = root.join("huge.png");
-        let file = std::fs::File::create(&path).unwrap();
-        let mut enc = png::Encoder::new(file, 20_000, 20_000);
-        enc.set_color(png::ColorType::Rgb);
-        let mut w = enc.write_header().unwrap();
-        w.write_chunk(png::chunk::IDAT, &[0; 16]).unwrap();
-        drop(w);
-        let e = read_png(&path).unwrap_err().to_string();
-        assert!(e.contains("huge.png") && e.contains("20000x20000"), "{e}");
-        assert!(e.contains(&format!("limit of {MAX_IMAGE_SIDE} px")), "{e}");
-        let _ = std::fs::remove_dir_all(&root);
     }
 
     #[test]

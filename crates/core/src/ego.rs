@@ -7,8 +7,17 @@
 //! form, so [`motion_primitive`] is exact and the shield can predict the ego with it.
 
 use crate::math::{Vec2, cos, sin, wrap_angle};
-use crate::scenario::EgoConfig;
 use serde::{Deserialize, Serialize};
+
+/// The ego's `[ego]` table of the simulator config (configs/sim.toml documents each field).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EgoConfig {
+    pub radius_m: f64,
+    pub walk_speed_mps: f64,
+    pub turn_deg: f64,
+    pub turn_speed_fraction: f64,
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

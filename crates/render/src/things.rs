@@ -21,11 +21,11 @@
 //! Thing classes carry the caller's instance number; stuff classes carry none.
 
 use super::mesh::{Material, Mesh, Surface, Texture};
-use crate::geom::Obb;
-use crate::labels::id;
-use crate::math::{PI, Vec2, Vec3, cos, sin};
-use crate::town::{Obstacle, ObstacleKind, Shape};
-use crate::traffic::{ParkedVehicle, VehicleKind};
+use wayguard_core::labels::id;
+use wayguard_core::math::{PI, Vec2, Vec3, cos, sin};
+use wayguard_sim::geom::Obb;
+use wayguard_sim::town::{Obstacle, ObstacleKind, Shape};
+use wayguard_sim::traffic::{ParkedVehicle, VehicleKind};
 
 type Rgb = [f32; 3];
 
@@ -1861,7 +1861,7 @@ fn housing(mesh: &mut Mesh, f: &Frame, z: f64, half: Vec3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::labels;
+    use wayguard_core::labels;
 
     const THINGS: [u8; 7] = [
         id::PERSON,
@@ -2008,7 +2008,7 @@ mod tests {
     }
 
     /// Moller-Trumbore: whether the ray from `o` along `d` meets triangle `t` ahead.
-    fn ray_hits(o: Vec3, d: Vec3, t: &crate::render::mesh::Triangle) -> bool {
+    fn ray_hits(o: Vec3, d: Vec3, t: &crate::mesh::Triangle) -> bool {
         let (e1, e2) = (t.v[1] - t.v[0], t.v[2] - t.v[0]);
         let p = d.cross(e2);
         let det = e1.dot(p);

@@ -8,16 +8,16 @@
 //! frame number that moves sensor noise and rain streaks. `Appearance`'s own `sky`, `ground`,
 //! `surface` and `finish` shade as a frame without shadows or point lights.
 
-use super::camera::Camera;
 use super::mesh::{Surface, Texture, Triangle};
 use super::shadow::{ShadowMap, sun_casts_shadows};
-use crate::math::{PI, Vec2, Vec3, cos, exp, sin};
-use crate::town::{Ground, ObstacleKind, Shape, Town};
-use crate::traffic::VehicleKind;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::LazyLock;
+use wayguard_core::camera::Camera;
+use wayguard_core::math::{PI, Vec2, Vec3, cos, exp, sin};
+use wayguard_sim::town::{Ground, ObstacleKind, Shape, Town};
+use wayguard_sim::traffic::VehicleKind;
 
 /// When an episode takes place.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -1302,9 +1302,9 @@ fn value_noise(x: f64, y: f64) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::labels::id;
-    use crate::render::camera::{CameraPose, Intrinsics};
-    use crate::render::mesh::{Material, Mesh};
+    use crate::mesh::{Material, Mesh};
+    use wayguard_core::camera::{CameraPose, Intrinsics};
+    use wayguard_core::labels::id;
 
     fn camera(width: usize, height: usize) -> Camera {
         let pose = CameraPose {
@@ -1366,7 +1366,7 @@ mod tests {
                 assert!(c.wetness >= 0.6);
             }
             let el = c.sun_elevation_deg.to_radians();
-            assert!((a.sun.z - crate::math::sin(el)).abs() < 1e-12);
+            assert!((a.sun.z - wayguard_core::math::sin(el)).abs() < 1e-12);
         }
         let pct = |k: usize| 100.0 * k as f64 / n as f64;
         for (got, want) in times.iter().zip([60.0, 25.0, 15.0]) {

@@ -1,29 +1,35 @@
-//! The head camera: a CPU software renderer with pixel-exact ground truth.
+//! wayguard-render: pictures of the simulated world. It owns the head camera, a CPU software
+//! renderer with pixel-exact ground truth (this module, with its meshes, ground raster,
+//! shading, shadows and the things it draws), and the top-down debug view ([`topdown`]). It
+//! depends on `wayguard-core` (the camera model, labels, maths and text) and `wayguard-sim`
+//! (the world it draws), and never changes the world: a frame is a pure function of the world,
+//! the camera and the episode's look. Data writers (`wayguard-datagen`), perception training,
+//! the guide and evaluation depend on it.
 //!
 //! One pass per frame produces RGB, Cityscapes label ids, instance ids, metric depth and the
 //! list of visible instances. The ground (road, parking, crossings, sidewalks with their
 //! curbs, terrain) is ray cast per pixel against the town's ground raster as a two-level
 //! height field; everything standing on it is triangle meshes rasterised with a z-buffer.
 
-pub mod camera;
 pub mod mesh;
 pub mod raster;
 pub mod shade;
 pub mod shadow;
 pub mod things;
+pub mod topdown;
 
-use crate::labels::{self, id};
-use crate::math::{PI, Rect, Vec2, Vec3, sin};
-use crate::scenario::CameraConfig;
-use crate::town::{CrossingKind, Ground, ObstacleKind, Raster, Shape, Town};
-use crate::world::World;
-use camera::{Camera, CameraPose, Intrinsics};
 use mesh::{Mesh, Triangle};
 use raster::{Buffers, CURB_HEIGHT_M, Hit};
 use serde::{Deserialize, Serialize};
 use shade::Appearance;
 use std::sync::Arc;
 use things::LampState;
+use wayguard_core::camera::{Camera, CameraPose, Intrinsics};
+use wayguard_core::labels::{self, id};
+use wayguard_core::math::{PI, Rect, Vec2, Vec3, sin};
+use wayguard_sim::scenario::CameraConfig;
+use wayguard_sim::town::{CrossingKind, Ground, ObstacleKind, Raster, Shape, Town};
+use wayguard_sim::world::World;
 
 /// Things farther than this from the camera are not drawn.
 pub const DRAW_RANGE_M: f64 = 150.0;
@@ -254,14 +260,14 @@ fn light_for_pole(town: &Town, p: Vec2) -> Option<(usize, f64)> {
     };
     let away = c.area.center() - town.intersections[intersection].center;
     let yaw = match c.road_axis {
-        crate::town::Axis::Vertical => {
+        wayguard_sim::town::Axis::Vertical => {
             if away.y > 0.0 {
                 PI / 2.0
             } else {
                 -PI / 2.0
             }
         }
-        crate::town::Axis::Horizontal => {
+        wayguard_sim::town::Axis::Horizontal => {
             if away.x > 0.0 {
                 0.0
             } else {
@@ -322,8 +328,8 @@ fn paint_raster(town: &Town) -> Raster<u8> {
         let a = c.area;
         paint.fill_where(a, 1, |p| {
             let along = match c.road_axis {
-                crate::town::Axis::Vertical => p.x - a.min.x,
-                crate::town::Axis::Horizontal => p.y - a.min.y,
+                wayguard_sim::town::Axis::Vertical => p.x - a.min.x,
+                wayguard_sim::town::Axis::Horizontal => p.y - a.min.y,
             };
             (along / 0.5) as i64 % 2 == 0
         });
@@ -331,7 +337,7 @@ fn paint_raster(town: &Town) -> Raster<u8> {
     paint
 }
 
-const LANE_HALF: f64 = crate::town::LANE_WIDTH / 2.0;
+const LANE_HALF: f64 = wayguard_sim::town::LANE_WIDTH / 2.0;
 
 /// One renderer per town, built the first time a town is asked for (a `mixed` scenario
 /// switches towns between episodes; building a town's static scene is not free).
@@ -413,7 +419,8 @@ impl Renderer {
             let k = vehicle_instance(v.id);
             let rider = matches!(
                 v.kind,
-                crate::traffic::VehicleKind::Motorcycle | crate::traffic::VehicleKind::Bicycle
+                wayguard_sim::traffic::VehicleKind::Motorcycle
+                    | wayguard_sim::traffic::VehicleKind::Bicycle
             )
             .then_some(k);
             things::vehicle(
@@ -459,23 +466,23 @@ impl Renderer {
             };
             let offset = world.plan.offset_of(&self.town.intersections[intersection]);
             let vehicle = match world.plan.vehicle(c.road_axis, world.time, offset) {
-                crate::signals::VehicleSignal::Green => LampState::Green,
-                crate::signals::VehicleSignal::Yellow => LampState::Yellow,
-                crate::signals::VehicleSignal::Red => LampState::Red,
+                wayguard_sim::signals::VehicleSignal::Green => LampState::Green,
+                wayguard_sim::signals::VehicleSignal::Yellow => LampState::Yellow,
+                wayguard_sim::signals::VehicleSignal::Red => LampState::Red,
             };
             let ped = match world.crossing_signal(crossing) {
-                Some(crate::signals::PedSignal::Walk) => LampState::Green,
+                Some(wayguard_sim::signals::PedSignal::Walk) => LampState::Green,
                 _ => LampState::Red,
             };
             let across = match c.road_axis {
-                crate::town::Axis::Vertical => {
+                wayguard_sim::town::Axis::Vertical => {
                     if (c.area.center() - pos).x > 0.0 {
                         PI
                     } else {
                         0.0
                     }
                 }
-                crate::town::Axis::Horizontal => {
+                wayguard_sim::town::Axis::Horizontal => {
                     if (c.area.center() - pos).y > 0.0 {
                         -PI / 2.0
                     } else {
@@ -663,9 +670,9 @@ pub fn visible_instances(instances: &[u16], width: usize) -> Vec<VisibleInstance
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::episode::Env;
-    use crate::policy::{EgoPolicy, HeuristicPolicy};
-    use crate::scenario::Scenario;
+    use wayguard_sim::episode::Env;
+    use wayguard_sim::policy::{EgoPolicy, HeuristicPolicy};
+    use wayguard_sim::scenario::Scenario;
 
     #[test]
     fn a_box_lands_where_the_intrinsics_say_at_the_analytic_depth() {

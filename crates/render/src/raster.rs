@@ -5,10 +5,10 @@
 //! correctly (1/z is linear in screen space). The ground is ray cast per pixel before the
 //! triangles, so triangles only need to beat it in the depth test.
 
-use super::camera::Camera;
 use super::mesh::Triangle;
-use crate::math::Vec3;
-use crate::town::{Ground, Town};
+use wayguard_core::camera::Camera;
+use wayguard_core::math::Vec3;
+use wayguard_sim::town::{Ground, Town};
 
 /// What a pixel shows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -11,9 +11,9 @@
 //! fade to lit over the map's last few metres, so its border leaves no line in the image.
 
 use super::StaticScene;
-use super::camera::Camera;
 use super::mesh::Triangle;
-use crate::math::{Rect, Vec2, Vec3};
+use wayguard_core::camera::Camera;
+use wayguard_core::math::{Rect, Vec2, Vec3};
 
 /// Below this sun elevation there is no shadow map: the sun is too low (or set) to light.
 pub const MIN_SUN_ELEVATION_DEG: f64 = 5.0;
@@ -52,7 +52,7 @@ pub struct ShadowMap {
 /// Whether a sun this high gets a shadow map (and lights anything at all).
 pub fn sun_casts_shadows(sun: Vec3) -> bool {
     let s = sun.normalized();
-    s.z >= crate::math::sin(MIN_SUN_ELEVATION_DEG.to_radians())
+    s.z >= wayguard_core::math::sin(MIN_SUN_ELEVATION_DEG.to_radians())
 }
 
 impl ShadowMap {
@@ -410,9 +410,9 @@ fn ceil_i(x: f64) -> i64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::labels::id;
-    use crate::math::{cos, sin};
-    use crate::render::mesh::{Material, Mesh, Surface};
+    use crate::mesh::{Material, Mesh, Surface};
+    use wayguard_core::labels::id;
+    use wayguard_core::math::{cos, sin};
 
     fn sun_at(elevation_deg: f64, azimuth_deg: f64) -> Vec3 {
         let (e, a) = (elevation_deg.to_radians(), azimuth_deg.to_radians());
@@ -550,13 +550,13 @@ mod tests {
 #[cfg(test)]
 mod timing {
     use super::*;
-    use crate::episode::Env;
-    use crate::math::{cos, sin};
-    use crate::render::Renderer;
-    use crate::render::camera::{CameraPose, Intrinsics};
-    use crate::scenario::Scenario;
+    use crate::Renderer;
     use std::sync::Arc;
     use std::time::Instant;
+    use wayguard_core::camera::{CameraPose, Intrinsics};
+    use wayguard_core::math::{cos, sin};
+    use wayguard_sim::episode::Env;
+    use wayguard_sim::scenario::Scenario;
 
     /// Build cost of the static scene's maps in a real town, walking a camera along the
     /// ego's heading (run with `--ignored --nocapture`); cached and fresh maps agree.
