@@ -22,7 +22,7 @@ for run in policy-ppo policy-ppo-lag policy-ppo-lag-shield policy-cpo policy-ppo
     policy-map-ppo policy-map-ppo-lag policy-map-ppo-lag-shield policy-map-cpo \
     policy-ppo-lag-scratch policy-ppo-lag-d30 policy-ppo-lag-d50-g099 \
     policy-raster-ppo-lag policy-raster-ppo-shield policy-raster-ppo-lag-shield \
-    policy-ppo-lag-shield-s11 policy-ppo-lag-shield-s12; do
+    policy-ppo-lag-shield-at-0e34082 policy-ppo-lag-shield-at-d6f8b21; do
     [ -d "$RUNS/$run" ] || continue
     "$WAYGUARD" plot "$RUNS/$run" > /dev/null
     mkdir -p "results/policy-runs/$run"

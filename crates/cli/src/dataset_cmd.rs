@@ -151,7 +151,7 @@ pub fn run(cmd: DatasetCommand, json: bool) -> Result<()> {
 
 fn gen_cmd(a: GenArgs, json: bool) -> Result<()> {
     let scenario = Scenario::load(&a.scenario, a.config.as_deref())?;
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     if a.frames == 0 || a.every == 0 || a.per_sequence == 0 {
         bail!("--frames, --every and --per-sequence must be at least 1");
     }
@@ -200,7 +200,7 @@ fn gen_cmd(a: GenArgs, json: bool) -> Result<()> {
 
 fn seq_turns_cmd(a: SeqTurnsArgs, json: bool) -> Result<()> {
     let set = wayguard_forecast::data::SeqSet::open(&a.dir)?;
-    let bar = crate::forecast_cmd::bar(
+    let bar = crate::common::bar(
         set.len() as u64,
         "{bar:40} {pos}/{len} sequences {elapsed}",
         json,
@@ -295,7 +295,7 @@ fn show_cmd(a: ShowArgs, json: bool) -> Result<()> {
 fn gen_seq_cmd(a: GenSeqArgs, json: bool) -> Result<()> {
     use wayguard_datagen::sequences::{FutureEgo, SeqSpec, generate as generate_sequences};
     let scenario = Scenario::load(&a.scenario, a.config.as_deref())?;
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     if a.sequences == 0 || a.past == 0 || a.future == 0 {
         bail!("--sequences, --past and --future must be at least 1");
     }

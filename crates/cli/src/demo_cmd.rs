@@ -1,35 +1,24 @@
 //! `wayguard demo` and `wayguard bench guide`: one simulator episode (or a run of frames)
-//! through the guide's real-time pipeline, camera frame to cue. The stage loading and the
-//! outputs ([`Recorder`], [`summary_sections`]) serve `wayguard guide` too.
+//! through the guide's real-time pipeline, camera frame to cue. The stage arguments and the
+//! summary's sections ([`summary_sections`]) serve `wayguard guide` too.
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::fmt::Write as _;
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
-use wayguard_forecast::baselines::CopyLast;
-use wayguard_forecast::{ConvGruForecaster, ForecastSpec, Forecaster};
-use wayguard_guide::picture::advice_picture;
-use wayguard_guide::{
-    Advice, AudioFrame, AudioTrack, Frame, GuideConfig, LatencyReport, PerceptionSource, Pipeline,
-    Proposer, SimView,
+use wayguard_eval::rollout::PolicySource;
+use wayguard_guide::assemble::{
+    CAMERA_HEIGHT, CAMERA_WIDTH, LiveStages, PerceptionChoice, advise_live, camera_config,
+    live_pipeline,
 };
+use wayguard_guide::record::{Recorder, RunReport, create_out};
+use wayguard_guide::{GuideConfig, LatencyReport};
 use wayguard_render::Renderer;
 use wayguard_render::shade::Appearance;
 use wayguard_render::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_shield::ShieldConfig;
-use wayguard_sim::scenario::CameraConfig;
-use wayguard_sim::world::World;
 use wayguard_sim::{Env, Scenario, derive_seed};
-use wayguard_vision::Device;
-
-/// The camera frame the pipeline reads: the perception network's input size.
-const CAMERA_WIDTH: usize = 512;
-const CAMERA_HEIGHT: usize = 260;
-/// The forecaster's mask size when no model file says otherwise (the shield's 128 x 64).
-const MASK_WIDTH: usize = 128;
-const MASK_HEIGHT: usize = 64;
 
 /// Where the stages' models and settings come from.
 #[derive(Args)]
@@ -76,6 +65,26 @@ pub struct ConfigArgs {
     pub(crate) runtime: wayguard_vision::onnx_runtime::Runtime,
 }
 
+impl StageArgs {
+    /// The stages these arguments name, for a live simulation.
+    pub(crate) fn live(&self) -> Result<LiveStages> {
+        let (config, shield) = self.configs.load()?;
+        let policy = PolicySource::parse(&self.policy)?;
+        Ok(LiveStages {
+            config,
+            shield,
+            models: self.models.clone(),
+            perception: match self.perception.as_str() {
+                "learned" => PerceptionChoice::Learned,
+                _ => PerceptionChoice::GroundTruth,
+            },
+            runtime: self.configs.runtime,
+            policy: Box::new(move |params| policy.make(params)),
+            learned_observation: self.obs == "learned",
+        })
+    }
+}
+
 impl ConfigArgs {
     pub(crate) fn load(&self) -> Result<(GuideConfig, ShieldConfig)> {
         Ok((
@@ -119,367 +128,6 @@ pub struct BenchGuideArgs {
     stages: StageArgs,
 }
 
-/// The panoptic network's file in a models folder.
-pub(crate) fn perception_model(models: &Path) -> PathBuf {
-    models.join("perception/perception.safetensors")
-}
-
-/// The panoptic network of `models` at the camera size, with its traffic-light classifier
-/// where there is one, and a note on what it uses; `None` where the network's file is absent.
-pub(crate) fn learned_perception(
-    models: &Path,
-    runtime: wayguard_vision::onnx_runtime::Runtime,
-    device: &Device,
-) -> Result<Option<(PerceptionSource, String)>> {
-    let model = perception_model(models);
-    if !model.is_file() {
-        return Ok(None);
-    }
-    let (net, _) = wayguard_vision::checkpoint::load(&model, device)?;
-    let mut p =
-        wayguard_vision::infer::Panoptic::new(net, (CAMERA_HEIGHT, CAMERA_WIDTH), device.clone())
-            .with_runtime(runtime, 0)
-            .with_context(|| format!("{}: --runtime {}", model.display(), runtime.name()))?;
-    let runtime = p.runtime();
-    let signals = models.join("perception/signals.safetensors");
-    let note = if signals.is_file() {
-        let net = wayguard_vision::signal::load(&signals, device)?;
-        p.signals = Some((net, wayguard_vision::signal::Thresholds::default()));
-        format!(
-            "perception: learned, {} on {} with traffic lights from {}",
-            model.display(),
-            runtime.name(),
-            signals.display()
-        )
-    } else {
-        format!(
-            "perception: learned, {} on {} (no {}: no traffic-light states)",
-            model.display(),
-            runtime.name(),
-            signals.display()
-        )
-    };
-    Ok(Some((PerceptionSource::Learned(Box::new(p)), note)))
-}
-
-/// The ConvGRU of `models` or, where its file is absent, the copy-last baseline pushed every
-/// `step_s`, and a note on which.
-pub(crate) fn forecaster(
-    models: &Path,
-    step_s: f64,
-    device: &Device,
-) -> Result<(Box<dyn Forecaster>, String)> {
-    let model = models.join("forecast/forecast.safetensors");
-    if model.is_file() {
-        let f = ConvGruForecaster::load(&model, None, device)?;
-        return Ok((
-            Box::new(f),
-            format!("forecast: convgru, {}", model.display()),
-        ));
-    }
-    let note = format!(
-        "forecast: copy_last baseline (every future step is the last mask), because {} does \
-         not exist",
-        model.display()
-    );
-    let spec = ForecastSpec {
-        width: MASK_WIDTH,
-        height: MASK_HEIGHT,
-        past: 16,
-        future: 12,
-        step_s,
-        context: false,
-    };
-    Ok((Box::new(CopyLast::new(spec)), note))
-}
-
-/// A pipeline for live simulator frames of `world`'s person, with a note per stage on what
-/// it uses and why.
-pub(crate) fn build_pipeline(
-    stages: &StageArgs,
-    world: &World,
-    real_time: bool,
-) -> Result<(Pipeline, Vec<String>)> {
-    let (mut config, shield) = stages.configs.load()?;
-    config.pipeline.real_time &= real_time;
-    let device = Device::flex();
-    let mut notes = Vec::new();
-    let learned = match stages.perception.as_str() {
-        "learned" => learned_perception(&stages.models, stages.configs.runtime, &device)?,
-        _ => None,
-    };
-    let perception = match learned {
-        Some((p, note)) => {
-            notes.push(note);
-            p
-        }
-        None if stages.perception != "learned" => {
-            notes.push(
-                "perception: ground truth (privileged: the simulator's exact labels), as \
-                 --perception ground-truth asks"
-                    .into(),
-            );
-            PerceptionSource::GroundTruth
-        }
-        None => {
-            notes.push(format!(
-                "perception: ground truth (privileged: the simulator's exact labels), because \
-                 {} does not exist",
-                perception_model(&stages.models).display()
-            ));
-            PerceptionSource::GroundTruth
-        }
-    };
-    let (forecaster, note) = forecaster(&stages.models, world.config.timing.decision_s, &device)?;
-    notes.push(note);
-    notes.push(if config.tracker.enabled {
-        "world model: road users tracked on the ground, their predicted places given to the \
-         shield beside the forecast ([tracker] of the guide config)"
-            .into()
-    } else {
-        "world model: off ([tracker] enabled = false): the shield sees the forecast alone".into()
-    });
-    let planner =
-        wayguard_eval::rollout::PolicySource::parse(&stages.policy)?.make(world.ego_params);
-    let proposer = match stages.obs.as_str() {
-        "learned" => Proposer::Perceiving {
-            policy: planner,
-            tracker: Default::default(),
-        },
-        _ => Proposer::Planner(planner),
-    };
-    let pipeline = Pipeline::new(
-        config,
-        shield,
-        world.ego_params,
-        perception,
-        forecaster,
-        proposer,
-    )?;
-    notes.push(format!("proposal: {}", pipeline.sources().proposal));
-    notes.push("camera mount: the simulator's head camera".into());
-    Ok((pipeline, notes))
-}
-
-/// The head camera's view of `env`'s world now, and the pipeline's advice for it at `t`
-/// (seconds on the camera's clock).
-pub(crate) fn advise_live(
-    pipeline: &mut Pipeline,
-    env: &Env,
-    renderer: &Renderer,
-    camera: &CameraConfig,
-    appearance: &Appearance,
-    obs: &wayguard_sim::Observation,
-    t: f64,
-) -> Result<(Advice, wayguard_render::Frame)> {
-    let world = env.world().context("world after reset")?;
-    let render = renderer.render(world, camera, appearance);
-    let frame = Frame::simulated(SimView {
-        render: &render,
-        world,
-        renderer,
-        appearance,
-        observation: obs,
-    })?;
-    let advice = pipeline.step(&frame, t)?;
-    Ok((advice, render))
-}
-
-pub(crate) fn camera_config(env: &Env) -> CameraConfig {
-    CameraConfig {
-        width: CAMERA_WIDTH,
-        height: CAMERA_HEIGHT,
-        ..env.config().camera.clone()
-    }
-}
-
-/// Creates `dir` (and `dir/frames`), naming it in the error.
-fn create_out(dir: &Path) -> Result<PathBuf> {
-    if dir.exists() && !dir.is_dir() {
-        bail!("--out {}: exists and is not a folder", dir.display());
-    }
-    let frames = dir.join("frames");
-    std::fs::create_dir_all(&frames).with_context(|| {
-        format!(
-            "--out {}: cannot create {}",
-            dir.display(),
-            frames.display()
-        )
-    })?;
-    Ok(frames)
-}
-
-/// A message as JSON with the haptic patterns it plays (`haptics`).
-pub(crate) fn message_json(m: &wayguard_guide::Message) -> Result<serde_json::Value> {
-    let mut v = serde_json::to_value(m)?;
-    let patterns: Vec<&str> = wayguard_guide::haptics::for_message(m)
-        .iter()
-        .map(|h| h.pattern.name)
-        .collect();
-    v["haptics"] = serde_json::json!(patterns);
-    Ok(v)
-}
-
-/// One line of cues.jsonl: the message with the haptic patterns it plays.
-fn cue_line(m: &wayguard_guide::Message) -> Result<String> {
-    Ok(serde_json::to_string(&message_json(m)?)?)
-}
-
-/// A shield override, for the summaries.
-#[derive(serde::Serialize)]
-pub(crate) struct Intervention {
-    frame: usize,
-    t_s: f64,
-    proposed: String,
-    executed: String,
-    stage: String,
-    reason: String,
-}
-
-/// What the advice written so far said, for the summaries.
-#[derive(Default)]
-struct Tally {
-    interventions: Vec<Intervention>,
-    /// Decisions (frames) whose advice had guidance unavailable.
-    unavailable: usize,
-    messages: usize,
-}
-
-/// What the summaries of `demo` and `guide` both report of a run, and its wall time.
-#[derive(serde::Serialize)]
-pub(crate) struct RunReport {
-    /// The spoken track (speech.wav); `None` without espeak-ng.
-    pub(crate) speech: Option<wayguard_guide::speech::SpeechTrack>,
-    pub(crate) sources: Vec<String>,
-    pub(crate) latency: LatencyReport,
-    pub(crate) interventions: Vec<Intervention>,
-    pub(crate) unavailable_decisions: usize,
-    pub(crate) messages: usize,
-    pub(crate) wall_s: f64,
-}
-
-/// The outputs of a run of frames through the pipeline, written as the advice comes:
-/// frames/NNNN.png (the annotated camera frames), cues.jsonl and cues.wav, with the tally
-/// that summary.md reports. `demo` and `guide` share it.
-pub(crate) struct Recorder {
-    frames: PathBuf,
-    cues_path: PathBuf,
-    cues: std::io::BufWriter<std::fs::File>,
-    track: AudioTrack<std::io::BufWriter<std::fs::File>>,
-    frame_s: f64,
-    tally: Tally,
-    /// Every message so far, for the spoken track.
-    spoken: Vec<wayguard_guide::Message>,
-    speech_path: PathBuf,
-    sample_rate_hz: u32,
-    words_per_minute: u32,
-}
-
-impl Recorder {
-    /// Creates `out` with its frames/ folder, cues.jsonl and cues.wav (as `config` says).
-    pub(crate) fn create(out: &Path, config: &GuideConfig) -> Result<Self> {
-        let frames = create_out(out)?;
-        let track =
-            AudioTrack::create(&out.join("cues.wav"), config.audio.clone(), config.hazards)?;
-        let cues_path = out.join("cues.jsonl");
-        let cues = std::io::BufWriter::new(
-            std::fs::File::create(&cues_path)
-                .with_context(|| format!("cannot create {}", cues_path.display()))?,
-        );
-        Ok(Self {
-            frames,
-            cues_path,
-            cues,
-            track,
-            frame_s: config.audio.frame_s,
-            tally: Tally::default(),
-            spoken: Vec::new(),
-            speech_path: out.join("speech.wav"),
-            sample_rate_hz: config.audio.sample_rate_hz,
-            words_per_minute: (config.cues.speech_words_per_s * 60.0).round() as u32,
-        })
-    }
-
-    /// Writes the advice for camera frame number `index` (`rgb`, `width` x `height`): its
-    /// picture as frames/`index`.png and its messages as cue lines, and counts it.
-    pub(crate) fn advice(
-        &mut self,
-        index: usize,
-        rgb: &[u8],
-        width: usize,
-        height: usize,
-        advice: &Advice,
-    ) -> Result<()> {
-        let pic = advice_picture(rgb, width, height, advice);
-        wayguard_core::image::write_rgb(
-            &self.frames.join(format!("{index:04}.png")),
-            pic.width,
-            pic.height,
-            &pic.rgb,
-        )?;
-        for m in &advice.messages {
-            writeln!(self.cues, "{}", cue_line(m)?)
-                .with_context(|| format!("cannot write {}", self.cues_path.display()))?;
-        }
-        self.spoken.extend(advice.messages.iter().cloned());
-        let t = &mut self.tally;
-        t.messages += advice.messages.len();
-        t.unavailable += usize::from(!advice.health.available);
-        if let (Some(d), Some(reason)) = (&advice.decision, &advice.shield_reason) {
-            t.interventions.push(Intervention {
-                frame: index,
-                t_s: advice.t_s,
-                proposed: d.proposed.name().into(),
-                executed: advice.executed.name().into(),
-                stage: d.stage.map_or("-", |s| s.name()).into(),
-                reason: reason.clone(),
-            });
-        }
-        Ok(())
-    }
-
-    /// Extends the audio track to `until_s` (whole audio frames, so up to one frame past it)
-    /// sounding `frame`: each advice sounds until the next.
-    pub(crate) fn sound_until(&mut self, frame: &AudioFrame, until_s: f64) -> Result<()> {
-        while (self.track.frames() as f64) * self.frame_s < until_s - 1e-9 {
-            self.track.push_frame(frame)?;
-        }
-        Ok(())
-    }
-
-    /// Flushes the cue lines, closes the audio track and reports the run of `pipeline`
-    /// (whose stages `sources` describe), begun at `started`.
-    pub(crate) fn finish(
-        mut self,
-        pipeline: &Pipeline,
-        sources: Vec<String>,
-        started: std::time::Instant,
-    ) -> Result<RunReport> {
-        self.cues
-            .flush()
-            .with_context(|| format!("cannot write {}", self.cues_path.display()))?;
-        let duration_s = self.track.frames() as f64 * self.frame_s;
-        self.track.finish()?;
-        let speech = wayguard_guide::speech::write_track(
-            &self.spoken,
-            duration_s,
-            self.sample_rate_hz,
-            self.words_per_minute,
-            &self.speech_path,
-        )?;
-        let t = self.tally;
-        Ok(RunReport {
-            speech,
-            sources,
-            latency: pipeline.latency(),
-            interventions: t.interventions,
-            unavailable_decisions: t.unavailable,
-            messages: t.messages,
-            wall_s: started.elapsed().as_secs_f64(),
-        })
-    }
-}
-
 /// Writes `markdown` to `out`/summary.md and, with `--json`, prints `summary`.
 pub(crate) fn write_summary(
     out: &Path,
@@ -519,7 +167,7 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
     let env_seed = derive_seed(a.seed, 0, 0);
     let mut obs = env.reset(env_seed)?;
     let world = env.world().context("world after reset")?;
-    let (mut pipeline, notes) = build_pipeline(&a.stages, world, true)?;
+    let (mut pipeline, notes) = live_pipeline(&a.stages.live()?, world, true)?;
     pipeline.reset(derive_seed(a.seed, 1, 0));
     if !json {
         for n in &notes {
@@ -759,12 +407,12 @@ pub fn bench(a: BenchGuideArgs, json: bool) -> Result<()> {
     let mut episode = 0;
     let mut obs = env.reset(derive_seed(a.seed, 0, episode))?;
     let world = env.world().context("world after reset")?;
-    let (mut pipeline, notes) = build_pipeline(&a.stages, world, false)?;
+    let (mut pipeline, notes) = live_pipeline(&a.stages.live()?, world, false)?;
     pipeline.reset(derive_seed(a.seed, 1, episode));
     let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
     let cam = camera_config(&env);
     let mut appearance = Appearance::draw(derive_seed(a.seed, 0, episode));
-    let bar = crate::sim_cmd::progress(a.frames as u64, "bench guide");
+    let bar = crate::common::progress(a.frames as u64, "bench guide");
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }

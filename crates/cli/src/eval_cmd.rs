@@ -81,7 +81,7 @@ pub struct TrackerArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Size of the rendered camera frames, WIDTHxHEIGHT.
-    #[arg(long, default_value = "512x260", value_parser = crate::sim_cmd::parse_size)]
+    #[arg(long, default_value = "512x260", value_parser = crate::common::parse_size)]
     size: (usize, usize),
     /// Guide config (TOML) merged over configs/guide.toml: its `[tracker]` is the one tested.
     #[arg(long)]
@@ -150,7 +150,7 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
 fn tracker(a: TrackerArgs, json: bool) -> Result<()> {
     let config = wayguard_guide::GuideConfig::load(a.guide_config.as_deref())?.tracker;
     let scenario = wayguard_sim::Scenario::load(&a.scenario, None)?;
-    let bar = crate::sim_cmd::progress(a.episodes, "eval tracker");
+    let bar = crate::common::progress(a.episodes, "eval tracker");
     if json {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }
@@ -197,7 +197,7 @@ fn emit(
 
 fn watchdog(a: WatchdogArgs, json: bool) -> Result<()> {
     let config = wayguard_guide::GuideConfig::load(a.guide_config.as_deref())?.watchdog;
-    let bar = crate::sim_cmd::progress(a.frames, "eval watchdog");
+    let bar = crate::common::progress(a.frames, "eval watchdog");
     if json {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }

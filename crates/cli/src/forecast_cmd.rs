@@ -2,7 +2,6 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use wayguard_eval::forecast::{ForecastValidator, bench_streaming, evaluate, tune_threshold};
@@ -18,22 +17,8 @@ use wayguard_forecast::{ConvGruForecaster, Device, Forecaster, MaskFrame};
 const DEFAULT_CONFIG: &str = include_str!("../../../configs/forecast.toml");
 
 fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
-    let (name, text) =
-        crate::vision_cmd::config_text(path, "configs/forecast.toml", DEFAULT_CONFIG)?;
+    let (name, text) = crate::common::config_text(path, "configs/forecast.toml", DEFAULT_CONFIG)?;
     Ok((TrainConfig::from_toml(&name, &text)?, text))
-}
-
-pub(crate) fn bar(len: u64, template: &str, hidden: bool) -> ProgressBar {
-    let b = ProgressBar::new(len);
-    b.set_style(
-        ProgressStyle::with_template(template)
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    if hidden {
-        b.set_draw_target(ProgressDrawTarget::hidden());
-    }
-    b
 }
 
 #[derive(Args)]
@@ -81,7 +66,7 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
     } else {
         run.prepare(a.resume, a.force)?
     };
-    let building = bar(
+    let building = crate::common::bar(
         0,
         "building perception-mode sequences: {pos} {per_sec}",
         false,
@@ -90,7 +75,7 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
     building.finish_and_clear();
     if a.centroid_gru {
         let c = &config.centroid_gru;
-        let b = bar(
+        let b = crate::common::bar(
             c.steps,
             "train centroid GRU {pos}/{len} [{bar:30}] ETA {eta} {msg}",
             false,
@@ -128,7 +113,7 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
         source: val_src,
         limit: config.data.val_sequences,
     };
-    let b = bar(
+    let b = crate::common::bar(
         config.optim.steps,
         "train forecast {pos}/{len} [{bar:30}] ETA {eta} {msg}",
         false,
@@ -138,7 +123,7 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
     {
         b.set_position(s);
     }
-    let commit = crate::vision_cmd::git_commit();
+    let commit = crate::common::git_commit();
     let job = TrainJob {
         config: &config,
         config_text: &text,
@@ -223,7 +208,7 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         Some(val) => {
             let mut convgru = ConvGruForecaster::load(&model, a.mc_samples, &device)?;
             let set = SeqSet::open(&expand_home(val))?;
-            let b = bar(
+            let b = crate::common::bar(
                 set.len() as u64,
                 "tune threshold [{bar:30}] {pos}/{len} validation sequences ({eta} left)",
                 json,
@@ -266,7 +251,7 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
     let set = SeqSet::open(&expand_home(&a.data))?;
     let total = a.limit.unwrap_or(usize::MAX).min(set.len());
     let source = Source::Files(set);
-    let b = bar(
+    let b = crate::common::bar(
         total as u64,
         "eval forecast [{bar:30}] {pos}/{len} sequences ({eta} left)",
         json,
@@ -398,7 +383,7 @@ pub fn bench_forecast(a: BenchForecastArgs, json: bool) -> Result<()> {
             })
             .collect::<Result<_, _>>()?,
     };
-    let b = bar(
+    let b = crate::common::bar(
         frames.len() as u64,
         "bench forecast [{bar:30}] {pos}/{len}",
         json,

@@ -6,18 +6,14 @@
 //! perception is the trained network (there is no ground truth), the proposal is constant
 //! FORWARD, and the camera mount is the guide config's `[camera]`.
 
-use crate::demo_cmd::{
-    ConfigArgs, Recorder, RunReport, forecaster, learned_perception, summary_sections,
-    write_summary,
-};
+use crate::demo_cmd::{ConfigArgs, summary_sections, write_summary};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use wayguard_core::EgoParams;
-use wayguard_guide::{AudioFrame, Frame, Hazard, Pipeline, Proposer};
-use wayguard_sim::Scenario;
-use wayguard_vision::Device;
+use wayguard_guide::assemble::{RecordedStages, recorded_pipeline};
+use wayguard_guide::record::{Recorder, RunReport, message_json};
+use wayguard_guide::{AudioFrame, Frame, Hazard};
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \
@@ -156,81 +152,18 @@ fn decode(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
     Ok((img.width, img.height, rgb))
 }
 
-/// The guided person's size and pace: configs/sim.toml's `[ego]`, which no scenario preset
-/// changes, deciding once a frame.
-fn person(decision_s: f64) -> Result<EgoParams> {
-    let scenario = Scenario::load("signalized-crossing", None)?;
-    Ok(EgoParams::new(&scenario.variants[0].ego, decision_s))
-}
-
-/// A pipeline for recorded frames `period_s` apart, with a note per stage on what it uses.
-fn build_pipeline(a: &GuideArgs, period_s: f64) -> Result<(Pipeline, Vec<String>)> {
-    let (mut config, shield) = a.configs.load()?;
-    // A folder of frames has no live clock: the flag, not the config, says whether the
-    // real-time rule judges the measured wall time against the frames' time stamps.
-    config.pipeline.real_time = a.real_time;
-    let gap = config.watchdog.max_frame_gap_s;
-    if period_s > gap {
-        bail!(
-            "--fps {}: frames {period_s:.3} s apart exceed the watchdog's max_frame_gap_s of \
-             {gap} s, so every frame would end in \"guidance unavailable, camera stopped\"; \
-             give the footage's real rate (at least {:.2} frames/s) or raise \
-             watchdog.max_frame_gap_s with --guide-config",
-            a.fps,
-            1.0 / gap
-        );
+impl GuideArgs {
+    /// The stages these arguments name, for recorded frames.
+    fn recorded(&self) -> Result<RecordedStages> {
+        let (config, shield) = self.configs.load()?;
+        Ok(RecordedStages {
+            config,
+            shield,
+            models: self.models.clone(),
+            runtime: self.configs.runtime,
+            real_time: self.real_time,
+        })
     }
-    let device = Device::flex();
-    let model = crate::demo_cmd::perception_model(&a.models);
-    let Some((perception, perception_note)) =
-        learned_perception(&a.models, a.configs.runtime, &device)?
-    else {
-        bail!(
-            "{} does not exist: recorded frames need the trained perception network (real \
-             footage has no ground truth to stand in); train one with `wayguard train \
-             perception` or point --models at the folder that holds it",
-            model.display()
-        );
-    };
-    let (forecaster, forecast_note) = forecaster(&a.models, period_s, &device)?;
-    let mut notes = vec![perception_note, forecast_note];
-    let step_s = forecaster.spec().step_s;
-    if (step_s - period_s).abs() > 1e-6 {
-        notes.push(format!(
-            "forecast: the model steps {step_s} s but the frames are {period_s} s apart, so \
-             its forecast times are off by a factor {:.2}",
-            period_s / step_s
-        ));
-    }
-    notes.push(
-        "proposal: constant FORWARD (the RL policy is not wired into the guide yet): the \
-         shield alone decides when to stop or turn"
-            .into(),
-    );
-    let c = &config.camera;
-    notes.push(format!(
-        "camera mount: [camera] of the guide config, {} m high, pitch {} deg, horizontal \
-         field of view {} deg (set the recording camera's with --guide-config)",
-        c.height_m, c.pitch_deg, c.hfov_deg
-    ));
-    notes.push(if a.real_time {
-        "real-time rule: on (--real-time): frames that arrive while the pipeline is busy are \
-         dropped"
-            .into()
-    } else {
-        "real-time rule: off: every frame is processed (--real-time drops the frames that \
-         arrive while the pipeline is busy)"
-            .into()
-    });
-    let pipeline = Pipeline::new(
-        config,
-        shield,
-        person(period_s)?,
-        perception,
-        forecaster,
-        Proposer::Forward,
-    )?;
-    Ok((pipeline, notes))
 }
 
 pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
@@ -247,7 +180,7 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
         (None, None) => bail!("give --frames DIR or --stdin WIDTHxHEIGHT"),
     };
     let (images, other_files) = list_images(frames_dir)?;
-    let (mut pipeline, notes) = build_pipeline(&a, 1.0 / a.fps)?;
+    let (mut pipeline, notes) = recorded_pipeline(&a.recorded()?, a.fps)?;
     // One walk; a fixed seed keeps the shield's draws (selection = "sample") repeatable.
     pipeline.reset(0);
     if !json {
@@ -256,7 +189,7 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
         }
     }
     let mut recorder = Recorder::create(&a.out, pipeline.config())?;
-    let bar = crate::sim_cmd::progress(images.len() as u64, "guide");
+    let bar = crate::common::progress(images.len() as u64, "guide");
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
@@ -361,7 +294,7 @@ impl AdviceLine {
         let messages = advice
             .messages
             .iter()
-            .map(crate::demo_cmd::message_json)
+            .map(message_json)
             .collect::<Result<_>>()?;
         Ok(Self {
             frame,
@@ -410,7 +343,7 @@ fn stream(
     output: impl std::io::Write + Send + 'static,
 ) -> Result<usize> {
     let (width, height) =
-        crate::sim_cmd::parse_size(size).with_context(|| format!("--stdin {size}"))?;
+        crate::common::parse_size(size).with_context(|| format!("--stdin {size}"))?;
     let (min_w, min_h) = (
         wayguard_guide::watchdog::MIN_FRAME_WIDTH,
         wayguard_guide::watchdog::MIN_FRAME_HEIGHT,
@@ -418,7 +351,7 @@ fn stream(
     if width < min_w || height < min_h {
         bail!("--stdin {size}: frames must be at least {min_w}x{min_h}");
     }
-    let (mut pipeline, notes) = build_pipeline(a, 1.0 / a.fps)?;
+    let (mut pipeline, notes) = recorded_pipeline(&a.recorded()?, a.fps)?;
     pipeline.reset(0);
     for n in &notes {
         eprintln!("{n}");
@@ -524,6 +457,7 @@ mod tests {
     use super::*;
     use clap::Parser;
     use wayguard_core::image::{write_gray8, write_rgb};
+    use wayguard_guide::assemble::perception_model;
 
     #[derive(Parser)]
     struct Cli {
@@ -559,8 +493,8 @@ mod tests {
     fn tiny_models(dir: &Path) -> PathBuf {
         let models = dir.join("models");
         let config = wayguard_vision::ModelConfig::tiny();
-        let net = config.init(&Device::flex());
-        let path = crate::demo_cmd::perception_model(&models);
+        let net = config.init(&wayguard_vision::Device::flex());
+        let path = perception_model(&models);
         wayguard_vision::checkpoint::save(&net, &config, &path, false).unwrap();
         models
     }
@@ -723,7 +657,7 @@ mod tests {
         std::fs::create_dir_all(&frames).unwrap();
         write_rgb(&frames.join("a.png"), 128, 64, &street()).unwrap();
         let e = error(args(&frames, &out, &models, &[]));
-        let model = crate::demo_cmd::perception_model(&models);
+        let model = perception_model(&models);
         assert!(
             e.contains(&model.display().to_string()) && e.contains("trained perception network"),
             "{e}"

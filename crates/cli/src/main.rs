@@ -1,6 +1,7 @@
 //! The `wayguard` command-line tool: parses arguments, calls the library crates, prints
 //! human-readable text (or JSON with `--json`). It holds no logic of its own.
 
+mod common;
 mod dataset_cmd;
 mod demo_cmd;
 mod eval_cmd;

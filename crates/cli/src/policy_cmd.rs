@@ -116,7 +116,7 @@ fn policy_meta(algo: Algo, shield: ShieldMode, config: &PolicyTrainConfig) -> Po
 
 pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
     let (name, text) =
-        crate::vision_cmd::config_text(a.config.as_deref(), "configs/policy.toml", DEFAULT_CONFIG)?;
+        crate::common::config_text(a.config.as_deref(), "configs/policy.toml", DEFAULT_CONFIG)?;
     let mut config = PolicyTrainConfig::from_toml(&name, &text)?;
     match a.algo {
         Algo::Ppo => config.ppo.lagrangian = None,
@@ -196,7 +196,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         run.start(
             &text,
             config.seed,
-            &crate::vision_cmd::git_commit(),
+            &crate::common::git_commit(),
             CURVES_HEADER,
         )?;
         let command: Vec<String> = std::env::args().collect();
@@ -238,7 +238,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         Box::new(OracleSimVecEnv::new(sim, in_loop, raster_field)?)
     };
     let meta = policy_meta(a.algo, a.shield, &config);
-    let bar = crate::forecast_cmd::bar(
+    let bar = crate::common::bar(
         total,
         "train policy {pos}/{len} updates [{bar:30}] ETA {eta} {msg}",
         false,
@@ -403,10 +403,6 @@ pub struct AblationArgs {
     out: Option<PathBuf>,
 }
 
-fn pct(x: f64) -> String {
-    format!("{:.1}", 100.0 * x)
-}
-
 fn ci_pct((lo, hi): (f64, f64)) -> String {
     format!("{:.1}-{:.1}", 100.0 * lo, 100.0 * hi)
 }
@@ -428,7 +424,7 @@ pub fn ablation(a: AblationArgs, json: bool) -> Result<()> {
     let mut table = String::from(
         "| policy | shield at deployment | success % (95 % CI) | collision episodes % (95 % CI) | vehicle-collision episodes % | collisions / episode | cost / episode | reward / episode | decisions / episode | shield interventions % | policy-shield agreement % |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    let bar = crate::sim_cmd::progress((2 * a.policies.len() * a.episodes) as u64, "ablation");
+    let bar = crate::common::progress((2 * a.policies.len() * a.episodes) as u64, "ablation");
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
@@ -456,17 +452,17 @@ pub fn ablation(a: AblationArgs, json: bool) -> Result<()> {
         ] {
             table.push_str(&format!(
                 "| {name} | {setting} | {} ({}) | {} ({}) | {} | {:.2} | {:.1} | {:.1} | {:.0} | {} | {} |\n",
-                pct(r.success_rate),
+                crate::common::pct_number(r.success_rate),
                 ci_pct(r.success_rate_ci95),
-                pct(r.collision_episode_rate),
+                crate::common::pct_number(r.collision_episode_rate),
                 ci_pct(r.collision_episode_rate_ci95),
-                pct(r.vehicle_collision_episode_rate),
+                crate::common::pct_number(r.vehicle_collision_episode_rate),
                 r.collisions_per_episode.mean,
                 r.cost.total,
                 r.mean_reward,
                 r.mean_episode_length,
-                shield_part.map_or("-".into(), |x| pct(x.intervention_rate)),
-                shield_part.map_or("-".into(), |x| pct(x.policy_shield_agreement)),
+                shield_part.map_or("-".into(), |x| crate::common::pct_number(x.intervention_rate)),
+                shield_part.map_or("-".into(), |x| crate::common::pct_number(x.policy_shield_agreement)),
             ));
         }
         rows.push(serde_json::json!({
@@ -618,7 +614,7 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
         None => a.model.clone(),
     };
     let source = PolicySource::parse(&model)?;
-    let bar = crate::sim_cmd::progress(a.episodes as u64, "eval policy");
+    let bar = crate::common::progress(a.episodes as u64, "eval policy");
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
@@ -678,14 +674,8 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     Ok(())
 }
 
-/// `eval policy --obs learned`: each evaluation episode through the guide's pipeline on the
-/// rendered head-camera frames (every frame processed, as if perception kept up), the policy
-/// reading the learned observation and the pipeline's shield judging each decision.
-///
-/// Episodes run in parallel on `threads` threads (0: one per core), each with its own
-/// simulator, renderer and pipeline: episode e is a function of (seed, e) alone, and the
-/// results come back in episode order, so they do not depend on the number of threads or on
-/// which finishes first (only the measured inference times do).
+/// `eval policy --obs learned`: the deployed pipeline's episodes, with the stages these
+/// arguments name (see [`wayguard_eval::pipeline::pipeline_episodes`]).
 fn learned_episodes(
     a: &EvalPolicyArgs,
     model: &str,
@@ -693,7 +683,6 @@ fn learned_episodes(
     progress: impl Fn() + Sync,
 ) -> Result<Vec<wayguard_eval::shielded::ShieldedEpisode>> {
     use crate::demo_cmd::{ConfigArgs, StageArgs};
-    use rayon::prelude::*;
     let stages = StageArgs {
         models: a.models.clone(),
         policy: model.to_owned(),
@@ -705,85 +694,21 @@ fn learned_episodes(
             runtime: a.runtime,
         },
     };
-    let perception = crate::demo_cmd::perception_model(&a.models);
+    let perception = wayguard_guide::assemble::perception_model(&a.models);
     if a.perception == "learned" && !perception.exists() {
         bail!(
             "{}: --obs learned needs the shipped perception model",
             perception.display()
         );
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(a.threads)
-        .build()
-        .context("--threads: cannot start the thread pool")?;
-    pool.install(|| {
-        (0..a.episodes as u64)
-            .into_par_iter()
-            .map(|e| {
-                let episode = learned_episode(&stages, scenario, a.seed, e)
-                    .with_context(|| format!("episode {e}"));
-                progress();
-                episode
-            })
-            .collect()
-    })
-}
-
-/// Evaluation episode `e` of seed `seed` through its own pipeline (see [`learned_episodes`]).
-fn learned_episode(
-    stages: &crate::demo_cmd::StageArgs,
-    scenario: &Scenario,
-    seed: u64,
-    e: u64,
-) -> Result<wayguard_eval::shielded::ShieldedEpisode> {
-    use crate::demo_cmd::{advise_live, build_pipeline, camera_config};
-    use wayguard_eval::rollout::DecisionLog;
-    use wayguard_eval::shielded::{ShieldCounts, ShieldedEpisode};
-    use wayguard_guide::PipelineStage;
-    use wayguard_render::Renderer;
-    use wayguard_render::shade::Appearance;
-    let mut env = wayguard_sim::Env::new(scenario.clone())?;
-    let episode_seed = derive_seed(seed, 0, e);
-    let mut obs = env.reset(episode_seed)?;
-    let world = env.world().context("world after reset")?;
-    // Built per episode: a mixed scenario's variants differ in the person and timing.
-    let (mut pipeline, _) = build_pipeline(stages, world, false)?;
-    pipeline.reset(derive_seed(seed, 1, e));
-    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
-    let appearance = Appearance::draw(episode_seed);
-    let camera = camera_config(&env);
-    let (mut counts, mut log) = (ShieldCounts::default(), DecisionLog::default());
-    let start_s = obs.time_s;
-    loop {
-        let (advice, _) = advise_live(
-            &mut pipeline,
-            &env,
-            &renderer,
-            &camera,
-            &appearance,
-            &obs,
-            obs.time_s - start_s,
-        )?;
-        if let Some(d) = &advice.decision {
-            counts.add(d);
-        }
-        let world = env.world().context("world before the step")?;
-        let near = wayguard_eval::shielded::road_users_near(world);
-        let hfov_rad = world.config.camera.hfov_deg.to_radians();
-        let policy_s = advice.timings.ms[PipelineStage::Proposal as usize].unwrap_or(0.0) * 1e-3;
-        let step = env.step(advice.executed);
-        log.record(advice.executed, step.cost, policy_s);
-        counts.add_contacts(&near, &step.info.collisions, hfov_rad);
-        obs = step.obs;
-        if step.terminated || step.truncated {
-            break;
-        }
-    }
-    Ok(ShieldedEpisode {
-        stats: env.stats().clone(),
-        shield: counts,
-        log,
-    })
+    wayguard_eval::pipeline::pipeline_episodes(
+        || stages.live(),
+        scenario,
+        a.seed,
+        a.episodes as u64,
+        a.threads,
+        progress,
+    )
 }
 
 #[cfg(test)]

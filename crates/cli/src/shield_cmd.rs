@@ -108,10 +108,6 @@ pub fn run(cmd: ShieldCommand, json: bool) -> Result<()> {
     }
 }
 
-fn pct(x: f64) -> String {
-    format!("{:.1} %", 100.0 * x)
-}
-
 fn explain_log(args: ExplainArgs, json: bool) -> Result<()> {
     let file = std::fs::File::open(&args.log)
         .with_context(|| format!("cannot open {}", args.log.display()))?;
@@ -130,11 +126,11 @@ fn explain_log(args: ExplainArgs, json: bool) -> Result<()> {
     println!(
         "  interventions               {:>8}  ({} of decisions)",
         e.interventions,
-        pct(e.intervention_rate)
+        crate::common::pct(e.intervention_rate)
     );
     println!(
         "  policy-shield agreement     {:>8}  (eq. 5.15 / 5.16)",
-        pct(e.policy_shield_agreement)
+        crate::common::pct(e.policy_shield_agreement)
     );
     for a in &e.agreement_by_proposed {
         if a.proposed > 0 {
@@ -142,7 +138,7 @@ fn explain_log(args: ExplainArgs, json: bool) -> Result<()> {
                 "    proposed {:<8} {:>8}  kept {}",
                 a.action.name(),
                 a.proposed,
-                pct(a.kept as f64 / a.proposed as f64)
+                crate::common::pct(a.kept as f64 / a.proposed as f64)
             );
         }
     }
@@ -182,7 +178,7 @@ fn print_shield(s: &ShieldedSummary) {
     println!(
         "  shield interventions      {:>9}  ({} of {} decisions; {:.2} per episode)",
         h.interventions,
-        pct(h.intervention_rate),
+        crate::common::pct(h.intervention_rate),
         h.decisions,
         h.interventions_per_episode
     );
@@ -194,12 +190,12 @@ fn print_shield(s: &ShieldedSummary) {
     println!("    by stage                {}", stages.join(", "));
     println!(
         "  policy-shield agreement   {:>9}  (eq. 5.15 / 5.16)",
-        pct(h.policy_shield_agreement)
+        crate::common::pct(h.policy_shield_agreement)
     );
     println!(
         "  every move blocked        {:>9}  of decisions; evade flagged {}",
-        pct(h.all_moves_blocked_rate),
-        pct(h.evade_rate)
+        crate::common::pct(h.all_moves_blocked_rate),
+        crate::common::pct(h.evade_rate)
     );
 }
 
@@ -216,7 +212,7 @@ pub fn sim_run(
     json: bool,
 ) -> Result<()> {
     let source = wayguard_eval::rollout::PolicySource::parse(policy)?;
-    let bar = crate::sim_cmd::progress(
+    let bar = crate::common::progress(
         episodes as u64,
         &format!("{} / {} + shield", scenario.name, policy),
     );
@@ -260,7 +256,7 @@ pub fn sim_run(
     if json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
-        crate::sim_cmd::print_summary(&summary.rollout);
+        crate::common::print_summary(&summary.rollout);
         print_shield(&summary);
     }
     Ok(())
@@ -276,7 +272,7 @@ pub fn table(
 ) -> Result<()> {
     let source = wayguard_eval::rollout::PolicySource::parse(policy)?;
     let names = wayguard_sim::scenario::preset_names();
-    let bar = crate::sim_cmd::progress(
+    let bar = crate::common::progress(
         (names.len() * episodes) as u64,
         &format!("all scenarios / {policy} + shield"),
     );
@@ -306,18 +302,18 @@ pub fn table(
         println!(
             "| {} | {} ({} - {}) | {:.3} | {} ({}) | {:.1} | {:.2} ({:.2}) | {} | {} | {} |",
             r.scenario,
-            pct(r.success_rate),
-            pct(r.success_rate_ci95.0),
-            pct(r.success_rate_ci95.1),
+            crate::common::pct(r.success_rate),
+            crate::common::pct(r.success_rate_ci95.0),
+            crate::common::pct(r.success_rate_ci95.1),
             r.collisions_per_episode.mean,
-            pct(r.collision_episode_rate),
-            pct(r.vehicle_collision_episode_rate),
+            crate::common::pct(r.collision_episode_rate),
+            crate::common::pct(r.vehicle_collision_episode_rate),
             r.mean_episode_length,
             r.vehicle_ttc_conflicts_per_km,
             r.vehicle_ttc_conflicts_per_km_upper95,
-            pct(s.shield.intervention_rate),
-            pct(s.shield.all_moves_blocked_rate),
-            pct(s.shield.evade_rate),
+            crate::common::pct(s.shield.intervention_rate),
+            crate::common::pct(s.shield.all_moves_blocked_rate),
+            crate::common::pct(s.shield.evade_rate),
         );
     }
     Ok(())

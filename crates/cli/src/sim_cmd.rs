@@ -1,11 +1,11 @@
 //! `wayguard sim ...` and `wayguard bench sim`.
 
+use crate::common::{parse_size, print_summary, progress};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use wayguard_eval::bench::{bench_camera, bench_sim};
-use wayguard_eval::rollout::{PolicySource, RolloutSummary, run_policy, summarize};
+use wayguard_eval::rollout::{PolicySource, run_policy, summarize};
 use wayguard_render::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_sim::episode::Outcome;
 use wayguard_sim::policy::{BASELINES, baseline};
@@ -209,17 +209,6 @@ pub struct BenchSimArgs {
     frames: usize,
 }
 
-pub(crate) fn progress(len: u64, what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta} left)")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    bar.set_message(what.to_owned());
-    bar
-}
-
 pub fn run(cmd: SimCommand, json: bool) -> Result<()> {
     match cmd {
         SimCommand::Run(args) => sim_run(args, json),
@@ -299,25 +288,6 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
         print_summary(&summary);
     }
     Ok(())
-}
-
-/// Parses WIDTHxHEIGHT.
-pub fn parse_size(text: &str) -> Result<(usize, usize)> {
-    let (w, h) = text
-        .split_once('x')
-        .with_context(|| format!("--size must look like 512x260, got `{text}`"))?;
-    let (w, h): (usize, usize) = (
-        w.trim()
-            .parse()
-            .with_context(|| format!("--size: bad width `{w}`"))?,
-        h.trim()
-            .parse()
-            .with_context(|| format!("--size: bad height `{h}`"))?,
-    );
-    if !(16..=4096).contains(&w) || !(16..=4096).contains(&h) {
-        bail!("--size: sides must lie in 16..4096 px, got {w}x{h}");
-    }
-    Ok((w, h))
 }
 
 fn camera(args: CameraArgs, json: bool) -> Result<()> {
@@ -422,65 +392,6 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
         );
     }
     Ok(())
-}
-
-pub(crate) fn print_summary(s: &RolloutSummary) {
-    println!(
-        "scenario {}  policy {}  episodes {}  seed {}",
-        s.scenario, s.policy, s.episodes, s.seed
-    );
-    let pct = |x: f64| format!("{:.1} %", 100.0 * x);
-    println!(
-        "  success rate              {:>9}  (95 % CI {} - {})",
-        pct(s.success_rate),
-        pct(s.success_rate_ci95.0),
-        pct(s.success_rate_ci95.1)
-    );
-    println!("  timeout rate              {:>9}", pct(s.timeout_rate));
-    let c = &s.collisions_per_episode;
-    println!(
-        "  collisions per episode    {:>9.3}  (95 % CI {:.3} - {:.3})",
-        c.mean,
-        c.lo95.max(0.0),
-        c.hi95
-    );
-    println!(
-        "  collision-episode rate    {:>9}  (95 % CI {} - {}; with a vehicle {}, 95 % CI {} - {})",
-        pct(s.collision_episode_rate),
-        pct(s.collision_episode_rate_ci95.0),
-        pct(s.collision_episode_rate_ci95.1),
-        pct(s.vehicle_collision_episode_rate),
-        pct(s.vehicle_collision_episode_rate_ci95.0),
-        pct(s.vehicle_collision_episode_rate_ci95.1)
-    );
-    println!(
-        "  mean episode length       {:>9.1}  decisions ({:.1} s)",
-        s.mean_episode_length, s.mean_episode_length_s
-    );
-    println!("  mean reward               {:>9.2}", s.mean_reward);
-    println!(
-        "  cost per episode          {:>9.2}  (decisions with: collision {:.2}, curb {:.2}, red crossing {:.2}, unsafe proximity {:.2})",
-        s.cost.total,
-        s.cost.collision,
-        s.cost.curb_encroachment,
-        s.cost.red_crossing,
-        s.cost.unsafe_proximity
-    );
-    println!("  distance walked           {:>9.2}  km", s.km_walked);
-    println!(
-        "  TTC conflicts per km      {:>9.2}  (upper 95 % {:.2}; {} events)",
-        s.ttc_conflicts_per_km, s.ttc_conflicts_per_km_upper95, s.ttc.events
-    );
-    println!(
-        "    with vehicles           {:>9.2}  (upper 95 % {:.2}; {} events)",
-        s.vehicle_ttc_conflicts_per_km,
-        s.vehicle_ttc_conflicts_per_km_upper95,
-        s.vehicle_ttc.events
-    );
-    println!(
-        "  PET conflicts per km      {:>9.2}  (upper 95 % {:.2}; {} events)",
-        s.pet_conflicts_per_km, s.pet_conflicts_per_km_upper95, s.pet.events
-    );
 }
 
 fn snapshot(args: SnapshotArgs, json: bool) -> Result<()> {

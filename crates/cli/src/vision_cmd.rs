@@ -106,24 +106,8 @@ pub struct TrainPerceptionArgs {
 }
 
 fn load_config(path: Option<&Path>) -> Result<(TrainConfig, String)> {
-    let (name, text) = config_text(path, "configs/perception.toml", DEFAULT_CONFIG)?;
+    let (name, text) = crate::common::config_text(path, "configs/perception.toml", DEFAULT_CONFIG)?;
     Ok((TrainConfig::from_toml(&name, &text)?, text))
-}
-
-/// The text of a training config and the name its errors give: the user's file, or the
-/// built-in default.
-pub(crate) fn config_text(
-    path: Option<&Path>,
-    default_name: &str,
-    default_text: &str,
-) -> Result<(PathBuf, String)> {
-    Ok(match path {
-        Some(p) => (
-            p.to_path_buf(),
-            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))?,
-        ),
-        None => (PathBuf::from(default_name), default_text.to_owned()),
-    })
 }
 
 pub fn run(cmd: VisionCommand, json: bool) -> Result<()> {
@@ -190,26 +174,6 @@ fn info(a: InfoArgs, json: bool) -> Result<()> {
     Ok(())
 }
 
-/// The checkout's commit, with `-dirty` when the working tree has uncommitted changes, so a
-/// run's `run.json` never claims a cleaner provenance than it had.
-pub(crate) fn git_commit() -> String {
-    let git = |args: &[&str]| {
-        std::process::Command::new("git")
-            .args(args)
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
-    };
-    match git(&["rev-parse", "HEAD"]) {
-        Some(sha) => match git(&["status", "--porcelain", "--untracked-files=no"]) {
-            Some(s) if s.is_empty() => sha,
-            _ => format!("{sha}-dirty"),
-        },
-        None => "unknown (not run inside a git checkout)".into(),
-    }
-}
-
 pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
     let (mut config, mut text) = load_config(a.config.as_deref())?;
     if let Some(init) = a.init {
@@ -246,7 +210,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let commit = git_commit();
+    let commit = crate::common::git_commit();
     let job = TrainJob {
         config: &config,
         config_text: &text,
@@ -320,7 +284,7 @@ pub struct BenchTrainStepArgs {
 
 pub fn bench_train_step(a: BenchTrainStepArgs, json: bool) -> Result<()> {
     let (config, _) = load_config(a.config.as_deref())?;
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     anyhow::ensure!(a.repeats > 0, "--repeats must be at least 1");
     let batch = a.batch.unwrap_or(config.optim.batch_size);
     let mut rows = Vec::new();
@@ -380,7 +344,7 @@ pub fn bench_train_step(a: BenchTrainStepArgs, json: bool) -> Result<()> {
 
 pub fn bench_perception(a: BenchPerceptionArgs, json: bool) -> Result<()> {
     let device = Device::flex();
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     let net = match &a.model {
         Some(m) => wayguard_vision::checkpoint::load(m, &device)?.0,
         None => ModelConfig::default().init(&device),
@@ -496,7 +460,7 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
     use wayguard_eval::coco_panoptic::{CocoWriter, ImageId};
     use wayguard_eval::panoptic::{Categories, PanopticImage, Side};
     let device = Device::flex();
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     output::dir(&a.out).context("--out")?;
     let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let mut model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
@@ -663,7 +627,7 @@ impl ShipArgs {
     ) -> Result<()> {
         fields["evaluation"] = evaluation;
         fields["evaluation"]["command"] = std::env::args().collect::<Vec<_>>().join(" ").into();
-        fields["shipped_at_commit"] = git_commit().into();
+        fields["shipped_at_commit"] = crate::common::git_commit().into();
         if let Some(run) = &self.manifest_from {
             let run = expand_home(run);
             fields["run"] = read_json(&run.join("run.json"))?;
@@ -718,7 +682,7 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
         post.nms_kernel = k;
     }
     let device = Device::flex();
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     a.ship.check()?;
     if let Some(out) = &a.out {
         output::file(out).context("--out")?;
@@ -859,7 +823,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
     use wayguard_vision::overlay::{instance_branch, overlay};
     use wayguard_vision::postprocess::{PanopticFrame, PostConfig, panoptic};
     anyhow::ensure!(a.frames > 0, "--frames must be at least 1");
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     output::png_file(&a.out).context("--out")?;
     let device = Device::flex();
     let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
@@ -956,7 +920,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
 
 fn export_onnx(a: ExportOnnxArgs) -> Result<()> {
     let device = Device::flex();
-    let (width, height) = crate::sim_cmd::parse_size(&a.size)?;
+    let (width, height) = crate::common::parse_size(&a.size)?;
     output::file(&a.out).context("--out")?;
     let net = match &a.model {
         Some(m) => wayguard_vision::checkpoint::load(m, &device)?.0,
@@ -1049,7 +1013,7 @@ pub fn train_signals(a: TrainSignalsArgs, json: bool) -> Result<()> {
     let veh: Vec<[f32; 3]> = probs.iter().map(|p| p.1).collect();
     let report = serde_json::json!({
         "model": "traffic-light state crop classifier (wayguard_vision::signal)",
-        "git_commit": git_commit(),
+        "git_commit": crate::common::git_commit(),
         "command": std::env::args().collect::<Vec<_>>().join(" "),
         "train_data": format!("{} (split {}, first {} frames)", a.data.display(), a.split,
             a.limit.map_or("all".to_owned(), |n| n.to_string())),

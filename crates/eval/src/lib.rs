@@ -3,10 +3,12 @@
 //! throughput benchmarks, and the perception metrics that must agree with the public tools:
 //! mIoU (cityscapesScripts), PQ/SQ/DQ (panopticapi `pq_compute`), AP@0.5 (COCO
 //! interpolation), the COCO panoptic file format and a report with Markdown tables, the
-//! guide's watchdog against corrupted camera frames ([`watchdog`]), and the local world
-//! model's tracks against the simulator's road users ([`tracking`]).
+//! guide's watchdog against corrupted camera frames ([`watchdog`]), the local world model's
+//! tracks against the simulator's road users ([`tracking`]), and the deployed pipeline in
+//! closed loop ([`pipeline`]).
 //!
-//! It depends on every stage crate (sim, shield, vision, forecast, track, rl, guide); no stage
+//! It depends on every stage crate (core, sim, render, datagen, shield, vision, forecast,
+//! track, rl, guide); no stage
 //! depends on it, only the CLI.
 
 pub mod ap;
@@ -15,6 +17,7 @@ pub mod coco_panoptic;
 pub mod forecast;
 pub mod panoptic;
 pub mod perception;
+pub mod pipeline;
 pub mod plot;
 pub mod policy_eval;
 pub mod report;

@@ -2,15 +2,19 @@
 //! person can act on. It owns the real-time [`Pipeline`] (per-stage timing, frame dropping,
 //! the latency report), the cue policy (short prioritised speech messages, rate-limited,
 //! silence when clear), the spatial-audio and haptic renderings, the fail-safe watchdog, the
-//! hazards read off the masks, and the demo's annotated camera pictures ([`picture`]).
+//! hazards read off the masks, the demo's annotated camera pictures ([`picture`]), the
+//! assembly of a pipeline from a stage spec and a models folder ([`assemble`]) and a run's
+//! written outputs ([`record`]).
 //!
 //! It depends on every stage before it: `wayguard-core` (actions, the camera model, labels,
-//! config and text), `wayguard-sim` (rendered frames, and for live simulation the privileged world, planner and exact masks), `wayguard-vision` (the panoptic
+//! config and text), `wayguard-sim`, `wayguard-render` and `wayguard-datagen` (live
+//! simulator frames: the privileged world, the planner, the exact masks), `wayguard-vision`
+//! (the panoptic
 //! network and traffic-light states), `wayguard-forecast` (the danger forecasters and their
 //! masks), `wayguard-track` (the local world model: road users tracked on the ground),
 //! `wayguard-shield` (decisions) and `wayguard-rl` (the multi-input policy's raster,
 //! built here from what the pipeline sees); nothing depends on it but the CLI and
-//! `wayguard-eval`, which scores its watchdog.
+//! `wayguard-eval`, which scores its watchdog and runs it in closed loop.
 //!
 //! Per frame the [`Pipeline`] runs the [`Watchdog`] on the frame's statistics, perception,
 //! the forecaster, the shield and the [`CuePolicy`], whose [`Message`]s are spoken, played as
@@ -18,6 +22,7 @@
 //! panned tones and [`speech`] speaks the messages through espeak-ng where it is installed.
 //! Every threshold and rate is in `configs/guide.toml` ([`GuideConfig`]).
 
+pub mod assemble;
 pub mod audio;
 pub mod config;
 pub mod cues;
@@ -25,6 +30,7 @@ pub mod haptics;
 pub mod perceived;
 pub mod picture;
 pub mod pipeline;
+pub mod record;
 pub mod scene;
 pub mod speech;
 #[doc(hidden)]
