@@ -2,8 +2,82 @@
 //! defaults, and value checks that name the field they reject, so an error reads
 //! `my.toml: field `thresholds.static_block`: must lie in [0, 1], got 1.5`.
 
+use std::path::Path;
+
 /// A rejected field and why.
 pub type FieldError = (String, String);
+
+/// A configuration that cannot be read, parsed or accepted. Every message names where the
+/// text came from (a file, a built-in preset, "overrides") and, where one is at fault, the
+/// field.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    // The OS error is in the message, not a `source`, which would print it twice in a chain.
+    #[error("cannot read {what} {path}: {cause}")]
+    Io {
+        what: &'static str,
+        path: String,
+        cause: std::io::Error,
+    },
+    #[error("{origin}: TOML syntax error: {message}")]
+    Syntax { origin: String, message: String },
+    #[error("{origin}: field `{field}`: {message}")]
+    Field {
+        origin: String,
+        field: String,
+        message: String,
+    },
+}
+
+impl ConfigError {
+    /// The error of a rejected field of the text from `origin`.
+    pub fn field(origin: &str, (field, message): FieldError) -> Self {
+        Self::Field {
+            origin: origin.to_owned(),
+            field,
+            message,
+        }
+    }
+}
+
+/// Reads the config file at `path` (a `what`, e.g. "shield config", for the error); returns
+/// its origin (the path as the user wrote it) and its text.
+pub fn read(path: &Path, what: &'static str) -> Result<(String, String), ConfigError> {
+    let origin = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
+        what,
+        path: origin.clone(),
+        cause,
+    })?;
+    Ok((origin, text))
+}
+
+/// Parses TOML text from `origin` into a table, for merging.
+pub fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>()
+        .map_err(|e| ConfigError::Syntax {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })
+}
+
+/// The config a merged table describes, checked by `validate`; a wrong or missing field is
+/// named by its dotted path, as from `origin`.
+pub fn from_table<T: serde::de::DeserializeOwned>(
+    table: toml::Table,
+    origin: &str,
+    validate: impl FnOnce(&T) -> Result<(), FieldError>,
+) -> Result<T, ConfigError> {
+    let config: T = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+        ConfigError::Field {
+            origin: origin.to_owned(),
+            field: e.path().to_string(),
+            message: e.into_inner().to_string(),
+        }
+    })?;
+    validate(&config).map_err(|e| ConfigError::field(origin, e))?;
+    Ok(config)
+}
 
 /// Reads a whole config from TOML text into `T`; the error names the field by its dotted path
 /// and says what is wrong with it, e.g. "field `optim.batch_size` is missing" or "field

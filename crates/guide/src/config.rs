@@ -115,11 +115,7 @@ impl GuideConfig {
         match overrides {
             None => Self::from_parts(None),
             Some(path) => {
-                let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|cause| GuideError::Io {
-                    path: origin.clone(),
-                    cause,
-                })?;
+                let (origin, text) = config::read(path, "guide config")?;
                 Self::from_parts(Some((&origin, &text)))
             }
         }
@@ -143,20 +139,7 @@ impl GuideConfig {
             }
             None => "configs/guide.toml".to_owned(),
         };
-        let config: GuideConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
-            .map_err(|e| GuideError::Field {
-                origin: origin.clone(),
-                field: e.path().to_string(),
-                message: e.into_inner().to_string(),
-            })?;
-        config
-            .validate()
-            .map_err(|(field, message)| GuideError::Field {
-                origin,
-                field,
-                message,
-            })?;
-        Ok(config)
+        Ok(from_table(table, &origin, GuideConfig::validate)?)
     }
 
     /// Checks every range; the error names the field.
@@ -304,7 +287,9 @@ impl GuideConfig {
 }
 
 pub use wayguard_core::config::FieldError;
-use wayguard_core::config::{check, merge, non_negative, positive, unit_interval};
+use wayguard_core::config::{
+    self, check, from_table, merge, non_negative, positive, unit_interval,
+};
 use wayguard_sim::scenario::{CAMERA_HEIGHT_M, CAMERA_PITCH_DEG};
 
 fn unit(v: f32, field: &str) -> Result<(), FieldError> {
@@ -312,10 +297,7 @@ fn unit(v: f32, field: &str) -> Result<(), FieldError> {
 }
 
 fn parse(text: &str, origin: &str) -> Result<toml::Table, GuideError> {
-    text.parse::<toml::Table>().map_err(|e| GuideError::Syntax {
-        origin: origin.to_owned(),
-        message: e.to_string(),
-    })
+    Ok(config::parse_table(text, origin)?)
 }
 
 #[cfg(test)]

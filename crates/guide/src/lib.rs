@@ -48,17 +48,8 @@ pub use watchdog::{Fault, FrameStats, Health, Watchdog};
 
 #[derive(Debug, thiserror::Error)]
 pub enum GuideError {
-    // The OS error is in the message, not a `source`, which would print it twice in a chain.
-    #[error("cannot read guide config {path}: {cause}")]
-    Io { path: String, cause: std::io::Error },
-    #[error("{origin}: TOML syntax error: {message}")]
-    Syntax { origin: String, message: String },
-    #[error("{origin}: field `{field}`: {message}")]
-    Field {
-        origin: String,
-        field: String,
-        message: String,
-    },
+    #[error(transparent)]
+    Config(#[from] wayguard_core::config::ConfigError),
     #[error("frame of {width} x {height} RGB needs {expected} bytes, got {got}")]
     FrameSize {
         width: usize,

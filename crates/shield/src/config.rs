@@ -86,11 +86,7 @@ impl ShieldConfig {
         match overrides {
             None => Self::preset(preset),
             Some(path) => {
-                let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|cause| ShieldError::Io {
-                    path: origin.clone(),
-                    cause,
-                })?;
+                let (origin, text) = config::read(path, "shield config")?;
                 Self::from_parts(preset, Some((&origin, &text)))
             }
         }
@@ -124,20 +120,7 @@ impl ShieldConfig {
             }
             None => format!("preset `{preset}`"),
         };
-        let config: ShieldConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
-            .map_err(|e| ShieldError::Field {
-                origin: origin.clone(),
-                field: e.path().to_string(),
-                message: e.into_inner().to_string(),
-            })?;
-        config
-            .validate()
-            .map_err(|(field, message)| ShieldError::Field {
-                origin,
-                field,
-                message,
-            })?;
-        Ok(config)
+        Ok(from_table(table, &origin, ShieldConfig::validate)?)
     }
 
     /// Checks every range; the error names the field.
@@ -206,7 +189,9 @@ impl ShieldConfig {
     }
 }
 
-use wayguard_core::config::{FieldError, check, merge, non_negative, positive, unit_interval};
+use wayguard_core::config::{
+    self, FieldError, check, from_table, merge, non_negative, positive, unit_interval,
+};
 
 /// A probability threshold.
 fn probability(v: f32, field: &str) -> Result<(), FieldError> {
@@ -214,11 +199,7 @@ fn probability(v: f32, field: &str) -> Result<(), FieldError> {
 }
 
 fn parse(text: &str, origin: &str) -> Result<toml::Table, ShieldError> {
-    text.parse::<toml::Table>()
-        .map_err(|e| ShieldError::Syntax {
-            origin: origin.to_owned(),
-            message: e.to_string(),
-        })
+    Ok(config::parse_table(text, origin)?)
 }
 
 #[cfg(test)]

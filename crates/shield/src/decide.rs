@@ -27,6 +27,7 @@ use crate::forecast::{
     DangerForecast, StaticMasks, check_forecast, check_static, mean_confidence, mean_uncertainty,
 };
 use serde::{Deserialize, Serialize};
+use wayguard_core::config::ConfigError;
 use wayguard_core::math::Vec2;
 use wayguard_core::{Action, EgoParams, Pose, motion_primitive};
 
@@ -134,11 +135,7 @@ impl Shield {
     pub fn new(config: ShieldConfig) -> Result<Self, ShieldError> {
         config
             .validate()
-            .map_err(|(field, message)| ShieldError::Field {
-                origin: "shield config".into(),
-                field,
-                message,
-            })?;
+            .map_err(|e| ConfigError::field("shield config", e))?;
         Ok(Self {
             config,
             state: ShieldState::default(),
@@ -160,11 +157,7 @@ impl Shield {
 fn check_input(config: &ShieldConfig, input: &DecisionInput) -> Result<(), ShieldError> {
     config
         .validate()
-        .map_err(|(field, message)| ShieldError::Field {
-            origin: "shield config".into(),
-            field,
-            message,
-        })?;
+        .map_err(|e| ConfigError::field("shield config", e))?;
     if let Some((i, v)) = input
         .logits
         .iter()

@@ -46,17 +46,8 @@ pub use wayguard_core::Action;
 pub enum ShieldError {
     #[error("unknown shield preset `{name}`; known presets: {known}")]
     UnknownPreset { name: String, known: String },
-    // The OS error is in the message, not a `source`, which would print it twice in a chain.
-    #[error("cannot read shield config {path}: {cause}")]
-    Io { path: String, cause: std::io::Error },
-    #[error("{origin}: TOML syntax error: {message}")]
-    Syntax { origin: String, message: String },
-    #[error("{origin}: field `{field}`: {message}")]
-    Field {
-        origin: String,
-        field: String,
-        message: String,
-    },
+    #[error(transparent)]
+    Config(#[from] wayguard_core::config::ConfigError),
     #[error("{what}: expected {expected} pixels, got {got}")]
     ImageSize {
         what: String,

@@ -23,6 +23,6 @@ pub mod vec_env;
 pub mod world;
 
 pub use episode::{Env, EpisodeStats, Observation, SimError, StepResult, derive_seed};
-pub use scenario::{ConfigError, Scenario, SimConfig};
+pub use scenario::{Scenario, ScenarioError, SimConfig};
 pub use town::Town;
 pub use vec_env::VecEnv;

@@ -41,20 +41,11 @@ pub fn preset_names() -> Vec<&'static str> {
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
+pub enum ScenarioError {
     #[error("unknown scenario `{name}`; known scenarios: {known}")]
     UnknownScenario { name: String, known: String },
-    // The OS error is in the message, not a `source`, which would print it twice in a chain.
-    #[error("cannot read config file {path}: {cause}")]
-    Io { path: String, cause: std::io::Error },
-    #[error("{origin}: TOML syntax error: {message}")]
-    Syntax { origin: String, message: String },
-    #[error("{origin}: field `{field}`: {message}")]
-    Field {
-        origin: String,
-        field: String,
-        message: String,
-    },
+    #[error(transparent)]
+    Config(#[from] ConfigError),
 }
 
 /// Inclusive range `[lo, hi]` from which a per-episode value is drawn.
@@ -254,15 +245,12 @@ pub struct Scenario {
 
 impl Scenario {
     /// Loads a preset by name, optionally with a user TOML file merged over it.
-    pub fn load(name: &str, overrides: Option<&Path>) -> Result<Self, ConfigError> {
+    pub fn load(name: &str, overrides: Option<&Path>) -> Result<Self, ScenarioError> {
         let user = match overrides {
             Some(path) => {
-                let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Io {
-                    path: origin.clone(),
-                    cause,
-                })?;
-                Some((origin, parse_table(&text, &path.display().to_string())?))
+                let (origin, text) = config::read(path, "config file")?;
+                let table = parse_table(&text, &origin)?;
+                Some((origin, table))
             }
             None => None,
         };
@@ -270,12 +258,12 @@ impl Scenario {
     }
 
     /// Like [`Scenario::load`] with the overrides given as TOML text.
-    pub fn load_with_text(name: &str, overrides_toml: &str) -> Result<Self, ConfigError> {
+    pub fn load_with_text(name: &str, overrides_toml: &str) -> Result<Self, ScenarioError> {
         let table = parse_table(overrides_toml, "overrides")?;
         Self::from_parts(name, Some(("overrides", &table)))
     }
 
-    fn from_parts(name: &str, user: Option<(&str, &toml::Table)>) -> Result<Self, ConfigError> {
+    fn from_parts(name: &str, user: Option<(&str, &toml::Table)>) -> Result<Self, ScenarioError> {
         let preset = preset_table(name)?;
         let mixed_of: Vec<String> = match preset.get("mixed_of") {
             Some(toml::Value::Array(a)) => a
@@ -292,11 +280,14 @@ impl Scenario {
         if let Some((origin, overrides)) = user
             && overrides.contains_key("mixed_of")
         {
-            return Err(ConfigError::Field {
-                origin: origin.to_owned(),
-                field: "mixed_of".into(),
-                message: "only the `mixed` preset draws from other presets; choose it with --scenario mixed".into(),
-            });
+            return Err(ConfigError::field(
+                origin,
+                (
+                    "mixed_of".into(),
+                    "only the `mixed` preset draws from other presets; choose it with --scenario mixed".into(),
+                ),
+            )
+            .into());
         }
         let mut variants: Vec<SimConfig> = Vec::with_capacity(components.len());
         for component in &components {
@@ -304,11 +295,14 @@ impl Scenario {
             if let Some(inner) = table.get("mixed_of").and_then(|v| v.as_array())
                 && !inner.is_empty()
             {
-                return Err(ConfigError::Field {
-                    origin: format!("scenario `{name}`"),
-                    field: "mixed_of".into(),
-                    message: format!("`{component}` is itself mixed; nest only plain presets"),
-                });
+                return Err(ConfigError::field(
+                    &format!("scenario `{name}`"),
+                    (
+                        "mixed_of".into(),
+                        format!("`{component}` is itself mixed; nest only plain presets"),
+                    ),
+                )
+                .into());
             }
             table.insert("mixed_of".into(), toml::Value::Array(Vec::new()));
             let origin = match user {
@@ -318,26 +312,22 @@ impl Scenario {
                 }
                 None => format!("preset `{component}`"),
             };
-            let config = deserialize(table, &origin)?;
-            config
-                .validate()
-                .map_err(|(field, message)| ConfigError::Field {
-                    origin: origin.clone(),
-                    field,
-                    message,
-                })?;
+            let config = from_table(table, &origin, SimConfig::validate)?;
             // Evaluation and the policies read the ego and timing of the first variant.
             if let Some(first) = variants.first()
                 && (first.timing != config.timing || first.ego != config.ego)
             {
-                return Err(ConfigError::Field {
-                    origin,
-                    field: "timing / ego".into(),
-                    message: format!(
-                        "`{component}` must share the timing and ego settings of `{}`",
-                        first.name
+                return Err(ConfigError::field(
+                    &origin,
+                    (
+                        "timing / ego".into(),
+                        format!(
+                            "`{component}` must share the timing and ego settings of `{}`",
+                            first.name
+                        ),
                     ),
-                });
+                )
+                .into());
             }
             variants.push(config);
         }
@@ -348,20 +338,12 @@ impl Scenario {
     }
 }
 
-fn parse_table(text: &str, origin: &str) -> Result<toml::Table, ConfigError> {
-    text.parse::<toml::Table>()
-        .map_err(|e| ConfigError::Syntax {
-            origin: origin.to_owned(),
-            message: e.to_string(),
-        })
-}
-
-fn preset_table(name: &str) -> Result<toml::Table, ConfigError> {
+fn preset_table(name: &str) -> Result<toml::Table, ScenarioError> {
     let (_, text) =
         PRESETS
             .iter()
             .find(|(n, _)| *n == name)
-            .ok_or_else(|| ConfigError::UnknownScenario {
+            .ok_or_else(|| ScenarioError::UnknownScenario {
                 name: name.to_owned(),
                 known: preset_names().join(", "),
             })?;
@@ -371,19 +353,9 @@ fn preset_table(name: &str) -> Result<toml::Table, ConfigError> {
     Ok(base)
 }
 
-fn deserialize(table: toml::Table, origin: &str) -> Result<SimConfig, ConfigError> {
-    let value = toml::Value::Table(table);
-    serde_path_to_error::deserialize(value).map_err(|e| {
-        let field = e.path().to_string();
-        ConfigError::Field {
-            origin: origin.to_owned(),
-            field,
-            message: e.into_inner().to_string(),
-        }
-    })
-}
-
-use wayguard_core::config::{FieldError, check, merge, non_negative, positive};
+use wayguard_core::config::{
+    self, ConfigError, FieldError, check, from_table, merge, non_negative, parse_table, positive,
+};
 
 fn probability(r: Range, field: &str) -> Result<(), FieldError> {
     check(r.lo >= 0.0 && r.hi <= 1.0, field, || {
@@ -695,7 +667,10 @@ mod tests {
     #[test]
     fn malformed_toml_is_a_syntax_error() {
         let e = Scenario::load_with_text("mixed", "[traffic\nvehicles = 3").unwrap_err();
-        assert!(matches!(e, ConfigError::Syntax { .. }), "{e}");
+        assert!(
+            matches!(e, ScenarioError::Config(ConfigError::Syntax { .. })),
+            "{e}"
+        );
     }
 
     #[test]
