@@ -1,25 +1,15 @@
-//! `wayguard train policy`: PPO, PPO-Lagrangian or CPO on the simulator's vector state, in the run
-//! directory layout of the other trainers (config, run.json, curves.csv, atomic checkpoints,
-//! `--resume`).
+//! `wayguard train policy` (the driver is `wayguard_rl::train`), `wayguard eval ablation`
+//! and `wayguard eval policy`: arguments in, the drivers' reports out.
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use std::io::Write;
 use std::path::PathBuf;
-use std::time::Instant;
-use wayguard_core::run::{CheckpointState, RunDir, RunStart, expand_home};
-use wayguard_rl::VecEnvironment;
+use wayguard_core::run::{RunDir, expand_home};
 use wayguard_rl::config::{ObservationKind, PolicyTrainConfig};
-use wayguard_rl::oracle_env::{InLoopShield, OracleSimVecEnv};
-use wayguard_rl::policy::PolicyMeta;
-use wayguard_rl::ppo::{Agent, learn};
-use wayguard_rl::sim_env::{ACTIONS, SimVecEnv};
-use wayguard_sim::{Scenario, derive_seed};
-use wayguard_vision::train::save_resume_state;
+use wayguard_rl::train::{Algorithm, PolicyTrainJob, TrainOutcome, train};
+use wayguard_sim::Scenario;
 
 const DEFAULT_CONFIG: &str = include_str!("../../../configs/policy.toml");
-
-const CURVES_HEADER: &str = "update,env_steps,steps_per_s,episodes,mean_return,mean_cost,success_rate,mean_length,lambda,policy_loss,value_loss,cost_value_loss,entropy,approx_kl,clip_fraction,explained_variance,lr,shield_overrides\n";
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Algo {
@@ -89,52 +79,16 @@ pub enum ObservationArg {
     Raster,
 }
 
-/// What a checkpoint keeps besides the weights and the optimizer.
-#[derive(serde::Serialize, serde::Deserialize)]
-struct AgentState {
-    lagrange: Option<wayguard_rl::lagrange::Lagrange>,
-    env_steps: u64,
-}
-
-fn policy_meta(algo: Algo, shield: ShieldMode, config: &PolicyTrainConfig) -> PolicyMeta {
-    let name = match algo {
-        Algo::Ppo => "ppo",
-        Algo::PpoLag => "ppo-lag",
-        Algo::Cpo => "cpo",
-    };
-    PolicyMeta {
-        algo: match shield {
-            ShieldMode::Off => name.to_owned(),
-            ShieldMode::On => format!("{name}+shield"),
-        },
-        observation: config.observation.name().into(),
-        obs_dim: config.observation.dim(),
-        actions: ACTIONS.len(),
-        net: config.ppo.net.clone(),
-    }
-}
-
 pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
     let (name, text) =
         crate::common::config_text(a.config.as_deref(), "configs/policy.toml", DEFAULT_CONFIG)?;
     let mut config = PolicyTrainConfig::from_toml(&name, &text)?;
-    match a.algo {
-        Algo::Ppo => config.ppo.lagrangian = None,
-        Algo::PpoLag if config.ppo.lagrangian.is_none() => bail!(
-            "{}: --algo ppo-lag needs a [ppo.lagrangian] section with cost_limit",
-            name.display()
-        ),
-        Algo::PpoLag => {}
-        Algo::Cpo => {
-            config.ppo.lagrangian = None;
-            config.ppo.cpo = Some(config.cpo.clone().with_context(|| {
-                format!(
-                    "{}: --algo cpo needs a [cpo] section with cost_limit",
-                    name.display()
-                )
-            })?);
-        }
-    }
+    let algorithm = match a.algo {
+        Algo::Ppo => Algorithm::Ppo,
+        Algo::PpoLag => Algorithm::PpoLagrangian,
+        Algo::Cpo => Algorithm::Cpo,
+    };
+    algorithm.configure(&mut config, &name)?;
     if let Some(o) = a.observation {
         let kind = match o {
             ObservationArg::Vector => ObservationKind::Vector,
@@ -152,232 +106,59 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
             .validate()
             .map_err(|m| anyhow::anyhow!("--steps {steps}: {m}"))?;
     }
-    let scenario = Scenario::load(&config.scenario, None)
-        .with_context(|| format!("{}: field `scenario`", name.display()))?;
     let run = RunDir {
         root: expand_home(&a.run_dir),
     };
     let start = run.prepare(a.resume, a.force)?;
-    let device = wayguard_vision::Device::flex();
-    let mut agent = Agent::new(
-        config.ppo.clone(),
-        config.observation.dim(),
-        ACTIONS.len(),
-        config.seed,
-        &device,
-    )?;
-    let mut state = CheckpointState {
-        step: 0,
-        wall_s: 0.0,
-        skipped_total: 0,
-        best_metric: None,
-    };
-    let mut env_steps = 0u64;
-    let state_path = run.checkpoint_state();
-    let agent_path = run.root.join("checkpoint").join("agent.json");
-    if start == RunStart::Resume {
-        let read = |p: &std::path::Path| {
-            std::fs::read_to_string(p).with_context(|| format!("{}: cannot read", p.display()))
-        };
-        state = serde_json::from_str(&read(&state_path)?)
-            .with_context(|| format!("{}: bad checkpoint state", state_path.display()))?;
-        let saved: AgentState = serde_json::from_str(&read(&agent_path)?)
-            .with_context(|| format!("{}: bad agent state", agent_path.display()))?;
-        wayguard_vision::train::load_resume_weights(&mut agent.net, &run.resume_weights())?;
-        agent.load_optimizer(&run.checkpoint_optim())?;
-        agent.lagrange = saved.lagrange;
-        agent.updates = state.step;
-        env_steps = saved.env_steps;
-        run.trim_logs_after(state.step)?;
-    } else {
-        if let Some(init) = &a.init {
-            init_from(&mut agent, init)?;
-        }
-        run.start(
-            &text,
-            config.seed,
-            &crate::common::git_commit(),
-            CURVES_HEADER,
-        )?;
-        let command: Vec<String> = std::env::args().collect();
-        wayguard_core::output::write_atomic(
-            &run.root.join("command.txt"),
-            format!("{}\n", command.join(" ")).as_bytes(),
-        )?;
-    }
     let total = config.ppo.updates();
-    let stop_at = a
-        .max_updates
-        .map_or(total, |m| (agent.updates + m).min(total));
-    // A resumed run starts fresh episodes (environment state is not saved), from a seed
-    // stream of its own so that no episode repeats.
-    let sim = SimVecEnv::new(
-        &scenario,
-        config.ppo.num_envs,
-        derive_seed(config.seed, 3000, agent.updates),
-        config.observation.reads_map(),
-    )?;
-    let shield_config = || {
-        wayguard_shield::ShieldConfig::preset(&config.shield.preset)
-            .with_context(|| format!("{}: field `shield.preset`", name.display()))
-    };
-    let in_loop = match a.shield {
-        ShieldMode::Off => None,
-        ShieldMode::On => Some(InLoopShield {
-            config: shield_config()?,
-            override_cost: config.shield.override_cost,
-        }),
-    };
-    let raster_field = match config.observation {
-        ObservationKind::Vector | ObservationKind::VectorMap => None,
-        ObservationKind::Raster => Some(shield_config()?.field),
-    };
-    let mut env: Box<dyn VecEnvironment> = if in_loop.is_none() && raster_field.is_none() {
-        Box::new(sim)
-    } else {
-        Box::new(OracleSimVecEnv::new(sim, in_loop, raster_field)?)
-    };
-    let meta = policy_meta(a.algo, a.shield, &config);
     let bar = crate::common::bar(
         total,
         "train policy {pos}/{len} updates [{bar:30}] ETA {eta} {msg}",
         false,
     );
-    bar.set_position(agent.updates);
-    let mut curves = std::fs::OpenOptions::new()
-        .append(true)
-        .open(run.curves())
-        .with_context(|| format!("{}: cannot append", run.curves().display()))?;
-    let started = Instant::now();
-    let wall_before = state.wall_s;
-    let per_update = (config.ppo.num_envs * config.ppo.rollout_steps) as u64;
-    let mut window = Instant::now();
-    learn(
-        &mut agent,
-        env.as_mut(),
-        config.seed,
-        |agent, rollout, s| {
-            env_steps += per_update;
-            let steps_per_s = per_update as f64 / window.elapsed().as_secs_f64().max(1e-9);
-            window = Instant::now();
-            let eps = &rollout.episodes;
-            let n = eps.len().max(1) as f64;
-            let mean = |f: &dyn Fn(&wayguard_rl::EpisodeEnd) -> f64| {
-                if eps.is_empty() {
-                    f64::NAN
-                } else {
-                    eps.iter().map(f).sum::<f64>() / n
-                }
-            };
-            let (ret, cost) = (mean(&|e| e.reward), mean(&|e| e.cost));
-            let success = mean(&|e| f64::from(u8::from(e.success)));
-            let length = mean(&|e| e.length as f64);
-            writeln!(
-            curves,
-            "{},{},{:.1},{},{:.4},{:.4},{:.4},{:.1},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{:.4},{:.3e},{}",
-            agent.updates,
-            env_steps,
-            steps_per_s,
-            eps.len(),
-            ret,
-            cost,
-            success,
-            length,
-            s.lambda,
-            s.policy_loss,
-            s.value_loss,
-            s.cost_value_loss,
-            s.entropy,
-            s.approx_kl,
-            s.clip_fraction,
-            s.explained_variance,
-            s.lr,
-            rollout.overrides
-        )
-        .map_err(|e| wayguard_rl::RlError::Env(format!("curves.csv: {e}")))?;
-            bar.set_position(agent.updates);
+    let command: Vec<String> = std::env::args().collect();
+    let job = PolicyTrainJob {
+        config,
+        config_text: &text,
+        config_origin: &name,
+        algorithm,
+        shield: a.shield == ShieldMode::On,
+        run: &run,
+        start,
+        init: a.init.as_deref(),
+        max_updates: a.max_updates,
+        git_commit: &crate::common::git_commit(),
+        command_line: &command.join(" "),
+    };
+    let outcome = train(
+        job,
+        |done| bar.set_position(done),
+        |u| {
+            bar.set_position(u.updates);
             bar.set_message(format!(
-            "{steps_per_s:.0} steps/s  return {ret:.1}  cost {cost:.1}  success {:.0}%  lambda {:.3}",
-            success * 100.0,
-            s.lambda
-        ));
-            let last = agent.updates >= stop_at;
-            if last || agent.updates.is_multiple_of(config.checkpoint_every) {
-                state.step = agent.updates;
-                state.wall_s = wall_before + started.elapsed().as_secs_f64();
-                checkpoint(&run, agent, &meta, &state, env_steps)
-                    .map_err(|e| wayguard_rl::RlError::Env(format!("checkpoint: {e:#}")))?;
-            }
-            Ok(!last)
+                "{:.0} steps/s  return {:.1}  cost {:.1}  success {:.0}%  lambda {:.3}",
+                u.steps_per_s,
+                u.mean_return,
+                u.mean_cost,
+                u.success_rate * 100.0,
+                u.lambda
+            ));
         },
     )?;
     bar.finish();
-    let done = agent.updates;
-    if done >= total {
-        let out = run.root.join("policy.safetensors");
-        wayguard_rl::policy::save(&agent.inference_net(), &meta, &out)?;
-        println!(
-            "done: {done} updates, {env_steps} decisions; policy {}",
-            out.display()
-        );
-    } else {
-        println!("stopped at update {done} of {total}; resume with the same command and --resume");
+    match outcome {
+        TrainOutcome::Finished {
+            updates,
+            env_steps,
+            policy,
+        } => println!(
+            "done: {updates} updates, {env_steps} decisions; policy {}",
+            policy.display()
+        ),
+        TrainOutcome::Stopped { updates, total } => println!(
+            "stopped at update {updates} of {total}; resume with the same command and --resume"
+        ),
     }
-    Ok(())
-}
-
-/// `--init`: the weights of a trained policy and, for the Lagrangian, its run's final lambda.
-fn init_from(agent: &mut Agent, path: &std::path::Path) -> Result<()> {
-    let meta = wayguard_rl::policy::read_meta(path)?;
-    if meta.obs_dim != agent.obs_dim
-        || meta.actions != agent.actions
-        || meta.net != agent.config.net
-    {
-        bail!(
-            "{}: --init needs a policy with the configured network ({} observations, {} actions, {:?}); it has {}, {}, {:?}",
-            path.display(),
-            agent.obs_dim,
-            agent.actions,
-            agent.config.net,
-            meta.obs_dim,
-            meta.actions,
-            meta.net
-        );
-    }
-    wayguard_rl::policy::load_into(&mut agent.net, path)?;
-    if let Some(l) = agent.lagrange.as_mut() {
-        let curves = path.with_file_name("curves.csv");
-        if let Some(lambda) = std::fs::read_to_string(&curves)
-            .ok()
-            .and_then(|c| wayguard_eval::policy_eval::final_lambda(&c))
-        {
-            l.lambda = lambda.max(0.0);
-        }
-    }
-    Ok(())
-}
-
-fn checkpoint(
-    run: &RunDir,
-    agent: &Agent,
-    meta: &PolicyMeta,
-    state: &CheckpointState,
-    env_steps: u64,
-) -> Result<()> {
-    wayguard_rl::policy::save(
-        &agent.inference_net(),
-        meta,
-        &run.root.join("checkpoint").join("policy.safetensors"),
-    )?;
-    let agent_state = AgentState {
-        lagrange: agent.lagrange.clone(),
-        env_steps,
-    };
-    wayguard_core::output::write_atomic(
-        &run.root.join("checkpoint").join("agent.json"),
-        serde_json::to_string_pretty(&agent_state)?.as_bytes(),
-    )?;
-    save_resume_state(run, &agent.net, &agent.optim, state)?;
     Ok(())
 }
 
@@ -573,9 +354,10 @@ fn ship_policy(a: &EvalPolicyArgs) -> Result<Option<(PathBuf, serde_json::Value)
 
 /// `wayguard eval policy`: table 5.4 for one policy.
 pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
-    use wayguard_eval::policy_eval::{final_lambda, markdown, report};
+    use wayguard_eval::policy_eval::{markdown, report};
     use wayguard_eval::rollout::{PolicySource, run_policy_logged};
     use wayguard_eval::shielded::run_shielded;
+    use wayguard_rl::train::final_lambda;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }

@@ -258,8 +258,9 @@ pub fn bench_train_step(
     repeats: usize,
     mut progress: impl FnMut(),
 ) -> anyhow::Result<TrainStepBench> {
+    use wayguard_nn::seeded_init;
     use wayguard_vision::data::Batch;
-    use wayguard_vision::train::{batch_tensors, optimisation_step, seeded_init};
+    use wayguard_vision::train::{batch_tensors, optimisation_step};
     // The same initial weights on every backend: made on flex, moved through a model file.
     let cpu = wayguard_vision::Device::flex();
     let (model, loss) = (&config.model, &config.loss);

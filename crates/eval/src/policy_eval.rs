@@ -142,18 +142,6 @@ pub fn report(
     }
 }
 
-/// The last `lambda` of a policy run's curves.csv (`wayguard train policy`), if there is one.
-pub fn final_lambda(curves_csv: &str) -> Option<f64> {
-    let mut lines = curves_csv.lines();
-    let column = lines.next()?.split(',').position(|c| c == "lambda")?;
-    lines
-        .rfind(|l| !l.trim().is_empty())?
-        .split(',')
-        .nth(column)?
-        .parse()
-        .ok()
-}
-
 fn pct(x: f64) -> String {
     format!("{:.1}", 100.0 * x)
 }
@@ -371,12 +359,5 @@ mod tests {
         ] {
             assert!(json.get(key).is_some(), "{key} missing");
         }
-    }
-
-    #[test]
-    fn final_lambda_is_the_last_row_of_the_lambda_column() {
-        assert_eq!(final_lambda("update,lambda\n1,0.5\n2,0.75\n\n"), Some(0.75));
-        assert_eq!(final_lambda("update,cost\n1,0.5\n"), None);
-        assert_eq!(final_lambda(""), None);
     }
 }

@@ -276,7 +276,7 @@ pub fn train(
         vex.count
     );
     let device = Device::flex().autodiff();
-    let mut net = wayguard_vision::train::seeded_init(&device, seed, || {
+    let mut net = wayguard_nn::seeded_init(&device, seed, || {
         CentroidGruNet::new(cfg.hidden, spec.future, &device)
     });
     let mut optim = AdamWConfig::new().init();

@@ -86,7 +86,7 @@ pub fn load_module_into<M: Module>(module: &mut M, path: &Path) -> Result<(), Fo
             format!("cannot load the weights (another architecture, or a damaged file): {e}"),
         )
     })?;
-    if let Some(misfit) = wayguard_vision::checkpoint::misfit(&result) {
+    if let Some(misfit) = wayguard_nn::misfit(&result) {
         return Err(model_err(
             path,
             format!("the weights do not fit the architecture in its own config: {misfit}"),

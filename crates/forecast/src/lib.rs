@@ -56,18 +56,18 @@ pub enum ForecastError {
     Io { path: String, message: String },
     #[error("step {step}: loss is not finite ({what}); lower optim.lr or check the data")]
     Diverged { step: u64, what: String },
-    /// Checkpoint bookkeeping (weights, optimiser state), shared with perception training.
-    #[error(transparent)]
-    Run(#[from] wayguard_vision::train::TrainError),
     /// The run directory: refusing to overwrite a run, resuming one, its logs.
     #[error(transparent)]
     RunDir(#[from] wayguard_core::run::RunError),
+    /// The resumable part of a checkpoint: weights with their ids, the optimiser state.
+    #[error(transparent)]
+    Resume(#[from] wayguard_nn::ResumeError),
 }
 
 /// Serialises this crate's tests that draw from burn's device generators: it is one per
 /// device and shared by every thread, so a test initialising a network unseeded while another
 /// seeds and initialises would change the other's weights (the resume test compares two runs
-/// bit for bit). Seeded initialisation in the library takes `device_rng_lock` as well.
+/// bit for bit). Seeded initialisation in the library takes `wayguard_nn::device_rng_lock` as well.
 #[cfg(test)]
 pub(crate) fn rng_test_lock() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());

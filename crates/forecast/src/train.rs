@@ -29,9 +29,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 pub use wayguard_core::run::{CheckpointState, RunDir, RunStart, expand_home};
-pub use wayguard_vision::train::{
-    Decay, OptimConfig, load_resume_weights, save_resume_state, seeded_init,
-};
+pub use wayguard_nn::{load_resume_weights, save_resume_state, seeded_init};
+pub use wayguard_vision::train::{Decay, OptimConfig};
 
 /// `configs/forecast.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -1,11 +1,12 @@
 //! wayguard-rl: the decision-maker. It owns the safe-RL agents (PPO, PPO-Lagrangian and CPO,
 //! design.md section 5), their actor-critic networks, generalised advantage estimation, the
 //! Lagrange multiplier, the vectorised environment interface through which the action shield
-//! filters the policy's logits during training, and the CartPole port that checks the PPO
-//! implementation against CleanRL's and Stable-Baselines3's results.
+//! filters the policy's logits during training, the training driver with its run directory
+//! and checkpoints ([`train`]), and the CartPole port that checks the PPO implementation
+//! against CleanRL's and Stable-Baselines3's results.
 //!
-//! It depends on `wayguard-core` (actions, poses, config), `wayguard-sim` (the environment,
-//! its rewards and CMDP costs) and
+//! It depends on `wayguard-core` (actions, poses, config, run directories), `wayguard-nn`
+//! (resumable checkpoints), `wayguard-sim` (the environment, its rewards and CMDP costs) and
 //! `wayguard-shield` (the shield in the training loop, and the danger field that the raster
 //! observation is drawn from), and on no perception or forecast crate: the learned observation
 //! source lives in `wayguard-guide`. `guide`, `eval` and the CLI depend on it. Deep learning is
@@ -24,6 +25,7 @@ pub mod policy;
 pub mod ppo;
 pub mod raster;
 pub mod sim_env;
+pub mod train;
 
 pub use env::{EpisodeEnd, LogitFilter, Transition, VecEnvironment};
 pub use policy::{LearnedPolicy, PolicyMeta};

@@ -6,9 +6,10 @@
 
 use crate::model::{ModelConfig, PanopticNet};
 use burn::module::Module;
-use burn::store::{ApplyError, ApplyResult, FloatCastAdapter, ModuleSnapshot, SafetensorsStore};
+use burn::store::{FloatCastAdapter, ModuleSnapshot, SafetensorsStore};
 use burn::tensor::{DType, Device};
 use std::path::Path;
+use wayguard_nn::misfit;
 
 const CONFIG_KEY: &str = "wayguard.model_config";
 
@@ -117,68 +118,6 @@ pub fn load_into(net: &mut PanopticNet, path: &Path) -> Result<(), ModelFileErro
         return Err(ModelFileError::NonFinite { path: p, tensor });
     }
     Ok(())
-}
-
-/// What keeps a file's tensors from fitting a network, in one short sentence: the first
-/// problem by tensor name (with both shapes where a shape differs) and, when there are more,
-/// how many tensors do not fit in all; `None` when every tensor fits. (A whole report of a
-/// wrong file runs to kilobytes.)
-pub fn misfit(result: &ApplyResult) -> Option<String> {
-    let first = match (
-        result.errors.first(),
-        result.missing.first(),
-        result.unused.first(),
-    ) {
-        (
-            Some(ApplyError::ShapeMismatch {
-                path,
-                expected,
-                found,
-            }),
-            _,
-            _,
-        ) => {
-            format!("tensor `{path}` is {found} in the file where the network wants {expected}")
-        }
-        (
-            Some(ApplyError::DTypeMismatch {
-                path,
-                expected,
-                found,
-            }),
-            _,
-            _,
-        ) => {
-            format!("tensor `{path}` is {found:?} in the file where the network wants {expected:?}")
-        }
-        (
-            Some(
-                ApplyError::AdapterError { path, message }
-                | ApplyError::LoadError { path, message },
-            ),
-            _,
-            _,
-        ) => format!("tensor `{path}`: {message}"),
-        (None, Some((path, _)), _) => format!("tensor `{path}` is missing from the file"),
-        (None, None, Some(path)) => {
-            format!("tensor `{path}` of the file is not part of the network")
-        }
-        (None, None, None) => return None,
-    };
-    let (bad, missing, unused) = (
-        result.errors.len(),
-        result.missing.len(),
-        result.unused.len(),
-    );
-    Some(if bad + missing + unused == 1 {
-        first
-    } else {
-        format!(
-            "{first}; {} tensors do not fit ({bad} of another shape or type, {missing} missing, \
-             {unused} not part of the network)",
-            bad + missing + unused
-        )
-    })
 }
 
 /// The path of the first parameter holding a NaN or infinity, if any.

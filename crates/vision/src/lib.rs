@@ -3,8 +3,10 @@
 //! loop and data loaders (Cityscapes layout, Mapillary Vistas), the NMS-free post-processing into
 //! a panoptic map, and the torchvision weight importer.
 //!
-//! It depends on `wayguard-core` (the Cityscapes label table, PNG files, run directories) and
-//! `wayguard-sim` (the Cityscapes-layout dataset reader); later
+//! It depends on `wayguard-core` (the Cityscapes label table, PNG files, run directories),
+//! `wayguard-nn` (seeded initialisation, resumable checkpoints), and `wayguard-datagen`
+//! with `wayguard-sim` and `wayguard-render` (the Cityscapes-layout dataset reader and the
+//! frames it renders for a leg); later
 //! stages (forecast, guide, eval) and the CLI depend on it. Deep learning is burn 0.22 on the
 //! pure-Rust `flex` CPU backend; tensors carry their backend in their `Device`.
 

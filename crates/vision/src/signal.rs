@@ -281,7 +281,7 @@ pub fn train(
     mut on_step: impl FnMut(usize, f64),
 ) -> SignalNet {
     let d = device.clone().autodiff();
-    let mut net = crate::train::seeded_init(&d, seed, || SignalNet::new(&d));
+    let mut net = wayguard_nn::seeded_init(&d, seed, || SignalNet::new(&d));
     let mut optim = AdamWConfig::new().init();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut order: Vec<usize> = (0..s.len()).collect();
@@ -400,7 +400,7 @@ pub fn load(path: &Path, device: &Device) -> Result<SignalNet, SignalError> {
             path: path.display().to_string(),
             message: format!(
                 "not a traffic-light state classifier (`wayguard train signals`): {}",
-                crate::checkpoint::misfit(&r).unwrap_or_default()
+                wayguard_nn::misfit(&r).unwrap_or_default()
             ),
         });
     }

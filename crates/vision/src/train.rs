@@ -27,8 +27,8 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use wayguard_core::output::write_atomic;
 use wayguard_core::run::{CheckpointState, RunDir, RunStart, expand_home};
+use wayguard_nn::{load_resume_weights, save_resume_state, seeded_init};
 
 /// `configs/perception.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -223,6 +223,8 @@ pub enum TrainError {
     Output(#[from] wayguard_core::output::OutputError),
     #[error(transparent)]
     Run(#[from] wayguard_core::run::RunError),
+    #[error(transparent)]
+    Resume(#[from] wayguard_nn::ResumeError),
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
@@ -230,23 +232,6 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
         path: path.display().to_string(),
         message: e.to_string(),
     }
-}
-
-/// Holds the process's lock on burn's device generators. burn keeps one generator per device,
-/// shared by every thread, so two threads that seed and then initialise at once (parallel
-/// tests, or a program training two models) interleave their draws and neither result is
-/// reproducible. Every seeded initialisation takes it ([`seeded_init`]); code that draws
-/// from a device generator without seeding (tests) takes it around the draw.
-pub fn device_rng_lock() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-}
-
-/// Seeds `device` and runs `init` under [`device_rng_lock`].
-pub fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
-    let _guard = device_rng_lock();
-    device.seed(seed);
-    init()
 }
 
 impl TrainConfig {
@@ -655,67 +640,7 @@ fn save_checkpoint(
     state: &CheckpointState,
 ) -> Result<(), TrainError> {
     checkpoint::save(&net.valid(), model, &run.checkpoint_model(), false)?;
-    save_resume_state(run, net, optim, state)
-}
-
-/// The resumable part of a checkpoint, after the crate's own model file: weights with their
-/// parameter ids, the optimizer, and the state file last. A crash in between leaves the
-/// previous state file, which then points at weights one checkpoint newer than its step;
-/// resuming repeats a few steps but loses nothing.
-pub fn save_resume_state<M: Module>(
-    run: &RunDir,
-    net: &M,
-    optim: &burn::optim::ModuleOptimizer,
-    state: &CheckpointState,
-) -> Result<(), TrainError> {
-    save_resume_weights(net, &run.resume_weights())?;
-    let optim_path = run.checkpoint_optim();
-    let bytes = optim.into_bytes().map_err(|e| TrainError::Io {
-        path: optim_path.display().to_string(),
-        message: e.to_string(),
-    })?;
-    write_atomic(&optim_path, &bytes)?;
-    write_atomic(
-        &run.checkpoint_state(),
-        serde_json::to_string_pretty(state)
-            .expect("serialises")
-            .as_bytes(),
-    )?;
-    Ok(())
-}
-
-fn save_resume_weights<M: Module>(net: &M, path: &Path) -> Result<(), TrainError> {
-    use burn::store::{BurnpackStore, ModuleSnapshot};
-    let tmp = path.with_extension("partial");
-    let mut store = BurnpackStore::from_file(&tmp).overwrite(true);
-    net.save_into(&mut store).map_err(|e| TrainError::Io {
-        path: tmp.display().to_string(),
-        message: e.to_string(),
-    })?;
-    std::fs::rename(&tmp, path).map_err(io_err(path))
-}
-
-/// Loads weights with their parameter ids from a run's `model.bpk`.
-pub fn load_resume_weights<M: Module>(net: &mut M, path: &Path) -> Result<(), TrainError> {
-    use burn::store::{BurnpackStore, ModuleSnapshot};
-    // Partial and unvalidated, so that what does not fit is named in one sentence.
-    let mut store = BurnpackStore::from_file(path)
-        .allow_partial(true)
-        .validate(false);
-    let r = net.load_from(&mut store).map_err(|e| TrainError::Config {
-        path: path.display().to_string(),
-        message: format!("cannot resume from it: {e}"),
-    })?;
-    if !r.missing.is_empty() || !r.errors.is_empty() {
-        return Err(TrainError::Config {
-            path: path.display().to_string(),
-            message: format!(
-                "does not fit the configured model: {}",
-                checkpoint::misfit(&r).unwrap_or_default()
-            ),
-        });
-    }
-    Ok(())
+    Ok(save_resume_state(run, net, optim, state)?)
 }
 
 #[cfg(test)]

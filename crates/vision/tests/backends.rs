@@ -17,10 +17,11 @@ fn libtorch_and_flex_give_the_same_losses_on_the_same_batch() {
 mod with_libtorch {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+    use wayguard_nn::seeded_init;
     use wayguard_vision::backend::Backend;
     use wayguard_vision::data::Batch;
     use wayguard_vision::loss::LossConfig;
-    use wayguard_vision::train::{OptimConfig, batch_tensors, optimisation_step, seeded_init};
+    use wayguard_vision::train::{OptimConfig, batch_tensors, optimisation_step};
     use wayguard_vision::{Device, ModelConfig};
 
     fn small_model() -> ModelConfig {
