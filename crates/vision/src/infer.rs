@@ -3,6 +3,7 @@
 
 use crate::data::{IMAGENET_MEAN, IMAGENET_STD, resize_nearest};
 use crate::model::PanopticNet;
+use crate::postprocess::RawOutput;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -13,21 +14,6 @@ use burn::tensor::{Device, Tensor, TensorData};
 pub const MIN_INPUT_WIDTH: usize = 128;
 /// See [`MIN_INPUT_WIDTH`].
 pub const MIN_INPUT_HEIGHT: usize = 64;
-
-/// The network's outputs for one image as plain arrays at the network input size.
-#[derive(Clone, Debug)]
-pub struct RawOutput {
-    pub width: usize,
-    pub height: usize,
-    /// Argmax train id per pixel.
-    pub semantic: Vec<u8>,
-    /// Softmax probability of the argmax class per pixel.
-    pub semantic_confidence: Vec<f32>,
-    /// Sigmoid center heatmap.
-    pub center: Vec<f32>,
-    /// Offsets (dy, dx) in input pixels, channel-major, already multiplied by the offset scale.
-    pub offsets: Vec<f32>,
-}
 
 /// Normalised CHW floats from interleaved RGB bytes (already at the network size).
 pub fn normalise(rgb: &[u8], width: usize, height: usize) -> Vec<f32> {

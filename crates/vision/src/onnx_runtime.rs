@@ -8,8 +8,8 @@
 //! memory from the loaded weights ([`crate::onnx::export`]), so both runtimes always run the
 //! same model.
 
-use crate::infer::RawOutput;
 use crate::model::PanopticNet;
+use crate::postprocess::RawOutput;
 use anyhow::{Context, Result, anyhow, bail};
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;

@@ -208,7 +208,7 @@ pub mod instance_branch {
     /// Compares the predicted heatmap and offsets with the targets.
     pub fn check(
         targets: &crate::targets::Targets,
-        raw: &crate::infer::RawOutput,
+        raw: &crate::postprocess::RawOutput,
         predicted_centers: usize,
     ) -> BranchCheck {
         let n = targets.width * targets.height;
@@ -274,7 +274,7 @@ pub mod instance_branch {
                 }
             }
             let t = crate::targets::build(w, h, &sem, &inst, 2.0, 1);
-            let mut raw = crate::infer::RawOutput {
+            let mut raw = crate::postprocess::RawOutput {
                 width: w,
                 height: h,
                 semantic: sem.clone(),

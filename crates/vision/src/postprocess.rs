@@ -9,9 +9,24 @@
 //! nearest-center pass whose inner loop runs over the few centers, histogram passes); no loop
 //! visits the whole image once per instance.
 
-use crate::infer::RawOutput;
 use crate::targets::{IGNORE, is_thing};
 use serde::{Deserialize, Serialize};
+
+/// The network's outputs for one image as plain arrays at the network input size: what
+/// post-processing reads, from the flex path ([`crate::infer`]) or ONNX Runtime.
+#[derive(Clone, Debug)]
+pub struct RawOutput {
+    pub width: usize,
+    pub height: usize,
+    /// Argmax train id per pixel.
+    pub semantic: Vec<u8>,
+    /// Softmax probability of the argmax class per pixel.
+    pub semantic_confidence: Vec<f32>,
+    /// Sigmoid center heatmap.
+    pub center: Vec<f32>,
+    /// Offsets (dy, dx) in input pixels, channel-major, already multiplied by the offset scale.
+    pub offsets: Vec<f32>,
+}
 
 /// Post-processing constants; defaults are the design's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
