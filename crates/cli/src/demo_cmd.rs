@@ -12,12 +12,13 @@ use wayguard_guide::assemble::{
     CAMERA_HEIGHT, CAMERA_WIDTH, LiveStages, PerceptionChoice, advise_live, camera_config,
     live_pipeline,
 };
-use wayguard_guide::record::{Recorder, RunReport, create_out};
+use wayguard_guide::demo::DemoSummary;
+use wayguard_guide::record::RunReport;
 use wayguard_guide::{GuideConfig, LatencyReport};
 use wayguard_render::Renderer;
 use wayguard_render::shade::Appearance;
-use wayguard_render::topdown::{Marker, SnapshotOptions, save_png};
 use wayguard_shield::ShieldConfig;
+use wayguard_sim::episode::EpisodeStats;
 use wayguard_sim::{Env, Scenario, derive_seed};
 
 /// Where the stages' models and settings come from.
@@ -143,42 +144,8 @@ pub(crate) fn write_summary(
     Ok(())
 }
 
-/// What the demo did, for the summary and `--json`.
-#[derive(serde::Serialize)]
-struct DemoSummary {
-    scenario: String,
-    seed: u64,
-    decisions: usize,
-    simulated_s: f64,
-    outcome: String,
-    #[serde(flatten)]
-    run: RunReport,
-}
-
 pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
-    let started = std::time::Instant::now();
     let scenario = Scenario::load(&a.scenario, None)?;
-    if a.max_decisions == Some(0) {
-        bail!("--max-decisions must be at least 1");
-    }
-    // A bad --out is refused before the episode and the models are set up.
-    create_out(&a.out)?;
-    let mut env = Env::new(scenario)?;
-    let env_seed = derive_seed(a.seed, 0, 0);
-    let mut obs = env.reset(env_seed)?;
-    let world = env.world().context("world after reset")?;
-    let (mut pipeline, notes) = live_pipeline(&a.stages.live()?, world, true)?;
-    pipeline.reset(derive_seed(a.seed, 1, 0));
-    if !json {
-        for n in &notes {
-            println!("{n}");
-        }
-    }
-    let step_s = world.config.timing.decision_s;
-    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
-    let appearance = Appearance::draw(env_seed);
-    let cam = camera_config(&env);
-    let mut recorder = Recorder::create(&a.out, pipeline.config())?;
     let bar = ProgressBar::new_spinner();
     bar.set_style(
         ProgressStyle::with_template("demo {spinner} {pos} decisions, {msg} ({elapsed})")
@@ -187,86 +154,26 @@ pub fn demo(a: DemoArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut trail = vec![obs.ego.pos];
-    let mut markers = Vec::new();
-    let mut decisions = 0usize;
-    let mut ended = None;
-    let start_s = obs.time_s;
-    loop {
-        // Seconds since the episode began (the world's clock starts after a warm-up), so that
-        // frame i, the cues and the audio track share one time line; the clock sums 50 ms
-        // ticks, and microseconds are all a reader needs.
-        let t = ((obs.time_s - start_s) * 1e6).round() / 1e6;
-        let (advice, render) =
-            advise_live(&mut pipeline, &env, &renderer, &cam, &appearance, &obs, t)?;
-        recorder.advice(
-            decisions,
-            &render.rgb,
-            render.width(),
-            render.height(),
-            &advice,
-        )?;
-        recorder.sound_until(&advice.audio_frame(), t + step_s)?;
-        decisions += 1;
-        bar.set_position(decisions as u64);
-        bar.set_message(format!("t = {t:.1} s"));
-        let step = env.step(advice.executed);
-        markers.extend(Marker::from_step(&step));
-        obs = step.obs;
-        trail.push(obs.ego.pos);
-        if step.terminated || step.truncated {
-            ended = Some(step.info.outcome);
-            break;
-        }
-        if a.max_decisions.is_some_and(|n| decisions >= n) {
-            break;
-        }
-    }
-    bar.finish_and_clear();
-    let run = recorder.finish(&pipeline, notes, started)?;
-    let outcome = match ended {
-        Some(Some(o)) => format!("{o:?}"),
-        Some(None) => "ended".into(),
-        None => "cut short by --max-decisions".into(),
-    };
-    let world = env.world().context("world after reset")?;
-    // The map around the walk: the path's bounding square with a margin.
-    let (lo, hi) = trail.iter().fold((trail[0], trail[0]), |(lo, hi), p| {
-        (
-            wayguard_core::math::Vec2::new(lo.x.min(p.x), lo.y.min(p.y)),
-            wayguard_core::math::Vec2::new(hi.x.max(p.x), hi.y.max(p.y)),
-        )
-    });
-    let centre = (lo + hi) * 0.5;
-    let half = 0.5 * (hi.x - lo.x).max(hi.y - lo.y) + 20.0;
-    let map = a.out.join("map.png");
-    save_png(
-        world,
-        env.route().map(|t| &t.route),
-        &SnapshotOptions {
-            pixels_per_m: 6.0,
-            crop: Some((centre, half)),
-            trail,
-            markers,
-            title: format!(
-                "demo {}  seed {}  t = {:.1} s  {}",
-                env.config().name,
-                a.seed,
-                world.time,
-                outcome
-            ),
+    let (summary, stats) = wayguard_guide::demo::run(
+        &a.stages.live()?,
+        scenario,
+        a.seed,
+        &a.out,
+        a.max_decisions,
+        |notes| {
+            if !json {
+                for n in notes {
+                    println!("{n}");
+                }
+            }
         },
-        &map,
+        |decisions, t| {
+            bar.set_position(decisions as u64);
+            bar.set_message(format!("t = {t:.1} s"));
+        },
     )?;
-    let summary = DemoSummary {
-        scenario: env.config().name.clone(),
-        seed: a.seed,
-        decisions,
-        simulated_s: decisions as f64 * step_s,
-        outcome,
-        run,
-    };
-    write_summary(&a.out, &summary_markdown(&summary, &env), &summary, json)?;
+    bar.finish_and_clear();
+    write_summary(&a.out, &summary_markdown(&summary, &stats), &summary, json)?;
     if !json {
         let r = &summary.run;
         println!(
@@ -374,10 +281,9 @@ pub(crate) fn summary_sections(out: &mut String, run: &RunReport, uncounted: &st
     }
 }
 
-fn summary_markdown(s: &DemoSummary, env: &Env) -> String {
+fn summary_markdown(s: &DemoSummary, st: &EpisodeStats) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# wayguard demo: {}, seed {}\n", s.scenario, s.seed);
-    let st = env.stats();
     let _ = writeln!(
         out,
         "- outcome: {} after {} decisions ({:.1} s simulated; {:.1} m walked of a {:.1} m \

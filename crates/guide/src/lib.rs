@@ -3,8 +3,8 @@
 //! the latency report), the cue policy (short prioritised speech messages, rate-limited,
 //! silence when clear), the spatial-audio and haptic renderings, the fail-safe watchdog, the
 //! hazards read off the masks, the demo's annotated camera pictures ([`picture`]), the
-//! assembly of a pipeline from a stage spec and a models folder ([`assemble`]) and a run's
-//! written outputs ([`record`]).
+//! assembly of a pipeline from a stage spec and a models folder ([`assemble`]), a run's
+//! written outputs ([`record`]) and the demo's episode ([`demo`]).
 //!
 //! It depends on every stage before it: `wayguard-core` (actions, the camera model, labels,
 //! config and text), `wayguard-sim`, `wayguard-render` and `wayguard-datagen` (live
@@ -26,6 +26,7 @@ pub mod assemble;
 pub mod audio;
 pub mod config;
 pub mod cues;
+pub mod demo;
 pub mod haptics;
 pub mod perceived;
 pub mod picture;
