@@ -1,25 +1,21 @@
 //! `wayguard demo` and `wayguard bench guide`: one simulator episode (or a run of frames)
-//! through the guide's real-time pipeline, camera frame to cue. The stage arguments and the
-//! summary's sections ([`summary_sections`]) serve `wayguard guide` too.
+//! through the guide's real-time pipeline, camera frame to cue (`wayguard_guide::demo` and
+//! `wayguard_eval::bench::bench_guide` run them; this prints them). The stage arguments and
+//! the summary's sections ([`summary_sections`]) serve `wayguard guide` too.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use wayguard_eval::rollout::PolicySource;
-use wayguard_guide::assemble::{
-    CAMERA_HEIGHT, CAMERA_WIDTH, LiveStages, PerceptionChoice, advise_live, camera_config,
-    live_pipeline,
-};
+use wayguard_guide::assemble::{CAMERA_HEIGHT, CAMERA_WIDTH, LiveStages, PerceptionChoice};
 use wayguard_guide::demo::DemoSummary;
 use wayguard_guide::record::RunReport;
 use wayguard_guide::{GuideConfig, LatencyReport};
-use wayguard_render::Renderer;
-use wayguard_render::shade::Appearance;
 use wayguard_shield::ShieldConfig;
+use wayguard_sim::Scenario;
 use wayguard_sim::episode::EpisodeStats;
-use wayguard_sim::{Env, Scenario, derive_seed};
 
 /// Where the stages' models and settings come from.
 #[derive(Args)]
@@ -305,49 +301,17 @@ fn summary_markdown(s: &DemoSummary, st: &EpisodeStats) -> String {
 }
 
 pub fn bench(a: BenchGuideArgs, json: bool) -> Result<()> {
-    if a.frames == 0 {
-        bail!("--frames must be at least 1");
-    }
     let scenario = Scenario::load(&a.scenario, None)?;
-    let mut env = Env::new(scenario)?;
-    let mut episode = 0;
-    let mut obs = env.reset(derive_seed(a.seed, 0, episode))?;
-    let world = env.world().context("world after reset")?;
-    let (mut pipeline, notes) = live_pipeline(&a.stages.live()?, world, false)?;
-    pipeline.reset(derive_seed(a.seed, 1, episode));
-    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
-    let cam = camera_config(&env);
-    let mut appearance = Appearance::draw(derive_seed(a.seed, 0, episode));
     let bar = crate::common::progress(a.frames as u64, "bench guide");
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut total_ms = 0.0;
-    for _ in 0..a.frames {
-        let (advice, _) = advise_live(
-            &mut pipeline,
-            &env,
-            &renderer,
-            &cam,
-            &appearance,
-            &obs,
-            obs.time_s,
-        )?;
-        total_ms += advice.timings.total_ms;
-        bar.inc(1);
-        let step = env.step(advice.executed);
-        obs = step.obs;
-        if step.terminated || step.truncated {
-            episode += 1;
-            let seed = derive_seed(a.seed, 0, episode);
-            obs = env.reset(seed)?;
-            appearance = Appearance::draw(seed);
-            pipeline.reset(derive_seed(a.seed, 1, episode));
-        }
-    }
+    let b =
+        wayguard_eval::bench::bench_guide(&a.stages.live()?, scenario, a.frames, a.seed, || {
+            bar.inc(1)
+        })?;
     bar.finish_and_clear();
-    let l = pipeline.latency();
-    let fps = l.processed as f64 / (total_ms * 1e-3);
+    let (l, fps, notes) = (b.latency, b.fps, b.sources);
     let rss = wayguard_eval::bench::peak_rss_mib();
     if json {
         let stages: serde_json::Map<String, serde_json::Value> = l
@@ -366,7 +330,7 @@ pub fn bench(a: BenchGuideArgs, json: bool) -> Result<()> {
             })
             .collect();
         let out = serde_json::json!({
-            "scenario": env.config().name,
+            "scenario": b.scenario,
             "frames": l.processed,
             "width": CAMERA_WIDTH,
             "height": CAMERA_HEIGHT,
@@ -386,10 +350,7 @@ pub fn bench(a: BenchGuideArgs, json: bool) -> Result<()> {
     }
     println!(
         "{} frames of {}x{} from {} (rendering not counted), one thread of the pipeline",
-        l.processed,
-        CAMERA_WIDTH,
-        CAMERA_HEIGHT,
-        env.config().name
+        l.processed, CAMERA_WIDTH, CAMERA_HEIGHT, b.scenario
     );
     let mut table = String::new();
     latency_table(&mut table, &l);

@@ -314,6 +314,75 @@ pub fn bench_train_step(
     })
 }
 
+/// What [`bench_guide`] measured: the pipeline's latency report over the frames, what each
+/// stage used, and the frames per second of pipeline time.
+pub struct GuideBench {
+    pub scenario: String,
+    pub latency: wayguard_guide::LatencyReport,
+    pub sources: Vec<String>,
+    pub fps: f64,
+}
+
+/// Times the guide's pipeline (`stages`, every frame processed) on `frames` head-camera
+/// frames of `scenario`'s episodes from `seed` (a new episode where one ends); rendering is
+/// not counted. `on_frame` is called after each.
+pub fn bench_guide(
+    stages: &wayguard_guide::assemble::LiveStages,
+    scenario: Scenario,
+    frames: usize,
+    seed: u64,
+    on_frame: impl Fn(),
+) -> anyhow::Result<GuideBench> {
+    use anyhow::{Context, bail};
+    use wayguard_guide::assemble::{advise_live, camera_config, live_pipeline};
+    use wayguard_render::Renderer;
+    use wayguard_render::shade::Appearance;
+    use wayguard_sim::derive_seed;
+    if frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let mut env = Env::new(scenario)?;
+    let mut episode = 0;
+    let mut obs = env.reset(derive_seed(seed, 0, episode))?;
+    let world = env.world().context("world after reset")?;
+    let (mut pipeline, notes) = live_pipeline(stages, world, false)?;
+    pipeline.reset(derive_seed(seed, 1, episode));
+    let renderer = Renderer::new(std::sync::Arc::clone(env.town()));
+    let cam = camera_config(&env);
+    let mut appearance = Appearance::draw(derive_seed(seed, 0, episode));
+    let mut total_ms = 0.0;
+    for _ in 0..frames {
+        let (advice, _) = advise_live(
+            &mut pipeline,
+            &env,
+            &renderer,
+            &cam,
+            &appearance,
+            &obs,
+            obs.time_s,
+        )?;
+        total_ms += advice.timings.total_ms;
+        on_frame();
+        let step = env.step(advice.executed);
+        obs = step.obs;
+        if step.terminated || step.truncated {
+            episode += 1;
+            let episode_seed = derive_seed(seed, 0, episode);
+            obs = env.reset(episode_seed)?;
+            appearance = Appearance::draw(episode_seed);
+            pipeline.reset(derive_seed(seed, 1, episode));
+        }
+    }
+    let latency = pipeline.latency();
+    let fps = latency.processed as f64 / (total_ms * 1e-3);
+    Ok(GuideBench {
+        scenario: env.config().name.clone(),
+        latency,
+        sources: notes,
+        fps,
+    })
+}
+
 fn tempfile_path(stem: &str) -> std::path::PathBuf {
     std::env::temp_dir().join(format!("{stem}-{}.safetensors", std::process::id()))
 }
