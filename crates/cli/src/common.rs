@@ -134,22 +134,51 @@ pub(crate) fn config_text(
     })
 }
 
-/// The checkout's commit, with `-dirty` when the working tree has uncommitted changes, so a
-/// run's `run.json` never claims a cleaner provenance than it had.
-pub(crate) fn git_commit() -> String {
-    let git = |args: &[&str]| {
-        std::process::Command::new("git")
-            .args(args)
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
-    };
-    match git(&["rev-parse", "HEAD"]) {
-        Some(sha) => match git(&["status", "--porcelain", "--untracked-files=no"]) {
-            Some(s) if s.is_empty() => sha,
-            _ => format!("{sha}-dirty"),
-        },
-        None => "unknown (not run inside a git checkout)".into(),
+/// Shipping a trained model: the f16 file that is scored, and its manifest
+/// ([`wayguard_core::manifest`]). Shared by `eval perception`, `eval forecast` and `eval policy`.
+#[derive(clap::Args)]
+pub struct ShipArgs {
+    /// Before scoring, write the model(s) as f16 into this folder and score those files; with
+    /// --manifest-from, also manifest.json (config, data recipe, seed, steps, wall time, git
+    /// commit, the metrics of this evaluation).
+    #[arg(long)]
+    pub ship: Option<PathBuf>,
+    /// Run directory whose run.json, config.toml and checkpoint state go into the manifest.
+    #[arg(long, requires = "ship")]
+    pub manifest_from: Option<PathBuf>,
+    /// Text file with the exact commands that made the data (copied into the manifest).
+    #[arg(long, requires = "ship")]
+    pub recipe: Option<PathBuf>,
+    /// Ship only if the model scores higher on this metric (miou or pq) than the model already
+    /// in the --ship folder, both scored here on the same frames; otherwise leave the folder as
+    /// it is.
+    #[arg(long, requires = "ship", value_parser = ship_metric)]
+    pub only_if_better: Option<wayguard_eval::ship::ShipMetric>,
+    /// A note on the leg for the ledger (what happened to it that its run directory does not
+    /// say, e.g. a schedule changed on resume).
+    #[arg(long, requires = "manifest_from")]
+    pub leg_note: Option<String>,
+}
+
+fn ship_metric(s: &str) -> Result<wayguard_eval::ship::ShipMetric, String> {
+    s.parse()
+}
+
+impl ShipArgs {
+    /// Checks the --ship folder before the scoring that fills it.
+    pub fn check(&self) -> Result<()> {
+        match &self.ship {
+            Some(dir) => wayguard_core::output::dir(dir).context("--ship"),
+            None => Ok(()),
+        }
+    }
+
+    /// What the manifest records of where the model came from.
+    pub fn provenance(&self) -> wayguard_core::manifest::Provenance {
+        wayguard_core::manifest::Provenance {
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+            run: self.manifest_from.clone(),
+            recipe: self.recipe.clone(),
+        }
     }
 }

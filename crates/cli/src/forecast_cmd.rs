@@ -123,7 +123,7 @@ pub fn train_forecast(a: TrainForecastArgs) -> Result<()> {
     {
         b.set_position(s);
     }
-    let commit = crate::common::git_commit();
+    let commit = wayguard_core::run::git_commit();
     let job = TrainJob {
         config: &config,
         config_text: &text,
@@ -194,7 +194,7 @@ pub struct EvalForecastArgs {
     oracle: bool,
     /// Ships forecast.safetensors (and centroid_gru.safetensors) as f16.
     #[command(flatten)]
-    ship: crate::vision_cmd::ShipArgs,
+    ship: crate::common::ShipArgs,
 }
 
 pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
@@ -274,7 +274,7 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         report.plot_reliability(&out.join("reliability.png"))?;
     }
     if let Some(dir) = &a.ship.ship {
-        a.ship.write_manifest(
+        wayguard_core::manifest::write(
             dir,
             serde_json::json!({
                 "format": "wayguard-forecast-model-1",
@@ -290,6 +290,7 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
                 "mc_samples": a.mc_samples,
                 "metrics": value,
             }),
+            &a.ship.provenance(),
         )?;
     }
     let mut out = std::io::stdout().lock();

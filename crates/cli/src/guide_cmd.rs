@@ -13,7 +13,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use wayguard_guide::assemble::{RecordedStages, recorded_pipeline};
 use wayguard_guide::record::{Recorder, RunReport, message_json};
-use wayguard_guide::{AudioFrame, Frame, Hazard};
+use wayguard_guide::{AudioFrame, CameraFrame, Hazard};
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \
@@ -200,7 +200,7 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
     for (i, path) in images.iter().enumerate() {
         let t = i as f64 / a.fps;
         let failed = match decode(path) {
-            Ok((w, h, rgb)) => match Frame::new(w, h, &rgb) {
+            Ok((w, h, rgb)) => match CameraFrame::new(w, h, &rgb) {
                 Ok(frame) => {
                     let advice = pipeline.step(&frame, t)?;
                     recorder.advice(i, &rgb, w, h, &advice)?;
@@ -371,7 +371,7 @@ fn stream(
     let mut frames = 0;
     let outcome = (|| -> Result<()> {
         while read_frame(&mut input, &mut buf, frames)? {
-            let frame = Frame::new(width, height, &buf)?;
+            let frame = CameraFrame::new(width, height, &buf)?;
             let advice = pipeline.step(&frame, frames as f64 / a.fps)?;
             let line = serde_json::to_string(&AdviceLine::new(frames, &advice)?)?;
             if send.send(line).is_err() {

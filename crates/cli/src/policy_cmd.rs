@@ -127,7 +127,7 @@ pub fn train_policy(a: TrainPolicyArgs) -> Result<()> {
         start,
         init: a.init.as_deref(),
         max_updates: a.max_updates,
-        git_commit: &crate::common::git_commit(),
+        git_commit: &wayguard_core::run::git_commit(),
         command_line: &command.join(" "),
     };
     let outcome = train(
@@ -323,7 +323,7 @@ pub struct EvalPolicyArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     #[command(flatten)]
-    ship: crate::vision_cmd::ShipArgs,
+    ship: crate::common::ShipArgs,
 }
 
 /// `eval policy --ship DIR`: the policy file copied into DIR (the copy is what is scored) and,
@@ -444,9 +444,13 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
         std::fs::write(out, &md).with_context(|| format!("{}: cannot write", out.display()))?;
     }
     if let (Some((path, fields)), Some(dir)) = (shipped, &a.ship.ship) {
-        a.ship
-            .write_manifest(dir, fields, serde_json::to_value(&r)?)
-            .with_context(|| format!("{}: manifest", path.display()))?;
+        wayguard_core::manifest::write(
+            dir,
+            fields,
+            serde_json::to_value(&r)?,
+            &a.ship.provenance(),
+        )
+        .with_context(|| format!("{}: manifest", path.display()))?;
     }
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);

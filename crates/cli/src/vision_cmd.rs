@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use wayguard_core::output;
 use wayguard_core::run::{RunDir, expand_home};
 use wayguard_eval::perception::SemanticValidator;
+use wayguard_eval::ship::{ShipOutcome, ShipRequest, ship_perception};
 use wayguard_vision::backend::Backend;
 use wayguard_vision::train::{TrainConfig, TrainJob, train};
 use wayguard_vision::{Device, ModelConfig};
@@ -117,7 +118,7 @@ pub fn run(cmd: VisionCommand, json: bool) -> Result<()> {
         VisionCommand::ShowTargets(a) => show_targets(a, json),
         VisionCommand::Ledger(a) => {
             let ledger = wayguard_vision::ledger::Ledger::of_manifest(
-                &read_json(&a.manifest)?,
+                &wayguard_core::manifest::read_json(&a.manifest)?,
                 &a.manifest,
             )?;
             if json {
@@ -210,7 +211,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    let commit = crate::common::git_commit();
+    let commit = wayguard_core::run::git_commit();
     let job = TrainJob {
         config: &config,
         config_text: &text,
@@ -465,8 +466,11 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
     let (net, _) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let mut model = wayguard_vision::infer::Panoptic::new(net, (height, width), device.clone());
     if let Some(path) = &a.signals {
-        let signals = wayguard_vision::signal::load(path, &device)?;
-        model.signals = Some((signals, wayguard_vision::signal::Thresholds::default()));
+        let signals = wayguard_vision::traffic_light::load(path, &device)?;
+        model.signals = Some((
+            signals,
+            wayguard_vision::traffic_light::Thresholds::default(),
+        ));
     }
     let inputs = pngs_under(&a.input)?;
     let mut lights = Vec::new();
@@ -575,96 +579,7 @@ pub struct EvalPerceptionArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     #[command(flatten)]
-    ship: ShipArgs,
-}
-
-/// Shipping a trained model: the f16 file that is scored, and its manifest.
-#[derive(Args)]
-pub struct ShipArgs {
-    /// Before scoring, write the model(s) as f16 into this folder and score those files; with
-    /// --manifest-from, also manifest.json (config, data recipe, seed, steps, wall time, git
-    /// commit, the metrics of this evaluation).
-    #[arg(long)]
-    pub ship: Option<PathBuf>,
-    /// Run directory whose run.json, config.toml and checkpoint state go into the manifest.
-    #[arg(long, requires = "ship")]
-    pub manifest_from: Option<PathBuf>,
-    /// Text file with the exact commands that made the data (copied into the manifest).
-    #[arg(long, requires = "ship")]
-    pub recipe: Option<PathBuf>,
-    /// Ship only if the model scores higher on this metric than the model already in the
-    /// --ship folder, both scored here on the same frames; otherwise leave the folder as it is.
-    #[arg(long, value_enum, requires = "ship")]
-    pub only_if_better: Option<ShipMetric>,
-    /// A note on the leg for the ledger (what happened to it that its run directory does not
-    /// say, e.g. a schedule changed on resume).
-    #[arg(long, requires = "manifest_from")]
-    pub leg_note: Option<String>,
-}
-
-fn read_json(path: &Path) -> Result<serde_json::Value> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
-}
-
-impl ShipArgs {
-    /// Checks the --ship folder before the scoring that fills it.
-    pub fn check(&self) -> Result<()> {
-        match &self.ship {
-            Some(dir) => output::dir(dir).context("--ship"),
-            None => Ok(()),
-        }
-    }
-
-    /// Writes `dir/manifest.json`: `fields` (format, files, config, ...), the evaluation that
-    /// scored the shipped files, and what --manifest-from and --recipe name.
-    pub fn write_manifest(
-        &self,
-        dir: &Path,
-        mut fields: serde_json::Value,
-        evaluation: serde_json::Value,
-    ) -> Result<()> {
-        fields["evaluation"] = evaluation;
-        fields["evaluation"]["command"] = std::env::args().collect::<Vec<_>>().join(" ").into();
-        fields["shipped_at_commit"] = crate::common::git_commit().into();
-        if let Some(run) = &self.manifest_from {
-            let run = expand_home(run);
-            fields["run"] = read_json(&run.join("run.json"))?;
-            fields["checkpoint_state"] = read_json(&run.join("checkpoint").join("state.json"))?;
-            fields["training_config"] = std::fs::read_to_string(run.join("config.toml"))
-                .with_context(|| format!("{}: cannot read config.toml", run.display()))?
-                .into();
-        }
-        if let Some(r) = &self.recipe {
-            fields["data_recipe"] = std::fs::read_to_string(r)
-                .with_context(|| format!("{}: cannot read", r.display()))?
-                .into();
-        }
-        let path = dir.join("manifest.json");
-        std::fs::write(&path, serde_json::to_string_pretty(&fields)?)
-            .with_context(|| format!("{}: cannot write", path.display()))
-    }
-}
-
-/// The key metrics `--only-if-better` can compare.
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum ShipMetric {
-    /// Mean IoU over the 19 classes.
-    Miou,
-    /// Panoptic quality over every class.
-    Pq,
-}
-
-impl ShipMetric {
-    fn of(self, report: &wayguard_eval::report::EvalReport) -> f64 {
-        // A report with no score on the metric (no classes scored) ranks below any score.
-        match self {
-            ShipMetric::Miou => report.miou,
-            ShipMetric::Pq => report.pq,
-        }
-        .unwrap_or(f64::NEG_INFINITY)
-    }
+    ship: crate::common::ShipArgs,
 }
 
 pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
@@ -688,7 +603,7 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
         output::file(out).context("--out")?;
     }
     let data = expand_home(&a.data);
-    let score = |model_path: &Path, what: &str| -> Result<_> {
+    let mut score = |model_path: &Path, what: &str| -> Result<_> {
         use rand_chacha::rand_core::SeedableRng;
         let (net, config) = wayguard_vision::checkpoint::load(model_path, &device)?;
         let params = net.param_counts().params;
@@ -727,77 +642,35 @@ pub fn eval_perception(a: EvalPerceptionArgs, json: bool) -> Result<()> {
         let (report, _, _) = score(&a.model, "model")?;
         return print_report(&report, a.out.as_deref(), json);
     };
-    let shipped = dir.join("perception.safetensors");
-    let manifest_path = dir.join("manifest.json");
-    let previous_manifest = manifest_path
-        .exists()
-        .then(|| read_json(&manifest_path))
-        .transpose()?;
-    // The shipped model is re-scored on the same data in the same run, not read from its
-    // manifest: the renderer may have changed since it was shipped.
-    let incumbent = match a.ship.only_if_better {
-        Some(metric) if shipped.exists() => {
-            let (report, _, _) = score(&shipped, "shipped")?;
-            Some((metric, metric.of(&report)))
-        }
-        _ => None,
+    let request = ShipRequest {
+        dir: dir.clone(),
+        only_if_better: a.ship.only_if_better,
+        provenance: a.ship.provenance(),
+        leg_note: a.ship.leg_note.clone(),
+        evaluation: serde_json::json!({ "data": a.data, "split": a.split, "size": a.size }),
     };
-    let candidate = dir.join("perception.candidate.safetensors");
-    let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
-    wayguard_vision::checkpoint::save(&net, &config, &candidate, true)?;
-    let (report, params, config) = score(&candidate, "candidate")?;
-    if let Some((metric, old)) = incumbent {
-        let new = metric.of(&report);
-        if new <= old {
-            std::fs::remove_file(&candidate)
-                .with_context(|| format!("{}: cannot remove", candidate.display()))?;
+    let report = match ship_perception(&a.model, &request, &device, &mut score)? {
+        ShipOutcome::Kept {
+            report,
+            metric,
+            new,
+            old,
+        } => {
             println!(
                 "not shipped: {metric:?} {new:.4} does not beat the shipped model's {old:.4} \
                  on the same {} frames; {} is unchanged",
                 report.images,
                 dir.display()
             );
-            return print_report(&report, a.out.as_deref(), json);
+            report
         }
-        println!("shipping: {metric:?} {new:.4} beats the shipped model's {old:.4}");
-    }
-    std::fs::rename(&candidate, &shipped)
-        .with_context(|| format!("{}: cannot move into place", shipped.display()))?;
-    let evaluation = serde_json::json!({
-        "data": a.data,
-        "split": a.split,
-        "size": a.size,
-        "metrics": serde_json::to_value(&report)?,
-    });
-    let mut fields = serde_json::json!({
-        "format": "wayguard-perception-model-1",
-        "files": { "perception": "perception.safetensors" },
-        "weights_dtype": "f16",
-        "params": params,
-        "config": config,
-    });
-    if let Some(run) = &a.ship.manifest_from {
-        let run = wayguard_core::run::RunDir {
-            root: expand_home(run),
-        };
-        let mut ledger = match &previous_manifest {
-            Some(m) => wayguard_vision::ledger::Ledger::of_manifest(m, &manifest_path)?,
-            None => Default::default(),
-        };
-        let score = wayguard_vision::ledger::score_of(&evaluation, &manifest_path)?;
-        let recipe = match &a.ship.recipe {
-            Some(r) => Some(
-                std::fs::read_to_string(r)
-                    .with_context(|| format!("{}: cannot read", r.display()))?,
-            ),
-            None => None,
-        };
-        let mut leg = wayguard_vision::ledger::leg_of_run(&run, score, recipe)?;
-        leg.note = a.ship.leg_note.clone();
-        ledger.push(leg);
-        fields["ledger"] = serde_json::to_value(&ledger)?;
-    }
-    a.ship.write_manifest(dir, fields, evaluation)?;
+        ShipOutcome::Shipped { report, beaten } => {
+            if let Some((metric, new, old)) = beaten {
+                println!("shipped: {metric:?} {new:.4} beats the shipped model's {old:.4}");
+            }
+            report
+        }
+    };
     print_report(&report, a.out.as_deref(), json)
 }
 
@@ -971,7 +844,7 @@ pub struct TrainSignalsArgs {
 }
 
 pub fn train_signals(a: TrainSignalsArgs, json: bool) -> Result<()> {
-    use wayguard_vision::signal::{Thresholds, predict, samples, save, score, train};
+    use wayguard_vision::traffic_light::{Thresholds, predict, samples, save, score, train};
     anyhow::ensure!(
         a.steps > 0 && a.batch_size > 0,
         "--steps and --batch-size must be at least 1"
@@ -1012,8 +885,8 @@ pub fn train_signals(a: TrainSignalsArgs, json: bool) -> Result<()> {
     let ped: Vec<[f32; 3]> = probs.iter().map(|p| p.0).collect();
     let veh: Vec<[f32; 3]> = probs.iter().map(|p| p.1).collect();
     let report = serde_json::json!({
-        "model": "traffic-light state crop classifier (wayguard_vision::signal)",
-        "git_commit": crate::common::git_commit(),
+        "model": "traffic-light state crop classifier (wayguard_vision::traffic_light)",
+        "git_commit": wayguard_core::run::git_commit(),
         "command": std::env::args().collect::<Vec<_>>().join(" "),
         "train_data": format!("{} (split {}, first {} frames)", a.data.display(), a.split,
             a.limit.map_or("all".to_owned(), |n| n.to_string())),

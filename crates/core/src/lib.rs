@@ -5,7 +5,8 @@
 //! actions, its pose and its exact motion primitives ([`ego`]), the pinhole head camera
 //! ([`camera`]), the Cityscapes label table ([`labels`]), TOML config loading with checks that
 //! name the field ([`config`]), output-path checks and atomic writes ([`output`]), PNG files
-//! ([`image`]), bitmap text for pictures ([`text`]) and trainers' run directories ([`run`]).
+//! ([`image`]), bitmap text for pictures ([`text`]), trainers' run directories ([`run`]) and
+//! the manifests of shipped models ([`manifest`]).
 //! It depends on no other wayguard crate and on no deep-learning crate, so the deployment path
 //! (shield, guide) can use it without linking the simulator. Units are metres, seconds and
 //! radians; right-handed with z up.
@@ -15,6 +16,7 @@ pub mod config;
 pub mod ego;
 pub mod image;
 pub mod labels;
+pub mod manifest;
 pub mod math;
 pub mod output;
 pub mod run;

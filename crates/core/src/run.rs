@@ -33,6 +33,27 @@ pub fn expand_home(p: &Path) -> PathBuf {
     }
 }
 
+/// The commit of the git checkout in the working directory, with `-dirty` when its tree has
+/// uncommitted changes, so a run's `run.json` or a model's manifest never claims a cleaner
+/// provenance than it had.
+pub fn git_commit() -> String {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+    };
+    match git(&["rev-parse", "HEAD"]) {
+        Some(sha) => match git(&["status", "--porcelain", "--untracked-files=no"]) {
+            Some(s) if s.is_empty() => sha,
+            _ => format!("{sha}-dirty"),
+        },
+        None => "unknown (not run inside a git checkout)".into(),
+    }
+}
+
 /// Where a run keeps its files.
 pub struct RunDir {
     pub root: PathBuf,

@@ -15,7 +15,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use wayguard_core::image::{ImageError, read_png, write_gray8, write_gray16, write_rgb};
 use wayguard_core::labels::{self, LABELS};
-use wayguard_render::Frame;
+use wayguard_render::RenderedFrame;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
@@ -339,7 +339,7 @@ fn recipe_differences(held: &str, wanted: &str) -> String {
 pub fn write_frame(
     root: &Path,
     name: &FrameName,
-    frame: &Frame,
+    frame: &RenderedFrame,
     sidecar: &Sidecar,
 ) -> Result<(), DatasetError> {
     let (w, h) = (frame.width(), frame.height());

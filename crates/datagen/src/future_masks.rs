@@ -26,7 +26,7 @@ use wayguard_core::math::{Vec2, Vec3};
 use wayguard_render::raster::CURB_HEIGHT_M;
 use wayguard_render::shade::Appearance;
 use wayguard_render::things::{BENCH_SIDE_BOTTOM_M, side_bottom_m};
-use wayguard_render::{Frame, Renderer};
+use wayguard_render::{RenderedFrame, Renderer};
 use wayguard_sim::scenario::CameraConfig;
 use wayguard_sim::town::Ground;
 use wayguard_sim::world::World;
@@ -133,7 +133,7 @@ pub fn ground_truth(
 
 /// The scene masks of a rendered frame, and the depth of what does not move (infinite where
 /// a moving thing hides it: nobody knows what stands behind a passing car).
-fn scene_masks(world: &World, frame: &Frame, camera: &Camera) -> (SceneMasks, Vec<f32>) {
+fn scene_masks(world: &World, frame: &RenderedFrame, camera: &Camera) -> (SceneMasks, Vec<f32>) {
     let (w, h) = (frame.width(), frame.height());
     let n = w * h;
     let mut obstacle = vec![0.0; n];

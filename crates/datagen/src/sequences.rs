@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
 use wayguard_core::labels::id;
-use wayguard_render::Frame;
+use wayguard_render::RenderedFrame;
 
 pub const FORMAT: &str = "wayguard-seq-1";
 pub const CHANNELS: usize = 2;
@@ -35,7 +35,7 @@ pub fn channel_of(label: u8) -> Option<usize> {
 }
 
 /// Packs a frame's dynamic-object masks into `[C, H, ceil(W / 8)]` bytes.
-pub fn pack_masks(frame: &Frame) -> Vec<u8> {
+pub fn pack_masks(frame: &RenderedFrame) -> Vec<u8> {
     let (w, h) = (frame.width(), frame.height());
     let row = w.div_ceil(8);
     let mut out = vec![0u8; CHANNELS * h * row];

@@ -4,8 +4,9 @@
 //! mIoU (cityscapesScripts), PQ/SQ/DQ (panopticapi `pq_compute`), AP@0.5 (COCO
 //! interpolation), the COCO panoptic file format and a report with Markdown tables, the
 //! guide's watchdog against corrupted camera frames ([`watchdog`]), the local world model's
-//! tracks against the simulator's road users ([`tracking`]), and the deployed pipeline in
-//! closed loop ([`pipeline`]).
+//! tracks against the simulator's road users ([`tracking`]), the deployed pipeline in
+//! closed loop ([`pipeline`]), and shipping a perception model only when it scores higher
+//! ([`ship`]).
 //!
 //! It depends on every stage crate (core, sim, render, datagen, shield, vision, forecast,
 //! track, rl, guide); no stage
@@ -24,6 +25,7 @@ pub mod report;
 pub mod rollout;
 pub mod segmentation;
 pub mod shielded;
+pub mod ship;
 pub mod stats;
 pub mod tracking;
 pub mod watchdog;

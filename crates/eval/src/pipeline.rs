@@ -81,7 +81,7 @@ fn pipeline_episode(
         let world = env.world().context("world before the step")?;
         let near = road_users_near(world);
         let hfov_rad = world.config.camera.hfov_deg.to_radians();
-        let policy_s = advice.timings.ms[PipelineStage::Proposal as usize].unwrap_or(0.0) * 1e-3;
+        let policy_s = advice.timings.of(PipelineStage::Proposal).unwrap_or(0.0) * 1e-3;
         let step = env.step(advice.executed);
         log.record(advice.executed, step.cost, policy_s);
         counts.add_contacts(&near, &step.info.collisions, hfov_rad);

@@ -145,10 +145,10 @@ fn true_danger(
     step_s: f64,
     future: &[Vec<Body>],
 ) -> Result<[[bool; 2]; 4], RolloutError> {
-    use wayguard_shield::{DecisionInput, Forecast, GroundThing, StaticMasks};
+    use wayguard_shield::{DecisionInput, GroundThing, OwnedForecast, StaticMasks};
     let (w, h) = (mount.intrinsics.width, mount.intrinsics.height);
     let n = w * h;
-    let image = Forecast::empty(w, h, step_s, future.len())
+    let image = OwnedForecast::empty(w, h, step_s, future.len())
         .map_err(|e| RolloutError::Camera(e.to_string()))?;
     let mut ground = Vec::new();
     for (step, bodies) in future.iter().enumerate() {
@@ -446,7 +446,7 @@ fn episode(
                 appearance: &appearance,
                 observation: &obs,
             };
-            let frame = wayguard_guide::pipeline::Frame::simulated(view)
+            let frame = wayguard_guide::pipeline::CameraFrame::simulated(view)
                 .map_err(|e| RolloutError::Camera(e.to_string()))?;
             let advice = p
                 .step(&frame, t)

@@ -5,7 +5,7 @@
 //! pipelines here, so that each runs the same stages the same way; [`advise_live`] is one
 //! live simulator frame through such a pipeline.
 
-use crate::{Advice, Frame, GuideConfig, PerceptionSource, Pipeline, Proposer, SimView};
+use crate::{Advice, CameraFrame, GuideConfig, PerceptionSource, Pipeline, Proposer, SimView};
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 use wayguard_core::EgoParams;
@@ -90,8 +90,8 @@ pub fn learned_perception(
     let runtime = p.runtime();
     let signals = models.join("perception/signals.safetensors");
     let note = if signals.is_file() {
-        let net = wayguard_vision::signal::load(&signals, device)?;
-        p.signals = Some((net, wayguard_vision::signal::Thresholds::default()));
+        let net = wayguard_vision::traffic_light::load(&signals, device)?;
+        p.signals = Some((net, wayguard_vision::traffic_light::Thresholds::default()));
         format!(
             "perception: learned, {} on {} with traffic lights from {}",
             model.display(),
@@ -297,10 +297,10 @@ pub fn advise_live(
     appearance: &Appearance,
     obs: &wayguard_sim::Observation,
     t: f64,
-) -> Result<(Advice, wayguard_render::Frame)> {
+) -> Result<(Advice, wayguard_render::RenderedFrame)> {
     let world = env.world().context("world after reset")?;
     let render = renderer.render(world, camera, appearance);
-    let frame = Frame::simulated(SimView {
+    let frame = CameraFrame::simulated(SimView {
         render: &render,
         world,
         renderer,

@@ -43,7 +43,7 @@ use std::collections::HashMap;
 use std::f64::consts::PI;
 use wayguard_core::Action;
 use wayguard_shield::{DangerClass, Decision, Stage, StaticKind};
-use wayguard_vision::signal::{LightState, TrafficLight};
+use wayguard_vision::traffic_light::{LightState, TrafficLight};
 
 /// A moving thing near the person, as the pipeline reads it off the danger field.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

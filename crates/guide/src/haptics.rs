@@ -30,7 +30,7 @@
 use crate::cues::{CueKind, Message, Side, StopCause};
 use serde::Serialize;
 use wayguard_core::Action;
-use wayguard_vision::signal::LightState;
+use wayguard_vision::traffic_light::LightState;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]

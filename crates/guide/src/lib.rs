@@ -43,7 +43,8 @@ pub use config::GuideConfig;
 pub use cues::{CueInput, CueKind, CuePolicy, Hazard, Message, Priority, Side, pedestrian_signal};
 pub use haptics::{HapticEvent, Motor, Pattern};
 pub use pipeline::{
-    Advice, Frame, LatencyReport, PerceptionSource, Pipeline, PipelineStage, Proposer, SimView,
+    Advice, CameraFrame, LatencyReport, PerceptionSource, Pipeline, PipelineStage, Proposer,
+    SimView,
 };
 pub use watchdog::{Fault, FrameStats, Health, Watchdog};
 

@@ -23,7 +23,7 @@ use wayguard_sim::episode::{ActorClass, ActorState};
 use wayguard_sim::safety::Actor;
 use wayguard_sim::signals::PedSignal;
 use wayguard_sim::traffic::VehicleKind;
-use wayguard_vision::signal::LightState;
+use wayguard_vision::traffic_light::LightState;
 
 /// Largest distance (m) between a thing's place at one decision and the next at which the two
 /// are taken for the same thing: a walker covers ~0.4 m in a 0.25 s decision and placement

@@ -8,7 +8,7 @@ use crate::pipeline::Advice;
 use tiny_skia::{Pixmap, PremultipliedColorU8};
 use wayguard_core::Action;
 use wayguard_core::text::blit_text;
-use wayguard_vision::signal::LightState;
+use wayguard_vision::traffic_light::LightState;
 
 /// Text lines below the image, 10 px each at glyph scale 1.
 const PANEL_LINES: usize = 6;

@@ -46,7 +46,7 @@ use wayguard_datagen::future_masks::{ground_truth, height_above_ground};
 use wayguard_forecast::perception::{dynamic_from_panoptic, resize_planes};
 use wayguard_forecast::{DYNAMIC_CHANNELS, Forecaster, MaskFrame};
 use wayguard_render::shade::Appearance;
-use wayguard_render::{Frame as SimFrame, Renderer};
+use wayguard_render::{RenderedFrame, Renderer};
 use wayguard_shield::{
     CameraMount, Decision, DecisionInput, GroundProjector, Selection, Shield, ShieldConfig,
     StaticMasks, WithGround, baseline_logits,
@@ -59,7 +59,7 @@ use wayguard_track::GroundTracker;
 use wayguard_vision::data::resize_nearest;
 use wayguard_vision::infer::Panoptic;
 use wayguard_vision::postprocess::PanopticFrame;
-use wayguard_vision::signal::LightState;
+use wayguard_vision::traffic_light::LightState;
 
 /// What a live simulator frame carries besides its pixels: privileged access to the world
 /// that rendered it, for ground-truth perception, the simulator's planner and the exact
@@ -67,7 +67,7 @@ use wayguard_vision::signal::LightState;
 #[derive(Clone, Copy)]
 pub struct SimView<'a> {
     /// The rendered frame: RGB and its exact labels, instances and lights.
-    pub render: &'a SimFrame,
+    pub render: &'a RenderedFrame,
     pub world: &'a World,
     pub renderer: &'a Renderer,
     pub appearance: &'a Appearance,
@@ -76,14 +76,14 @@ pub struct SimView<'a> {
 
 /// One camera frame: interleaved RGB bytes, row-major, top row first.
 #[derive(Clone, Copy)]
-pub struct Frame<'a> {
+pub struct CameraFrame<'a> {
     width: usize,
     height: usize,
     rgb: &'a [u8],
     sim: Option<SimView<'a>>,
 }
 
-impl<'a> Frame<'a> {
+impl<'a> CameraFrame<'a> {
     /// A frame from a camera or a file; checked so that every stage can read it.
     pub fn new(width: usize, height: usize, rgb: &'a [u8]) -> Result<Self, GuideError> {
         crate::watchdog::check_rgb(width, height, rgb)?;
@@ -235,11 +235,28 @@ impl PipelineStage {
 }
 
 /// Wall time of each stage of one frame (ms; `None` where a stage did not run) and of the
-/// whole step.
+/// whole step. Stages are read and written by name; the array is the serialised form, in the
+/// order of [`PipelineStage::ALL`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct StageTimes {
-    pub ms: [Option<f64>; 8],
+    ms: [Option<f64>; PipelineStage::ALL.len()],
     pub total_ms: f64,
+}
+
+impl StageTimes {
+    /// The stage's wall time, ms; `None` where it did not run.
+    pub fn of(&self, stage: PipelineStage) -> Option<f64> {
+        self.ms[stage as usize]
+    }
+
+    fn record(&mut self, stage: PipelineStage, ms: f64) {
+        self.ms[stage as usize] = Some(ms);
+    }
+
+    /// Every stage's time, in the order of [`PipelineStage::ALL`].
+    pub fn stages(&self) -> [Option<f64>; PipelineStage::ALL.len()] {
+        self.ms
+    }
 }
 
 /// What the demo draws of a frame: the panoptic frame at the camera's size and the forecast's
@@ -514,7 +531,7 @@ impl Pipeline {
     /// The advice for a frame that arrived at `t` (seconds, the camera's clock). An error is a
     /// caller's mistake (a privileged stage given a frame without a simulator); whatever goes
     /// wrong in a stage is the watchdog's to report, as STOP.
-    pub fn step(&mut self, frame: &Frame, t: f64) -> Result<Advice, GuideError> {
+    pub fn step(&mut self, frame: &CameraFrame, t: f64) -> Result<Advice, GuideError> {
         if frame.sim.is_none() {
             if matches!(self.perception, PerceptionSource::GroundTruth) {
                 return Err(GuideError::NeedsSimulator {
@@ -535,7 +552,7 @@ impl Pipeline {
         let s = Instant::now();
         let stats = FrameStats::of_rgb(frame.width, frame.height, frame.rgb)?;
         let image_fault = self.watchdog.image_fault(&stats);
-        times.ms[0] = Some(ms(s));
+        times.record(PipelineStage::Watchdog, ms(s));
         let (health, outputs) = if image_fault.is_some() {
             // The image fault comes before confidence in the watchdog's order, so the
             // confidence given here is never read.
@@ -567,9 +584,9 @@ impl Pipeline {
             hazards: &hazards,
         });
         let haptics = self.haptics(t, &messages);
-        times.ms[7] = Some(ms(s));
+        times.record(PipelineStage::Cues, ms(s));
         times.total_ms = ms(start);
-        for (log, v) in self.log.stages.iter_mut().zip(times.ms) {
+        for (log, v) in self.log.stages.iter_mut().zip(times.stages()) {
             log.extend(v);
         }
         self.log.total.push(times.total_ms);
@@ -668,7 +685,7 @@ impl Pipeline {
     /// Stages 2 to 7 for the frame that arrived at `t`; an error is a stage's, in words.
     fn run_stages(
         &mut self,
-        frame: &Frame,
+        frame: &CameraFrame,
         t: f64,
         times: &mut StageTimes,
     ) -> Result<Outputs, String> {
@@ -685,7 +702,7 @@ impl Pipeline {
                 return Err("ground-truth perception needs a simulator frame".into());
             }
         };
-        times.ms[1] = Some(ms(s));
+        times.record(PipelineStage::Perception, ms(s));
 
         let s = Instant::now();
         let spec = self.forecaster.spec().clone();
@@ -709,12 +726,12 @@ impl Pipeline {
                 .collect()
         });
         let mask = MaskFrame::new(mw, mh, dynamic, context).map_err(|e| e.to_string())?;
-        times.ms[2] = Some(ms(s));
+        times.record(PipelineStage::Masks, ms(s));
 
         // Before the forecast: a forecaster with `ego_motion` reads the person's motion.
         let s = Instant::now();
         let (scene, mount, motion) = self.static_inputs(frame, &semantic, mw, mh);
-        times.ms[4] = Some(ms(s));
+        times.record(PipelineStage::StaticMasks, ms(s));
 
         let s = Instant::now();
         let mask = match motion {
@@ -747,7 +764,7 @@ impl Pipeline {
             image: &image_forecast,
             ground,
         };
-        times.ms[3] = Some(ms(s));
+        times.record(PipelineStage::Forecast, ms(s));
 
         let s = Instant::now();
         // A learned policy gives its logits; a deterministic one its choice, which the shield
@@ -785,7 +802,7 @@ impl Pipeline {
             },
             _ => (Action::Forward, baseline_logits(Action::Forward)),
         };
-        times.ms[5] = Some(ms(s));
+        times.record(PipelineStage::Proposal, ms(s));
 
         let s = Instant::now();
         let uniform = (self.selection == Selection::Sample).then(|| self.rng.random::<f64>());
@@ -804,7 +821,7 @@ impl Pipeline {
         if let Some(p) = self.proposer.policy_mut() {
             p.executed(decision.executed);
         }
-        times.ms[6] = Some(ms(s));
+        times.record(PipelineStage::Shield, ms(s));
         Ok(Outputs {
             panoptic,
             confidence,
@@ -825,7 +842,7 @@ impl Pipeline {
     /// misplace ground points by about 1.5 % of their distance, far below the kerb's 9 %.
     fn static_inputs(
         &mut self,
-        frame: &Frame,
+        frame: &CameraFrame,
         semantic: &[u8],
         mw: usize,
         mh: usize,
@@ -925,7 +942,7 @@ mod tests {
             let world = env.world().unwrap();
             let renderer = renderers.get(env.town());
             let render = renderer.render(world, &cam, &appearance);
-            let frame = Frame::simulated(SimView {
+            let frame = CameraFrame::simulated(SimView {
                 render: &render,
                 world,
                 renderer,
@@ -934,7 +951,11 @@ mod tests {
             })
             .unwrap();
             let a = p.step(&frame, obs.time_s).unwrap();
-            assert!(a.timings.ms.iter().all(Option::is_some), "{:?}", a.timings);
+            assert!(
+                a.timings.stages().iter().all(Option::is_some),
+                "{:?}",
+                a.timings
+            );
             out.push((
                 a.executed,
                 a.proposed,
@@ -1025,7 +1046,7 @@ mod tests {
             let world = env.world().unwrap();
             let renderer = renderers.get(env.town());
             let render = renderer.render(world, &cam, &appearance);
-            let frame = Frame::simulated(SimView {
+            let frame = CameraFrame::simulated(SimView {
                 render: &render,
                 world,
                 renderer,
@@ -1142,20 +1163,23 @@ mod tests {
     fn a_black_frame_stops_with_guidance_unavailable() {
         let mut p = learned();
         let black = vec![0u8; 128 * 64 * 3];
-        let a = p.step(&Frame::new(128, 64, &black).unwrap(), 0.0).unwrap();
+        let a = p
+            .step(&CameraFrame::new(128, 64, &black).unwrap(), 0.0)
+            .unwrap();
         assert_eq!(a.executed, Action::Stop);
         assert!(!a.health.available && a.proposed.is_none() && a.view.is_none());
         assert_eq!(a.messages.len(), 1);
         assert_eq!(a.messages[0].text, "stop, guidance unavailable, too dark");
         assert_eq!(a.haptics[0].pattern, crate::haptics::UNAVAILABLE);
         // Only the watchdog and the cues ran.
-        assert!(a.timings.ms[0].is_some() && a.timings.ms[7].is_some());
-        assert!(a.timings.ms[1..7].iter().all(Option::is_none));
+        assert!(a.timings.of(PipelineStage::Watchdog).is_some());
+        assert!(a.timings.of(PipelineStage::Cues).is_some());
+        assert!(a.timings.stages()[1..7].iter().all(Option::is_none));
         assert!(a.audio_frame().unavailable);
         // A recorded frame has no simulator: privileged stages are refused by name.
         let mut gt = learned();
         gt.perception = PerceptionSource::GroundTruth;
-        let e = gt.step(&Frame::new(128, 64, &black).unwrap(), 0.0);
+        let e = gt.step(&CameraFrame::new(128, 64, &black).unwrap(), 0.0);
         assert!(
             e.unwrap_err()
                 .to_string()
@@ -1167,12 +1191,12 @@ mod tests {
     fn a_frame_that_arrives_too_early_is_dropped_and_counted() {
         let mut p = learned();
         let rgb = stripes();
-        let frame = Frame::new(128, 64, &rgb).unwrap();
+        let frame = CameraFrame::new(128, 64, &rgb).unwrap();
         let first = p.step(&frame, 10.0).unwrap();
         assert!(!first.dropped && first.proposed == Some(Action::Forward));
         // Every stage ran; an untrained network is unsure of everything, which the watchdog
         // reports as an unclear scene.
-        assert!(first.timings.ms.iter().all(Option::is_some));
+        assert!(first.timings.stages().iter().all(Option::is_some));
         assert_eq!(
             first.health.fault.as_ref().map(|f| f.spoken()),
             Some("scene unclear")
@@ -1195,8 +1219,8 @@ mod tests {
 
     #[test]
     fn frames_are_checked_and_percentiles_are_nearest_rank() {
-        assert!(Frame::new(4, 4, &[0; 47]).is_err());
-        assert!(Frame::new(2, 8, &[0; 48]).is_err());
+        assert!(CameraFrame::new(4, 4, &[0; 47]).is_err());
+        assert!(CameraFrame::new(2, 8, &[0; 48]).is_err());
         let l = Latency::of(&[5.0, 1.0, 3.0, 2.0, 4.0]);
         assert_eq!((l.frames, l.p50_ms, l.p95_ms, l.max_ms), (5, 3.0, 5.0, 5.0));
         assert_eq!(Latency::of(&[]).max_ms, 0.0);

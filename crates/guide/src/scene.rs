@@ -6,10 +6,10 @@
 use crate::cues::Hazard;
 use wayguard_core::labels;
 use wayguard_forecast::{DangerForecast, MaskFrame};
-use wayguard_render::{Frame as SimFrame, SignalShown};
+use wayguard_render::{RenderedFrame, SignalShown};
 use wayguard_shield::{Action, DangerClass, Decision, GroundProjector, StaticMasks};
 use wayguard_vision::postprocess::{Instance, PanopticFrame};
-use wayguard_vision::signal::{LightState, TrafficLight};
+use wayguard_vision::traffic_light::{LightState, TrafficLight};
 
 /// The shield's static masks from Cityscapes train ids (one per pixel, at the forecast size):
 /// obstacles are building, wall, fence, pole, traffic light, traffic sign and vegetation
@@ -67,7 +67,7 @@ fn one_hot(s: LightState) -> [f32; 3] {
 /// exact train ids and thing instances (numbered in order of first appearance, score 1,
 /// centre of mass as the centre) and the exact states of the lights in view. Privileged: only
 /// a simulator knows these.
-pub fn ground_truth_panoptic(render: &SimFrame) -> PanopticFrame {
+pub fn ground_truth_panoptic(render: &RenderedFrame) -> PanopticFrame {
     let (w, h) = (render.width(), render.height());
     let n = w * h;
     let mut instance = vec![0u32; n];

@@ -78,7 +78,7 @@ pub struct VisibleLight {
 
 /// Everything one render produces. Images are row-major, top row first.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Frame {
+pub struct RenderedFrame {
     pub intrinsics: Intrinsics,
     pub pose: CameraPose,
     /// RGB, 3 bytes a pixel.
@@ -93,7 +93,7 @@ pub struct Frame {
     pub lights: Vec<VisibleLight>,
 }
 
-impl Frame {
+impl RenderedFrame {
     /// The RGB image and the colour-coded labels side by side, as a PNG.
     pub fn preview_png(&self) -> Result<Vec<u8>, String> {
         let (w, h) = (self.width(), self.height());
@@ -509,7 +509,12 @@ impl Renderer {
     }
 
     /// Renders the ego's view of `world` with the episode's `appearance`.
-    pub fn render(&self, world: &World, cfg: &CameraConfig, appearance: &Appearance) -> Frame {
+    pub fn render(
+        &self,
+        world: &World,
+        cfg: &CameraConfig,
+        appearance: &Appearance,
+    ) -> RenderedFrame {
         let cam = Self::camera(world, cfg);
         let (w, h) = (cfg.width, cfg.height);
         let mut buf = Buffers::new(w, h);
@@ -616,7 +621,7 @@ impl Renderer {
         }
         let visible = visible_instances(&instances, w);
         lights.retain(|l| l.pixels > 0);
-        Frame {
+        RenderedFrame {
             intrinsics: cam.intrinsics,
             pose: cam.pose,
             rgb,
@@ -722,7 +727,7 @@ mod tests {
         }
     }
 
-    fn frames(scenario: &str, seed: u64, every: usize, count: usize) -> Vec<Frame> {
+    fn frames(scenario: &str, seed: u64, every: usize, count: usize) -> Vec<RenderedFrame> {
         let sc = Scenario::load(scenario, None).unwrap();
         let cfg = CameraConfig {
             width: 128,

@@ -253,7 +253,7 @@ fn stuff_surface(mesh: &mut Mesh, label: u8, material: Material) -> u32 {
 
 /// A thing's local frame: x along its heading, y to its left, z up from its base.
 #[derive(Clone, Copy, Debug)]
-struct Frame {
+struct LocalAxes {
     origin: Vec2,
     base_z: f64,
     x: Vec2,
@@ -269,7 +269,7 @@ struct Section {
     z: f64,
 }
 
-impl Frame {
+impl LocalAxes {
     fn new(origin: Vec2, heading: f64, base_z: f64) -> Self {
         let x = Vec2::from_angle(heading);
         Self {
@@ -594,7 +594,7 @@ pub fn vehicle(
     wheel_phase: f64,
     lights_on: bool,
 ) {
-    let f = Frame::new(pos, heading, 0.0);
+    let f = LocalAxes::new(pos, heading, 0.0);
     let dims = kind.dimensions();
     vehicle_sized(
         mesh,
@@ -614,7 +614,7 @@ pub fn vehicle(
 fn vehicle_sized(
     mesh: &mut Mesh,
     kind: VehicleKind,
-    f: Frame,
+    f: LocalAxes,
     dims: (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -655,7 +655,7 @@ fn vehicle_sized(
 /// size (a truck in a parking strip is narrower than on the road: what the person bumps into is
 /// what the camera sees), lamps off, wheels at rest, nobody on it.
 pub fn parked(mesh: &mut Mesh, p: &ParkedVehicle, instance: u32) {
-    let f = Frame::new(p.footprint.center, p.footprint.heading, 0.0);
+    let f = LocalAxes::new(p.footprint.center, p.footprint.heading, 0.0);
     let dims = (
         2.0 * p.footprint.half.x,
         2.0 * p.footprint.half.y,
@@ -710,7 +710,7 @@ impl VehicleSurfaces {
 /// standing `LAMP_DEPTH` proud of a body face that is `LAMP_DEPTH` inside the footprint.
 fn lamp_pairs(
     mesh: &mut Mesh,
-    f: &Frame,
+    f: &LocalAxes,
     hl: f64,
     y: (f64, f64),
     head_z: (f64, f64),
@@ -735,7 +735,7 @@ fn lamp_pairs(
 
 fn car(
     mesh: &mut Mesh,
-    f: &Frame,
+    f: &LocalAxes,
     (l, w, h): (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -793,7 +793,7 @@ fn car(
 
 fn truck(
     mesh: &mut Mesh,
-    f: &Frame,
+    f: &LocalAxes,
     (l, w, h): (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -871,7 +871,7 @@ fn truck(
 
 fn bus(
     mesh: &mut Mesh,
-    f: &Frame,
+    f: &LocalAxes,
     (l, w, h): (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -927,7 +927,7 @@ fn bus(
 
 fn motorcycle(
     mesh: &mut Mesh,
-    f: &Frame,
+    f: &LocalAxes,
     (l, _w, _h): (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -1029,7 +1029,7 @@ fn motorcycle(
 #[allow(clippy::too_many_arguments)]
 fn bicycle(
     mesh: &mut Mesh,
-    f: &Frame,
+    f: &LocalAxes,
     (l, _w, _h): (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -1212,7 +1212,7 @@ impl Outfit {
 }
 
 /// A head with hair from `z0` to `z1` (local) at local (x, 0).
-fn head(mesh: &mut Mesh, f: &Frame, x: f64, radius: f64, z0: f64, z1: f64, o: &Outfit) {
+fn head(mesh: &mut Mesh, f: &LocalAxes, x: f64, radius: f64, z0: f64, z1: f64, o: &Outfit) {
     let c = f.point(Vec3::new(x, 0.0, 0.0)).xy();
     let hair0 = z1 - HAIR_CAP / HEAD * (z1 - z0);
     column(
@@ -1251,7 +1251,7 @@ pub fn person(
     base_z: f64,
     instance: u32,
 ) {
-    let f = Frame::new(pos, heading, base_z);
+    let f = LocalAxes::new(pos, heading, base_z);
     let o = Outfit::new(mesh, id::PERSON, instance, style);
     let (h, r) = (height, radius);
     let swing = LEG_SWING * sin(gait_phase);
@@ -1307,7 +1307,7 @@ struct RiderPose {
     feet: [Vec3; 2],
 }
 
-fn rider_body(mesh: &mut Mesh, f: &Frame, p: &RiderPose, o: &Outfit) {
+fn rider_body(mesh: &mut Mesh, f: &LocalAxes, p: &RiderPose, o: &Outfit) {
     for (side, (&hand, &foot)) in [1.0, -1.0].into_iter().zip(p.hands.iter().zip(&p.feet)) {
         let hip = p.hip + Vec3::new(0.0, side * 0.09, 0.0);
         let k = knee(hip, foot, RIDER_THIGH, RIDER_SHIN);
@@ -1336,7 +1336,7 @@ fn rider_body(mesh: &mut Mesh, f: &Frame, p: &RiderPose, o: &Outfit) {
 
 fn bicycle_rider(
     mesh: &mut Mesh,
-    f: &Frame,
+    f: &LocalAxes,
     (_l, _w, h): (f64, f64, f64),
     style: u32,
     instance: u32,
@@ -1363,7 +1363,7 @@ fn bicycle_rider(
     head(mesh, f, 0.19, 0.095, h - 0.24, h, &o);
 }
 
-fn motorcycle_rider(mesh: &mut Mesh, f: &Frame, style: u32, instance: u32) {
+fn motorcycle_rider(mesh: &mut Mesh, f: &LocalAxes, style: u32, instance: u32) {
     let helmet = paint(palette(&HELMET, style));
     let o = Outfit::with_head_cover(mesh, id::RIDER, instance, style, helmet);
     let (_, _, h) = VehicleKind::Motorcycle.dimensions();
@@ -1457,7 +1457,7 @@ pub fn obstacle(mesh: &mut Mesh, o: &Obstacle, base_z: f64) {
         ObstacleKind::Building => building(mesh, &obb, o.height, o.style, base_z),
         ObstacleKind::Wall => {
             let s = stuff_surface(mesh, id::WALL, paint(palette(&WALLS, o.style)));
-            let f = Frame::new(obb.center, obb.heading, base_z);
+            let f = LocalAxes::new(obb.center, obb.heading, base_z);
             f.block(
                 mesh,
                 Vec3::new(-obb.half.x, -obb.half.y, 0.0),
@@ -1503,7 +1503,7 @@ fn building(mesh: &mut Mesh, obb: &Obb, height: f64, style: u32, base_z: f64) {
     let roof = wall.map(|c| c * ROOF_SHADE);
     let walls = stuff_surface(mesh, id::BUILDING, facade);
     let roof = stuff_surface(mesh, id::BUILDING, paint(roof));
-    let f = Frame::new(obb.center, obb.heading, base_z);
+    let f = LocalAxes::new(obb.center, obb.heading, base_z);
     let (hx, hy) = (obb.half.x, obb.half.y);
     // Counter-clockwise seen from above; no floor, nobody sees under a building.
     let ring = [(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)];
@@ -1540,7 +1540,7 @@ fn fence(mesh: &mut Mesh, obb: &Obb, height: f64, style: u32, base_z: f64) {
     } else {
         (obb.half.y, obb.half.x)
     };
-    let f = Frame::new(obb.center, heading, base_z);
+    let f = LocalAxes::new(obb.center, heading, base_z);
     let post = FENCE_POST_HALF.min(half_len);
     let post_depth = FENCE_POST_HALF.min(half_thick);
     let gaps = ((2.0 * half_len / FENCE_POST_SPACING).ceil() as usize).max(1);
@@ -1573,7 +1573,7 @@ fn fence(mesh: &mut Mesh, obb: &Obb, height: f64, style: u32, base_z: f64) {
 fn bench(mesh: &mut Mesh, obb: &Obb, height: f64, style: u32, base_z: f64) {
     let wood = stuff_surface(mesh, id::STATIC, paint(palette(&BENCH_WOOD, style)));
     let metal = stuff_surface(mesh, id::STATIC, DARK_METAL);
-    let f = Frame::new(obb.center, obb.heading, base_z);
+    let f = LocalAxes::new(obb.center, obb.heading, base_z);
     let (hx, hy) = (obb.half.x, obb.half.y);
     let back_y = hy - BENCH_SLAT;
     // The record does not say which side faces the street; the back rest is on the left
@@ -1639,7 +1639,7 @@ pub fn street_light_facing(
         POLE_SIDES,
         pole,
     );
-    let f = Frame::new(center, arm_yaw, base_z);
+    let f = LocalAxes::new(center, arm_yaw, base_z);
     let arm = 0.04;
     f.block(
         mesh,
@@ -1673,7 +1673,7 @@ pub fn sign_pole(mesh: &mut Mesh, center: Vec2, height: f64, base_z: f64, facing
         POLE_SIDES,
         pole,
     );
-    let f = Frame::new(center, facing, base_z);
+    let f = LocalAxes::new(center, facing, base_z);
     // In front of the post, so the post does not poke through the panel's face.
     let x = SIGN_POLE_RADIUS + 0.5 * SIGN_THICKNESS;
     let mid = height - 0.5 * SIGN_SIZE;
@@ -1793,7 +1793,7 @@ pub fn traffic_light(
         pole_s,
     );
     if let Some(state) = vehicle_state {
-        let f = Frame::new(pole, head_yaw, base_z);
+        let f = LocalAxes::new(pole, head_yaw, base_z);
         let front = housing(mesh, &f, VEHICLE_HEAD_Z, VEHICLE_HEAD_HALF);
         let lamps = [
             (LampState::Red, RED_LIT, RED_DARK, VEHICLE_LAMP_PITCH),
@@ -1822,7 +1822,7 @@ pub fn traffic_light(
         }
     }
     if let Some((yaw, state)) = pedestrian {
-        let f = Frame::new(pole, yaw, base_z);
+        let f = LocalAxes::new(pole, yaw, base_z);
         let front = housing(mesh, &f, PED_HEAD_Z, PED_HEAD_HALF);
         let hand = matches!(state, LampState::Red | LampState::Yellow);
         let walk = state == LampState::Green;
@@ -1845,7 +1845,7 @@ pub fn traffic_light(
 
 /// A signal housing mounted on the pole's side towards the frame's +x; returns the local x
 /// of its face.
-fn housing(mesh: &mut Mesh, f: &Frame, z: f64, half: Vec3) -> f64 {
+fn housing(mesh: &mut Mesh, f: &LocalAxes, z: f64, half: Vec3) -> f64 {
     let s = stuff_surface(mesh, id::TRAFFIC_LIGHT, HOUSING);
     let back = SIGNAL_POLE_RADIUS;
     let front = back + 2.0 * half.x;
@@ -2290,7 +2290,7 @@ mod tests {
         // Feet stay on the pedals: some rider vertex is near each pedal all the way round.
         for phase in [0.0, 1.0, 2.5, 4.0, 5.5] {
             let (rider, _) = rider_and_tyres(VehicleKind::Bicycle, phase);
-            let f = Frame::new(Vec2::new(1.0, 2.0), 0.3, 0.0);
+            let f = LocalAxes::new(Vec2::new(1.0, 2.0), 0.3, 0.0);
             for pedal in bike_pedals(phase * BIKE_CRANK_PER_WHEEL) {
                 let p = f.point(pedal);
                 let near = rider
@@ -2345,7 +2345,7 @@ mod tests {
     fn primitives_wind_outwards() {
         // A closed mesh wound counter-clockwise from outside has a positive signed volume
         // equal to its volume, wherever it is.
-        let f = Frame::new(Vec2::new(3.0, -7.0), 2.2, 0.4);
+        let f = LocalAxes::new(Vec2::new(3.0, -7.0), 2.2, 0.4);
         let mut m = Mesh::default();
         f.block(
             &mut m,

@@ -3,7 +3,7 @@
 //! rejected and errors name the file and the field.
 
 use crate::RlError;
-use crate::ppo::PpoConfig;
+use crate::ppo::{CpoConfig, PpoConfig};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -30,7 +30,7 @@ pub struct PolicyTrainConfig {
     /// CPO's settings (`train policy --algo cpo` moves them into `ppo.cpo`; PPO and
     /// PPO-Lagrangian ignore them).
     #[serde(default)]
-    pub cpo: Option<crate::cpo::CpoConfig>,
+    pub cpo: Option<CpoConfig>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

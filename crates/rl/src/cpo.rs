@@ -29,85 +29,14 @@
 
 use crate::net::Mlp;
 use crate::ppo::{
-    Agent, Rollout, UpdateStats, clip_global_norm, explained_variance, mean_std, rollout_advantages,
+    Agent, CpoConfig, Rollout, UpdateStats, clip_global_norm, explained_variance, mean_std,
+    rollout_advantages,
 };
 use burn::optim::GradientsParams;
 use burn::tensor::activation::{log_softmax, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
-
-/// `[ppo.cpo]`: CPO's trust region and solver; OmniSafe's CPO defaults unless noted.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CpoConfig {
-    /// The constraint d on the mean episode cost (keep it equal to ppo.lagrangian.cost_limit
-    /// to compare the two methods).
-    pub cost_limit: f64,
-    /// Trust-region radius: the largest mean KL(old || new) of an accepted step.
-    #[serde(default = "d_target_kl")]
-    pub target_kl: f64,
-    #[serde(default = "d_cg_iters")]
-    pub cg_iters: usize,
-    /// Added to the Fisher matrix (times the identity) for the solves.
-    #[serde(default = "d_cg_damping")]
-    pub cg_damping: f64,
-    /// Each rejected line-search step shrinks the step by this factor.
-    #[serde(default = "d_backtrack_coef")]
-    pub backtrack_coef: f64,
-    #[serde(default = "d_backtrack_iters")]
-    pub backtrack_iters: usize,
-}
-
-fn d_target_kl() -> f64 {
-    0.01
-}
-fn d_cg_iters() -> usize {
-    15
-}
-fn d_cg_damping() -> f64 {
-    0.1
-}
-fn d_backtrack_coef() -> f64 {
-    0.8
-}
-fn d_backtrack_iters() -> usize {
-    15
-}
-
-impl CpoConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        if !self.cost_limit.is_finite() {
-            return Err(format!(
-                "ppo.cpo.cost_limit must be finite, got {}",
-                self.cost_limit
-            ));
-        }
-        if !(self.target_kl > 0.0 && self.target_kl.is_finite()) {
-            return Err(format!(
-                "ppo.cpo.target_kl must be > 0, got {}",
-                self.target_kl
-            ));
-        }
-        if !(self.cg_damping >= 0.0 && self.cg_damping.is_finite()) {
-            return Err(format!(
-                "ppo.cpo.cg_damping must be >= 0, got {}",
-                self.cg_damping
-            ));
-        }
-        if !(self.backtrack_coef > 0.0 && self.backtrack_coef < 1.0) {
-            return Err(format!(
-                "ppo.cpo.backtrack_coef must be in (0, 1), got {}",
-                self.backtrack_coef
-            ));
-        }
-        if self.cg_iters == 0 || self.backtrack_iters == 0 {
-            return Err("ppo.cpo.cg_iters and ppo.cpo.backtrack_iters must be at least 1".into());
-        }
-        Ok(())
-    }
-}
 
 /// The `(input, output)` widths of each layer of an MLP.
 pub fn layer_shapes(mlp: &Mlp) -> Vec<(usize, usize)> {

@@ -35,7 +35,7 @@ use wayguard_render::shade::Appearance;
 use wayguard_shield::config::FieldConfig;
 use wayguard_shield::oracle::{FORECAST_STEPS, forecast_camera, shield_inputs};
 use wayguard_shield::{
-    CameraMount, DecisionInput, Forecast, Selection, Shield, ShieldConfig, StaticMasks,
+    CameraMount, DecisionInput, OwnedForecast, Selection, Shield, ShieldConfig, StaticMasks,
 };
 use wayguard_sim::Env;
 
@@ -48,7 +48,7 @@ pub struct InLoopShield {
 /// The oracle's masks of one environment's current state and the person's motion since the
 /// decision before.
 pub struct OracleInputs {
-    pub forecast: Forecast,
+    pub forecast: OwnedForecast,
     pub scene: StaticMasks,
     pub mount: CameraMount,
     pub motion: Option<Pose>,

@@ -89,7 +89,7 @@ pub struct PpoConfig {
     /// CPO's settings (`train policy --algo cpo`); when present the update is CPO's, with
     /// the rollout, critics and their settings above.
     #[serde(default)]
-    pub cpo: Option<crate::cpo::CpoConfig>,
+    pub cpo: Option<CpoConfig>,
 }
 
 fn d_envs() -> usize {
@@ -236,6 +236,79 @@ impl PpoConfig {
 
     pub fn updates(&self) -> u64 {
         self.total_steps / (self.num_envs * self.rollout_steps) as u64
+    }
+}
+
+/// `[ppo.cpo]`: CPO's trust region and solver; OmniSafe's CPO defaults unless noted. The
+/// section belongs to the PPO config because CPO shares PPO's rollout, critics and their
+/// settings; its update is [`crate::cpo`]'s.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CpoConfig {
+    /// The constraint d on the mean episode cost (keep it equal to ppo.lagrangian.cost_limit
+    /// to compare the two methods).
+    pub cost_limit: f64,
+    /// Trust-region radius: the largest mean KL(old || new) of an accepted step.
+    #[serde(default = "d_target_kl")]
+    pub target_kl: f64,
+    #[serde(default = "d_cg_iters")]
+    pub cg_iters: usize,
+    /// Added to the Fisher matrix (times the identity) for the solves.
+    #[serde(default = "d_cg_damping")]
+    pub cg_damping: f64,
+    /// Each rejected line-search step shrinks the step by this factor.
+    #[serde(default = "d_backtrack_coef")]
+    pub backtrack_coef: f64,
+    #[serde(default = "d_backtrack_iters")]
+    pub backtrack_iters: usize,
+}
+
+fn d_target_kl() -> f64 {
+    0.01
+}
+fn d_cg_iters() -> usize {
+    15
+}
+fn d_cg_damping() -> f64 {
+    0.1
+}
+fn d_backtrack_coef() -> f64 {
+    0.8
+}
+fn d_backtrack_iters() -> usize {
+    15
+}
+
+impl CpoConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if !self.cost_limit.is_finite() {
+            return Err(format!(
+                "ppo.cpo.cost_limit must be finite, got {}",
+                self.cost_limit
+            ));
+        }
+        if !(self.target_kl > 0.0 && self.target_kl.is_finite()) {
+            return Err(format!(
+                "ppo.cpo.target_kl must be > 0, got {}",
+                self.target_kl
+            ));
+        }
+        if !(self.cg_damping >= 0.0 && self.cg_damping.is_finite()) {
+            return Err(format!(
+                "ppo.cpo.cg_damping must be >= 0, got {}",
+                self.cg_damping
+            ));
+        }
+        if !(self.backtrack_coef > 0.0 && self.backtrack_coef < 1.0) {
+            return Err(format!(
+                "ppo.cpo.backtrack_coef must be in (0, 1), got {}",
+                self.backtrack_coef
+            ));
+        }
+        if self.cg_iters == 0 || self.backtrack_iters == 0 {
+            return Err("ppo.cpo.cg_iters and ppo.cpo.backtrack_iters must be at least 1".into());
+        }
+        Ok(())
     }
 }
 
@@ -661,12 +734,10 @@ pub(crate) fn rollout_advantages(
 }
 
 /// One PPO update on a rollout: advantages, then `epochs` of shuffled minibatches; then the
-/// multiplier's dual step. With a `[cpo]` section, CPO's update instead ([`crate::cpo`]).
+/// multiplier's dual step. (With a `[ppo.cpo]` section the training loop calls CPO's update,
+/// [`crate::cpo::update`], instead.)
 pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateStats {
     let c = agent.config.clone();
-    if let Some(cpo) = &c.cpo {
-        return crate::cpo::update(agent, r, rng, cpo);
-    }
     let (d, a) = (agent.obs_dim, agent.actions);
     let ((adv_r, ret_r), (adv_c, ret_c)) = rollout_advantages(r, &c);
     let lambda = agent.lambda() as f32;
@@ -782,48 +853,6 @@ pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateSta
     stats.lambda = agent.lambda();
     agent.updates += 1;
     stats
-}
-
-/// The generator of update `update`'s draws (sampling, shuffling): a function of the run's
-/// seed and the update, so that a resumed run draws what an uninterrupted one would have.
-pub fn update_rng(seed: u64, update: u64) -> ChaCha8Rng {
-    ChaCha8Rng::seed_from_u64(wayguard_sim::derive_seed(seed, 2000, update))
-}
-
-/// Trains until the configured number of updates, calling `on_update` after each (progress,
-/// logging, checkpoints); it may stop early by returning `false`.
-pub fn learn(
-    agent: &mut Agent,
-    env: &mut dyn VecEnvironment,
-    seed: u64,
-    mut on_update: impl FnMut(&Agent, &Rollout, &UpdateStats) -> Result<bool, RlError>,
-) -> Result<(), RlError> {
-    if env.obs_dim() != agent.obs_dim || env.num_actions() != agent.actions {
-        return Err(RlError::Env(format!(
-            "the environment has {} observations and {} actions, the agent {} and {}",
-            env.obs_dim(),
-            env.num_actions(),
-            agent.obs_dim,
-            agent.actions
-        )));
-    }
-    if env.num_envs() != agent.config.num_envs {
-        return Err(RlError::Env(format!(
-            "the environment runs {} copies, ppo.num_envs is {}",
-            env.num_envs(),
-            agent.config.num_envs
-        )));
-    }
-    let mut obs = env.observe()?;
-    while agent.updates < agent.config.updates() {
-        let mut rng = update_rng(seed, agent.updates);
-        let rollout = collect(agent, env, &mut obs, &mut rng)?;
-        let stats = update(agent, &rollout, &mut rng);
-        if !on_update(agent, &rollout, &stats)? {
-            break;
-        }
-    }
-    Ok(())
 }
 
 /// The greedy action (argmax of the logits) for each observation: evaluation's policy.

@@ -192,7 +192,7 @@ mod tests {
     use super::*;
     use wayguard_core::camera::Intrinsics;
     use wayguard_shield::{
-        CameraMount, Forecast, ForecastStep, GroundProjector, ShieldConfig, StaticMasks,
+        CameraMount, ForecastStep, GroundProjector, OwnedForecast, ShieldConfig, StaticMasks,
     };
 
     const W: usize = 128;
@@ -225,7 +225,7 @@ mod tests {
                 uncertainty: 0.0,
             })
             .collect();
-        let forecast = Forecast::new(W, H, 0.25, steps).unwrap();
+        let forecast = OwnedForecast::new(W, H, 0.25, steps).unwrap();
         let scene = StaticMasks {
             obstacle: vec![0.0; W * H],
             walkable: ground,

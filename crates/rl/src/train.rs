@@ -3,16 +3,19 @@
 //! share: the config as given, run.json, command.txt, curves.csv (one row an update), and an
 //! atomic checkpoint (the policy file, the optimiser and the weights with their ids, the
 //! multiplier and the decision count) every `checkpoint_every` updates, from which `--resume`
-//! continues. The structure is CleanRL's `ppo.py` loop, with the per-update bookkeeping here
-//! and the update itself in [`crate::ppo`] / [`crate::cpo`].
+//! continues. The structure is CleanRL's `ppo.py` loop: [`learn`] collects a rollout and
+//! updates, by PPO's rule ([`crate::ppo`]) or CPO's ([`crate::cpo`]), and the job around it
+//! keeps the per-update bookkeeping.
 
-use crate::VecEnvironment;
 use crate::config::{ObservationKind, PolicyTrainConfig};
 use crate::oracle_env::{InLoopShield, OracleSimVecEnv};
 use crate::policy::PolicyMeta;
-use crate::ppo::{Agent, learn};
+use crate::ppo::{Agent, Rollout, UpdateStats, collect};
 use crate::sim_env::{ACTIONS, SimVecEnv};
+use crate::{RlError, VecEnvironment};
 use anyhow::{Context, Result, bail};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -22,6 +25,63 @@ use wayguard_sim::{Scenario, derive_seed};
 
 /// The columns of a policy run's curves.csv.
 pub const CURVES_HEADER: &str = "update,env_steps,steps_per_s,episodes,mean_return,mean_cost,success_rate,mean_length,lambda,policy_loss,value_loss,cost_value_loss,entropy,approx_kl,clip_fraction,explained_variance,lr,shield_overrides\n";
+
+// ---------------------------------------------------------------------------------------------
+// The loop
+
+/// The generator of update `update`'s draws (sampling, shuffling): a function of the run's
+/// seed and the update, so that a resumed run draws what an uninterrupted one would have.
+pub fn update_rng(seed: u64, update: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(wayguard_sim::derive_seed(seed, 2000, update))
+}
+
+/// Trains until the configured number of updates, calling `on_update` after each (progress,
+/// logging, checkpoints); it may stop early by returning `false`.
+pub fn learn(
+    agent: &mut Agent,
+    env: &mut dyn VecEnvironment,
+    seed: u64,
+    mut on_update: impl FnMut(&Agent, &Rollout, &UpdateStats) -> Result<bool, RlError>,
+) -> Result<(), RlError> {
+    if env.obs_dim() != agent.obs_dim || env.num_actions() != agent.actions {
+        return Err(RlError::Env(format!(
+            "the environment has {} observations and {} actions, the agent {} and {}",
+            env.obs_dim(),
+            env.num_actions(),
+            agent.obs_dim,
+            agent.actions
+        )));
+    }
+    if env.num_envs() != agent.config.num_envs {
+        return Err(RlError::Env(format!(
+            "the environment runs {} copies, ppo.num_envs is {}",
+            env.num_envs(),
+            agent.config.num_envs
+        )));
+    }
+    let mut obs = env.observe()?;
+    while agent.updates < agent.config.updates() {
+        let mut rng = update_rng(seed, agent.updates);
+        let rollout = collect(agent, env, &mut obs, &mut rng)?;
+        let stats = update(agent, &rollout, &mut rng);
+        if !on_update(agent, &rollout, &stats)? {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// One update on a rollout: CPO's ([`crate::cpo::update`]) when the config has a `[ppo.cpo]`
+/// section, PPO's or PPO-Lagrangian's ([`crate::ppo::update`]) otherwise.
+pub fn update(agent: &mut Agent, r: &Rollout, rng: &mut ChaCha8Rng) -> UpdateStats {
+    match agent.config.cpo.clone() {
+        Some(cpo) => crate::cpo::update(agent, r, rng, &cpo),
+        None => crate::ppo::update(agent, r, rng),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The job
 
 /// The constrained-RL algorithm.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

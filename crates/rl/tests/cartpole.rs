@@ -4,7 +4,8 @@
 //! gamma 0.98, GAE 0.8, lr 1e-3 annealed linearly, no entropy bonus).
 
 use wayguard_rl::cartpole::{CartPole, CartPoleVec};
-use wayguard_rl::ppo::{Agent, PpoConfig, greedy_actions, learn};
+use wayguard_rl::ppo::{Agent, PpoConfig, greedy_actions};
+use wayguard_rl::train::learn;
 
 fn rl_zoo_cartpole() -> PpoConfig {
     PpoConfig {

@@ -8,7 +8,8 @@
 
 use rand_chacha::ChaCha8Rng;
 use wayguard_rl::lagrange::LagrangeConfig;
-use wayguard_rl::ppo::{Agent, PpoConfig, learn};
+use wayguard_rl::ppo::{Agent, PpoConfig};
+use wayguard_rl::train::learn;
 use wayguard_rl::{EpisodeEnd, RlError, Transition, VecEnvironment};
 
 const LENGTH: u32 = 20;
@@ -146,7 +147,7 @@ fn ppo_lagrangian_keeps_the_cost_near_its_limit_without_giving_up_the_reward() {
 #[test]
 fn cpo_satisfies_the_limit_without_giving_up_the_reward() {
     let mut c = config(100);
-    c.cpo = Some(wayguard_rl::cpo::CpoConfig {
+    c.cpo = Some(wayguard_rl::ppo::CpoConfig {
         cost_limit: LIMIT,
         target_kl: 0.01,
         cg_iters: 15,

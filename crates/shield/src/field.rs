@@ -891,7 +891,7 @@ impl DangerField {
 mod tests {
     use super::*;
     use crate::config::ShieldConfig;
-    use crate::forecast::{Forecast, ForecastStep};
+    use crate::forecast::{ForecastStep, OwnedForecast};
     use wayguard_core::math::PI;
 
     fn mount() -> CameraMount {
@@ -1174,7 +1174,7 @@ mod tests {
         // 51, meets the ground 1.6 / tan(5 deg + atan(20 / 64)) = 3.89 m ahead).
         let vehicle = block(50..64);
         let obstacle = block(40..52);
-        let f = Forecast::new(
+        let f = OwnedForecast::new(
             w,
             h,
             0.25,

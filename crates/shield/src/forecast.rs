@@ -110,14 +110,14 @@ pub struct ForecastStep {
 
 /// A forecast held in memory, checked on construction.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Forecast {
+pub struct OwnedForecast {
     width: usize,
     height: usize,
     step_s: f64,
     steps: Vec<ForecastStep>,
 }
 
-impl Forecast {
+impl OwnedForecast {
     pub fn new(
         width: usize,
         height: usize,
@@ -152,7 +152,7 @@ impl Forecast {
     }
 }
 
-impl DangerForecast for Forecast {
+impl DangerForecast for OwnedForecast {
     fn width(&self) -> usize {
         self.width
     }
@@ -382,15 +382,15 @@ mod tests {
 
     #[test]
     fn forecasts_are_checked_on_construction() {
-        assert!(Forecast::new(4, 2, 0.25, vec![step(8, 0.5, 1.0)]).is_ok());
-        let e = Forecast::new(4, 2, 0.25, vec![step(7, 0.5, 1.0)]).unwrap_err();
+        assert!(OwnedForecast::new(4, 2, 0.25, vec![step(8, 0.5, 1.0)]).is_ok());
+        let e = OwnedForecast::new(4, 2, 0.25, vec![step(7, 0.5, 1.0)]).unwrap_err();
         assert!(e.to_string().contains("expected 8"), "{e}");
-        let e = Forecast::new(4, 2, 0.25, vec![step(8, f32::NAN, 1.0)]).unwrap_err();
+        let e = OwnedForecast::new(4, 2, 0.25, vec![step(8, f32::NAN, 1.0)]).unwrap_err();
         assert!(e.to_string().contains("vehicle mask"), "{e}");
-        let e = Forecast::new(4, 2, 0.25, vec![step(8, 0.5, 1.5)]).unwrap_err();
+        let e = OwnedForecast::new(4, 2, 0.25, vec![step(8, 0.5, 1.5)]).unwrap_err();
         assert!(e.to_string().contains("confidence"), "{e}");
-        assert!(Forecast::new(4, 2, 0.0, vec![step(8, 0.5, 1.0)]).is_err());
-        assert!(Forecast::new(4, 2, 0.25, vec![]).is_err());
+        assert!(OwnedForecast::new(4, 2, 0.0, vec![step(8, 0.5, 1.0)]).is_err());
+        assert!(OwnedForecast::new(4, 2, 0.25, vec![]).is_err());
     }
 
     #[test]
@@ -398,9 +398,9 @@ mod tests {
         let mut s = step(4, 0.0, 0.9);
         s.vehicle = vec![1.0, 1.0, 0.0, 0.0];
         s.confidence = vec![0.2, 0.4, 1.0, 1.0];
-        let f = Forecast::new(2, 2, 0.25, vec![s]).unwrap();
+        let f = OwnedForecast::new(2, 2, 0.25, vec![s]).unwrap();
         assert!((mean_confidence(&f) - 0.3).abs() < 1e-6);
-        let empty = Forecast::new(2, 2, 0.25, vec![step(4, 0.0, 0.8)]).unwrap();
+        let empty = OwnedForecast::new(2, 2, 0.25, vec![step(4, 0.0, 0.8)]).unwrap();
         assert!((mean_confidence(&empty) - 0.8).abs() < 1e-6);
     }
 }

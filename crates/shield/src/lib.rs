@@ -38,7 +38,7 @@ pub use decide::{
 pub use field::{CameraMount, DangerField, GroundProjector};
 pub use footprint::{ActionRisk, StaticKind};
 pub use forecast::{
-    DangerClass, DangerForecast, Forecast, ForecastStep, GroundThing, StaticMasks, WithGround,
+    DangerClass, DangerForecast, ForecastStep, GroundThing, OwnedForecast, StaticMasks, WithGround,
 };
 pub use wayguard_core::Action;
 

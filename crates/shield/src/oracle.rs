@@ -3,7 +3,7 @@
 //! with the shield in the loop before a learned forecaster is good enough. Privileged: it
 //! reads the world.
 
-use crate::{CameraMount, Forecast, ForecastStep, ShieldError, StaticMasks};
+use crate::{CameraMount, ForecastStep, OwnedForecast, ShieldError, StaticMasks};
 use wayguard_datagen::future_masks::GroundTruthFutures;
 use wayguard_sim::SimConfig;
 use wayguard_sim::scenario::CameraConfig;
@@ -20,7 +20,7 @@ pub const FORECAST_HEIGHT: usize = 64;
 pub fn shield_inputs(
     gt: GroundTruthFutures,
     world: &World,
-) -> Result<(Forecast, StaticMasks, CameraMount), ShieldError> {
+) -> Result<(OwnedForecast, StaticMasks, CameraMount), ShieldError> {
     let k = gt.camera.intrinsics;
     let n = k.width * k.height;
     let steps = gt
@@ -33,7 +33,7 @@ pub fn shield_inputs(
             uncertainty: 0.0,
         })
         .collect();
-    let forecast = Forecast::new(k.width, k.height, gt.step_s, steps)?;
+    let forecast = OwnedForecast::new(k.width, k.height, gt.step_s, steps)?;
     let mount = CameraMount::of_camera(&gt.camera, gt.height_above_ground_m, world.ego.heading);
     let scene = StaticMasks::from(gt.scene);
     Ok((forecast, scene, mount))

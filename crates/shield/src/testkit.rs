@@ -3,7 +3,7 @@
 use crate::config::ShieldConfig;
 use crate::decide::{Decision, DecisionInput, ShieldState, decide};
 use crate::field::{CameraMount, GroundProjector};
-use crate::forecast::{Forecast, ForecastStep, StaticMasks};
+use crate::forecast::{ForecastStep, OwnedForecast, StaticMasks};
 use wayguard_core::EgoParams;
 use wayguard_core::camera::Intrinsics;
 use wayguard_core::math::{PI, Vec2, Vec3};
@@ -33,7 +33,7 @@ pub fn ego() -> EgoParams {
 /// The shield's input for a scene's masks, without odometry or a sampling draw.
 pub fn decision_input<'a>(
     scene: &Scene,
-    forecast: &'a Forecast,
+    forecast: &'a OwnedForecast,
     statics: &'a StaticMasks,
     logits: [f64; 4],
 ) -> DecisionInput<'a> {
@@ -230,7 +230,7 @@ impl Scene {
         }
     }
 
-    pub fn forecast(&self) -> Forecast {
+    pub fn forecast(&self) -> OwnedForecast {
         let k = &self.mount.intrinsics;
         let steps = (0..self.vehicle.len())
             .map(|s| ForecastStep {
@@ -240,7 +240,7 @@ impl Scene {
                 uncertainty: 0.05,
             })
             .collect();
-        Forecast::new(k.width, k.height, 0.25, steps).unwrap()
+        OwnedForecast::new(k.width, k.height, 0.25, steps).unwrap()
     }
 
     pub fn statics(&self) -> StaticMasks {

@@ -7,7 +7,7 @@ use wayguard_core::EgoParams;
 use wayguard_core::camera::Intrinsics;
 use wayguard_core::math::Vec2;
 use wayguard_shield::{
-    Action, CameraMount, DecisionInput, Forecast, GroundProjector, Shield, ShieldConfig,
+    Action, CameraMount, DecisionInput, GroundProjector, OwnedForecast, Shield, ShieldConfig,
     StaticMasks, WithGround,
 };
 use wayguard_track::{GroundTracker, Measurement, TrackerConfig};
@@ -81,7 +81,7 @@ fn left_turn_after_the_walker_passed(with_tracker: bool) -> (Action, Action) {
     // behind.
     assert!(!in_view(walker(t)));
     // The image forecast sees no moving thing: the walker is out of view.
-    let image = Forecast::empty(W, H, STEP_S, 12).unwrap();
+    let image = OwnedForecast::empty(W, H, STEP_S, 12).unwrap();
     let ground = if with_tracker {
         tracker.forecast(12, STEP_S)
     } else {

@@ -5,6 +5,7 @@
 //! prefetcher that decodes and augments on a worker thread while the step runs (burn's
 //! `DataLoader` idea, without its trait machinery).
 
+use crate::labelled::LabelledImage;
 use crate::targets::{self, Targets};
 use crate::vistas::{self, SkipList, VistasFrame};
 use rand::{Rng, SeedableRng};
@@ -85,12 +86,12 @@ pub struct FrameList {
 
 /// One frame of a [`FrameList`].
 #[derive(Clone, Copy, Debug)]
-pub enum Frame<'a> {
+pub enum DatasetFrame<'a> {
     Cityscapes(&'a Path, &'a FrameName),
     Vistas(&'a VistasFrame),
 }
 
-impl Frame<'_> {
+impl DatasetFrame<'_> {
     /// The name that skip-and-count reports.
     pub fn stem(&self) -> String {
         match self {
@@ -100,12 +101,12 @@ impl Frame<'_> {
     }
 
     /// Decodes the frame's image, train ids and instance ids.
-    pub fn decode(&self) -> Result<Decoded, DataError> {
+    pub fn decode(&self) -> Result<LabelledImage, DataError> {
         match *self {
             Self::Cityscapes(root, name) => {
                 let s = dataset::load(root, name)?;
                 let table = targets::train_id_table();
-                Ok(Decoded {
+                Ok(LabelledImage {
                     width: s.width,
                     height: s.height,
                     train_ids: s.labels.iter().map(|&l| table[l as usize]).collect(),
@@ -116,19 +117,6 @@ impl Frame<'_> {
             Self::Vistas(f) => Ok(vistas::load(f)?),
         }
     }
-}
-
-/// A frame decoded at its own size, whatever its layout: what [`prepare`] resizes and augments.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Decoded {
-    pub width: usize,
-    pub height: usize,
-    /// Interleaved 8-bit RGB.
-    pub rgb: Vec<u8>,
-    /// Cityscapes train ids, 255 ignored.
-    pub train_ids: Vec<u8>,
-    /// Instance ids as [`targets::build`] reads them: >= 1000 for thing instances.
-    pub instances: Vec<u16>,
 }
 
 impl FrameList {
@@ -181,10 +169,10 @@ impl FrameList {
     }
 
     /// Frame `i`, `i < len()`.
-    pub fn get(&self, i: usize) -> Frame<'_> {
+    pub fn get(&self, i: usize) -> DatasetFrame<'_> {
         match self.frames.get(i) {
-            Some((root, name)) => Frame::Cityscapes(root, name),
-            None => Frame::Vistas(&self.vistas[i - self.frames.len()]),
+            Some((root, name)) => DatasetFrame::Cityscapes(root, name),
+            None => DatasetFrame::Vistas(&self.vistas[i - self.frames.len()]),
         }
     }
 
@@ -318,7 +306,7 @@ fn jitter(rgb: &mut [f32], strength: f32, rng: &mut ChaCha8Rng) {
 
 /// Loads one frame, resizes it to `width` x `height`, augments it and builds its targets.
 pub fn prepare(
-    frame: Frame<'_>,
+    frame: DatasetFrame<'_>,
     width: usize,
     height: usize,
     augment: Augment,

@@ -84,7 +84,10 @@ pub fn run_batch(
 pub struct Panoptic {
     pub net: PanopticNet,
     /// Traffic-light state classifier; without it `lights` stay empty.
-    pub signals: Option<(crate::signal::SignalNet, crate::signal::Thresholds)>,
+    pub signals: Option<(
+        crate::traffic_light::SignalNet,
+        crate::traffic_light::Thresholds,
+    )>,
     pub input: (usize, usize),
     pub post: crate::postprocess::PostConfig,
     pub offset_scale: f32,
@@ -228,7 +231,7 @@ impl Panoptic {
             height,
         );
         if let Some((net, thresholds)) = &self.signals {
-            f.lights = crate::signal::classify_lights(
+            f.lights = crate::traffic_light::classify_lights(
                 net,
                 thresholds,
                 rgb,

@@ -39,10 +39,10 @@ pub fn overlay(rgb: &[u8], frame: &PanopticFrame) -> Vec<u8> {
     // Traffic-light boxes coloured by the pedestrian head's state (grey: unknown).
     for l in &frame.lights {
         let c = match l.pedestrian {
-            crate::signal::LightState::Stop => [255, 0, 0],
-            crate::signal::LightState::Wait => [255, 200, 0],
-            crate::signal::LightState::Go => [0, 255, 0],
-            crate::signal::LightState::Unknown => [160, 160, 160],
+            crate::traffic_light::LightState::Stop => [255, 0, 0],
+            crate::traffic_light::LightState::Wait => [255, 200, 0],
+            crate::traffic_light::LightState::Go => [0, 255, 0],
+            crate::traffic_light::LightState::Unknown => [160, 160, 160],
         };
         let [x0, y0, x1, y1] = l.bbox.map(|v| v as usize);
         let (x0, y0) = (x0.saturating_sub(1), y0.saturating_sub(1));

@@ -95,7 +95,7 @@ pub struct PanopticFrame {
     /// Heatmap value per pixel, for overlays.
     pub center_heatmap: Vec<f32>,
     /// Traffic-light segments with their classified states (empty without a classifier).
-    pub lights: Vec<crate::signal::TrafficLight>,
+    pub lights: Vec<crate::traffic_light::TrafficLight>,
 }
 
 impl PanopticFrame {

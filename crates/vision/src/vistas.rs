@@ -16,7 +16,7 @@
 //! Frames named in a skip list are left out: `configs/vistas-skip.txt` by default (see that
 //! file for why).
 
-use crate::data::Decoded;
+use crate::labelled::LabelledImage;
 use crate::targets::is_thing;
 use serde::Deserialize;
 use std::collections::BTreeSet;
@@ -483,7 +483,7 @@ fn read_png_raw(path: &Path) -> Result<RawPng, VistasError> {
 /// the targets want (>= 1000 and unique per instance for things; below 1000 for stuff and for
 /// thing pixels without an instance, i.e. Vistas' group classes, which like Cityscapes crowds
 /// get no center and no offset).
-pub fn load(frame: &VistasFrame) -> Result<Decoded, VistasError> {
+pub fn load(frame: &VistasFrame) -> Result<LabelledImage, VistasError> {
     let (image_path, labels_path, instances_path) =
         (frame.image(), frame.labels(), frame.instances());
     let (width, height, rgb) = read_jpeg(&image_path)?;
@@ -581,7 +581,7 @@ pub fn load(frame: &VistasFrame) -> Result<Decoded, VistasError> {
             })
         })
         .collect::<Result<Vec<u16>, _>>()?;
-    Ok(Decoded {
+    Ok(LabelledImage {
         width,
         height,
         rgb,
