@@ -559,76 +559,143 @@ fn bottom_runs(
     runs
 }
 
-impl DangerField {
-    /// Projects the forecast and the static masks (already checked against the camera's
-    /// image size) onto the ground; static cells the camera does not see now take the
-    /// `remembered` hazards (already moved to the current frame) that lie in them.
-    pub fn build(
-        cfg: &FieldConfig,
-        projector: &GroundProjector,
-        forecast: &dyn DangerForecast,
-        scene: &StaticMasks,
-        remembered: Option<&StaticMemory>,
-    ) -> Self {
-        let grid = Grid::new(cfg);
+/// Which pixel each cell of the grid reads, and how the camera sees it: an observed pixel, and
+/// for vehicles also the continued bottom-row pixel of a cell below the image.
+struct CellPixels {
+    observed: Vec<u32>,
+    vehicle: Vec<u32>,
+    seen: Vec<Seen>,
+}
+
+impl CellPixels {
+    fn of(grid: &Grid, projector: &GroundProjector) -> Self {
         let k = projector.intrinsics();
         let (w, h) = (k.width, k.height);
         let n = grid.len();
-        // The pixel each cell reads: an observed pixel, and for vehicles also the continued
-        // bottom-row pixel.
-        let mut observed_px = vec![NONE; n];
-        let mut vehicle_px = vec![NONE; n];
-        let mut seen = vec![Seen::Unseen; n];
+        let mut px = Self {
+            observed: vec![NONE; n],
+            vehicle: vec![NONE; n],
+            seen: vec![Seen::Unseen; n],
+        };
         for c in 0..n {
             let q = grid.centre(c);
             match projector.ground_to_pixel(q) {
                 Some((u, v)) if (0.0..w as f64).contains(&u) && (0.0..h as f64).contains(&v) => {
-                    let px = (v as usize * w + u as usize) as u32;
-                    observed_px[c] = px;
-                    vehicle_px[c] = px;
-                    seen[c] = Seen::Observed;
+                    let p = (v as usize * w + u as usize) as u32;
+                    px.observed[c] = p;
+                    px.vehicle[c] = p;
+                    px.seen[c] = Seen::Observed;
                 }
                 _ => {
                     if let Some(col) = projector.continued_column(q) {
-                        vehicle_px[c] = ((h - 1) * w + col) as u32;
-                        seen[c] = Seen::BelowImage;
+                        px.vehicle[c] = ((h - 1) * w + col) as u32;
+                        px.seen[c] = Seen::BelowImage;
                     }
                 }
             }
         }
-        let ground_p = |px: usize| (scene.walkable[px] + scene.non_walkable[px]).min(1.0);
-        let ground = |px: usize| ground_p(px) >= 0.5;
-        let shows_ground = |c: usize| observed_px[c] != NONE && ground(observed_px[c] as usize);
-        let mut obstacle = vec![0.0f32; n];
-        let mut has_base = vec![false; n];
-        let mut memory = StaticMemory::default();
-        // Obstacles stand where they meet the ground: the lowest obstacle pixel of a column
-        // above visible ground (the base of a stixel, after Badino, Franke and Pfeiffer's
-        // "The Stixel World", 2009), with the probability that the pixel is an obstacle and
-        // the one below it ground. Its upper pixels would land behind it on the ground. A
-        // body whose outside starts above the ground (a parked car's sills) stands where the
-        // ray under its lowest pixel comes down to that height: on the ground that ray meets
-        // the ground under the body, behind its side (a car's by half a metre seen from
-        // 2.6 m, a truck's box body, 1 m up, by 1.7 times the distance), and the person
-        // walked into it: 22 of the shipped policy's 90 contacts in 100 episodes of seed 3,
-        // all with trucks; none with this rule.
+        px
+    }
+
+    /// The cells with a pixel in `of`, each with that pixel.
+    fn pairs(of: &[u32]) -> Vec<(usize, usize)> {
+        (0..of.len())
+            .filter(|&c| of[c] != NONE)
+            .map(|c| (c, of[c] as usize))
+            .collect()
+    }
+}
+
+/// The static layers of a field while [`DangerField::build`] fills them, step by step: what is
+/// seen now first, then what is remembered, then the obstacles cut off by the bottom edge.
+struct StaticLayers<'a> {
+    cfg: &'a FieldConfig,
+    projector: &'a GroundProjector,
+    scene: &'a StaticMasks,
+    grid: &'a Grid,
+    px: &'a CellPixels,
+    /// The image's width and height.
+    w: usize,
+    h: usize,
+    obstacle: Vec<f32>,
+    /// Whether a base is seen in each cell now.
+    has_base: Vec<bool>,
+    non_walkable: Vec<f32>,
+    drivable: Vec<f32>,
+    remembered_ground: Vec<bool>,
+    memory: StaticMemory,
+}
+
+impl<'a> StaticLayers<'a> {
+    fn new(
+        cfg: &'a FieldConfig,
+        projector: &'a GroundProjector,
+        scene: &'a StaticMasks,
+        grid: &'a Grid,
+        px: &'a CellPixels,
+    ) -> Self {
+        let k = projector.intrinsics();
+        let n = grid.len();
+        Self {
+            cfg,
+            projector,
+            scene,
+            grid,
+            px,
+            w: k.width,
+            h: k.height,
+            obstacle: vec![0.0; n],
+            has_base: vec![false; n],
+            non_walkable: vec![0.0; n],
+            drivable: vec![1.0; n],
+            remembered_ground: vec![false; n],
+            memory: StaticMemory::default(),
+        }
+    }
+
+    /// The probability that pixel `px` shows ground.
+    fn ground_probability(&self, px: usize) -> f32 {
+        (self.scene.walkable[px] + self.scene.non_walkable[px]).min(1.0)
+    }
+
+    fn ground(&self, px: usize) -> bool {
+        self.ground_probability(px) >= 0.5
+    }
+
+    /// Whether cell `c` shows ground now.
+    fn shows_ground(&self, c: usize) -> bool {
+        self.px.observed[c] != NONE && self.ground(self.px.observed[c] as usize)
+    }
+
+    /// Obstacles stand where they meet the ground: the lowest obstacle pixel of a column
+    /// above visible ground (the base of a stixel, after Badino, Franke and Pfeiffer's
+    /// "The Stixel World", 2009), with the probability that the pixel is an obstacle and
+    /// the one below it ground. Its upper pixels would land behind it on the ground. A
+    /// body whose outside starts above the ground (a parked car's sills) stands where the
+    /// ray under its lowest pixel comes down to that height: on the ground that ray meets
+    /// the ground under the body, behind its side (a car's by half a metre seen from
+    /// 2.6 m, a truck's box body, 1 m up, by 1.7 times the distance), and the person
+    /// walked into it: 22 of the shipped policy's 90 contacts in 100 episodes of seed 3,
+    /// all with trucks; none with this rule.
+    fn place_seen_bases(&mut self) {
+        let (w, h, scene, projector) = (self.w, self.h, self.scene, self.projector);
         for v in 0..h - 1 {
             for u in 0..w {
                 let (px, below) = (v * w + u, (v + 1) * w + u);
-                let base = scene.obstacle[px] * ground_p(below);
+                let base = scene.obstacle[px] * self.ground_probability(below);
                 let bottom = f64::from(scene.side_bottom_m[px]);
                 if base > 0.0
                     && let Some(p) =
                         projector.pixel_to_height(u as f64 + 0.5, (v + 1) as f64, bottom)
-                    && let Some(c) = grid.cell_at(p)
+                    && let Some(c) = self.grid.cell_at(p)
                 {
-                    obstacle[c] = obstacle[c].max(base);
-                    has_base[c] = true;
+                    self.obstacle[c] = self.obstacle[c].max(base);
+                    self.has_base[c] = true;
                     let mut top = v;
                     while top > 0 && scene.obstacle[(top - 1) * w + u] >= 0.5 {
                         top -= 1;
                     }
-                    memory.bases.push(RememberedBase {
+                    self.memory.bases.push(RememberedBase {
                         pos: p,
                         probability: base,
                         walked_m: 0.0,
@@ -638,136 +705,174 @@ impl DangerField {
                 }
             }
         }
-        // Ground: what is seen now, else what was seen before; ground never seen may be
-        // drivable.
-        let mut non_walkable = vec![0.0f32; n];
-        let mut drivable = vec![1.0f32; n];
-        let mut remembered_ground = vec![false; n];
-        for c in 0..n {
-            if shows_ground(c) {
-                let px = observed_px[c] as usize;
-                non_walkable[c] = scene.non_walkable[px];
-                drivable[c] = scene.drivable[px];
-                memory
-                    .ground
-                    .push((grid.centre(c), non_walkable[c], drivable[c]));
+    }
+
+    /// Ground: what is seen now (then [`Self::keep_remembered`]: what was seen before); ground
+    /// never seen may be drivable.
+    fn take_seen_ground(&mut self) {
+        for c in 0..self.grid.len() {
+            if self.shows_ground(c) {
+                let px = self.px.observed[c] as usize;
+                self.non_walkable[c] = self.scene.non_walkable[px];
+                self.drivable[c] = self.scene.drivable[px];
+                self.memory.ground.push((
+                    self.grid.centre(c),
+                    self.non_walkable[c],
+                    self.drivable[c],
+                ));
             }
         }
-        // A remembered obstacle in the blind zone that stood taller than where the bottom row's
-        // ray passes over it would cut that ray: if the bottom pixel there shows ground beyond,
-        // the ray went through empty space, and the obstacle is not there (free-space ray
-        // casting, as in occupancy grids since Elfes' "Using occupancy grids for mobile robot
-        // perception and navigation", 1989). That is how phantoms go: a body whose lowest
-        // visible edge is above the ground by more than perception knows is placed behind
-        // itself, and one placed ahead of a person who stands never aged away: the classical
-        // planner stood in front of empty sidewalk for the rest of 5 of its 50 episodes of
-        // seed 2 (parked cars' sills, before their height was known).
-        // Low things the ray passes over (a bench, a bollard near the person) stay, and so
-        // do bodies it passes under (a parked car seen through under its sills).
-        let refuted = |b: &RememberedBase, c: usize| {
-            seen[c] == Seen::BelowImage
-                && projector.continued_column(b.pos).is_some_and(|u| {
-                    let ray = projector.ray_height(u as f64 + 0.5, h as f64 - 0.5, b.pos.norm());
-                    let under = b.bottom_m > 0.0 && ray <= b.bottom_m + REFUTE_MARGIN_M;
-                    ground((h - 1) * w + u) && b.height_m > ray + REFUTE_MARGIN_M && !under
-                })
-        };
-        if let Some(m) = remembered {
-            // A remembered base stays unless its cell's ground is seen now, a base is seen
-            // there now, or the bottom row sees through it.
-            for b in &m.bases {
-                if b.walked_m <= cfg.obstacle_memory_m
-                    && let Some(c) = grid.cell_at(b.pos)
-                    && !(shows_ground(c) || has_base[c] || refuted(b, c))
+    }
+
+    /// A remembered obstacle in the blind zone that stood taller than where the bottom row's
+    /// ray passes over it would cut that ray: if the bottom pixel there shows ground beyond,
+    /// the ray went through empty space, and the obstacle is not there (free-space ray
+    /// casting, as in occupancy grids since Elfes' "Using occupancy grids for mobile robot
+    /// perception and navigation", 1989). That is how phantoms go: a body whose lowest
+    /// visible edge is above the ground by more than perception knows is placed behind
+    /// itself, and one placed ahead of a person who stands never aged away: the classical
+    /// planner stood in front of empty sidewalk for the rest of 5 of its 50 episodes of
+    /// seed 2 (parked cars' sills, before their height was known).
+    /// Low things the ray passes over (a bench, a bollard near the person) stay, and so
+    /// do bodies it passes under (a parked car seen through under its sills).
+    fn refuted(&self, b: &RememberedBase, c: usize) -> bool {
+        let (w, h, projector) = (self.w, self.h, self.projector);
+        self.px.seen[c] == Seen::BelowImage
+            && projector.continued_column(b.pos).is_some_and(|u| {
+                let ray = projector.ray_height(u as f64 + 0.5, h as f64 - 0.5, b.pos.norm());
+                let under = b.bottom_m > 0.0 && ray <= b.bottom_m + REFUTE_MARGIN_M;
+                self.ground((h - 1) * w + u) && b.height_m > ray + REFUTE_MARGIN_M && !under
+            })
+    }
+
+    /// The remembered hazards (already moved to the current frame) where the camera does not
+    /// see now.
+    fn keep_remembered(&mut self, m: &StaticMemory) {
+        // A remembered base stays unless its cell's ground is seen now, a base is seen
+        // there now, or the bottom row sees through it.
+        for b in &m.bases {
+            if b.walked_m <= self.cfg.obstacle_memory_m
+                && let Some(c) = self.grid.cell_at(b.pos)
+                && !(self.shows_ground(c) || self.has_base[c] || self.refuted(b, c))
+            {
+                self.obstacle[c] = self.obstacle[c].max(b.probability);
+                self.memory.bases.push(*b);
+            }
+        }
+        // Each ground point stands for the cell-sized patch around it; spread over the
+        // cells that patch overlaps, moved points leave no holes between them.
+        let half = self.grid.cell / 2.0;
+        for &(p, nw, dr) in &m.ground {
+            let mut kept = false;
+            for corner in [(-half, -half), (-half, half), (half, -half), (half, half)] {
+                if let Some(c) = self.grid.cell_at(p + Vec2::new(corner.0, corner.1))
+                    && !self.shows_ground(c)
                 {
-                    obstacle[c] = obstacle[c].max(b.probability);
-                    memory.bases.push(*b);
+                    if self.remembered_ground[c] {
+                        self.non_walkable[c] = self.non_walkable[c].max(nw);
+                        self.drivable[c] = self.drivable[c].max(dr);
+                    } else {
+                        (self.non_walkable[c], self.drivable[c]) = (nw, dr);
+                        self.remembered_ground[c] = true;
+                    }
+                    kept = true;
                 }
             }
-            // Each ground point stands for the cell-sized patch around it; spread over the
-            // cells that patch overlaps, moved points leave no holes between them.
-            let half = grid.cell / 2.0;
-            for &(p, nw, dr) in &m.ground {
-                let mut kept = false;
-                for corner in [(-half, -half), (-half, half), (half, -half), (half, half)] {
-                    if let Some(c) = grid.cell_at(p + Vec2::new(corner.0, corner.1))
-                        && !shows_ground(c)
-                    {
-                        if remembered_ground[c] {
-                            non_walkable[c] = non_walkable[c].max(nw);
-                            drivable[c] = drivable[c].max(dr);
-                        } else {
-                            (non_walkable[c], drivable[c]) = (nw, dr);
-                            remembered_ground[c] = true;
-                        }
-                        kept = true;
-                    }
-                }
-                if kept && grid.cell_at(p).is_some_and(|c| !shows_ground(c)) {
-                    memory.ground.push((p, nw, dr));
-                }
+            if kept && self.grid.cell_at(p).is_some_and(|c| !self.shows_ground(c)) {
+                self.memory.ground.push((p, nw, dr));
             }
         }
-        // An obstacle cut off by the bottom edge whose base the camera never saw (it came into
-        // view there as the person turned towards it) stands somewhere along its columns' rays,
-        // nearer than the ground the bottom row sees; unless known bases on those rays explain
-        // it, it is placed by its width, as a person is: the poles and trunks the shipped
-        // policy walked into after turning towards them. Known bases explain the columns from
-        // the first to the last they lie on (the base runs on between them), not the whole
-        // run: a truck's side filling the image down to its bottom edge 0.8 m ahead of a person
-        // on the road was explained away by its cab's bases, remembered 1.4 m off to the left,
-        // and the person walked into it (seed 3, episode 95). Not remembered: it is placed
-        // afresh while in view.
+    }
+
+    /// An obstacle cut off by the bottom edge whose base the camera never saw (it came into
+    /// view there as the person turned towards it) stands somewhere along its columns' rays,
+    /// nearer than the ground the bottom row sees; unless known bases on those rays explain
+    /// it, it is placed by its width, as a person is: the poles and trunks the shipped
+    /// policy walked into after turning towards them. Known bases explain the columns from
+    /// the first to the last they lie on (the base runs on between them), not the whole
+    /// run: a truck's side filling the image down to its bottom edge 0.8 m ahead of a person
+    /// on the road was explained away by its cab's bases, remembered 1.4 m off to the left,
+    /// and the person walked into it (seed 3, episode 95). Not remembered: it is placed
+    /// afresh while in view.
+    fn place_cut_off_obstacles(&mut self) {
+        let (w, h, projector, grid, px) = (self.w, self.h, self.projector, self.grid, self.px);
+        let n = grid.len();
+        let scene = self.scene;
         let row = &scene.obstacle[(h - 1) * w..];
-        let runs = bottom_runs(row, projector, cfg.obstacle_radius_m);
-        if !runs.is_empty() {
-            let column = |c: usize| vehicle_px[c] as usize % w;
-            // A known base explains the columns whose rays pass its cell.
-            let mut explained = vec![false; w];
-            let half = grid.cell / 2.0;
-            for c in 0..n {
-                if seen[c] == Seen::BelowImage && obstacle[c] >= 0.5 {
-                    let q = grid.centre(c);
-                    let corners = [(-half, -half), (-half, half), (half, -half), (half, half)]
-                        .map(|(dx, dy)| projector.continued_column(q + Vec2::new(dx, dy)));
-                    let (lo, hi) = corners
-                        .into_iter()
-                        .flatten()
-                        .fold((column(c), column(c)), |(lo, hi), u| (lo.min(u), hi.max(u)));
-                    explained[lo..=hi].fill(true);
-                }
+        let runs = bottom_runs(row, projector, self.cfg.obstacle_radius_m);
+        if runs.is_empty() {
+            return;
+        }
+        let seen = &px.seen;
+        let column = |c: usize| px.vehicle[c] as usize % w;
+        // A known base explains the columns whose rays pass its cell.
+        let mut explained = vec![false; w];
+        let half = grid.cell / 2.0;
+        for (c, &sight) in seen.iter().enumerate() {
+            if sight == Seen::BelowImage && self.obstacle[c] >= 0.5 {
+                let q = grid.centre(c);
+                let corners = [(-half, -half), (-half, half), (half, -half), (half, half)]
+                    .map(|(dx, dy)| projector.continued_column(q + Vec2::new(dx, dy)));
+                let (lo, hi) = corners
+                    .into_iter()
+                    .flatten()
+                    .fold((column(c), column(c)), |(lo, hi), u| (lo.min(u), hi.max(u)));
+                explained[lo..=hi].fill(true);
             }
-            let mut near = vec![None; w];
-            for (columns, nearest) in runs {
-                // Out to an image edge the run reaches, the body runs on out of view, where
-                // nothing says that the known bases stop (a wall beside the person).
-                let first = columns.clone().find(|&u| explained[u]);
-                let last = columns.clone().rev().find(|&u| explained[u]);
-                let first = first.map(|f| if columns.start == 0 { 0 } else { f });
-                let last = last.map(|l| if columns.end == w { w - 1 } else { l });
-                let span = first.zip(last).map(|(f, l)| f..=l);
-                for u in columns {
-                    if !span.as_ref().is_some_and(|s| s.contains(&u)) {
-                        near[u] = Some(nearest);
-                    }
-                }
-            }
-            for c in 0..n {
-                if seen[c] == Seen::BelowImage
-                    && let Some(d) = near[column(c)]
-                    && grid.centre(c).norm() >= d
-                {
-                    obstacle[c] = obstacle[c].max(row[column(c)]);
+        }
+        let mut near = vec![None; w];
+        for (columns, nearest) in runs {
+            // Out to an image edge the run reaches, the body runs on out of view, where
+            // nothing says that the known bases stop (a wall beside the person).
+            let first = columns.clone().find(|&u| explained[u]);
+            let last = columns.clone().rev().find(|&u| explained[u]);
+            let first = first.map(|f| if columns.start == 0 { 0 } else { f });
+            let last = last.map(|l| if columns.end == w { w - 1 } else { l });
+            let span = first.zip(last).map(|(f, l)| f..=l);
+            for u in columns {
+                if !span.as_ref().is_some_and(|s| s.contains(&u)) {
+                    near[u] = Some(nearest);
                 }
             }
         }
-        let pairs = |px: &[u32]| -> Vec<(usize, usize)> {
-            (0..n)
-                .filter(|&c| px[c] != NONE)
-                .map(|c| (c, px[c] as usize))
-                .collect()
-        };
-        let (vehicle_cells, observed_cells) = (pairs(&vehicle_px), pairs(&observed_px));
+        for c in 0..n {
+            if seen[c] == Seen::BelowImage
+                && let Some(d) = near[column(c)]
+                && grid.centre(c).norm() >= d
+            {
+                self.obstacle[c] = self.obstacle[c].max(row[column(c)]);
+            }
+        }
+    }
+}
+
+/// The dynamic layers of a field, `steps x cells` each: confidence-weighted vehicle and person
+/// probabilities and the forecast's confidence.
+struct DynamicLayers {
+    vehicle: Vec<f32>,
+    person: Vec<f32>,
+    confidence: Vec<f32>,
+}
+
+impl DynamicLayers {
+    /// The forecast's masks at the cells' pixels (vehicles on ground they may drive on only),
+    /// then a world model's ground-plane predictions.
+    fn project(
+        cfg: &FieldConfig,
+        projector: &GroundProjector,
+        forecast: &dyn DangerForecast,
+        grid: &Grid,
+        px: &CellPixels,
+        drivable: &[f32],
+    ) -> Self {
+        let k = projector.intrinsics();
+        let (w, h) = (k.width, k.height);
+        let n = grid.len();
+        let seen = &px.seen;
+        let (vehicle_cells, observed_cells) = (
+            CellPixels::pairs(&px.vehicle),
+            CellPixels::pairs(&px.observed),
+        );
         let steps = forecast.steps();
         let mut vehicle = vec![0.0; steps * n];
         let mut person = vec![0.0; steps * n];
@@ -815,20 +920,58 @@ impl DangerField {
             });
         }
         Self {
-            grid,
-            steps,
-            step_s: forecast.step_s(),
             vehicle,
             person,
             confidence,
+        }
+    }
+}
+
+impl DangerField {
+    /// Projects the forecast and the static masks (already checked against the camera's
+    /// image size) onto the ground; static cells the camera does not see now take the
+    /// `remembered` hazards (already moved to the current frame) that lie in them.
+    pub fn build(
+        cfg: &FieldConfig,
+        projector: &GroundProjector,
+        forecast: &dyn DangerForecast,
+        scene: &StaticMasks,
+        remembered: Option<&StaticMemory>,
+    ) -> Self {
+        let grid = Grid::new(cfg);
+        let px = CellPixels::of(&grid, projector);
+        let mut layers = StaticLayers::new(cfg, projector, scene, &grid, &px);
+        layers.place_seen_bases();
+        layers.take_seen_ground();
+        if let Some(m) = remembered {
+            layers.keep_remembered(m);
+        }
+        layers.place_cut_off_obstacles();
+        let dynamic =
+            DynamicLayers::project(cfg, projector, forecast, &grid, &px, &layers.drivable);
+        let ground_known = (0..grid.len())
+            .map(|c| layers.shows_ground(c) || layers.remembered_ground[c])
+            .collect();
+        let StaticLayers {
             obstacle,
             non_walkable,
             drivable,
-            ground_known: (0..n)
-                .map(|c| shows_ground(c) || remembered_ground[c])
-                .collect(),
             memory,
-            seen,
+            ..
+        } = layers;
+        Self {
+            steps: forecast.steps(),
+            step_s: forecast.step_s(),
+            vehicle: dynamic.vehicle,
+            person: dynamic.person,
+            confidence: dynamic.confidence,
+            obstacle,
+            non_walkable,
+            drivable,
+            ground_known,
+            memory,
+            seen: px.seen,
+            grid,
         }
     }
 
