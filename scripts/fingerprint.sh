@@ -10,9 +10,12 @@
 # What it covers: `sim run` on every scenario with the heuristic planner, the shipped policy
 # (with and without the ground-truth shield), a top-down snapshot and a head-camera frame,
 # `dataset gen` (every PNG and sidecar of a small folder), `eval perception` of the shipped
-# network on that folder, and two closed-loop episodes of the deployed pipeline. Timings are
+# network on that folder, two closed-loop episodes of the deployed pipeline, the first decisions
+# of a `demo` episode with the shipped network (frames, map, cues, audio) and `guide` on that
+# folder's frames as recorded footage. Timings are
 # not behaviour, so the timing fields (`*_ms`, `*_us`, `wall*`, `timings`) are dropped from the
-# JSON before hashing; `bench` commands, which report only timings, are left out.
+# JSON before hashing, and the Markdown summaries of `demo` and `guide` (latency tables) are
+# left out; `bench` commands, which report only timings, are left out.
 # MODELS names the models folder (default models/), so a fingerprint can be taken of a fixed
 # copy of the weights while a training leg ships new ones.
 set -euo pipefail
@@ -64,6 +67,15 @@ rm -rf "$data"
 "$WAYGUARD" eval policy --json --obs learned --shield pipeline --perception ground-truth \
     --model "$policy" --models "$MODELS" --scenario mixed --episodes 2 --seed 7 --threads 1 \
     | behaviour >"$out/eval-policy-pipeline.json"
+frames=$out/guide-frames
+mkdir -p "$frames"
+cp "$data"/leftImg8bit/val/*/*.png "$frames"/
+# Every frame processed, whatever it costs: the real-time rule drops frames by wall time.
+printf '[pipeline]\nreal_time = false\n' >"$out/offline.toml"
+"$WAYGUARD" demo --scenario signalized-crossing --seed 7 --max-decisions 8 --perception learned \
+    --runtime flex --models "$MODELS" --guide-config "$out/offline.toml" --out "$out/demo" >/dev/null
+"$WAYGUARD" guide --frames "$frames" --runtime flex --models "$MODELS" --out "$out/guide" >/dev/null
+rm -f "$out/demo/summary.md" "$out/guide/summary.md"
 
 # One line per output file, in a fixed order, paths relative to the folder.
 (cd "$out" && find . -type f ! -name sha256.txt | LC_ALL=C sort | xargs sha256sum) >"$out/sha256.txt"
