@@ -11,8 +11,10 @@
 # (with and without the ground-truth shield), a top-down snapshot and a head-camera frame,
 # `dataset gen` (every PNG and sidecar of a small folder), `eval perception` of the shipped
 # network on that folder, two closed-loop episodes of the deployed pipeline, the first decisions
-# of a `demo` episode with the shipped network (frames, map, cues, audio) and `guide` on that
-# folder's frames as recorded footage. Timings are
+# of a `demo` episode with the shipped network (frames, map, cues, audio), `guide` on that
+# folder's frames as recorded footage, and a few steps of each trainer: perception from the
+# shipped weights, the policy by PPO-Lagrangian and by CPO (weights as tensors, curves, the
+# agent's state). Timings are
 # not behaviour, so the timing fields (`*_ms`, `*_us`, `wall*`, `timings`) are dropped from the
 # JSON before hashing, and the Markdown summaries of `demo` and `guide` (latency tables) are
 # left out; `bench` commands, which report only timings, are left out.
@@ -76,6 +78,69 @@ printf '[pipeline]\nreal_time = false\n' >"$out/offline.toml"
     --runtime flex --models "$MODELS" --guide-config "$out/offline.toml" --out "$out/demo" >/dev/null
 "$WAYGUARD" guide --frames "$frames" --runtime flex --models "$MODELS" --out "$out/guide" >/dev/null
 rm -f "$out/demo/summary.md" "$out/guide/summary.md"
+
+# Trainers: weights compared as tensors (a safetensors header's metadata order is not fixed),
+# curves without their steps_per_s column, and no run.json (it holds the start time).
+tensors() {
+    python3 -c '
+import hashlib, json, struct, sys
+b = open(sys.argv[1], "rb").read()
+n = struct.unpack("<Q", b[:8])[0]
+header = json.loads(b[8:8 + n])
+print(json.dumps(header, sort_keys=True))
+print(hashlib.sha256(b[8 + n:]).hexdigest())
+' "$1"
+}
+curves() {
+    python3 -c '
+import csv, sys
+rows = list(csv.reader(open(sys.argv[1])))
+drop = rows[0].index("steps_per_s")
+for r in rows:
+    print(",".join(x for i, x in enumerate(r) if i != drop))
+' "$1"
+}
+train=$out/train
+mkdir -p "$train"
+"$WAYGUARD" dataset gen --scenario mixed --frames 8 --size 256x130 --every 10 --per-sequence 4 \
+    --val-every 0 --seed 8 --out "$train/data" >/dev/null
+python3 - "$MODELS" "$train" "$data" <<'PY'
+import sys
+models, train, val = sys.argv[1:]
+s = open("configs/perception-leg.toml").read()
+for old, new in [
+    ('"models/perception/perception.safetensors"', f'"{models}/perception/perception.safetensors"'),
+    ('["~/.cache/wayguard/data/sim-train-leg"]', f'["{train}/data"]'),
+    ('"~/.cache/wayguard/data/sim-val"', f'"{val}"'),
+    ("val_frames = 100", "val_frames = 4"),
+    ("steps = 1300", "steps = 4"),
+    ("batch_size = 4", "batch_size = 2"),
+    ("warmup_steps = 100", "warmup_steps = 1"),
+    ("checkpoint_every = 100", "checkpoint_every = 2"),
+    ("val_every = 325", "val_every = 2"),
+]:
+    assert old in s, old
+    s = s.replace(old, new)
+s = s[: s.index("[[resolution]]\nfrom_step = 1000")]
+open(f"{train}/perception.toml", "w").write(s)
+PY
+"$WAYGUARD" train perception --config "$train/perception.toml" --run-dir "$train/perception" \
+    >/dev/null 2>&1
+tensors "$train/perception/best.safetensors" >"$train/perception-best.txt"
+curves "$train/perception/curves.csv" >"$train/perception-curves.csv"
+cp "$train/perception/validation.jsonl" "$train/perception-validation.jsonl"
+sed 's/^total_steps = 1_000_000$/total_steps = 4096/' configs/policy.toml >"$train/policy.toml"
+grep -q '^total_steps = 4096$' "$train/policy.toml"
+for algo in ppo-lag cpo; do
+    "$WAYGUARD" train policy --config "$train/policy.toml" --algo "$algo" \
+        --run-dir "$train/policy-$algo" >/dev/null 2>&1
+    tensors "$train/policy-$algo/policy.safetensors" >"$train/policy-$algo-weights.txt"
+    curves "$train/policy-$algo/curves.csv" >"$train/policy-$algo-curves.csv"
+    cp "$train/policy-$algo/checkpoint/agent.json" "$train/policy-$algo-agent.json"
+done
+# The generated configs name this folder, so they are no behaviour either.
+rm -rf "$train/data" "$train/perception" "$train/policy-ppo-lag" "$train/policy-cpo" \
+    "$train/perception.toml" "$train/policy.toml"
 
 # One line per output file, in a fixed order, paths relative to the folder.
 (cd "$out" && find . -type f ! -name sha256.txt | LC_ALL=C sort | xargs sha256sum) >"$out/sha256.txt"
