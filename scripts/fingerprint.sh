@@ -8,7 +8,8 @@
 #   diff DIR_BEFORE/sha256.txt DIR_AFTER/sha256.txt && echo identical
 #
 # What it covers: `sim run` on every scenario with the heuristic planner, the shipped policy
-# (with and without the ground-truth shield), a top-down snapshot and a head-camera frame,
+# (with and without the ground-truth shield), the shield ablation of both, a top-down snapshot
+# and a head-camera frame,
 # `dataset gen` (every PNG and sidecar of a small folder), `eval perception` of the shipped
 # network on that folder, two closed-loop episodes of the deployed pipeline, the first decisions
 # of a `demo` episode with the shipped network (frames, map, cues, audio), `guide` on that
@@ -56,6 +57,8 @@ done
 "$WAYGUARD" sim run --json --scenario mixed --episodes 6 --seed 7 --policy "$policy" --shield gt \
     --audit "$out/sim-run-mixed-policy-shield-audit.jsonl" \
     | behaviour >"$out/sim-run-mixed-policy-shield.json"
+"$WAYGUARD" eval ablation --json --policy planner=heuristic --policy shipped="$policy" \
+    --scenario mixed --episodes 3 --seed 7 --out "$out/ablation.md" | behaviour >"$out/ablation.json"
 "$WAYGUARD" sim snapshot --json --scenario mixed --seed 7 --steps 30 --crop-m 30 \
     --out "$out/snapshot.png" >/dev/null
 "$WAYGUARD" sim camera --json --scenario mixed --seed 7 --steps 10 --out "$out/camera.png" >/dev/null

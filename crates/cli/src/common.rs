@@ -12,11 +12,6 @@ pub(crate) fn pct(x: f64) -> String {
     format!("{:.1} %", 100.0 * x)
 }
 
-/// A fraction as a bare percentage, for table cells under a `%` header: `0.253` -> `25.3`.
-pub(crate) fn pct_number(x: f64) -> String {
-    format!("{:.1}", 100.0 * x)
-}
-
 pub(crate) fn progress(len: u64, what: &str) -> ProgressBar {
     let bar = ProgressBar::new(len);
     bar.set_style(

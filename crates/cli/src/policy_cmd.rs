@@ -184,88 +184,53 @@ pub struct AblationArgs {
     out: Option<PathBuf>,
 }
 
-fn ci_pct((lo, hi): (f64, f64)) -> String {
-    format!("{:.1}-{:.1}", 100.0 * lo, 100.0 * hi)
-}
-
 /// `wayguard eval ablation`: every policy with and without the shield at deployment, on the
 /// same evaluation episodes (the reference's table 5.7, with intervals).
 pub fn ablation(a: AblationArgs, json: bool) -> Result<()> {
-    use wayguard_eval::rollout::{PolicySource, run_policy, summarize};
-    use wayguard_eval::shielded::{run_shielded, summarize_shielded};
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
     if let Some(out) = &a.out {
         wayguard_core::output::file(out).context("--out")?;
     }
+    let policies = a
+        .policies
+        .iter()
+        .map(|spec| {
+            let (name, policy) = spec
+                .split_once('=')
+                .with_context(|| format!("--policy `{spec}`: expected NAME=POLICY"))?;
+            Ok((name.to_owned(), policy.to_owned()))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let scenario = Scenario::load(&a.scenario, None)?;
     let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
-    let mut rows = Vec::new();
-    let mut table = String::from(
-        "| policy | shield at deployment | success % (95 % CI) | collision episodes % (95 % CI) | vehicle-collision episodes % | collisions / episode | cost / episode | reward / episode | decisions / episode | shield interventions % | policy-shield agreement % |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    let bar = crate::common::progress((2 * a.policies.len() * a.episodes) as u64, "ablation");
+    let bar = crate::common::progress((2 * policies.len() * a.episodes) as u64, "ablation");
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    for spec in &a.policies {
-        let (name, policy) = spec
-            .split_once('=')
-            .with_context(|| format!("--policy `{spec}`: expected NAME=POLICY"))?;
-        let source = PolicySource::parse(policy)?;
-        let plain = run_policy(&scenario, &source, a.episodes, a.seed, || bar.inc(1))?;
-        let s = summarize(&scenario, name, a.seed, &plain);
-        let shielded = run_shielded(
-            &scenario,
-            &source,
-            &shield,
-            a.episodes,
-            a.seed,
-            false,
-            || bar.inc(1),
-        )?;
-        let eps: Vec<_> = shielded.into_iter().map(|(e, _)| e).collect();
-        let sh = summarize_shielded(&scenario, name, a.seed, &eps);
-        for (setting, r, shield_part) in [
-            ("off", &s, None),
-            ("on (exact futures)", &sh.rollout, Some(&sh.shield)),
-        ] {
-            table.push_str(&format!(
-                "| {name} | {setting} | {} ({}) | {} ({}) | {} | {:.2} | {:.1} | {:.1} | {:.0} | {} | {} |\n",
-                crate::common::pct_number(r.success_rate),
-                ci_pct(r.success_rate_ci95),
-                crate::common::pct_number(r.collision_episode_rate),
-                ci_pct(r.collision_episode_rate_ci95),
-                crate::common::pct_number(r.vehicle_collision_episode_rate),
-                r.collisions_per_episode.mean,
-                r.cost.total,
-                r.mean_reward,
-                r.mean_episode_length,
-                shield_part.map_or("-".into(), |x| crate::common::pct_number(x.intervention_rate)),
-                shield_part.map_or("-".into(), |x| crate::common::pct_number(x.policy_shield_agreement)),
-            ));
-        }
-        rows.push(serde_json::json!({
-            "name": name,
-            "policy": policy,
-            "shield_off": s,
-            "shield_on": sh,
-        }));
-    }
+    let rows =
+        wayguard_eval::ablation::run(&scenario, &policies, &shield, a.episodes, a.seed, || {
+            bar.inc(1)
+        })?;
     bar.finish_and_clear();
-    let header = format!(
-        "Scenario {}, {} episodes per row, evaluation seed {} (episode e: derive_seed({}, 0, e)); shield preset {}.\n\n",
-        scenario.name, a.episodes, a.seed, a.seed, a.shield_preset
+    let md = wayguard_eval::ablation::markdown(
+        &rows,
+        &scenario.name,
+        a.episodes,
+        a.seed,
+        &a.shield_preset,
     );
     if let Some(out) = &a.out {
-        std::fs::write(out, format!("{header}{table}"))
-            .with_context(|| format!("{}: cannot write", out.display()))?;
+        std::fs::write(out, &md).with_context(|| format!("{}: cannot write", out.display()))?;
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::to_value(&rows)?)?
+        );
     } else {
-        print!("{header}{table}");
+        print!("{md}");
     }
     Ok(())
 }

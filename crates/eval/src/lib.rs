@@ -5,13 +5,14 @@
 //! interpolation), the COCO panoptic file format and a report with Markdown tables, the
 //! guide's watchdog against corrupted camera frames ([`watchdog`]), the local world model's
 //! tracks against the simulator's road users ([`tracking`]), the deployed pipeline in
-//! closed loop ([`pipeline`]), and shipping a perception model only when it scores higher
+//! closed loop ([`pipeline`]), the shield ablation ([`ablation`]), and shipping a perception model only when it scores higher
 //! ([`ship`]).
 //!
 //! It depends on every stage crate (core, sim, render, datagen, shield, vision, forecast,
 //! track, rl, guide); no stage
 //! depends on it, only the CLI.
 
+pub mod ablation;
 pub mod ap;
 pub mod bench;
 pub mod coco_panoptic;

@@ -8,6 +8,7 @@
 //! any road user, as `sim run` counts them); a *constraint violation* is an episode whose cost
 //! exceeds the cost limit the policy was trained under.
 
+use crate::report::percent;
 use crate::rollout::{DecisionLog, RolloutSummary, summarize};
 use crate::shielded::{ShieldSummary, ShieldedEpisode, summarize_shielded};
 use crate::stats::{MeanCi, Z95, mean_ci, wilson_interval};
@@ -142,13 +143,9 @@ pub fn report(
     }
 }
 
-fn pct(x: f64) -> String {
-    format!("{:.1}", 100.0 * x)
-}
-
 /// A rate and its interval, in per cent.
 fn rate(x: f64, (lo, hi): (f64, f64)) -> String {
-    format!("{} ({} - {})", pct(x), pct(lo), pct(hi))
+    format!("{} ({} - {})", percent(x), percent(lo), percent(hi))
 }
 
 fn ci(m: &MeanCi, digits: usize) -> String {
@@ -208,11 +205,11 @@ pub fn markdown(r: &PolicyReport) -> String {
     if let Some(sh) = &r.shield {
         rows.push((
             "shield interventions (rate %)".into(),
-            format!("{} ({})", sh.interventions, pct(sh.intervention_rate)),
+            format!("{} ({})", sh.interventions, percent(sh.intervention_rate)),
         ));
         rows.push((
             "policy-shield agreement %".into(),
-            pct(sh.policy_shield_agreement),
+            percent(sh.policy_shield_agreement),
         ));
         rows.push((
             "walker contacts (of them out of the camera's view)".into(),
@@ -248,10 +245,10 @@ pub fn markdown(r: &PolicyReport) -> String {
             "actions % (forward / left / right / stop)".into(),
             format!(
                 "{} / {} / {} / {}",
-                pct(a.forward),
-                pct(a.left),
-                pct(a.right),
-                pct(a.stop)
+                percent(a.forward),
+                percent(a.left),
+                percent(a.right),
+                percent(a.stop)
             ),
         ),
         (
@@ -285,12 +282,12 @@ pub fn markdown(r: &PolicyReport) -> String {
             "| {} | {} | {} ({} - {}) | {} ({} - {}) | {:.2} | {:.1} | {:.1} | {:.1} |\n",
             s.scenario,
             s.episodes,
-            pct(s.success_rate),
-            pct(s.success_rate_ci95.0),
-            pct(s.success_rate_ci95.1),
-            pct(s.collision_episode_rate),
-            pct(s.collision_episode_rate_ci95.0),
-            pct(s.collision_episode_rate_ci95.1),
+            percent(s.success_rate),
+            percent(s.success_rate_ci95.0),
+            percent(s.success_rate_ci95.1),
+            percent(s.collision_episode_rate),
+            percent(s.collision_episode_rate_ci95.0),
+            percent(s.collision_episode_rate_ci95.1),
             s.collisions_per_episode.mean,
             p.constraint_cost_per_episode.mean,
             p.risky_actions_per_episode.mean,

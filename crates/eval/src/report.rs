@@ -262,6 +262,11 @@ impl EvalReport {
     }
 }
 
+/// A fraction as a bare percentage, for table cells under a `%` header: `0.253` -> `25.3`.
+pub fn percent(x: f64) -> String {
+    format!("{:.1}", 100.0 * x)
+}
+
 fn num(v: Option<f64>) -> String {
     v.map_or_else(|| "n/a".to_owned(), |x| format!("{x:.4}"))
 }
