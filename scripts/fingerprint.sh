@@ -7,18 +7,17 @@
 #   scripts/fingerprint.sh DIR_AFTER      # on the new one
 #   diff DIR_BEFORE/sha256.txt DIR_AFTER/sha256.txt && echo identical
 #
-# What it covers: `sim run` on every scenario with the heuristic planner, the shipped policy
-# (with and without the ground-truth shield), the shield ablation of both, a top-down snapshot
-# and a head-camera frame,
-# `dataset gen` (every PNG and sidecar of a small folder), `eval perception` of the shipped
-# network on that folder, two closed-loop episodes of the deployed pipeline, the first decisions
-# of a `demo` episode with the shipped network (frames, map, cues, audio), `guide` on that
-# folder's frames as recorded footage, and a few steps of each trainer: perception from the
-# shipped weights, the policy by PPO-Lagrangian and by CPO (weights as tensors, curves, the
-# agent's state). Timings are
+# What it covers: `sim run` on every scenario with the heuristic planner, the shipped policy (with
+# and without the ground-truth shield), the shield ablation of both, a top-down snapshot and a
+# head-camera frame, `dataset gen` (every PNG and sidecar of a small folder), `eval perception` of
+# the shipped network on that folder and its instance branch against the targets (`vision
+# show-targets`), two closed-loop episodes of the deployed pipeline, the first decisions of a `demo`
+# episode with the shipped network (frames, map, cues, audio), `guide` on that folder's frames as
+# recorded footage, and a few steps of each trainer: perception from the shipped weights, the
+# policy by PPO-Lagrangian and by CPO (weights as tensors, curves, the agent's state). Timings are
 # not behaviour, so the timing fields (`*_ms`, `*_us`, `wall*`, `timings`) are dropped from the
-# JSON before hashing, and the Markdown summaries of `demo` and `guide` (latency tables) are
-# left out; `bench` commands, which report only timings, are left out.
+# JSON before hashing, and the Markdown summaries of `demo` and `guide` (latency tables) are left
+# out; `bench` commands, which report only timings, are left out.
 # MODELS names the models folder (default models/), so a fingerprint can be taken of a fixed
 # copy of the weights while a training leg ships new ones.
 set -euo pipefail
@@ -69,6 +68,10 @@ rm -rf "$data"
     --val-every 1 --seed 7 --out "$data" >/dev/null
 "$WAYGUARD" eval perception --json --model "$MODELS/perception/perception.safetensors" \
     --data "$data" --split val --replicates 20 | behaviour >"$out/eval-perception.json"
+"$WAYGUARD" vision show-targets --json --data "$data" --split val --frames 2 --size 256x130 \
+    --model "$MODELS/perception/perception.safetensors" --out "$out/targets.png" \
+    | python3 -c 'import json, sys; d = json.load(sys.stdin); d.pop("out"); print(json.dumps(d))' \
+    | behaviour >"$out/targets.json"
 "$WAYGUARD" eval policy --json --obs learned --shield pipeline --perception ground-truth \
     --model "$policy" --models "$MODELS" --scenario mixed --episodes 2 --seed 7 --threads 1 \
     | behaviour >"$out/eval-policy-pipeline.json"
@@ -108,23 +111,24 @@ mkdir -p "$train"
 "$WAYGUARD" dataset gen --scenario mixed --frames 8 --size 256x130 --every 10 --per-sequence 4 \
     --val-every 0 --seed 8 --out "$train/data" >/dev/null
 python3 - "$MODELS" "$train" "$data" <<'PY'
-import sys
+import re, sys
 models, train, val = sys.argv[1:]
 s = open("configs/perception-leg.toml").read()
-for old, new in [
-    ('"models/perception/perception.safetensors"', f'"{models}/perception/perception.safetensors"'),
-    ('["~/.cache/wayguard/data/sim-train-leg"]', f'["{train}/data"]'),
-    ('"~/.cache/wayguard/data/sim-val"', f'"{val}"'),
-    ("val_frames = 100", "val_frames = 4"),
-    ("steps = 1300", "steps = 4"),
-    ("batch_size = 4", "batch_size = 2"),
-    ("warmup_steps = 100", "warmup_steps = 1"),
-    ("checkpoint_every = 100", "checkpoint_every = 2"),
-    ("val_every = 325", "val_every = 2"),
+for key, value in [
+    ("init", f'"{models}/perception/perception.safetensors"'),
+    ("train", f'["{train}/data"]'),
+    ("val", f'"{val}"'),
+    ("val_frames", "4"),
+    ("steps", "4"),
+    ("batch_size", "2"),
+    ("warmup_steps", "1"),
+    ("checkpoint_every", "2"),
+    ("val_every", "2"),
 ]:
-    assert old in s, old
-    s = s.replace(old, new)
-s = s[: s.index("[[resolution]]\nfrom_step = 1000")]
+    s, n = re.subn(rf"^{key} = .*$", f"{key} = {value}", s, flags=re.M)
+    assert n == 1, key
+# One resolution: the first.
+s = s[: s.index("[[resolution]]", s.index("[[resolution]]") + 1)]
 open(f"{train}/perception.toml", "w").write(s)
 PY
 "$WAYGUARD" train perception --config "$train/perception.toml" --run-dir "$train/perception" \

@@ -692,9 +692,8 @@ fn print_report(
 }
 
 fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
-    use wayguard_vision::data::{FrameList, resize_nearest};
-    use wayguard_vision::overlay::{instance_branch, overlay};
-    use wayguard_vision::postprocess::{PanopticFrame, PostConfig, panoptic};
+    use wayguard_vision::data::FrameList;
+    use wayguard_vision::overlay::instance_branch::target_sheet;
     anyhow::ensure!(a.frames > 0, "--frames must be at least 1");
     let (width, height) = crate::common::parse_size(&a.size)?;
     output::png_file(&a.out).context("--out")?;
@@ -702,60 +701,9 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
     let (net, config) = wayguard_vision::checkpoint::load(&a.model, &device)?;
     let model = wayguard_vision::infer::Panoptic::new(net, (height, width), device);
     let list = FrameList::cityscapes(&expand_home(&a.data), &a.split)?;
-    let n = width * height;
-    // Offsets are drawn at full brightness from this length: the offset scale the network
-    // regresses in.
-    let full_length = wayguard_vision::loss::LossConfig::default().offset_scale as f32;
-    let (mut tiles, mut checks) = (Vec::new(), Vec::new());
-    for i in 0..a.frames.min(list.len()) {
-        let frame = list.get(i);
-        let d = frame.decode()?;
-        let rgb = resize_nearest(&d.rgb, d.width, d.height, width, height, 3);
-        let sem = resize_nearest(&d.train_ids, d.width, d.height, width, height, 1);
-        let inst = resize_nearest(&d.instances, d.width, d.height, width, height, 1);
-        let targets = wayguard_vision::data::targets_at(width, height, &sem, &inst);
-        let truth = PanopticFrame {
-            width,
-            height,
-            semantic: sem.clone(),
-            instance: inst
-                .iter()
-                .zip(&sem)
-                .map(|(&id, &c)| {
-                    if id >= 1000 && wayguard_vision::targets::is_thing(c) {
-                        u32::from(id)
-                    } else {
-                        0
-                    }
-                })
-                .collect(),
-            instances: Vec::new(),
-            center_heatmap: targets.center.clone(),
-            lights: Vec::new(),
-        };
-        let raw = model.raw(&rgb, width, height)?;
-        let predicted = panoptic(&raw, &PostConfig::default());
-        checks.push((
-            frame.stem(),
-            instance_branch::check(&targets, &raw, predicted.instances.len()),
-        ));
-        tiles.push(overlay(&rgb, &truth));
-        tiles.push(instance_branch::heatmap(&rgb, &targets.center));
-        tiles.push(instance_branch::offsets(&targets.offsets, full_length));
-        tiles.push(overlay(&rgb, &predicted));
-        tiles.push(instance_branch::heatmap(&rgb, &raw.center));
-        let mut offsets = raw.offsets.clone();
-        // Offsets only mean something on thing pixels: the predicted ones are drawn there.
-        for p in 0..n {
-            if !wayguard_vision::targets::is_thing(raw.semantic[p]) {
-                offsets[p] = 0.0;
-                offsets[n + p] = 0.0;
-            }
-        }
-        tiles.push(instance_branch::offsets(&offsets, full_length));
-    }
-    let (w, h, rgb) = instance_branch::sheet(&tiles, width, height, 6);
-    wayguard_core::image::write_rgb(&a.out, w, h, &rgb)?;
+    let sheet = target_sheet(&model, &list, a.frames, width, height)?;
+    let (w, h, checks) = (sheet.width, sheet.height, &sheet.checks);
+    wayguard_core::image::write_rgb(&a.out, w, h, &sheet.rgb)?;
     if json {
         let rows: Vec<_> = checks
             .iter()
@@ -776,7 +724,7 @@ fn show_targets(a: ShowTargetsArgs, json: bool) -> Result<()> {
         "| frame | instances | centers found | heat at true centers | offset error px | offset length px |"
     );
     println!("|---|---|---|---|---|---|");
-    for (stem, c) in &checks {
+    for (stem, c) in checks {
         println!(
             "| {stem} | {} | {} | {:.3} | {:.1} | {:.1} |",
             c.instances,

@@ -190,6 +190,91 @@ pub mod instance_branch {
         (sw, sh, out)
     }
 
+    /// The targets and the model's instance branch, side by side, for the first `frames`
+    /// frames of a list: per frame six tiles (targets: panoptic, heatmap, offsets; then the
+    /// model's), six to a row, and each frame's [`check`].
+    pub struct TargetSheet {
+        pub width: usize,
+        pub height: usize,
+        /// Interleaved 8-bit RGB.
+        pub rgb: Vec<u8>,
+        /// Each frame's name and check.
+        pub checks: Vec<(String, BranchCheck)>,
+    }
+
+    /// Draws the [`TargetSheet`] of `frames` frames of `list` at the network input `width` x
+    /// `height` (the frames resized nearest-neighbour, as training does).
+    pub fn target_sheet(
+        model: &crate::infer::Panoptic,
+        list: &crate::data::FrameList,
+        frames: usize,
+        width: usize,
+        height: usize,
+    ) -> anyhow::Result<TargetSheet> {
+        use crate::data::resize_nearest;
+        use crate::postprocess::{PanopticFrame, PostConfig, panoptic};
+        use crate::targets::is_thing;
+        let n = width * height;
+        // Offsets are drawn at full brightness from this length: the offset scale the network
+        // regresses in.
+        let full_length = crate::loss::LossConfig::default().offset_scale as f32;
+        let (mut tiles, mut checks) = (Vec::new(), Vec::new());
+        for i in 0..frames.min(list.len()) {
+            let frame = list.get(i);
+            let d = frame.decode()?;
+            let rgb = resize_nearest(&d.rgb, d.width, d.height, width, height, 3);
+            let sem = resize_nearest(&d.train_ids, d.width, d.height, width, height, 1);
+            let inst = resize_nearest(&d.instances, d.width, d.height, width, height, 1);
+            let targets = crate::data::targets_at(width, height, &sem, &inst);
+            let truth = PanopticFrame {
+                width,
+                height,
+                semantic: sem.clone(),
+                instance: inst
+                    .iter()
+                    .zip(&sem)
+                    .map(|(&id, &c)| {
+                        if id >= 1000 && is_thing(c) {
+                            u32::from(id)
+                        } else {
+                            0
+                        }
+                    })
+                    .collect(),
+                instances: Vec::new(),
+                center_heatmap: targets.center.clone(),
+                lights: Vec::new(),
+            };
+            let raw = model.raw(&rgb, width, height)?;
+            let predicted = panoptic(&raw, &PostConfig::default());
+            checks.push((
+                frame.stem(),
+                check(&targets, &raw, predicted.instances.len()),
+            ));
+            tiles.push(super::overlay(&rgb, &truth));
+            tiles.push(heatmap(&rgb, &targets.center));
+            tiles.push(offsets(&targets.offsets, full_length));
+            tiles.push(super::overlay(&rgb, &predicted));
+            tiles.push(heatmap(&rgb, &raw.center));
+            let mut predicted_offsets = raw.offsets.clone();
+            // Offsets only mean something on thing pixels: the predicted ones are drawn there.
+            for p in 0..n {
+                if !is_thing(raw.semantic[p]) {
+                    predicted_offsets[p] = 0.0;
+                    predicted_offsets[n + p] = 0.0;
+                }
+            }
+            tiles.push(offsets(&predicted_offsets, full_length));
+        }
+        let (width, height, rgb) = sheet(&tiles, width, height, 6);
+        Ok(TargetSheet {
+            width,
+            height,
+            rgb,
+            checks,
+        })
+    }
+
     /// How well a frame's predicted instance branch matches its targets.
     #[derive(Clone, Debug, PartialEq, serde::Serialize)]
     pub struct BranchCheck {
