@@ -14,7 +14,8 @@
 # show-targets`), two closed-loop episodes of the deployed pipeline, the first decisions of a `demo`
 # episode with the shipped network (frames, map, cues, audio), `guide` on that folder's frames as
 # recorded footage, and a few steps of each trainer: perception from the shipped weights, the
-# policy by PPO-Lagrangian and by CPO (weights as tensors, curves, the agent's state). Timings are
+# policy by PPO-Lagrangian and by CPO, the ConvGRU forecaster on a few sequences (weights as
+# tensors, curves, the agent's state) with `eval forecast` of the latter. Timings are
 # not behaviour, so the timing fields (`*_ms`, `*_us`, `wall*`, `timings`) are dropped from the
 # JSON before hashing, and the Markdown summaries of `demo` and `guide` (latency tables) are left
 # out; `bench` commands, which report only timings, are left out.
@@ -145,9 +146,41 @@ for algo in ppo-lag cpo; do
     curves "$train/policy-$algo/curves.csv" >"$train/policy-$algo-curves.csv"
     cp "$train/policy-$algo/checkpoint/agent.json" "$train/policy-$algo-agent.json"
 done
+"$WAYGUARD" dataset gen-seq --scenario mixed --sequences 4 --size 128x64 --seed 9 --semantic \
+    --instances --out "$train/seq-train" >/dev/null
+"$WAYGUARD" dataset gen-seq --scenario mixed --sequences 3 --size 128x64 --seed 10 --semantic \
+    --instances --out "$train/seq-val" >/dev/null
+for f in "$train"/seq-val/seq_*.safetensors; do
+    tensors "$f" >"$train/$(basename "$f" .safetensors).txt"
+done
+python3 - "$train" <<'PY'
+import re, sys
+train = sys.argv[1]
+s = open("configs/forecast.toml").read()
+for key, value in [
+    ("train", f'"{train}/seq-train"'),
+    ("val", f'"{train}/seq-val"'),
+    ("val_sequences", "2"),
+    ("steps", "4"),
+    ("batch_size", "2"),
+    ("warmup_steps", "1"),
+    ("checkpoint_every", "2"),
+    ("val_every", "2"),
+]:
+    s, n = re.subn(rf"^{key} = .*$", f"{key} = {value}", s, flags=re.M)
+    assert n >= 1, key
+open(f"{train}/forecast.toml", "w").write(s)
+PY
+"$WAYGUARD" train forecast --config "$train/forecast.toml" --run-dir "$train/forecast" \
+    >/dev/null 2>&1
+tensors "$train/forecast/best.safetensors" >"$train/forecast-best.txt"
+curves "$train/forecast/curves.csv" >"$train/forecast-curves.csv"
+"$WAYGUARD" eval forecast --json --model "$train/forecast/best.safetensors" \
+    --data "$train/seq-val" --oracle | behaviour >"$train/eval-forecast.json"
 # The generated configs name this folder, so they are no behaviour either.
 rm -rf "$train/data" "$train/perception" "$train/policy-ppo-lag" "$train/policy-cpo" \
-    "$train/perception.toml" "$train/policy.toml"
+    "$train/seq-train" "$train/seq-val" "$train/forecast" "$train/perception.toml" \
+    "$train/policy.toml" "$train/forecast.toml"
 
 # One line per output file, in a fixed order, paths relative to the folder.
 (cd "$out" && find . -type f ! -name sha256.txt | LC_ALL=C sort | xargs sha256sum) >"$out/sha256.txt"
