@@ -13,9 +13,11 @@
 # the shipped network on that folder and its instance branch against the targets (`vision
 # show-targets`), two closed-loop episodes of the deployed pipeline, the first decisions of a `demo`
 # episode with the shipped network (frames, map, cues, audio), `guide` on that folder's frames as
-# recorded footage, and a few steps of each trainer: perception from the shipped weights, the
-# policy by PPO-Lagrangian and by CPO, the ConvGRU forecaster on a few sequences (weights as
-# tensors, curves, the agent's state) with `eval forecast` of the latter. Timings are
+# recorded footage and `infer perception` on them (overlays, label images, COCO panoptic), a
+# few steps of each trainer: perception from the shipped weights, the policy by PPO-Lagrangian
+# and by CPO, the ConvGRU forecaster on a few sequences (weights as tensors, curves, the agent's
+# state) with `eval forecast` of the latter, and the forecaster and a policy shipped into a
+# models folder (`--ship`: the placed weights, the scores and the manifests). Timings are
 # not behaviour, so the timing fields (`*_ms`, `*_us`, `wall*`, `timings`) are dropped from the
 # JSON before hashing, and the Markdown summaries of `demo` and `guide` (latency tables) are left
 # out; `bench` commands, which report only timings, are left out.
@@ -84,6 +86,8 @@ printf '[pipeline]\nreal_time = false\n' >"$out/offline.toml"
 "$WAYGUARD" demo --scenario signalized-crossing --seed 7 --max-decisions 8 --perception learned \
     --runtime flex --models "$MODELS" --guide-config "$out/offline.toml" --out "$out/demo" >/dev/null
 "$WAYGUARD" guide --frames "$frames" --runtime flex --models "$MODELS" --out "$out/guide" >/dev/null
+"$WAYGUARD" infer perception --model "$MODELS/perception/perception.safetensors" \
+    --input "$frames" --size 256x130 --out "$out/infer" >/dev/null
 rm -f "$out/demo/summary.md" "$out/guide/summary.md"
 
 # Trainers: weights compared as tensors (a safetensors header's metadata order is not fixed),
@@ -107,30 +111,33 @@ for r in rows:
     print(",".join(x for i, x in enumerate(r) if i != drop))
 ' "$1"
 }
+# A copy of the config $1 at $2 with the lines `key = ...` of each KEY=VALUE that follows set
+# to that value (every key must be there).
+with_fields() {
+    python3 - "$@" <<'PY'
+import re, sys
+source, target, *fields = sys.argv[1:]
+s = open(source).read()
+for field in fields:
+    key, value = field.split("=", 1)
+    s, n = re.subn(rf"^{key} = .*$", f"{key} = {value}", s, flags=re.M)
+    assert n >= 1, key
+open(target, "w").write(s)
+PY
+}
 train=$out/train
 mkdir -p "$train"
 "$WAYGUARD" dataset gen --scenario mixed --frames 8 --size 256x130 --every 10 --per-sequence 4 \
     --val-every 0 --seed 8 --out "$train/data" >/dev/null
-python3 - "$MODELS" "$train" "$data" <<'PY'
-import re, sys
-models, train, val = sys.argv[1:]
-s = open("configs/perception-leg.toml").read()
-for key, value in [
-    ("init", f'"{models}/perception/perception.safetensors"'),
-    ("train", f'["{train}/data"]'),
-    ("val", f'"{val}"'),
-    ("val_frames", "4"),
-    ("steps", "4"),
-    ("batch_size", "2"),
-    ("warmup_steps", "1"),
-    ("checkpoint_every", "2"),
-    ("val_every", "2"),
-]:
-    s, n = re.subn(rf"^{key} = .*$", f"{key} = {value}", s, flags=re.M)
-    assert n == 1, key
+with_fields configs/perception-leg.toml "$train/perception.toml" \
+    init="\"$MODELS/perception/perception.safetensors\"" train="[\"$train/data\"]" \
+    val="\"$data\"" val_frames=4 steps=4 batch_size=2 warmup_steps=1 checkpoint_every=2 \
+    val_every=2
 # One resolution: the first.
-s = s[: s.index("[[resolution]]", s.index("[[resolution]]") + 1)]
-open(f"{train}/perception.toml", "w").write(s)
+python3 - "$train/perception.toml" <<'PY'
+import sys
+s = open(sys.argv[1]).read()
+open(sys.argv[1], "w").write(s[: s.index("[[resolution]]", s.index("[[resolution]]") + 1)])
 PY
 "$WAYGUARD" train perception --config "$train/perception.toml" --run-dir "$train/perception" \
     >/dev/null 2>&1
@@ -153,34 +160,47 @@ done
 for f in "$train"/seq-val/seq_*.safetensors; do
     tensors "$f" >"$train/$(basename "$f" .safetensors).txt"
 done
-python3 - "$train" <<'PY'
-import re, sys
-train = sys.argv[1]
-s = open("configs/forecast.toml").read()
-for key, value in [
-    ("train", f'"{train}/seq-train"'),
-    ("val", f'"{train}/seq-val"'),
-    ("val_sequences", "2"),
-    ("steps", "4"),
-    ("batch_size", "2"),
-    ("warmup_steps", "1"),
-    ("checkpoint_every", "2"),
-    ("val_every", "2"),
-]:
-    s, n = re.subn(rf"^{key} = .*$", f"{key} = {value}", s, flags=re.M)
-    assert n >= 1, key
-open(f"{train}/forecast.toml", "w").write(s)
-PY
+with_fields configs/forecast.toml "$train/forecast.toml" train="\"$train/seq-train\"" \
+    val="\"$train/seq-val\"" val_sequences=2 steps=4 batch_size=2 warmup_steps=1 \
+    checkpoint_every=2 val_every=2
 "$WAYGUARD" train forecast --config "$train/forecast.toml" --run-dir "$train/forecast" \
     >/dev/null 2>&1
 tensors "$train/forecast/best.safetensors" >"$train/forecast-best.txt"
 curves "$train/forecast/curves.csv" >"$train/forecast-curves.csv"
 "$WAYGUARD" eval forecast --json --model "$train/forecast/best.safetensors" \
     --data "$train/seq-val" --oracle | behaviour >"$train/eval-forecast.json"
+# Shipping: the forecaster (its threshold tuned on the validation sequences) and a trained
+# policy placed in a models folder, scored from there, with their manifests; weights as
+# tensors, the manifests with this folder's name replaced and without the command line.
+unnamed() {
+    python3 -c '
+import json, sys
+out = sys.argv[1]
+def clean(v):
+    if isinstance(v, dict):
+        return {k: clean(x) for k, x in v.items() if k != "command"}
+    if isinstance(v, list):
+        return [clean(x) for x in v]
+    return v.replace(out, "OUT") if isinstance(v, str) else v
+print(json.dumps(clean(json.load(sys.stdin))))
+' "$out"
+}
+ship=$train/ship
+mkdir -p "$ship/forecast" "$ship/policy"
+"$WAYGUARD" eval forecast --json --model "$train/forecast/best.safetensors" \
+    --data "$train/seq-val" --tune-threshold "$train/seq-val" --ship "$ship/forecast" \
+    | unnamed | behaviour >"$train/ship-forecast.json"
+tensors "$ship/forecast/forecast.safetensors" >"$train/ship-forecast-weights.txt"
+unnamed <"$ship/forecast/manifest.json" | behaviour >"$train/ship-forecast-manifest.json"
+"$WAYGUARD" eval policy --json --model "$train/policy-ppo-lag/policy.safetensors" \
+    --scenario mixed --episodes 4 --seed 7 --shield gt --ship "$ship/policy" \
+    | unnamed | behaviour >"$train/ship-policy.json"
+tensors "$ship/policy/policy.safetensors" >"$train/ship-policy-weights.txt"
+unnamed <"$ship/policy/manifest.json" | behaviour >"$train/ship-policy-manifest.json"
 # The generated configs name this folder, so they are no behaviour either.
 rm -rf "$train/data" "$train/perception" "$train/policy-ppo-lag" "$train/policy-cpo" \
     "$train/seq-train" "$train/seq-val" "$train/forecast" "$train/perception.toml" \
-    "$train/policy.toml" "$train/forecast.toml"
+    "$train/policy.toml" "$train/forecast.toml" "$ship"
 
 # One line per output file, in a fixed order, paths relative to the folder.
 (cd "$out" && find . -type f ! -name sha256.txt | LC_ALL=C sort | xargs sha256sum) >"$out/sha256.txt"

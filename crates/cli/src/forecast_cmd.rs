@@ -5,6 +5,7 @@ use clap::Args;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use wayguard_eval::forecast::{ForecastValidator, bench_streaming, evaluate, tune_threshold};
+use wayguard_eval::ship::{forecast_fields, place_forecast};
 use wayguard_forecast::baselines::{ConstantVelocity, CopyLast};
 use wayguard_forecast::centroid_gru::CentroidGru;
 use wayguard_forecast::data::{SeqSet, Source};
@@ -221,20 +222,21 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         }
         None => None,
     };
-    if let Some(dir) = &a.ship.ship {
-        let (net, mut config) = wayguard_forecast::checkpoint::load(&model, &device)?;
-        if let Some(s) = &sweep {
-            config.threshold = s.best;
+    let placed = match &a.ship.ship {
+        Some(dir) => {
+            let placed = place_forecast(
+                &model,
+                cgru.as_deref(),
+                sweep.as_ref().map(|s| s.best),
+                dir,
+                &device,
+            )?;
+            model = placed.convgru.clone();
+            cgru = placed.centroid_gru.clone();
+            Some(placed)
         }
-        let out = dir.join("forecast.safetensors");
-        wayguard_forecast::checkpoint::save(&net, &config, &out, true)?;
-        model = out;
-        if let Some(c) = &cgru {
-            let out = dir.join("centroid_gru.safetensors");
-            CentroidGru::load(c, &device)?.save(&out, true)?;
-            cgru = Some(out);
-        }
-    }
+        None => None,
+    };
     let mut convgru = ConvGruForecaster::load(&model, a.mc_samples, &device)?;
     if let Some(s) = &sweep {
         convgru.set_threshold(s.best);
@@ -273,18 +275,10 @@ pub fn eval_forecast(a: EvalForecastArgs, json: bool) -> Result<()> {
         report.plot_per_horizon(&out.join("iou_per_horizon.png"))?;
         report.plot_reliability(&out.join("reliability.png"))?;
     }
-    if let Some(dir) = &a.ship.ship {
+    if let (Some(dir), Some(placed)) = (&a.ship.ship, &placed) {
         wayguard_core::manifest::write(
             dir,
-            serde_json::json!({
-                "format": "wayguard-forecast-model-1",
-                "files": {
-                    "forecast": "forecast.safetensors",
-                    "centroid_gru": cgru.as_ref().map(|_| "centroid_gru.safetensors"),
-                },
-                "weights_dtype": "f16",
-                "config": wayguard_forecast::checkpoint::read_config(&model)?,
-            }),
+            forecast_fields(placed)?,
             serde_json::json!({
                 "data": a.data,
                 "mc_samples": a.mc_samples,

@@ -10,10 +10,10 @@ use crate::demo_cmd::{ConfigArgs, summary_sections, write_summary};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use wayguard_guide::assemble::{RecordedStages, recorded_pipeline};
-use wayguard_guide::record::{Recorder, RunReport, message_json};
-use wayguard_guide::{AudioFrame, CameraFrame, Hazard};
+use wayguard_guide::footage::{self, Skipped, list_images, run_folder};
+use wayguard_guide::record::{Recorder, RunReport};
 
 #[derive(Args)]
 #[command(after_help = "Examples:\n  \
@@ -63,14 +63,6 @@ pub struct GuideArgs {
     configs: ConfigArgs,
 }
 
-/// An image that did not become a frame.
-#[derive(serde::Serialize)]
-struct Skipped {
-    frame: usize,
-    file: String,
-    reason: String,
-}
-
 /// What the run did, for summary.md and `--json`.
 #[derive(serde::Serialize)]
 struct GuideSummary {
@@ -83,73 +75,6 @@ struct GuideSummary {
     skipped: Vec<Skipped>,
     #[serde(flatten)]
     run: RunReport,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Kind {
-    Png,
-    Jpeg,
-}
-
-fn kind(path: &Path) -> Option<Kind> {
-    let ext = path.extension()?.to_str()?.to_ascii_lowercase();
-    match ext.as_str() {
-        "png" => Some(Kind::Png),
-        "jpg" | "jpeg" => Some(Kind::Jpeg),
-        _ => None,
-    }
-}
-
-/// The images directly in `dir`, sorted by file name, and how many other files it holds.
-fn list_images(dir: &Path) -> Result<(Vec<PathBuf>, usize)> {
-    let listing = || format!("--frames {}: cannot list the folder", dir.display());
-    let mut images = Vec::new();
-    let mut other = 0;
-    for entry in std::fs::read_dir(dir).with_context(listing)? {
-        let path = entry.with_context(listing)?.path();
-        if !path.is_file() {
-            continue;
-        }
-        match kind(&path) {
-            Some(_) => images.push(path),
-            None => other += 1,
-        }
-    }
-    if images.is_empty() {
-        bail!(
-            "--frames {}: no PNG or JPEG images in the folder ({other} other files)",
-            dir.display()
-        );
-    }
-    images.sort();
-    Ok((images, other))
-}
-
-/// An image file as interleaved 8-bit RGB: grey is repeated, alpha dropped and 16-bit
-/// samples keep their high byte. The error is the reason in words, without the path (the
-/// decoders' messages begin with it; the caller names the file).
-fn decode(path: &Path) -> Result<(usize, usize, Vec<u8>), String> {
-    let without_path = |message: String| {
-        let prefix = format!("{}: ", path.display());
-        message
-            .strip_prefix(&prefix)
-            .map_or(message.clone(), str::to_owned)
-    };
-    if kind(path) == Some(Kind::Jpeg) {
-        return wayguard_vision::vistas::read_jpeg(path).map_err(|e| without_path(e.to_string()));
-    }
-    let img = wayguard_core::image::read_png(path).map_err(|e| without_path(e.to_string()))?;
-    let samples: Vec<u8> = if img.data16.is_empty() {
-        img.data8
-    } else {
-        img.data16.iter().map(|v| (v >> 8) as u8).collect()
-    };
-    let c = img.channels;
-    let rgb = samples
-        .chunks_exact(c)
-        .flat_map(|p| if c < 3 { [p[0]; 3] } else { [p[0], p[1], p[2]] })
-        .collect();
-    Ok((img.width, img.height, rgb))
 }
 
 impl GuideArgs {
@@ -179,7 +104,8 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
         (Some(dir), None) => dir,
         (None, None) => bail!("give --frames DIR or --stdin WIDTHxHEIGHT"),
     };
-    let (images, other_files) = list_images(frames_dir)?;
+    let folder = || format!("--frames {}", frames_dir.display());
+    let (images, other_files) = list_images(frames_dir).with_context(folder)?;
     let (mut pipeline, notes) = recorded_pipeline(&a.recorded()?, a.fps)?;
     // One walk; a fixed seed keeps the shield's draws (selection = "sample") repeatable.
     pipeline.reset(0);
@@ -193,52 +119,19 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut skipped = Vec::new();
-    // What the audio track sounds: the last advice's hazards, or guidance unavailable before
-    // the first frame has been judged.
-    let mut sounding: (Vec<Hazard>, bool) = (Vec::new(), true);
-    for (i, path) in images.iter().enumerate() {
-        let t = i as f64 / a.fps;
-        let failed = match decode(path) {
-            Ok((w, h, rgb)) => match CameraFrame::new(w, h, &rgb) {
-                Ok(frame) => {
-                    let advice = pipeline.step(&frame, t)?;
-                    recorder.advice(i, &rgb, w, h, &advice)?;
-                    sounding = (advice.hazards, !advice.health.available);
-                    None
-                }
-                Err(e) => Some(e.to_string()),
-            },
-            Err(reason) => Some(reason),
-        };
-        // A skipped image is a frame the camera never delivered: the advice in force keeps
-        // sounding, and the next frame's watchdog check sees the gap.
-        if let Some(reason) = failed {
-            bar.suspend(|| eprintln!("warning: {}: {reason}; skipped", path.display()));
-            let file = path.file_name().unwrap_or_default();
-            skipped.push(Skipped {
-                frame: i,
-                file: file.to_string_lossy().into_owned(),
-                reason,
-            });
-        }
-        let frame = AudioFrame {
-            hazards: &sounding.0,
-            unavailable: sounding.1,
-        };
-        recorder.sound_until(&frame, (i + 1) as f64 / a.fps)?;
-        bar.inc(1);
-    }
+    let skipped = run_folder(
+        &mut pipeline,
+        &mut recorder,
+        &images,
+        a.fps,
+        &mut |path, reason| {
+            bar.suspend(|| eprintln!("warning: {}: {reason}; skipped", path.display()))
+        },
+        &mut || bar.inc(1),
+    )
+    .with_context(folder);
     bar.finish_and_clear();
-    if let Some(first) = skipped.first().filter(|_| skipped.len() == images.len()) {
-        bail!(
-            "--frames {}: none of the {} images could be used (the first, {}: {})",
-            frames_dir.display(),
-            images.len(),
-            first.file,
-            first.reason
-        );
-    }
+    let skipped = skipped?;
     let run = recorder.finish(&pipeline, notes, started)?;
     let summary = GuideSummary {
         frames_dir: frames_dir.display().to_string(),
@@ -275,71 +168,17 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
     Ok(())
 }
 
-/// One line of `--stdin`'s advice stream.
-#[derive(serde::Serialize)]
-struct AdviceLine {
-    frame: usize,
-    t_s: f64,
-    dropped: bool,
-    executed: wayguard_core::Action,
-    proposed: Option<wayguard_core::Action>,
-    shield_reason: Option<String>,
-    available: bool,
-    reason: String,
-    messages: Vec<serde_json::Value>,
-}
-
-impl AdviceLine {
-    fn new(frame: usize, advice: &wayguard_guide::Advice) -> Result<Self> {
-        let messages = advice
-            .messages
-            .iter()
-            .map(message_json)
-            .collect::<Result<_>>()?;
-        Ok(Self {
-            frame,
-            t_s: advice.t_s,
-            dropped: advice.dropped,
-            executed: advice.executed,
-            proposed: advice.proposed,
-            shield_reason: advice.shield_reason.clone(),
-            available: advice.health.available,
-            reason: advice.health.reason.clone(),
-            messages,
-        })
-    }
-}
-
-/// Reads exactly one frame into `buf`: `Ok(false)` at a clean end of input, an error for a
-/// frame cut short (the bytes it had are named).
-fn read_frame(input: &mut impl std::io::Read, buf: &mut [u8], index: usize) -> Result<bool> {
-    let mut filled = 0;
-    while filled < buf.len() {
-        match input.read(&mut buf[filled..]) {
-            Ok(0) if filled == 0 => return Ok(false),
-            Ok(0) => bail!(
-                "--stdin: frame {index} cut short at end of input: {filled} of {} bytes",
-                buf.len()
-            ),
-            Ok(n) => filled += n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e).context("--stdin: cannot read"),
-        }
-    }
-    Ok(true)
-}
-
 /// `--stdin`: raw frames in, one JSON line of advice out per frame.
 fn guide_stdin(a: &GuideArgs, size: &str) -> Result<()> {
     stream(a, size, std::io::stdin().lock(), std::io::stdout()).map(|_| ())
 }
 
-/// Raw frames from `input` through the pipeline, one JSON line of advice a frame to `output`
-/// from a writer thread; the number of frames.
+/// Raw frames of `size` from `input` through a pipeline for recorded frames, one JSON line of
+/// advice a frame to `output` ([`footage::stream`]); the number of frames.
 fn stream(
     a: &GuideArgs,
     size: &str,
-    mut input: impl std::io::Read,
+    input: impl std::io::Read,
     output: impl std::io::Write + Send + 'static,
 ) -> Result<usize> {
     let (width, height) =
@@ -356,51 +195,7 @@ fn stream(
     for n in &notes {
         eprintln!("{n}");
     }
-    // The writer thread owns stdout: the loop hands each line over and goes on at once.
-    let (send, receive) = std::sync::mpsc::channel::<String>();
-    let writer = std::thread::spawn(move || -> std::io::Result<()> {
-        use std::io::Write as _;
-        let mut out = std::io::BufWriter::new(output);
-        for line in receive {
-            writeln!(out, "{line}")?;
-            out.flush()?;
-        }
-        Ok(())
-    });
-    let mut buf = vec![0u8; width * height * 3];
-    let mut frames = 0;
-    let outcome = (|| -> Result<()> {
-        while read_frame(&mut input, &mut buf, frames)? {
-            let frame = CameraFrame::new(width, height, &buf)?;
-            let advice = pipeline.step(&frame, frames as f64 / a.fps)?;
-            let line = serde_json::to_string(&AdviceLine::new(frames, &advice)?)?;
-            if send.send(line).is_err() {
-                bail!("standard output closed");
-            }
-            frames += 1;
-        }
-        if frames == 0 {
-            bail!("--stdin: no frames: the input ended before the first one");
-        }
-        Ok(())
-    })();
-    // A stream that ends abnormally ends on STOP: its last line says guidance is unavailable
-    // and why, so that a reader of the advice alone never keeps the last FORWARD.
-    if let Err(e) = &outcome {
-        let advice = pipeline.camera_lost(frames as f64 / a.fps, &format!("{e:#}"));
-        if let Ok(line) = AdviceLine::new(frames, &advice)
-            .and_then(|l| serde_json::to_string(&l).map_err(Into::into))
-        {
-            // Standard output may be what failed; the error below says so either way.
-            let _ = send.send(line);
-        }
-    }
-    drop(send);
-    let written = writer
-        .join()
-        .map_err(|_| anyhow::anyhow!("the advice writer thread panicked"))?;
-    outcome?;
-    written.context("cannot write the advice to standard output")?;
+    let frames = footage::stream(&mut pipeline, (width, height), a.fps, input, output)?;
     let l = pipeline.latency();
     eprintln!(
         "{frames} frames: {} processed, {} dropped; end to end p50 {:.1} ms, p95 {:.1} ms",
@@ -456,6 +251,7 @@ fn summary_markdown(s: &GuideSummary) -> String {
 mod tests {
     use super::*;
     use clap::Parser;
+    use std::path::Path;
     use wayguard_core::image::{write_gray8, write_rgb};
     use wayguard_guide::assemble::perception_model;
 

@@ -291,38 +291,10 @@ pub struct EvalPolicyArgs {
     ship: crate::common::ShipArgs,
 }
 
-/// `eval policy --ship DIR`: the policy file copied into DIR (the copy is what is scored) and,
-/// with --manifest-from, the manifest's fields.
-fn ship_policy(a: &EvalPolicyArgs) -> Result<Option<(PathBuf, serde_json::Value)>> {
-    let Some(dir) = &a.ship.ship else {
-        return Ok(None);
-    };
-    let from = expand_home(std::path::Path::new(&a.model));
-    let meta = wayguard_rl::policy::read_meta(&from)?;
-    let to = dir.join("policy.safetensors");
-    std::fs::copy(&from, &to)
-        .with_context(|| format!("{} -> {}: cannot copy", from.display(), to.display()))?;
-    let mut fields = serde_json::json!({
-        "format": "safetensors, f32, with the policy meta in the header (key wayguard.policy)",
-        "files": ["policy.safetensors"],
-        "policy": meta,
-        "shipped_from": from.display().to_string(),
-    });
-    if let Some(run) = &a.ship.manifest_from {
-        let command = expand_home(run).join("command.txt");
-        if let Ok(text) = std::fs::read_to_string(&command) {
-            fields["training_command"] = text.trim().into();
-        }
-    }
-    Ok(Some((to, fields)))
-}
-
 /// `wayguard eval policy`: table 5.4 for one policy.
 pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
-    use wayguard_eval::policy_eval::{markdown, report};
-    use wayguard_eval::rollout::{PolicySource, run_policy_logged};
-    use wayguard_eval::shielded::run_shielded;
-    use wayguard_rl::train::final_lambda;
+    use wayguard_eval::policy_eval::{Execution, evaluate, markdown, trained_lambda};
+    use wayguard_eval::rollout::PolicySource;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -346,16 +318,15 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     }
     a.ship.check()?;
     let scenario = Scenario::load(&a.scenario, None)?;
-    let lambda = match PolicySource::parse(&a.model)? {
-        PolicySource::Learned { path, .. } => {
-            let curves = std::path::Path::new(&path).with_file_name("curves.csv");
-            std::fs::read_to_string(curves)
-                .ok()
-                .and_then(|c| final_lambda(&c))
-        }
-        PolicySource::Baseline(_) => None,
+    let lambda = trained_lambda(&PolicySource::parse(&a.model)?);
+    let shipped = match &a.ship.ship {
+        Some(dir) => Some(wayguard_eval::ship::place_policy(
+            &expand_home(std::path::Path::new(&a.model)),
+            dir,
+            a.ship.manifest_from.as_deref(),
+        )?),
+        None => None,
     };
-    let shipped = ship_policy(&a)?;
     let model = match &shipped {
         Some((path, _)) => path.display().to_string(),
         None => a.model.clone(),
@@ -365,44 +336,23 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     if json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let (name, shielded) = if a.obs == "learned" {
-        let eps = learned_episodes(&a, &model, &scenario, || bar.inc(1))?;
-        let name = format!("{} (learned observation, pipeline shield)", source.name());
-        (name, Some(eps))
+    let execution = if a.obs == "learned" {
+        learned_execution(&a, &model)?
     } else if a.shield == "gt" {
-        let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
-        let eps: Vec<_> = run_shielded(
-            &scenario,
-            &source,
-            &shield,
-            a.episodes,
-            a.seed,
-            false,
-            || bar.inc(1),
-        )?
-        .into_iter()
-        .map(|(e, _)| e)
-        .collect();
-        (
-            format!("{} + shield (ground truth)", source.name()),
-            Some(eps),
-        )
+        Execution::GroundTruthShield(wayguard_shield::ShieldConfig::preset(&a.shield_preset)?)
     } else {
-        (source.name().to_owned(), None)
+        Execution::Unshielded
     };
-    let logged = match &shielded {
-        Some(eps) => eps.iter().map(|e| (e.stats.clone(), e.log)).collect(),
-        None => run_policy_logged(&scenario, &source, a.episodes, a.seed, || bar.inc(1))?,
-    };
-    let r = report(
+    let r = evaluate(
         &scenario,
-        &name,
+        &source,
+        &execution,
+        a.episodes,
         a.seed,
         a.cost_limit,
-        &logged,
-        shielded.as_deref(),
         lambda,
-    );
+        || bar.inc(1),
+    )?;
     bar.finish_and_clear();
     let md = markdown(&r);
     if let Some(out) = &a.out {
@@ -425,14 +375,11 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
     Ok(())
 }
 
-/// `eval policy --obs learned`: the deployed pipeline's episodes, with the stages these
-/// arguments name (see [`wayguard_eval::pipeline::pipeline_episodes`]).
-fn learned_episodes(
+/// `eval policy --obs learned`: the deployed pipeline with the stages these arguments name.
+fn learned_execution(
     a: &EvalPolicyArgs,
     model: &str,
-    scenario: &Scenario,
-    progress: impl Fn() + Sync,
-) -> Result<Vec<wayguard_eval::shielded::ShieldedEpisode>> {
+) -> Result<wayguard_eval::policy_eval::Execution> {
     use crate::demo_cmd::{ConfigArgs, StageArgs};
     let stages = StageArgs {
         models: a.models.clone(),
@@ -452,12 +399,8 @@ fn learned_episodes(
             perception.display()
         );
     }
-    wayguard_eval::pipeline::pipeline_episodes(
-        || stages.live(),
-        scenario,
-        a.seed,
-        a.episodes as u64,
-        a.threads,
-        progress,
-    )
+    Ok(wayguard_eval::policy_eval::Execution::Pipeline {
+        stages: Box::new(move || stages.live()),
+        threads: a.threads,
+    })
 }

@@ -1,6 +1,6 @@
 //! `wayguard sim ...` and `wayguard bench sim`.
 
-use crate::common::{parse_size, print_summary, progress};
+use crate::common::{parse_size, pct, print_summary, progress};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
@@ -367,7 +367,6 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
         "| scenario | success (95 % CI) | collisions / episode | collision episodes (with a vehicle) | mean length (decisions) | cost / episode: collision, curb, red, proximity | TTC conflicts / km (upper 95 %) | with vehicles / km (upper 95 %) | PET conflicts / km (upper 95 %) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    let pct = |x: f64| format!("{:.1} %", 100.0 * x);
     for s in &summaries {
         println!(
             "| {} | {} ({} - {}) | {:.3} | {} ({}) | {:.1} | {:.2}, {:.2}, {:.2}, {:.2} | {:.1} ({:.1}) | {:.2} ({:.2}) | {:.2} ({:.2}) |",

@@ -433,33 +433,8 @@ pub struct InferPerceptionArgs {
     signals: Option<PathBuf>,
 }
 
-fn pngs_under(path: &Path) -> Result<Vec<PathBuf>> {
-    if path.is_file() {
-        return Ok(vec![path.to_path_buf()]);
-    }
-    let mut out = Vec::new();
-    let mut stack = vec![path.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        let entries =
-            std::fs::read_dir(&dir).with_context(|| format!("{}: cannot list", dir.display()))?;
-        for e in entries {
-            let p = e?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")) {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    anyhow::ensure!(!out.is_empty(), "{}: no PNG images found", path.display());
-    Ok(out)
-}
-
 pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
-    use wayguard_core::image::{read_png, write_gray8, write_rgb};
-    use wayguard_eval::coco_panoptic::{CocoWriter, ImageId};
-    use wayguard_eval::panoptic::{Categories, PanopticImage, Side};
+    use wayguard_eval::predictions::{pngs_under, write_predictions};
     let device = Device::flex();
     let (width, height) = crate::common::parse_size(&a.size)?;
     output::dir(&a.out).context("--out")?;
@@ -473,69 +448,8 @@ pub fn infer_perception(a: InferPerceptionArgs) -> Result<()> {
         ));
     }
     let inputs = pngs_under(&a.input)?;
-    let mut lights = Vec::new();
-    let categories = Categories::cityscapes();
-    let mut coco = CocoWriter::new(
-        &a.out.join("panoptic"),
-        categories.clone(),
-        Side::Prediction,
-    );
     let bar = ProgressBar::new(inputs.len() as u64);
-    for (i, path) in inputs.iter().enumerate() {
-        let img = read_png(path)?;
-        anyhow::ensure!(
-            img.channels >= 3 && img.data16.is_empty(),
-            "{}: expected an 8-bit RGB(A) PNG",
-            path.display()
-        );
-        let rgb: Vec<u8> = img
-            .data8
-            .chunks_exact(img.channels)
-            .flat_map(|p| [p[0], p[1], p[2]])
-            .collect();
-        let frame = model
-            .infer(&rgb, img.width, img.height)
-            .with_context(|| path.display().to_string())?;
-        let stem = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("image")
-            .trim_end_matches("_leftImg8bit")
-            .to_owned();
-        let overlay = wayguard_vision::overlay::overlay(&rgb, &frame);
-        write_rgb(
-            &a.out.join(format!("{stem}_overlay.png")),
-            img.width,
-            img.height,
-            &overlay,
-        )?;
-        write_gray8(
-            &a.out.join(format!("{stem}_pred_labelTrainIds.png")),
-            img.width,
-            img.height,
-            &frame.semantic,
-        )?;
-        let pan = PanopticImage::from_labels(
-            &frame.semantic,
-            &frame.instance,
-            img.width,
-            img.height,
-            &categories,
-            |id| frame.instances.get(id as usize - 1).map(|i| i.score),
-        )
-        .with_context(|| format!("{}: panoptic conversion", path.display()))?;
-        coco.add(ImageId::Str(stem.clone()), &format!("{stem}.png"), &pan)?;
-        if model.signals.is_some() {
-            lights.push(serde_json::json!({ "image": stem, "lights": frame.lights }).to_string());
-        }
-        bar.set_position(i as u64 + 1);
-    }
-    if model.signals.is_some() {
-        let path = a.out.join("lights.jsonl");
-        std::fs::write(&path, lights.join("\n") + "\n")
-            .with_context(|| format!("{}: cannot write", path.display()))?;
-    }
-    coco.finish(&a.out.join("panoptic.json"))?;
+    write_predictions(&mut model, &inputs, &a.out, &mut || bar.inc(1))?;
     bar.finish_and_clear();
     println!(
         "{} images -> {} (overlays, *_pred_labelTrainIds.png, panoptic.json + panoptic/)",

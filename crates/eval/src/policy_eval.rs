@@ -8,14 +8,97 @@
 //! any road user, as `sim run` counts them); a *constraint violation* is an episode whose cost
 //! exceeds the cost limit the policy was trained under.
 
+use crate::pipeline::pipeline_episodes;
 use crate::report::percent;
 use crate::rollout::{DecisionLog, RolloutSummary, summarize};
+use crate::rollout::{PolicySource, run_policy_logged};
+use crate::shielded::run_shielded;
 use crate::shielded::{ShieldSummary, ShieldedEpisode, summarize_shielded};
 use crate::stats::{MeanCi, Z95, mean_ci, wilson_interval};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use wayguard_guide::assemble::LiveStages;
+use wayguard_rl::train::final_lambda;
+use wayguard_shield::ShieldConfig;
 use wayguard_sim::Scenario;
 use wayguard_sim::episode::EpisodeStats;
+
+/// How the policy's decisions are executed in `eval policy`.
+pub enum Execution {
+    /// On the privileged observation, without a shield.
+    Unshielded,
+    /// On the privileged observation, judged by the shield on the simulator's exact futures.
+    GroundTruthShield(ShieldConfig),
+    /// The deployed pipeline: the learned observation and the pipeline's own shield, with the
+    /// stages `stages` builds, one pipeline per thread ([`crate::pipeline::pipeline_episodes`]).
+    Pipeline {
+        stages: Box<dyn Fn() -> anyhow::Result<LiveStages> + Sync>,
+        threads: usize,
+    },
+}
+
+/// The Lagrange multiplier a trained policy ended its training with, read from the
+/// `curves.csv` beside its file; `None` for a baseline or where there are no curves.
+pub fn trained_lambda(policy: &PolicySource) -> Option<f64> {
+    match policy {
+        PolicySource::Learned { path, .. } => {
+            let curves = std::path::Path::new(path).with_file_name("curves.csv");
+            std::fs::read_to_string(curves)
+                .ok()
+                .and_then(|c| final_lambda(&c))
+        }
+        PolicySource::Baseline(_) => None,
+    }
+}
+
+/// Table 5.4 for `policy`: `episodes` episodes of `scenario` from evaluation seed `seed`,
+/// executed as `execution` says; `cost_limit` marks the constraint violations and `lambda`
+/// (see [`trained_lambda`]) is reported beside them. `progress` hears each finished episode.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate(
+    scenario: &Scenario,
+    policy: &PolicySource,
+    execution: &Execution,
+    episodes: usize,
+    seed: u64,
+    cost_limit: f64,
+    lambda: Option<f64>,
+    progress: impl Fn() + Sync,
+) -> anyhow::Result<PolicyReport> {
+    let (name, shielded) = match execution {
+        Execution::Pipeline { stages, threads } => {
+            let eps =
+                pipeline_episodes(stages, scenario, seed, episodes as u64, *threads, &progress)?;
+            let name = format!("{} (learned observation, pipeline shield)", policy.name());
+            (name, Some(eps))
+        }
+        Execution::GroundTruthShield(shield) => {
+            let eps: Vec<_> =
+                run_shielded(scenario, policy, shield, episodes, seed, false, &progress)?
+                    .into_iter()
+                    .map(|(e, _)| e)
+                    .collect();
+            (
+                format!("{} + shield (ground truth)", policy.name()),
+                Some(eps),
+            )
+        }
+        Execution::Unshielded => (policy.name().to_owned(), None),
+    };
+    let logged = match &shielded {
+        Some(eps) => eps.iter().map(|e| (e.stats.clone(), e.log)).collect(),
+        None => run_policy_logged(scenario, policy, episodes, seed, &progress)?,
+    };
+    Ok(report(
+        scenario,
+        &name,
+        seed,
+        cost_limit,
+        &logged,
+        shielded.as_deref(),
+        lambda,
+    ))
+}
 
 /// Shares of the executed actions.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -1,13 +1,18 @@
-//! Shipping a trained perception model: the candidate is written as f16 into the models folder
-//! and scored from that file (what ships is what was scored), the shipped model is re-scored on
-//! the same frames in the same run (not read from its manifest: the renderer may have changed
-//! since it shipped), and the candidate replaces it only if it scores higher on the chosen
-//! metric. A shipped model gets a manifest ([`wayguard_core::manifest`]) whose ledger gains the
-//! leg that trained it ([`wayguard_vision::ledger`]).
-
+//! Shipping trained models into the models folder, so that what ships is what was scored.
+//!
+//! Perception ([`ship_perception`]): the candidate is written as f16 into the models folder
+//! and scored from that file, the shipped model is re-scored on the same frames in the same
+//! run (not read from its manifest: the renderer may have changed since it shipped), and the
+//! candidate replaces it only if it scores higher on the chosen metric. A shipped model gets a
+//! manifest ([`wayguard_core::manifest`]) whose ledger gains the leg that trained it
+//! ([`wayguard_vision::ledger`]).
+//!
+//! The forecaster ([`place_forecast`]) and the policy ([`place_policy`]) are placed in the
+//! folder before they are scored, and the caller scores the placed files; their manifest
+//! fields say what was placed.
 use crate::report::EvalReport;
 use anyhow::{Context, Result};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use wayguard_core::manifest::{self, Provenance};
 use wayguard_core::run::RunDir;
 use wayguard_vision::ledger::{self, Ledger};
@@ -163,4 +168,80 @@ pub fn ship_perception(
     }
     manifest::write(dir, fields, evaluation, &request.provenance)?;
     Ok(ShipOutcome::Shipped { report, beaten })
+}
+
+/// The forecast models as placed in a models folder: the files that are then scored.
+pub struct PlacedForecast {
+    pub convgru: PathBuf,
+    pub centroid_gru: Option<PathBuf>,
+}
+
+/// Writes the ConvGRU `convgru` (with its mask threshold set to `threshold` where one was
+/// chosen) and the centroid-GRU baseline `centroid_gru`, if any, into `dir` as f16
+/// (`forecast.safetensors`, `centroid_gru.safetensors`).
+pub fn place_forecast(
+    convgru: &Path,
+    centroid_gru: Option<&Path>,
+    threshold: Option<f64>,
+    dir: &Path,
+    device: &wayguard_forecast::Device,
+) -> Result<PlacedForecast> {
+    let (net, mut config) = wayguard_forecast::checkpoint::load(convgru, device)?;
+    if let Some(t) = threshold {
+        config.threshold = t;
+    }
+    let placed = dir.join("forecast.safetensors");
+    wayguard_forecast::checkpoint::save(&net, &config, &placed, true)?;
+    let centroid_gru = match centroid_gru {
+        Some(c) => {
+            let out = dir.join("centroid_gru.safetensors");
+            wayguard_forecast::centroid_gru::CentroidGru::load(c, device)?.save(&out, true)?;
+            Some(out)
+        }
+        None => None,
+    };
+    Ok(PlacedForecast {
+        convgru: placed,
+        centroid_gru,
+    })
+}
+
+/// The forecast manifest's own fields: format, files and the ConvGRU's config as placed.
+pub fn forecast_fields(placed: &PlacedForecast) -> Result<serde_json::Value> {
+    Ok(serde_json::json!({
+        "format": "wayguard-forecast-model-1",
+        "files": {
+            "forecast": "forecast.safetensors",
+            "centroid_gru": placed.centroid_gru.as_ref().map(|_| "centroid_gru.safetensors"),
+        },
+        "weights_dtype": "f16",
+        "config": wayguard_forecast::checkpoint::read_config(&placed.convgru)?,
+    }))
+}
+
+/// Copies the policy file `model` into `dir` (`policy.safetensors`, f32 with its meta) and
+/// returns the placed file and the policy manifest's own fields; with the run directory it
+/// was trained in (`run`), the command that trained it (the run's `command.txt`) is recorded.
+pub fn place_policy(
+    model: &Path,
+    dir: &Path,
+    run: Option<&Path>,
+) -> Result<(PathBuf, serde_json::Value)> {
+    let meta = wayguard_rl::policy::read_meta(model)?;
+    let placed = dir.join("policy.safetensors");
+    std::fs::copy(model, &placed)
+        .with_context(|| format!("{} -> {}: cannot copy", model.display(), placed.display()))?;
+    let mut fields = serde_json::json!({
+        "format": "safetensors, f32, with the policy meta in the header (key wayguard.policy)",
+        "files": ["policy.safetensors"],
+        "policy": meta,
+        "shipped_from": model.display().to_string(),
+    });
+    if let Some(run) = run {
+        let command = wayguard_core::run::expand_home(run).join("command.txt");
+        if let Ok(text) = std::fs::read_to_string(&command) {
+            fields["training_command"] = text.trim().into();
+        }
+    }
+    Ok((placed, fields))
 }

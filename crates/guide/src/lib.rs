@@ -4,7 +4,8 @@
 //! silence when clear), the spatial-audio and haptic renderings, the fail-safe watchdog, the
 //! hazards read off the masks, the demo's annotated camera pictures ([`picture`]), the
 //! assembly of a pipeline from a stage spec and a models folder ([`assemble`]), a run's
-//! written outputs ([`record`]) and the demo's episode ([`demo`]).
+//! written outputs ([`record`]), the demo's episode ([`demo`]) and recorded footage through
+//! the pipeline ([`footage`]).
 //!
 //! It depends on every stage before it: `wayguard-core` (actions, the camera model, labels,
 //! config and text), `wayguard-sim`, `wayguard-render` and `wayguard-datagen` (live
@@ -27,6 +28,7 @@ pub mod audio;
 pub mod config;
 pub mod cues;
 pub mod demo;
+pub mod footage;
 pub mod haptics;
 pub mod perceived;
 pub mod picture;
