@@ -1,0 +1,130 @@
+"""wayguard's pedestrian-world simulator as a Gymnasium environment.
+
+A blind pedestrian walks a route through a town with signalised and unsignalised crossings,
+traffic and other walkers; each step is one decision (0 FORWARD, 1 LEFT, 2 RIGHT, 3 STOP).
+The reward is wayguard's (progress, goal, penalties); the safety cost of each step is in
+``info["cost"]`` with its components, as OmniSafe's Safety-Gymnasium wrapper exposes cost, and
+the surrogate safety measures (TTC / PET conflicts) beside it.
+
+    import gymnasium as gym
+    import wayguard
+    env = wayguard.make("mixed", obs="vector")          # or gym.make("wayguard/Mixed-v0")
+    obs, info = env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(0)
+
+Observations: ``vector`` (the 50-number state wayguard's policies read), ``vector-map`` (with
+the navigation map's 8 clearance rays), ``semantic`` and ``camera`` (a ``Dict`` of the vector
+state and the head camera's Cityscapes train ids, or RGB, at ``size=(height, width)``).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ._wayguard import OBSERVATIONS, Sim, episode_seed, scenario_names
+
+__all__ = ["WayguardEnv", "make", "episode_seed", "scenario_names", "OBSERVATIONS"]
+
+#: The actions, in the order of the discrete action's values.
+ACTIONS = ("forward", "left", "right", "stop")
+
+
+class WayguardEnv(gym.Env):
+    """One simulator environment of a scenario preset (see ``scenario_names()``)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, scenario="mixed", obs="vector", size=None, render_mode=None):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: unknown mode {render_mode!r}; known: 'rgb_array'")
+        if size is None:
+            width = height = None
+        else:
+            try:
+                height, width = (int(v) for v in size)
+            except (TypeError, ValueError):
+                raise ValueError(f"size: {size!r} is not a (height, width) pair") from None
+        self._args = dict(scenario=scenario, obs=obs, size=size, render_mode=render_mode)
+        self._sim = Sim(scenario, obs, width, height)
+        self.render_mode = render_mode
+        self.action_space = spaces.Discrete(len(ACTIONS))
+        vector = spaces.Box(-1.0, 1.0, shape=(self._sim.vector_dim,), dtype=np.float32)
+        width, height = self._sim.image_size
+        if obs == "camera":
+            image = spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8)
+            self.observation_space = spaces.Dict({"rgb": image, "vector": vector})
+        elif obs == "semantic":
+            # Cityscapes train ids 0-18, 255 for pixels outside the 19 classes.
+            image = spaces.Box(0, 255, shape=(height, width), dtype=np.uint8)
+            self.observation_space = spaces.Dict({"semantic": image, "vector": vector})
+        else:
+            self.observation_space = vector
+        self._episodes = 0
+
+    def _observation(self, parts):
+        vector = np.frombuffer(parts["vector"], dtype="<f4")
+        obs = self._args["obs"]
+        if obs not in ("camera", "semantic"):
+            return vector
+        width, height = self._sim.image_size
+        image = np.frombuffer(parts["image"], dtype=np.uint8)
+        if obs == "camera":
+            return {"rgb": image.reshape(height, width, 3), "vector": vector}
+        return {"semantic": image.reshape(height, width), "vector": vector}
+
+    def reset(self, *, seed=None, options=None):
+        """Starts an episode. With ``seed`` it is that seed's episode (reproducible); without,
+        the next episode of the stream that the last seed began (episode e of seed s is
+        ``episode_seed(s, e)``, as ``wayguard sim run --seed s`` numbers them)."""
+        super().reset(seed=seed)
+        if seed is not None:
+            self._base_seed = int(seed)
+            self._episodes = 0
+        elif not hasattr(self, "_base_seed"):
+            self._base_seed = int(self.np_random.integers(0, 2**63))
+            self._episodes = 0
+        env_seed = episode_seed(self._base_seed, self._episodes)
+        self._episodes += 1
+        parts, info = self._sim.reset(env_seed)
+        return self._observation(parts), info
+
+    def step(self, action):
+        parts, reward, terminated, truncated, info = self._sim.step(int(action))
+        return self._observation(parts), reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        width, height = self._sim.image_size
+        rgb = np.frombuffer(self._sim.camera_rgb(), dtype=np.uint8)
+        return rgb.reshape(height, width, 3)
+
+    # Picklable by name (what Ray's registry and AsyncVectorEnv need): the copy is a new
+    # environment of the same arguments; the episode in progress is not carried over.
+    def __getstate__(self):
+        return self._args
+
+    def __setstate__(self, args):
+        self.__init__(**args)
+
+
+def make(scenario="mixed", seed=None, obs="vector", size=None, render_mode=None):
+    """A ``WayguardEnv``; with ``seed`` it is already reset to that seed's first episode."""
+    env = WayguardEnv(scenario=scenario, obs=obs, size=size, render_mode=render_mode)
+    if seed is not None:
+        env.reset(seed=seed)
+    return env
+
+
+def _registered_id(scenario):
+    return "wayguard/" + "".join(w.capitalize() for w in scenario.split("-")) + "-v0"
+
+
+for _scenario in scenario_names():
+    gym.register(
+        id=_registered_id(_scenario),
+        entry_point="wayguard:WayguardEnv",
+        kwargs={"scenario": _scenario},
+    )

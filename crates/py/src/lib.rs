@@ -1,0 +1,298 @@
+//! wayguard-py: the native core of the `wayguard` Python package (`python/wayguard`, a
+//! Gymnasium environment). [`Sim`] is one simulator environment whose `reset` and `step` run in
+//! Rust with the interpreter released, returning the observation's parts as bytes that the
+//! Python side views as numpy arrays: the policies' vector state (`vector`, `vector-map`:
+//! [`wayguard_rl::sim_env::policy_obs`]), and for the image modes the head camera's RGB
+//! (`camera`) or its Cityscapes train ids (`semantic`), rendered by `wayguard-render`.
+//!
+//! It depends on `wayguard-core` (actions, labels), `wayguard-sim` (the world, episodes and
+//! their seeds), `wayguard-render` (the head camera) and `wayguard-rl` (the vector
+//! observation, so that Python agents see what wayguard's own policies see); nothing depends on
+//! it. The design follows Gymnasium's `Env` API and, for the cost, OmniSafe's Safety-Gymnasium
+//! convention (`info["cost"]` beside the reward).
+
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+use wayguard_core::{Action, EgoParams};
+use wayguard_render::shade::Appearance;
+use wayguard_render::{RenderedFrame, RendererCache};
+use wayguard_rl::sim_env::{ACTIONS, VECTOR_MAP_OBS_DIM, VECTOR_OBS_DIM, policy_obs};
+use wayguard_sim::episode::{Outcome, StepInfo};
+use wayguard_sim::scenario::{CameraConfig, preset_names};
+use wayguard_sim::{Env, Observation, Scenario, derive_seed};
+
+/// What an observation holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ObsMode {
+    /// The 50-number vector state.
+    Vector,
+    /// The vector state and the navigation map's 8 clearance rays.
+    VectorMap,
+    /// The vector state and the head camera's Cityscapes train ids.
+    Semantic,
+    /// The vector state and the head camera's RGB.
+    Camera,
+}
+
+impl ObsMode {
+    const NAMES: [&'static str; 4] = ["vector", "vector-map", "semantic", "camera"];
+
+    fn parse(name: &str) -> PyResult<Self> {
+        Ok(match name {
+            "vector" => Self::Vector,
+            "vector-map" => Self::VectorMap,
+            "semantic" => Self::Semantic,
+            "camera" => Self::Camera,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "obs: unknown observation `{other}`; known: {}",
+                    Self::NAMES.join(", ")
+                )));
+            }
+        })
+    }
+
+    fn renders(self) -> bool {
+        matches!(self, Self::Semantic | Self::Camera)
+    }
+}
+
+/// The smallest camera image accepted: the renderer's projection needs a few pixels a side.
+const MIN_IMAGE_SIDE: usize = 8;
+
+/// One environment of a scenario preset.
+#[pyclass(module = "wayguard._wayguard")]
+struct Sim {
+    env: Env,
+    mode: ObsMode,
+    camera: CameraConfig,
+    renderers: RendererCache,
+    /// The look of the current episode (weather, light, noise), drawn from its seed.
+    appearance: Appearance,
+    params: Option<EgoParams>,
+    previous: Action,
+    current: Option<Observation>,
+}
+
+fn outcome_name(o: Outcome) -> &'static str {
+    match o {
+        Outcome::Success => "success",
+        Outcome::VehicleCollision => "vehicle_collision",
+        Outcome::WalkerCollision => "walker_collision",
+        Outcome::StaticCollision => "static_collision",
+        Outcome::Timeout => "timeout",
+    }
+}
+
+impl Sim {
+    /// The observation's parts: `vector` (f32, little-endian) and, for the image modes,
+    /// `image` (RGB or train ids, row-major).
+    fn parts<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let (obs, params) = match (&self.current, &self.params) {
+            (Some(o), Some(p)) => (o, p),
+            _ => return Err(PyRuntimeError::new_err("no episode: call reset() first")),
+        };
+        let map = (self.mode == ObsMode::VectorMap).then(|| self.env.town().as_ref());
+        let vector = policy_obs(obs, self.previous, params, map);
+        let bytes: Vec<u8> = vector.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let d = PyDict::new(py);
+        d.set_item("vector", PyBytes::new(py, &bytes))?;
+        if self.mode.renders() {
+            let frame = self.render(py)?;
+            let image = match self.mode {
+                ObsMode::Camera => frame.rgb,
+                _ => frame
+                    .labels
+                    .iter()
+                    .map(|&id| wayguard_core::labels::train_id(id))
+                    .collect(),
+            };
+            d.set_item("image", PyBytes::new(py, &image))?;
+        }
+        Ok(d)
+    }
+
+    fn render(&mut self, py: Python<'_>) -> PyResult<RenderedFrame> {
+        let world = self
+            .env
+            .world()
+            .ok_or_else(|| PyRuntimeError::new_err("no episode: call reset() first"))?;
+        let renderer = self.renderers.get(self.env.town());
+        let (camera, appearance) = (&self.camera, &self.appearance);
+        Ok(py.detach(|| renderer.render(world, camera, appearance)))
+    }
+}
+
+/// The step's safety record, as the keys of `info`.
+fn step_info<'py>(py: Python<'py>, cost: f64, info: &StepInfo) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("cost", cost)?;
+    d.set_item("cost_collision", info.cost.collision)?;
+    d.set_item("cost_curb_encroachment", info.cost.curb_encroachment)?;
+    d.set_item("cost_red_crossing", info.cost.red_crossing)?;
+    d.set_item("cost_unsafe_proximity", info.cost.unsafe_proximity)?;
+    d.set_item("collisions", info.collisions.len())?;
+    d.set_item("min_ttc_s", info.min_ttc_s)?;
+    d.set_item("min_pet_s", info.min_pet_s)?;
+    d.set_item("ttc_conflicts", info.ttc_conflicts)?;
+    d.set_item("vehicle_ttc_conflicts", info.vehicle_ttc_conflicts)?;
+    d.set_item("pet_conflicts", info.pet_conflicts)?;
+    d.set_item("distance_m", info.distance_m)?;
+    d.set_item("outcome", info.outcome.map(outcome_name))?;
+    d.set_item("success", info.outcome == Some(Outcome::Success))?;
+    Ok(d)
+}
+
+#[pymethods]
+impl Sim {
+    /// An environment of the scenario preset `scenario` with observations `obs`; the image
+    /// modes render the head camera at `width` x `height` (default: the scenario's camera).
+    #[new]
+    #[pyo3(signature = (scenario, obs = "vector", width = None, height = None))]
+    fn new(
+        scenario: &str,
+        obs: &str,
+        width: Option<usize>,
+        height: Option<usize>,
+    ) -> PyResult<Self> {
+        let mode = ObsMode::parse(obs)?;
+        let names = preset_names();
+        if !names.contains(&scenario) {
+            return Err(PyValueError::new_err(format!(
+                "scenario: unknown scenario `{scenario}`; known: {}",
+                names.join(", ")
+            )));
+        }
+        let scenario =
+            Scenario::load(scenario, None).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let mut camera = scenario.variants[0].camera.clone();
+        if let Some(w) = width {
+            camera.width = w;
+        }
+        if let Some(h) = height {
+            camera.height = h;
+        }
+        if camera.width < MIN_IMAGE_SIDE || camera.height < MIN_IMAGE_SIDE {
+            return Err(PyValueError::new_err(format!(
+                "size: {}x{} is smaller than {MIN_IMAGE_SIDE} pixels a side",
+                camera.width, camera.height
+            )));
+        }
+        let env = Env::new(scenario).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(Self {
+            env,
+            mode,
+            camera,
+            renderers: RendererCache::default(),
+            appearance: Appearance::draw(0),
+            params: None,
+            previous: Action::Stop,
+            current: None,
+        })
+    }
+
+    /// Starts the episode whose every random draw derives from `seed` (as `sim run`'s episode
+    /// `e` of `--seed K` is `reset(episode_seed(K, e))`); the observation's parts and `info`.
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seed: u64,
+    ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyDict>)> {
+        let env = &mut self.env;
+        let obs = py
+            .detach(|| env.reset(seed))
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        self.params = self.env.world().map(|w| w.ego_params);
+        self.appearance = Appearance::draw(seed);
+        self.previous = Action::Stop;
+        self.current = Some(obs);
+        let info = PyDict::new(py);
+        info.set_item("episode_seed", seed)?;
+        Ok((self.parts(py)?, info))
+    }
+
+    /// One decision: `action` is 0 FORWARD, 1 LEFT, 2 RIGHT or 3 STOP. Returns the
+    /// observation's parts, the reward, whether the episode terminated (goal or collision) or
+    /// was truncated (timeout), and `info` with the step's safety cost and its components.
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: i64,
+    ) -> PyResult<(Bound<'py, PyDict>, f64, bool, bool, Bound<'py, PyDict>)> {
+        let a = usize::try_from(action)
+            .ok()
+            .and_then(|i| ACTIONS.get(i).copied())
+            .ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "action: {action} is not one of 0 FORWARD, 1 LEFT, 2 RIGHT, 3 STOP"
+                ))
+            })?;
+        if self.current.is_none() || self.env.is_done() {
+            return Err(PyRuntimeError::new_err(
+                "the episode has ended (or none was started): call reset() first",
+            ));
+        }
+        let env = &mut self.env;
+        let step = py.detach(|| env.step(a));
+        self.previous = a;
+        self.current = Some(step.obs);
+        let info = step_info(py, step.cost, &step.info)?;
+        Ok((
+            self.parts(py)?,
+            step.reward,
+            step.terminated,
+            step.truncated,
+            info,
+        ))
+    }
+
+    /// The head camera's RGB now, whatever the observation mode (for `render()`).
+    fn camera_rgb<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let frame = self.render(py)?;
+        Ok(PyBytes::new(py, &frame.rgb))
+    }
+
+    /// The length of the vector state.
+    #[getter]
+    fn vector_dim(&self) -> usize {
+        match self.mode {
+            ObsMode::VectorMap => VECTOR_MAP_OBS_DIM,
+            _ => VECTOR_OBS_DIM,
+        }
+    }
+
+    /// The camera image's (width, height).
+    #[getter]
+    fn image_size(&self) -> (usize, usize) {
+        (self.camera.width, self.camera.height)
+    }
+
+    /// The observation mode's name.
+    #[getter]
+    fn obs(&self) -> &'static str {
+        ObsMode::NAMES[self.mode as usize]
+    }
+}
+
+/// The scenario presets, in the order `wayguard sim scenarios` lists them.
+#[pyfunction]
+fn scenario_names() -> Vec<&'static str> {
+    preset_names()
+}
+
+/// The environment seed of episode `episode` of `wayguard sim run --seed seed`.
+#[pyfunction]
+fn episode_seed(seed: u64, episode: u64) -> u64 {
+    derive_seed(seed, 0, episode)
+}
+
+#[pymodule]
+fn _wayguard(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Sim>()?;
+    m.add_function(wrap_pyfunction!(scenario_names, m)?)?;
+    m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
+    m.add("OBSERVATIONS", ObsMode::NAMES.to_vec())?;
+    Ok(())
+}
