@@ -4,6 +4,8 @@
 //! Python side views as numpy arrays: the policies' vector state (`vector`, `vector-map`:
 //! [`wayguard_rl::sim_env::policy_obs`]), and for the image modes the head camera's RGB
 //! (`camera`) or its Cityscapes train ids (`semantic`), rendered by `wayguard-render`.
+//! [`VecSim`] is N of them on the vector states, stepped in parallel threads with automatic
+//! resets (wayguard's own training environment, [`wayguard_rl::sim_env::SimVecEnv`]).
 //!
 //! It depends on `wayguard-core` (actions, labels), `wayguard-sim` (the world, episodes and
 //! their seeds), `wayguard-render` (the head camera) and `wayguard-rl` (the vector
@@ -17,7 +19,8 @@ use pyo3::types::{PyBytes, PyDict};
 use wayguard_core::{Action, EgoParams};
 use wayguard_render::shade::Appearance;
 use wayguard_render::{RenderedFrame, RendererCache};
-use wayguard_rl::sim_env::{ACTIONS, VECTOR_MAP_OBS_DIM, VECTOR_OBS_DIM, policy_obs};
+use wayguard_rl::env::VecEnvironment;
+use wayguard_rl::sim_env::{ACTIONS, SimVecEnv, VECTOR_MAP_OBS_DIM, VECTOR_OBS_DIM, policy_obs};
 use wayguard_sim::episode::{Outcome, StepInfo};
 use wayguard_sim::scenario::{CameraConfig, preset_names};
 use wayguard_sim::{Env, Observation, Scenario, derive_seed};
@@ -157,15 +160,7 @@ impl Sim {
         height: Option<usize>,
     ) -> PyResult<Self> {
         let mode = ObsMode::parse(obs)?;
-        let names = preset_names();
-        if !names.contains(&scenario) {
-            return Err(PyValueError::new_err(format!(
-                "scenario: unknown scenario `{scenario}`; known: {}",
-                names.join(", ")
-            )));
-        }
-        let scenario =
-            Scenario::load(scenario, None).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let scenario = scenario_by_name(scenario)?;
         let mut camera = scenario.variants[0].camera.clone();
         if let Some(w) = width {
             camera.width = w;
@@ -193,7 +188,8 @@ impl Sim {
     }
 
     /// Starts the episode whose every random draw derives from `seed` (as `sim run`'s episode
-    /// `e` of `--seed K` is `reset(episode_seed(K, e))`); the observation's parts and `info`.
+    /// `e` of `--seed K` is `reset(episode_seed(K, e))`); the observation's parts and an empty
+    /// `info`.
     fn reset<'py>(
         &mut self,
         py: Python<'py>,
@@ -207,9 +203,9 @@ impl Sim {
         self.appearance = Appearance::draw(seed);
         self.previous = Action::Stop;
         self.current = Some(obs);
-        let info = PyDict::new(py);
-        info.set_item("episode_seed", seed)?;
-        Ok((self.parts(py)?, info))
+        // Nothing goes into `info` at a reset: an episode seed is a u64, which Gymnasium's
+        // vector environments cannot stack (they batch `info` values into int64 arrays).
+        Ok((self.parts(py)?, PyDict::new(py)))
     }
 
     /// One decision: `action` is 0 FORWARD, 1 LEFT, 2 RIGHT or 3 STOP. Returns the
@@ -221,14 +217,7 @@ impl Sim {
         py: Python<'py>,
         action: i64,
     ) -> PyResult<(Bound<'py, PyDict>, f64, bool, bool, Bound<'py, PyDict>)> {
-        let a = usize::try_from(action)
-            .ok()
-            .and_then(|i| ACTIONS.get(i).copied())
-            .ok_or_else(|| {
-                PyValueError::new_err(format!(
-                    "action: {action} is not one of 0 FORWARD, 1 LEFT, 2 RIGHT, 3 STOP"
-                ))
-            })?;
+        let a = parse_action(action)?;
         if self.current.is_none() || self.env.is_done() {
             return Err(PyRuntimeError::new_err(
                 "the episode has ended (or none was started): call reset() first",
@@ -276,6 +265,168 @@ impl Sim {
     }
 }
 
+fn parse_action(action: i64) -> PyResult<Action> {
+    usize::try_from(action)
+        .ok()
+        .and_then(|i| ACTIONS.get(i).copied())
+        .ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "action: {action} is not one of 0 FORWARD, 1 LEFT, 2 RIGHT, 3 STOP"
+            ))
+        })
+}
+
+fn scenario_by_name(name: &str) -> PyResult<Scenario> {
+    let names = preset_names();
+    if !names.contains(&name) {
+        return Err(PyValueError::new_err(format!(
+            "scenario: unknown scenario `{name}`; known: {}",
+            names.join(", ")
+        )));
+    }
+    Scenario::load(name, None).map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+fn f32_bytes<'py>(py: Python<'py>, rows: &[Vec<f32>]) -> Bound<'py, PyBytes> {
+    let bytes: Vec<u8> = rows
+        .iter()
+        .flatten()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    PyBytes::new(py, &bytes)
+}
+
+/// What a finished episode of a [`VecSim`] step returns: its last observation (f32 bytes),
+/// return, cost, length and whether it reached the goal.
+type Finished<'py> = (Bound<'py, PyBytes>, f64, f64, u32, bool);
+
+/// `num_envs` environments of a scenario on the vector state, stepped together in parallel
+/// threads; an episode that ends is reset within the step (Gymnasium's same-step autoreset).
+/// Environment `i`'s `k`-th episode is the one wayguard's policy trainer draws for it with
+/// the same seed, whatever the number of threads.
+#[pyclass(module = "wayguard._wayguard")]
+struct VecSim {
+    scenario: Scenario,
+    num_envs: usize,
+    map: bool,
+    inner: SimVecEnv,
+}
+
+#[pymethods]
+impl VecSim {
+    #[new]
+    #[pyo3(signature = (scenario, num_envs, seed = 0, obs = "vector"))]
+    fn new(scenario: &str, num_envs: usize, seed: u64, obs: &str) -> PyResult<Self> {
+        let map = match ObsMode::parse(obs)? {
+            ObsMode::Vector => false,
+            ObsMode::VectorMap => true,
+            _ => {
+                return Err(PyValueError::new_err(format!(
+                    "obs: the native vector environment steps the vector states (vector, \
+                     vector-map), not `{obs}`; for image observations use \
+                     gymnasium.vector.AsyncVectorEnv over wayguard.make"
+                )));
+            }
+        };
+        if num_envs == 0 {
+            return Err(PyValueError::new_err("num_envs: must be at least 1"));
+        }
+        let scenario = scenario_by_name(scenario)?;
+        let inner = SimVecEnv::new(&scenario, num_envs, seed, map)
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        Ok(Self {
+            scenario,
+            num_envs,
+            map,
+            inner,
+        })
+    }
+
+    /// Starts every environment's episode stream from `seed` again; the observations
+    /// (`num_envs` rows of f32 bytes).
+    fn reset<'py>(&mut self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyBytes>> {
+        let (scenario, n, map) = (&self.scenario, self.num_envs, self.map);
+        self.inner = py
+            .detach(|| SimVecEnv::new(scenario, n, seed, map))
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let obs = self
+            .inner
+            .observe()
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        Ok(f32_bytes(py, &obs))
+    }
+
+    /// One decision of every environment: the next observations, rewards, costs,
+    /// terminations, truncations, and for each environment whose episode ended in this step
+    /// its [`Finished`] record (else `None`).
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: Vec<i64>,
+    ) -> PyResult<(
+        Bound<'py, PyBytes>,
+        Vec<f64>,
+        Vec<f64>,
+        Vec<bool>,
+        Vec<bool>,
+        Vec<Option<Finished<'py>>>,
+    )> {
+        if actions.len() != self.num_envs {
+            return Err(PyValueError::new_err(format!(
+                "actions: {} given for {} environments",
+                actions.len(),
+                self.num_envs
+            )));
+        }
+        let actions: Vec<usize> = actions
+            .into_iter()
+            .map(|a| parse_action(a).map(|_| a as usize))
+            .collect::<PyResult<_>>()?;
+        let inner = &mut self.inner;
+        let steps = py
+            .detach(|| inner.step(&actions))
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let obs: Vec<Vec<f32>> = steps.iter().map(|t| t.obs.clone()).collect();
+        let finished = steps
+            .iter()
+            .map(|t| match (&t.final_obs, &t.episode) {
+                (Some(last), Some(e)) => Some((
+                    f32_bytes(py, std::slice::from_ref(last)),
+                    e.reward,
+                    e.cost,
+                    e.length,
+                    e.success,
+                )),
+                _ => None,
+            })
+            .collect();
+        Ok((
+            f32_bytes(py, &obs),
+            steps.iter().map(|t| t.reward).collect(),
+            steps.iter().map(|t| t.cost).collect(),
+            steps.iter().map(|t| t.terminated).collect(),
+            steps.iter().map(|t| t.truncated).collect(),
+            finished,
+        ))
+    }
+
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
+    /// The length of each environment's vector state.
+    #[getter]
+    fn vector_dim(&self) -> usize {
+        if self.map {
+            VECTOR_MAP_OBS_DIM
+        } else {
+            VECTOR_OBS_DIM
+        }
+    }
+}
+
 /// The scenario presets, in the order `wayguard sim scenarios` lists them.
 #[pyfunction]
 fn scenario_names() -> Vec<&'static str> {
@@ -288,11 +439,20 @@ fn episode_seed(seed: u64, episode: u64) -> u64 {
     derive_seed(seed, 0, episode)
 }
 
+/// The environment seed of environment `env`'s `episode`-th episode in a [`VecSim`] (and in
+/// `wayguard train policy`) started with `seed`.
+#[pyfunction]
+fn training_episode_seed(seed: u64, env: u64, episode: u64) -> u64 {
+    derive_seed(wayguard_rl::sim_env::training_base_seed(seed), env, episode)
+}
+
 #[pymodule]
 fn _wayguard(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Sim>()?;
+    m.add_class::<VecSim>()?;
     m.add_function(wrap_pyfunction!(scenario_names, m)?)?;
     m.add_function(wrap_pyfunction!(episode_seed, m)?)?;
+    m.add_function(wrap_pyfunction!(training_episode_seed, m)?)?;
     m.add("OBSERVATIONS", ObsMode::NAMES.to_vec())?;
     Ok(())
 }

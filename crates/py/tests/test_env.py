@@ -127,3 +127,57 @@ def test_rollouts_agree_with_the_rust_sim_run(tmp_path, policy, action):
     # With STOP every episode runs to its timeout, so that comparison covers a long rollout.
     if policy == "stop":
         assert steps >= 1000, steps
+
+
+def test_the_vector_environment_steps_the_same_episodes_as_single_environments():
+    seed, n = 6, 3
+    env = wayguard.make_vec("mixed", num_envs=n, obs="vector-map", seed=seed)
+    assert env.observation_space.shape == (n, 58)
+    obs, _ = env.reset(seed=seed)
+    assert env.observation_space.contains(obs)
+    rng = np.random.default_rng(1)
+    taken = [[] for _ in range(n)]  # each environment's actions since its episode began
+    finished = [[] for _ in range(n)]
+    for _ in range(1500):
+        actions = rng.integers(0, 4, size=n)
+        obs, rewards, terminated, truncated, info = env.step(actions)
+        assert obs.shape == (n, 58) and rewards.shape == (n,) and info["cost"].shape == (n,)
+        for i in range(n):
+            taken[i].append(int(actions[i]))
+        for i in np.flatnonzero(info.get("_episode", np.zeros(n, bool))):
+            assert terminated[i] or truncated[i]
+            assert info["final_obs"][i].shape == (58,)
+            e = info["episode"]
+            totals = (e["return"][i], e["cost"][i], e["length"][i], e["success"][i])
+            finished[i].append((taken[i], totals))
+            taken[i] = []
+    assert sum(map(len, finished)) >= n, [len(f) for f in finished]
+    for i, episodes in enumerate(finished):
+        for k, (actions, (ret, cost, length, success)) in enumerate(episodes):
+            single = wayguard.Sim("mixed", "vector-map")
+            single.reset(wayguard.training_episode_seed(seed, i, k))
+            total = [0.0, 0.0]
+            for t, a in enumerate(actions):
+                _, r, term, trunc, step_info = single.step(a)
+                total[0] += r
+                total[1] += step_info["cost"]
+                assert (term or trunc) == (t == len(actions) - 1), (i, k, t)
+            assert total[0] == pytest.approx(ret, abs=1e-9)
+            assert total[1] == pytest.approx(cost, abs=1e-9)
+            assert (len(actions), step_info["success"]) == (length, success)
+    with pytest.raises(ValueError, match="camera"):
+        wayguard.make_vec(obs="camera")
+    with pytest.raises(ValueError, match="actions"):
+        env.step([0])
+
+
+def test_image_observations_vectorise_with_gymnasiums_async_vector_env():
+    make = lambda: wayguard.WayguardEnv("mixed", obs="semantic", size=SMALL)  # noqa: E731
+    envs = gym.vector.AsyncVectorEnv([make, make])
+    try:
+        obs, _ = envs.reset(seed=2)
+        assert obs["semantic"].shape == (2, 32, 64) and obs["vector"].shape == (2, 50)
+        obs, rewards, *_ = envs.step(np.array([0, 3]))
+        assert obs["semantic"].dtype == np.uint8 and rewards.shape == (2,)
+    finally:
+        envs.close()

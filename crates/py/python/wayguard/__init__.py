@@ -15,6 +15,7 @@ the surrogate safety measures (TTC / PET conflicts) beside it.
 Observations: ``vector`` (the 50-number state wayguard's policies read), ``vector-map`` (with
 the navigation map's 8 clearance rays), ``semantic`` and ``camera`` (a ``Dict`` of the vector
 state and the head camera's Cityscapes train ids, or RGB, at ``size=(height, width)``).
+``make_vec`` steps N environments of the vector states together in Rust threads.
 """
 
 from __future__ import annotations
@@ -23,12 +24,36 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ._wayguard import OBSERVATIONS, Sim, episode_seed, scenario_names
+from ._wayguard import (
+    OBSERVATIONS,
+    Sim,
+    VecSim,
+    episode_seed,
+    scenario_names,
+    training_episode_seed,
+)
 
-__all__ = ["WayguardEnv", "make", "episode_seed", "scenario_names", "OBSERVATIONS"]
+__all__ = [
+    "WayguardEnv",
+    "WayguardVectorEnv",
+    "make",
+    "make_vec",
+    "episode_seed",
+    "scenario_names",
+    "training_episode_seed",
+    "OBSERVATIONS",
+]
 
 #: The actions, in the order of the discrete action's values.
 ACTIONS = ("forward", "left", "right", "stop")
+
+
+def _vector_space(dim):
+    # Every feature is scaled into [-1, 1] but the walking speed (index 5: speed over the
+    # person's walking speed, 1 when walking), which is bounded by 2 to leave room.
+    high = np.ones(dim, dtype=np.float32)
+    high[5] = 2.0
+    return spaces.Box(-high, high, dtype=np.float32)
 
 
 class WayguardEnv(gym.Env):
@@ -50,7 +75,7 @@ class WayguardEnv(gym.Env):
         self._sim = Sim(scenario, obs, width, height)
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(len(ACTIONS))
-        vector = spaces.Box(-1.0, 1.0, shape=(self._sim.vector_dim,), dtype=np.float32)
+        vector = _vector_space(self._sim.vector_dim)
         width, height = self._sim.image_size
         if obs == "camera":
             image = spaces.Box(0, 255, shape=(height, width, 3), dtype=np.uint8)
@@ -77,7 +102,8 @@ class WayguardEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         """Starts an episode. With ``seed`` it is that seed's episode (reproducible); without,
         the next episode of the stream that the last seed began (episode e of seed s is
-        ``episode_seed(s, e)``, as ``wayguard sim run --seed s`` numbers them)."""
+        ``episode_seed(s, e)``, as ``wayguard sim run --seed s`` numbers them; the attribute
+        ``episode_seed`` is the current one's)."""
         super().reset(seed=seed)
         if seed is not None:
             self._base_seed = int(seed)
@@ -85,9 +111,9 @@ class WayguardEnv(gym.Env):
         elif not hasattr(self, "_base_seed"):
             self._base_seed = int(self.np_random.integers(0, 2**63))
             self._episodes = 0
-        env_seed = episode_seed(self._base_seed, self._episodes)
+        self.episode_seed = episode_seed(self._base_seed, self._episodes)
         self._episodes += 1
-        parts, info = self._sim.reset(env_seed)
+        parts, info = self._sim.reset(self.episode_seed)
         return self._observation(parts), info
 
     def step(self, action):
@@ -115,6 +141,80 @@ def make(scenario="mixed", seed=None, obs="vector", size=None, render_mode=None)
     env = WayguardEnv(scenario=scenario, obs=obs, size=size, render_mode=render_mode)
     if seed is not None:
         env.reset(seed=seed)
+    return env
+
+
+class WayguardVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` environments of a scenario on the vector state (``vector`` or
+    ``vector-map``), stepped together in Rust threads with the interpreter released. An episode
+    that ends is reset in the same step (``AutoresetMode.SAME_STEP``): the returned
+    observation is the new episode's first, and ``info["final_obs"]`` / ``info["_final_obs"]``
+    hold the last one; ``info["episode"]`` (masked by ``info["_episode"]``) holds the finished
+    episodes' return, cost, length and success. ``info["cost"]`` is each step's safety cost.
+    Environment i's k-th episode after ``reset(seed=s)`` is ``training_episode_seed(s, i, k)``,
+    the one ``wayguard train policy --seed s`` gives its i-th environment, whatever the number
+    of threads."""
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, scenario="mixed", num_envs=8, obs="vector", seed=0):
+        self._args = dict(scenario=scenario, num_envs=num_envs, obs=obs, seed=seed)
+        self._sim = VecSim(scenario, int(num_envs), int(seed), obs)
+        self.num_envs = int(num_envs)
+        self.single_observation_space = _vector_space(self._sim.vector_dim)
+        self.single_action_space = spaces.Discrete(len(ACTIONS))
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs
+        )
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._seed = int(seed)
+
+    def _rows(self, data):
+        return np.frombuffer(data, dtype="<f4").reshape(self.num_envs, -1)
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._seed = int(seed)
+        return self._rows(self._sim.reset(self._seed)), {}
+
+    def step(self, actions):
+        actions = np.asarray(actions).reshape(-1)
+        if actions.shape != (self.num_envs,):
+            raise ValueError(f"actions: {actions.size} given for {self.num_envs} environments")
+        actions = [int(a) for a in actions]
+        data, rewards, costs, terminated, truncated, finished = self._sim.step(actions)
+        info = {"cost": np.asarray(costs)}
+        ended = np.array([f is not None for f in finished])
+        if ended.any():
+            final_obs = np.empty(self.num_envs, dtype=object)
+            names = ("return", "cost", "length", "success")
+            episode = {k: np.zeros(self.num_envs) for k in names}
+            episode["success"] = episode["success"].astype(bool)
+            for i, f in enumerate(finished):
+                if f is not None:
+                    final_obs[i] = np.frombuffer(f[0], dtype="<f4")
+                    for k, v in zip(names, f[1:]):
+                        episode[k][i] = v
+            info.update(final_obs=final_obs, _final_obs=ended, episode=episode, _episode=ended)
+        return (
+            self._rows(data),
+            np.asarray(rewards),
+            np.asarray(terminated),
+            np.asarray(truncated),
+            info,
+        )
+
+    def __getstate__(self):
+        return self._args
+
+    def __setstate__(self, args):
+        self.__init__(**args)
+
+
+def make_vec(scenario="mixed", num_envs=8, obs="vector", seed=0):
+    """A ``WayguardVectorEnv`` of ``num_envs`` environments, reset to ``seed``'s episodes."""
+    env = WayguardVectorEnv(scenario=scenario, num_envs=num_envs, obs=obs, seed=seed)
+    env.reset(seed=seed)
     return env
 
 
