@@ -7,8 +7,12 @@
 //! [`VecSim`] is N of them on the vector states, stepped in parallel threads with automatic
 //! resets (wayguard's own training environment, [`wayguard_rl::sim_env::SimVecEnv`]).
 //!
+//! With `shield="gt"` every action of a [`Sim`] is first judged by the action shield on the
+//! simulator's exact futures, as `wayguard sim run --shield gt` judges a policy's.
+//!
 //! It depends on `wayguard-core` (actions, labels), `wayguard-sim` (the world, episodes and
-//! their seeds), `wayguard-render` (the head camera) and `wayguard-rl` (the vector
+//! their seeds), `wayguard-render` (the head camera), `wayguard-datagen` (the exact future
+//! masks), `wayguard-shield` (the shield and its oracle inputs) and `wayguard-rl` (the vector
 //! observation, so that Python agents see what wayguard's own policies see); nothing depends on
 //! it. The design follows Gymnasium's `Env` API and, for the cost, OmniSafe's Safety-Gymnasium
 //! convention (`info["cost"]` beside the reward).
@@ -16,11 +20,15 @@
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
-use wayguard_core::{Action, EgoParams};
+use wayguard_core::math::wrap_angle;
+use wayguard_core::{Action, EgoParams, Pose};
+use wayguard_datagen::future_masks::ground_truth;
 use wayguard_render::shade::Appearance;
 use wayguard_render::{RenderedFrame, RendererCache};
 use wayguard_rl::env::VecEnvironment;
 use wayguard_rl::sim_env::{ACTIONS, SimVecEnv, VECTOR_MAP_OBS_DIM, VECTOR_OBS_DIM, policy_obs};
+use wayguard_shield::oracle::{FORECAST_STEPS, forecast_camera, shield_inputs};
+use wayguard_shield::{Decision, DecisionInput, Shield, ShieldConfig, baseline_logits};
 use wayguard_sim::episode::{Outcome, StepInfo};
 use wayguard_sim::scenario::{CameraConfig, preset_names};
 use wayguard_sim::{Env, Observation, Scenario, derive_seed};
@@ -76,6 +84,10 @@ struct Sim {
     params: Option<EgoParams>,
     previous: Action,
     current: Option<Observation>,
+    /// The action shield on the simulator's exact futures (`shield="gt"`), with the person's
+    /// pose at its last decision (its odometry).
+    shield: Option<Shield>,
+    last_pose: Option<Pose>,
 }
 
 fn outcome_name(o: Outcome) -> &'static str {
@@ -116,6 +128,40 @@ impl Sim {
         Ok(d)
     }
 
+    /// The shield's decision on `action` in the current world (see `eval::shielded`, whose
+    /// ground-truth shield this is).
+    fn shielded(&mut self, action: Action) -> PyResult<Option<Decision>> {
+        let Some(shield) = self.shield.as_mut() else {
+            return Ok(None);
+        };
+        let world = self
+            .env
+            .world()
+            .ok_or_else(|| PyRuntimeError::new_err("no episode: call reset() first"))?;
+        let renderer = self.renderers.get(self.env.town());
+        let camera = forecast_camera(self.env.config());
+        let gt = ground_truth(world, renderer, &camera, &self.appearance, FORECAST_STEPS);
+        let shield_error = |e: wayguard_shield::ShieldError| PyRuntimeError::new_err(e.to_string());
+        let (forecast, scene, mount) = shield_inputs(gt, world).map_err(shield_error)?;
+        let motion = self.last_pose.map(|p| Pose {
+            pos: (world.ego.pos - p.pos).in_frame(p.heading),
+            heading: wrap_angle(world.ego.heading - p.heading),
+        });
+        self.last_pose = Some(world.ego);
+        let decision = shield
+            .decide(&DecisionInput {
+                logits: baseline_logits(action),
+                forecast: &forecast,
+                scene: &scene,
+                camera: mount,
+                ego: world.ego_params,
+                uniform: None,
+                motion,
+            })
+            .map_err(shield_error)?;
+        Ok(Some(decision))
+    }
+
     fn render(&mut self, py: Python<'_>) -> PyResult<RenderedFrame> {
         let world = self
             .env
@@ -151,14 +197,34 @@ fn step_info<'py>(py: Python<'py>, cost: f64, info: &StepInfo) -> PyResult<Bound
 impl Sim {
     /// An environment of the scenario preset `scenario` with observations `obs`; the image
     /// modes render the head camera at `width` x `height` (default: the scenario's camera).
+    /// `shield` is `off` or `gt` (the action shield on the simulator's exact futures, with
+    /// thresholds `shield_preset`: `tuned` or `spec`).
     #[new]
-    #[pyo3(signature = (scenario, obs = "vector", width = None, height = None))]
+    #[pyo3(signature = (
+        scenario, obs = "vector", width = None, height = None, shield = "off",
+        shield_preset = "tuned"
+    ))]
     fn new(
         scenario: &str,
         obs: &str,
         width: Option<usize>,
         height: Option<usize>,
+        shield: &str,
+        shield_preset: &str,
     ) -> PyResult<Self> {
+        let shield = match shield {
+            "off" => None,
+            "gt" => {
+                let config = ShieldConfig::load(shield_preset, None)
+                    .map_err(|e| PyValueError::new_err(format!("shield_preset: {e}")))?;
+                Some(Shield::new(config).map_err(|e| PyValueError::new_err(e.to_string()))?)
+            }
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "shield: unknown shield `{other}`; known: off, gt"
+                )));
+            }
+        };
         let mode = ObsMode::parse(obs)?;
         let scenario = scenario_by_name(scenario)?;
         let mut camera = scenario.variants[0].camera.clone();
@@ -184,6 +250,8 @@ impl Sim {
             params: None,
             previous: Action::Stop,
             current: None,
+            shield,
+            last_pose: None,
         })
     }
 
@@ -203,6 +271,10 @@ impl Sim {
         self.appearance = Appearance::draw(seed);
         self.previous = Action::Stop;
         self.current = Some(obs);
+        self.last_pose = None;
+        if let Some(shield) = self.shield.as_mut() {
+            shield.reset();
+        }
         // Nothing goes into `info` at a reset: an episode seed is a u64, which Gymnasium's
         // vector environments cannot stack (they batch `info` values into int64 arrays).
         Ok((self.parts(py)?, PyDict::new(py)))
@@ -210,7 +282,9 @@ impl Sim {
 
     /// One decision: `action` is 0 FORWARD, 1 LEFT, 2 RIGHT or 3 STOP. Returns the
     /// observation's parts, the reward, whether the episode terminated (goal or collision) or
-    /// was truncated (timeout), and `info` with the step's safety cost and its components.
+    /// was truncated (timeout), and `info` with the step's safety cost and its components; with
+    /// the shield on, the executed action is the shield's and `info["shield"]` says what it
+    /// did and why.
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &mut self,
@@ -223,11 +297,22 @@ impl Sim {
                 "the episode has ended (or none was started): call reset() first",
             ));
         }
+        let decision = self.shielded(a)?;
+        let executed = decision.as_ref().map_or(a, |d| d.executed);
         let env = &mut self.env;
-        let step = py.detach(|| env.step(a));
-        self.previous = a;
+        let step = py.detach(|| env.step(executed));
+        self.previous = executed;
         self.current = Some(step.obs);
         let info = step_info(py, step.cost, &step.info)?;
+        if let Some(d) = decision {
+            let shield = PyDict::new(py);
+            shield.set_item("proposed", d.proposed.index())?;
+            shield.set_item("executed", d.executed.index())?;
+            shield.set_item("overridden", d.overridden)?;
+            shield.set_item("stage", d.stage.map(|s| s.name()))?;
+            shield.set_item("reason", d.overridden.then_some(d.reason))?;
+            info.set_item("shield", shield)?;
+        }
         Ok((
             self.parts(py)?,
             step.reward,

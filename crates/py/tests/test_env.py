@@ -63,6 +63,8 @@ def test_bad_arguments_are_refused_by_name():
         (dict(obs="camera", size=(4, 4)), "4x4"),
         (dict(obs="camera", size="big"), "size"),
         (dict(render_mode="human"), "human"),
+        (dict(shield="lidar-shield"), "lidar-shield"),
+        (dict(shield="gt", shield_preset="loose"), "loose"),
     ]:
         with pytest.raises(ValueError, match=needle):
             wayguard.WayguardEnv(**kwargs)
@@ -92,8 +94,10 @@ def wayguard_binary():
     return shutil.which("wayguard")
 
 
-@pytest.mark.parametrize("policy,action", [("straight", 0), ("stop", 3)])
-def test_rollouts_agree_with_the_rust_sim_run(tmp_path, policy, action):
+@pytest.mark.parametrize(
+    "policy,action,shield", [("straight", 0, "off"), ("stop", 3, "off"), ("straight", 0, "gt")]
+)
+def test_rollouts_agree_with_the_rust_sim_run(tmp_path, policy, action, shield):
     binary = wayguard_binary()
     if binary is None:
         pytest.skip("no wayguard binary (set WAYGUARD, or build it: cargo build --release)")
@@ -101,18 +105,23 @@ def test_rollouts_agree_with_the_rust_sim_run(tmp_path, policy, action):
     per_episode = tmp_path / "episodes.jsonl"
     subprocess.run(
         [binary, "sim", "run", "--json", "--scenario", "mixed", "--episodes", str(episodes),
-         "--seed", str(seed), "--policy", policy, "--per-episode", str(per_episode)],
+         "--seed", str(seed), "--policy", policy, "--per-episode", str(per_episode),
+         "--shield", shield],
         check=True, capture_output=True,
     )
     rust = [json.loads(line)["stats"] for line in per_episode.read_text().splitlines()]
-    env = wayguard.make("mixed")
-    steps = 0
+    env = wayguard.make("mixed", shield=shield)
+    steps, overrides = 0, 0
     for e, stats in enumerate(rust):
         env.reset(seed=seed) if e == 0 else env.reset()
         reward = cost = 0.0
         n, outcome = 0, None
         while True:
             _, r, terminated, truncated, info = env.step(action)
+            if shield == "gt":
+                overrides += info["shield"]["overridden"]
+                assert info["shield"]["proposed"] == action
+                assert info["shield"]["overridden"] == (info["shield"]["reason"] is not None)
             reward += r
             cost += info["cost"]
             n += 1
@@ -127,6 +136,9 @@ def test_rollouts_agree_with_the_rust_sim_run(tmp_path, policy, action):
     # With STOP every episode runs to its timeout, so that comparison covers a long rollout.
     if policy == "stop":
         assert steps >= 1000, steps
+    # Walking straight ahead is overridden now and then: the comparison covers the shield.
+    if shield == "gt":
+        assert overrides > 0
 
 
 def test_the_vector_environment_steps_the_same_episodes_as_single_environments():

@@ -57,11 +57,22 @@ def _vector_space(dim):
 
 
 class WayguardEnv(gym.Env):
-    """One simulator environment of a scenario preset (see ``scenario_names()``)."""
+    """One simulator environment of a scenario preset (see ``scenario_names()``). With
+    ``shield="gt"`` every action is first judged by wayguard's action shield on the
+    simulator's exact futures (thresholds ``shield_preset``: ``tuned`` or ``spec``): the
+    executed action is the shield's, and ``info["shield"]`` says what it did and why."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, scenario="mixed", obs="vector", size=None, render_mode=None):
+    def __init__(
+        self,
+        scenario="mixed",
+        obs="vector",
+        size=None,
+        render_mode=None,
+        shield="off",
+        shield_preset="tuned",
+    ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: unknown mode {render_mode!r}; known: 'rgb_array'")
         if size is None:
@@ -71,8 +82,15 @@ class WayguardEnv(gym.Env):
                 height, width = (int(v) for v in size)
             except (TypeError, ValueError):
                 raise ValueError(f"size: {size!r} is not a (height, width) pair") from None
-        self._args = dict(scenario=scenario, obs=obs, size=size, render_mode=render_mode)
-        self._sim = Sim(scenario, obs, width, height)
+        self._args = dict(
+            scenario=scenario,
+            obs=obs,
+            size=size,
+            render_mode=render_mode,
+            shield=shield,
+            shield_preset=shield_preset,
+        )
+        self._sim = Sim(scenario, obs, width, height, shield, shield_preset)
         self.render_mode = render_mode
         self.action_space = spaces.Discrete(len(ACTIONS))
         vector = _vector_space(self._sim.vector_dim)
@@ -136,9 +154,9 @@ class WayguardEnv(gym.Env):
         self.__init__(**args)
 
 
-def make(scenario="mixed", seed=None, obs="vector", size=None, render_mode=None):
+def make(scenario="mixed", seed=None, obs="vector", size=None, render_mode=None, shield="off"):
     """A ``WayguardEnv``; with ``seed`` it is already reset to that seed's first episode."""
-    env = WayguardEnv(scenario=scenario, obs=obs, size=size, render_mode=render_mode)
+    env = WayguardEnv(scenario=scenario, obs=obs, size=size, render_mode=render_mode, shield=shield)
     if seed is not None:
         env.reset(seed=seed)
     return env
