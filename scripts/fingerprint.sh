@@ -171,14 +171,15 @@ curves "$train/forecast/curves.csv" >"$train/forecast-curves.csv"
     --data "$train/seq-val" --oracle | behaviour >"$train/eval-forecast.json"
 # Shipping: the forecaster (its threshold tuned on the validation sequences) and a trained
 # policy placed in a models folder, scored from there, with their manifests; weights as
-# tensors, the manifests with this folder's name replaced and without the command line.
+# tensors, the manifests with this folder's name replaced and without the command line and the
+# commit they were shipped at (which name the checkout, not behaviour).
 unnamed() {
     python3 -c '
 import json, sys
 out = sys.argv[1]
 def clean(v):
     if isinstance(v, dict):
-        return {k: clean(x) for k, x in v.items() if k != "command"}
+        return {k: clean(x) for k, x in v.items() if k not in ("command", "shipped_at_commit")}
     if isinstance(v, list):
         return [clean(x) for x in v]
     return v.replace(out, "OUT") if isinstance(v, str) else v

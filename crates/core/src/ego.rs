@@ -52,6 +52,17 @@ pub struct Pose {
     pub heading: f64,
 }
 
+impl Pose {
+    /// The motion from `earlier` to this pose in `earlier`'s frame (x forward, y left), the
+    /// heading change wrapped to (-pi, pi]: what odometry reports between two decisions.
+    pub fn since(self, earlier: Pose) -> Pose {
+        Pose {
+            pos: (self.pos - earlier.pos).in_frame(earlier.heading),
+            heading: wrap_angle(self.heading - earlier.heading),
+        }
+    }
+}
+
 /// The kinematic parameters of the ego's motion primitives.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EgoParams {
@@ -109,6 +120,28 @@ pub fn motion_primitive(start: Pose, action: Action, t: f64, params: &EgoParams)
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn odometry_is_the_motion_in_the_earlier_frame() {
+        let earlier = Pose {
+            pos: Vec2::new(1.0, 1.0),
+            heading: std::f64::consts::FRAC_PI_2,
+        };
+        let now = Pose {
+            pos: Vec2::new(1.0, 3.0),
+            heading: -3.0,
+        };
+        let m = now.since(earlier);
+        // Two metres north is two metres ahead for someone facing north.
+        assert!(
+            (m.pos.x - 2.0).abs() < 1e-12 && m.pos.y.abs() < 1e-12,
+            "{m:?}"
+        );
+        // -3 - pi/2 wraps to 2 pi - 4.5708.
+        let turn = -3.0 - std::f64::consts::FRAC_PI_2 + std::f64::consts::TAU;
+        assert!((m.heading - turn).abs() < 1e-12, "{m:?}");
+    }
+
     use super::*;
     use crate::math::PI;
 

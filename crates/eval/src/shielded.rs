@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::time::Instant;
-use wayguard_core::math::{Vec2, wrap_angle};
+use wayguard_core::math::Vec2;
 use wayguard_core::{EgoParams, Pose};
 use wayguard_datagen::future_masks::ground_truth;
 use wayguard_render::RendererCache;
@@ -151,10 +151,7 @@ pub fn run_shielded_episode(
         let renderer = renderers.get(env.town());
         let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
         let (forecast, scene, mount) = shield_inputs(gt, world)?;
-        let motion = previous.map(|p| Pose {
-            pos: (world.ego.pos - p.pos).in_frame(p.heading),
-            heading: wrap_angle(world.ego.heading - p.heading),
-        });
+        let motion = previous.map(|p| world.ego.since(p));
         previous = Some(world.ego);
         if let Some(r) = raster.as_mut() {
             policy.set_raster(r.from_masks(&forecast, &scene, &mount, motion)?);

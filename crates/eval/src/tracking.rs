@@ -365,10 +365,7 @@ fn episode(
             GroundProjector::new(&mount).map_err(|e| RolloutError::Camera(e.to_string()))?;
         let panoptic = wayguard_guide::scene::ground_truth_panoptic(&frame);
         let seen = wayguard_track::measurements(&panoptic, &projector, &config.measurement);
-        let motion = previous.map(|p| Pose {
-            pos: (world.ego.pos - p.pos).in_frame(p.heading),
-            heading: wayguard_core::math::wrap_angle(world.ego.heading - p.heading),
-        });
+        let motion = previous.map(|p| world.ego.since(p));
         previous = Some(world.ego);
         tracker.update(&seen, motion, t, &projector);
         let ego = world.ego;

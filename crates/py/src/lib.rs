@@ -20,7 +20,6 @@
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
-use wayguard_core::math::wrap_angle;
 use wayguard_core::{Action, EgoParams, Pose};
 use wayguard_datagen::future_masks::ground_truth;
 use wayguard_render::shade::Appearance;
@@ -143,10 +142,7 @@ impl Sim {
         let gt = ground_truth(world, renderer, &camera, &self.appearance, FORECAST_STEPS);
         let shield_error = |e: wayguard_shield::ShieldError| PyRuntimeError::new_err(e.to_string());
         let (forecast, scene, mount) = shield_inputs(gt, world).map_err(shield_error)?;
-        let motion = self.last_pose.map(|p| Pose {
-            pos: (world.ego.pos - p.pos).in_frame(p.heading),
-            heading: wrap_angle(world.ego.heading - p.heading),
-        });
+        let motion = self.last_pose.map(|p| world.ego.since(p));
         self.last_pose = Some(world.ego);
         let decision = shield
             .decide(&DecisionInput {

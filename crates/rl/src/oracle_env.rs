@@ -28,7 +28,6 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use wayguard_core::Pose;
-use wayguard_core::math::wrap_angle;
 use wayguard_datagen::future_masks::ground_truth;
 use wayguard_render::RendererCache;
 use wayguard_render::shade::Appearance;
@@ -176,10 +175,7 @@ pub fn oracle_inputs(
     );
     let (forecast, scene, mount) =
         shield_inputs(gt, world).map_err(|e| RlError::Env(format!("shield inputs: {e}")))?;
-    let motion = previous_pose.map(|p| Pose {
-        pos: (world.ego.pos - p.pos).in_frame(p.heading),
-        heading: wrap_angle(world.ego.heading - p.heading),
-    });
+    let motion = previous_pose.map(|p| world.ego.since(p));
     *previous_pose = Some(world.ego);
     Ok(OracleInputs {
         forecast,

@@ -40,7 +40,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use wayguard_core::camera::Intrinsics;
-use wayguard_core::math::wrap_angle;
 use wayguard_core::{Action, EgoParams, Pose};
 use wayguard_datagen::future_masks::{ground_truth, height_above_ground};
 use wayguard_forecast::perception::{dynamic_from_panoptic, resize_planes};
@@ -569,10 +568,7 @@ impl Pipeline {
             height: mh,
             ..world.config.camera.clone()
         };
-        let motion = self.previous_pose.map(|p| Pose {
-            pos: (world.ego.pos - p.pos).in_frame(p.heading),
-            heading: wrap_angle(world.ego.heading - p.heading),
-        });
+        let motion = self.previous_pose.map(|p| world.ego.since(p));
         self.previous_pose = Some(world.ego);
         match self.perception {
             PerceptionSource::GroundTruth => {
