@@ -76,7 +76,9 @@ const MIN_IMAGE_SIDE: usize = 8;
 struct Sim {
     env: Env,
     mode: ObsMode,
-    camera: CameraConfig,
+    /// The camera image's (width, height); the rest of the camera (mount, field of view) is
+    /// the current episode's scenario variant's.
+    image_size: (usize, usize),
     renderers: RendererCache,
     /// The look of the current episode (weather, light, noise), drawn from its seed.
     appearance: Appearance,
@@ -163,9 +165,15 @@ impl Sim {
             .env
             .world()
             .ok_or_else(|| PyRuntimeError::new_err("no episode: call reset() first"))?;
+        let (width, height) = self.image_size;
+        let camera = CameraConfig {
+            width,
+            height,
+            ..self.env.config().camera.clone()
+        };
         let renderer = self.renderers.get(self.env.town());
-        let (camera, appearance) = (&self.camera, &self.appearance);
-        Ok(py.detach(|| renderer.render(world, camera, appearance)))
+        let appearance = &self.appearance;
+        Ok(py.detach(|| renderer.render(world, &camera, appearance)))
     }
 }
 
@@ -223,24 +231,22 @@ impl Sim {
         };
         let mode = ObsMode::parse(obs)?;
         let scenario = scenario_by_name(scenario)?;
-        let mut camera = scenario.variants[0].camera.clone();
-        if let Some(w) = width {
-            camera.width = w;
-        }
-        if let Some(h) = height {
-            camera.height = h;
-        }
-        if camera.width < MIN_IMAGE_SIDE || camera.height < MIN_IMAGE_SIDE {
+        let default = &scenario.variants[0].camera;
+        let image_size = (
+            width.unwrap_or(default.width),
+            height.unwrap_or(default.height),
+        );
+        if image_size.0 < MIN_IMAGE_SIDE || image_size.1 < MIN_IMAGE_SIDE {
             return Err(PyValueError::new_err(format!(
                 "size: {}x{} is smaller than {MIN_IMAGE_SIDE} pixels a side",
-                camera.width, camera.height
+                image_size.0, image_size.1
             )));
         }
         let env = Env::new(scenario).map_err(|e| PyValueError::new_err(e.to_string()))?;
         Ok(Self {
             env,
             mode,
-            camera,
+            image_size,
             renderers: RendererCache::default(),
             appearance: Appearance::draw(0),
             params: None,
@@ -336,7 +342,7 @@ impl Sim {
     /// The camera image's (width, height).
     #[getter]
     fn image_size(&self) -> (usize, usize) {
-        (self.camera.width, self.camera.height)
+        self.image_size
     }
 
     /// The observation mode's name.
