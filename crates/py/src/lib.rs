@@ -111,9 +111,8 @@ impl Sim {
         };
         let map = (self.mode == ObsMode::VectorMap).then(|| self.env.town().as_ref());
         let vector = policy_obs(obs, self.previous, params, map);
-        let bytes: Vec<u8> = vector.iter().flat_map(|x| x.to_le_bytes()).collect();
         let d = PyDict::new(py);
-        d.set_item("vector", PyBytes::new(py, &bytes))?;
+        d.set_item("vector", f32_bytes(py, [vector.as_slice()]))?;
         if self.mode.renders() {
             let frame = self.render(py)?;
             let image = match self.mode {
@@ -364,19 +363,16 @@ fn parse_action(action: i64) -> PyResult<Action> {
 }
 
 fn scenario_by_name(name: &str) -> PyResult<Scenario> {
-    let names = preset_names();
-    if !names.contains(&name) {
-        return Err(PyValueError::new_err(format!(
-            "scenario: unknown scenario `{name}`; known: {}",
-            names.join(", ")
-        )));
-    }
-    Scenario::load(name, None).map_err(|e| PyValueError::new_err(e.to_string()))
+    Scenario::load(name, None).map_err(|e| PyValueError::new_err(format!("scenario: {e}")))
 }
 
-fn f32_bytes<'py>(py: Python<'py>, rows: &[Vec<f32>]) -> Bound<'py, PyBytes> {
+/// Rows of f32 as one run of little-endian bytes, for `numpy.frombuffer`.
+fn f32_bytes<'py, 'a>(
+    py: Python<'py>,
+    rows: impl IntoIterator<Item = &'a [f32]>,
+) -> Bound<'py, PyBytes> {
     let bytes: Vec<u8> = rows
-        .iter()
+        .into_iter()
         .flatten()
         .flat_map(|x| x.to_le_bytes())
         .collect();
@@ -393,7 +389,6 @@ type Finished<'py> = (Bound<'py, PyBytes>, f64, f64, u32, bool);
 /// the same seed, whatever the number of threads.
 #[pyclass(module = "wayguard._wayguard")]
 struct VecSim {
-    scenario: Scenario,
     num_envs: usize,
     map: bool,
     inner: SimVecEnv,
@@ -422,7 +417,6 @@ impl VecSim {
         let inner = SimVecEnv::new(&scenario, num_envs, seed, map)
             .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         Ok(Self {
-            scenario,
             num_envs,
             map,
             inner,
@@ -432,15 +426,14 @@ impl VecSim {
     /// Starts every environment's episode stream from `seed` again; the observations
     /// (`num_envs` rows of f32 bytes).
     fn reset<'py>(&mut self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyBytes>> {
-        let (scenario, n, map) = (&self.scenario, self.num_envs, self.map);
-        self.inner = py
-            .detach(|| SimVecEnv::new(scenario, n, seed, map))
+        let inner = &mut self.inner;
+        py.detach(|| inner.restart(seed))
             .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
         let obs = self
             .inner
             .observe()
             .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-        Ok(f32_bytes(py, &obs))
+        Ok(f32_bytes(py, obs.iter().map(Vec::as_slice)))
     }
 
     /// One decision of every environment: the next observations, rewards, costs,
@@ -474,12 +467,11 @@ impl VecSim {
         let steps = py
             .detach(|| inner.step(&actions))
             .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
-        let obs: Vec<Vec<f32>> = steps.iter().map(|t| t.obs.clone()).collect();
         let finished = steps
             .iter()
             .map(|t| match (&t.final_obs, &t.episode) {
                 (Some(last), Some(e)) => Some((
-                    f32_bytes(py, std::slice::from_ref(last)),
+                    f32_bytes(py, [last.as_slice()]),
                     e.reward,
                     e.cost,
                     e.length,
@@ -489,7 +481,7 @@ impl VecSim {
             })
             .collect();
         Ok((
-            f32_bytes(py, &obs),
+            f32_bytes(py, steps.iter().map(|t| t.obs.as_slice())),
             steps.iter().map(|t| t.reward).collect(),
             steps.iter().map(|t| t.cost).collect(),
             steps.iter().map(|t| t.terminated).collect(),

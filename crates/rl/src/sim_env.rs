@@ -187,6 +187,17 @@ impl SimVecEnv {
         })
     }
 
+    /// Starts every environment's episode stream again from `seed`, as
+    /// [`SimVecEnv::new`] with it would, keeping the towns already built.
+    pub fn restart(&mut self, seed: u64) -> Result<(), RlError> {
+        self.current = self
+            .inner
+            .reseed(training_base_seed(seed))
+            .map_err(|e| RlError::Env(e.to_string()))?;
+        self.previous.fill(Action::Stop);
+        Ok(())
+    }
+
     fn input(&self, obs: &Observation, previous: Action, town: &Town) -> Vec<f32> {
         policy_obs(obs, previous, &self.params, self.map.then_some(town))
     }

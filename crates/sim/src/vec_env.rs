@@ -66,6 +66,13 @@ impl VecEnv {
             .collect()
     }
 
+    /// Starts every environment's episode stream again from `base_seed`, as a new `VecEnv`
+    /// with that seed would, keeping the towns already built.
+    pub fn reseed(&mut self, base_seed: u64) -> Result<Vec<Observation>, SimError> {
+        self.base_seed = base_seed;
+        self.reset()
+    }
+
     /// Steps every environment with its action; `actions.len()` must equal `len()`.
     pub fn step(&mut self, actions: &[Action]) -> Result<Vec<VecStep>, SimError> {
         assert_eq!(actions.len(), self.envs.len(), "one action per environment");

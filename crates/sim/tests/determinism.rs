@@ -94,6 +94,33 @@ fn vec_env_episodes_do_not_depend_on_thread_count() {
 }
 
 #[test]
+fn a_reseeded_vec_env_runs_the_episodes_of_a_new_one() {
+    let sc = Scenario::load("mixed", None).unwrap();
+    let positions = |obs: Vec<wayguard_sim::Observation>| -> Vec<u64> {
+        obs.iter().map(|o| o.ego.pos.x.to_bits()).collect()
+    };
+    let mut fresh = VecEnv::new(&sc, 2, 7).unwrap();
+    let mut reused = VecEnv::new(&sc, 2, 8).unwrap();
+    reused.reset().unwrap();
+    reused.step(&[Action::Forward, Action::Left]).unwrap();
+    assert_eq!(
+        positions(fresh.reset().unwrap()),
+        positions(reused.reseed(7).unwrap())
+    );
+    for _ in 0..20 {
+        let a = fresh.step(&[Action::Forward, Action::Right]).unwrap();
+        let b = reused.step(&[Action::Forward, Action::Right]).unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.result.reward.to_bits(), y.result.reward.to_bits());
+            assert_eq!(
+                x.result.obs.ego.pos.y.to_bits(),
+                y.result.obs.ego.pos.y.to_bits()
+            );
+        }
+    }
+}
+
+#[test]
 fn vec_env_reports_the_finished_episode() {
     let sc = Scenario::load_with_text(
         "crowded-sidewalk",
