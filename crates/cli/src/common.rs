@@ -12,13 +12,9 @@ pub(crate) fn pct(x: f64) -> String {
     format!("{:.1} %", 100.0 * x)
 }
 
-pub(crate) fn progress(len: u64, what: &str) -> ProgressBar {
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta} left)")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+/// The bar of a run over `len` items, named `what`; `hidden` (under `--json`) draws nothing.
+pub(crate) fn progress(len: u64, what: &str, hidden: bool) -> ProgressBar {
+    let bar = self::bar(len, "{msg} [{bar:30}] {pos}/{len} ({eta} left)", hidden);
     bar.set_message(what.to_owned());
     bar
 }

@@ -302,10 +302,7 @@ fn summary_markdown(s: &DemoSummary, st: &EpisodeStats) -> String {
 
 pub fn bench(a: BenchGuideArgs, json: bool) -> Result<()> {
     let scenario = Scenario::load(&a.scenario, None)?;
-    let bar = crate::common::progress(a.frames as u64, "bench guide");
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = crate::common::progress(a.frames as u64, "bench guide", json);
     let b =
         wayguard_eval::bench::bench_guide(&a.stages.live()?, scenario, a.frames, a.seed, || {
             bar.inc(1)

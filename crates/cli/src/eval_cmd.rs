@@ -150,10 +150,7 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
 fn tracker(a: TrackerArgs, json: bool) -> Result<()> {
     let config = wayguard_guide::GuideConfig::load(a.guide_config.as_deref())?.tracker;
     let scenario = wayguard_sim::Scenario::load(&a.scenario, None)?;
-    let bar = crate::common::progress(a.episodes, "eval tracker");
-    if json {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
-    }
+    let bar = crate::common::progress(a.episodes, "eval tracker", json);
     let report = wayguard_eval::tracking::evaluate_tracking(
         &a.policy,
         &scenario,
@@ -197,10 +194,7 @@ fn emit(
 
 fn watchdog(a: WatchdogArgs, json: bool) -> Result<()> {
     let config = wayguard_guide::GuideConfig::load(a.guide_config.as_deref())?.watchdog;
-    let bar = crate::common::progress(a.frames, "eval watchdog");
-    if json {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
-    }
+    let bar = crate::common::progress(a.frames, "eval watchdog", json);
     let eval = wayguard_eval::watchdog::evaluate(
         &a.data,
         &a.split,

@@ -115,10 +115,7 @@ pub fn guide(a: GuideArgs, json: bool) -> Result<()> {
         }
     }
     let mut recorder = Recorder::create(&a.out, pipeline.config())?;
-    let bar = crate::common::progress(images.len() as u64, "guide");
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = crate::common::progress(images.len() as u64, "guide", json);
     let skipped = run_folder(
         &mut pipeline,
         &mut recorder,

@@ -205,10 +205,7 @@ pub fn ablation(a: AblationArgs, json: bool) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     let scenario = Scenario::load(&a.scenario, None)?;
     let shield = wayguard_shield::ShieldConfig::preset(&a.shield_preset)?;
-    let bar = crate::common::progress((2 * policies.len() * a.episodes) as u64, "ablation");
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = crate::common::progress((2 * policies.len() * a.episodes) as u64, "ablation", json);
     let rows =
         wayguard_eval::ablation::run(&scenario, &policies, &shield, a.episodes, a.seed, || {
             bar.inc(1)
@@ -332,10 +329,7 @@ pub fn eval_policy(a: EvalPolicyArgs, json: bool) -> Result<()> {
         None => a.model.clone(),
     };
     let source = PolicySource::parse(&model)?;
-    let bar = crate::common::progress(a.episodes as u64, "eval policy");
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = crate::common::progress(a.episodes as u64, "eval policy", json);
     let execution = if a.obs == "learned" {
         learned_execution(&a, &model)?
     } else if a.shield == "gt" {

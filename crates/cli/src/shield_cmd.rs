@@ -215,10 +215,8 @@ pub fn sim_run(
     let bar = crate::common::progress(
         episodes as u64,
         &format!("{} / {} + shield", scenario.name, policy),
+        json,
     );
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
     let runs = run_shielded(
         scenario,
         &source,
@@ -275,10 +273,8 @@ pub fn table(
     let bar = crate::common::progress(
         (names.len() * episodes) as u64,
         &format!("all scenarios / {policy} + shield"),
+        json,
     );
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
     let mut summaries = Vec::new();
     for name in names {
         let scenario = Scenario::load(name, None)?;

@@ -265,10 +265,8 @@ fn sim_run(args: RunArgs, json: bool) -> Result<()> {
     let bar = progress(
         args.episodes as u64,
         &format!("{} / {}", scenario.name, args.policy),
+        json,
     );
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
     let source = PolicySource::parse(&args.policy)?;
     let episodes = run_policy(&scenario, &source, args.episodes, args.seed, || bar.inc(1))?;
     bar.finish_and_clear();
@@ -347,10 +345,8 @@ fn table(args: TableArgs, json: bool) -> Result<()> {
     let bar = progress(
         (names.len() * args.episodes) as u64,
         &format!("all scenarios / {}", args.policy),
+        json,
     );
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
     let source = PolicySource::parse(&args.policy)?;
     let mut summaries = Vec::new();
     for name in names {
@@ -476,10 +472,7 @@ pub fn bench(args: BenchSimArgs, json: bool) -> Result<()> {
     if args.repeats == 0 || args.decisions == 0 || threads == 0 {
         bail!("--repeats, --decisions and --threads must be at least 1");
     }
-    let bar = progress(args.repeats as u64, "bench sim");
-    if json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = progress(args.repeats as u64, "bench sim", json);
     let b = bench_sim(
         &scenario,
         args.repeats,
@@ -495,10 +488,7 @@ pub fn bench(args: BenchSimArgs, json: bool) -> Result<()> {
         .map(|s| parse_size(s))
         .collect::<Result<Vec<_>>>()?;
     let cameras = if args.camera {
-        let bar = progress((args.repeats * sizes.len()) as u64, "bench camera");
-        if json {
-            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-        }
+        let bar = progress((args.repeats * sizes.len()) as u64, "bench camera", json);
         let c = bench_camera(
             &scenario,
             &sizes,
