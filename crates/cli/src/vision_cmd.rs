@@ -201,7 +201,7 @@ pub fn train_perception(a: TrainPerceptionArgs) -> Result<()> {
         &expand_home(&config.data.val),
         &config.data.val_split,
         config.data.val_frames,
-        (last_stage.height, last_stage.width),
+        last_stage.frame_size(),
         config.loss.offset_scale as f32,
         device.clone(),
     )?;

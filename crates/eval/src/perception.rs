@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use wayguard_datagen::dataset;
 use wayguard_vision::PanopticNet;
-use wayguard_vision::data::{Augment, DataError, FrameList, make_batch};
+use wayguard_vision::data::{Augment, DataError, FrameList, Framing, make_batch};
 use wayguard_vision::infer::{Panoptic, run_batch};
 use wayguard_vision::targets::train_id_table;
 use wayguard_vision::train::{TrainError, Validator};
@@ -126,7 +126,14 @@ impl Validator for SemanticValidator {
         let n = self.width * self.height;
         let indices: Vec<usize> = (0..self.list.len()).collect();
         for chunk in indices.chunks(VALIDATION_BATCH) {
-            let batch = make_batch(&self.list, chunk, self.width, self.height, Augment::NONE, 0)?;
+            let batch = make_batch(
+                &self.list,
+                chunk,
+                (self.width, self.height),
+                Framing::Resize,
+                Augment::NONE,
+                0,
+            )?;
             let images: Vec<Vec<f32>> = batch.images.chunks(3 * n).map(<[f32]>::to_vec).collect();
             let outs = run_batch(
                 net,

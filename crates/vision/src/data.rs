@@ -1,7 +1,8 @@
 //! Training data: Cityscapes-layout folders (the simulator's export and the real Cityscapes
 //! gtFine, read by `wayguard_datagen::dataset`) and Mapillary Vistas v2.0 folders
 //! ([`crate::vistas`]), the design's transforms (resize, horizontal flip
-//! p = 0.5, colour jitter, ImageNet normalisation; masks nearest-neighbour only), and a batch
+//! p = 0.5, colour jitter, ImageNet normalisation; masks nearest-neighbour only), Panoptic-
+//! DeepLab's random-scale crops ([`Framing::Crop`]), and a batch
 //! prefetcher that decodes and augments on a worker thread while the step runs (burn's
 //! `DataLoader` idea, without its trait machinery).
 
@@ -36,15 +37,16 @@ pub const CENTER_SIGMA_AT_260: f32 = 8.0;
 /// They still count as ground truth in `eval perception`, so PQ pays for missing them.
 pub const MIN_INSTANCE_AREA_AT_260: usize = 64;
 
-/// The panoptic targets of one frame at the network input `width` x `height`: the heatmap sigma
-/// and the minimum instance area scaled from their 260x512 values.
+/// The panoptic targets of one input `width` x `height` whose pixels are `scale` times the size
+/// of the 260x512 frame's (`height / 260` for a whole resized frame; a crop's frame's): the
+/// heatmap sigma and the minimum instance area scaled from their 260x512 values.
 pub fn targets_at(
     width: usize,
     height: usize,
+    scale: f32,
     semantic: &[u8],
     instances: &[u16],
 ) -> targets::Targets {
-    let scale = height as f32 / 260.0;
     let sigma = CENTER_SIGMA_AT_260 * scale;
     let min_area = (MIN_INSTANCE_AREA_AT_260 as f32 * scale * scale)
         .round()
@@ -201,6 +203,21 @@ impl Augment {
     };
 }
 
+/// How a frame becomes a network input of a given size.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Framing {
+    /// The whole frame resized to the input.
+    Resize,
+    /// Panoptic-DeepLab's training crop: the frame resized to `frame_width` x `frame_height`
+    /// times a factor drawn uniformly from `scale` (at least the input's size), and a window
+    /// of the input's size at a uniformly drawn place in it.
+    Crop {
+        frame_width: usize,
+        frame_height: usize,
+        scale: [f32; 2],
+    },
+}
+
 /// One decoded, resized, augmented sample.
 #[derive(Clone, Debug)]
 pub struct Prepared {
@@ -304,18 +321,67 @@ fn jitter(rgb: &mut [f32], strength: f32, rng: &mut ChaCha8Rng) {
     }
 }
 
-/// Loads one frame, resizes it to `width` x `height`, augments it and builds its targets.
+/// Rows `y0..y0 + height` and columns `x0..x0 + width` of a `src_width`-wide image with `ch`
+/// interleaved channels.
+fn window<T: Copy>(
+    src: &[T],
+    src_width: usize,
+    ch: usize,
+    (x0, y0): (usize, usize),
+    (width, height): (usize, usize),
+) -> Vec<T> {
+    let mut out = Vec::with_capacity(width * height * ch);
+    for y in y0..y0 + height {
+        let row = (y * src_width + x0) * ch;
+        out.extend_from_slice(&src[row..row + width * ch]);
+    }
+    out
+}
+
+/// Loads one frame, brings it to the `width` x `height` input as `framing` says, augments it
+/// and builds its targets. A whole-frame resize draws nothing from `rng` before the flip, so
+/// its samples do not depend on the crop code.
 pub fn prepare(
     frame: DatasetFrame<'_>,
-    width: usize,
-    height: usize,
+    (width, height): (usize, usize),
+    framing: Framing,
     augment: Augment,
     rng: &mut ChaCha8Rng,
 ) -> Result<Prepared, DataError> {
     let s = frame.decode()?;
-    let mut rgb = resize_rgb_to_unit(&s.rgb, s.width, s.height, width, height);
-    let mut sem = resize_nearest(&s.train_ids, s.width, s.height, width, height, 1);
-    let mut inst = resize_nearest(&s.instances, s.width, s.height, width, height, 1);
+    let (mut rgb, mut sem, mut inst, scale) = match framing {
+        Framing::Resize => (
+            resize_rgb_to_unit(&s.rgb, s.width, s.height, width, height),
+            resize_nearest(&s.train_ids, s.width, s.height, width, height, 1),
+            resize_nearest(&s.instances, s.width, s.height, width, height, 1),
+            height as f32 / 260.0,
+        ),
+        Framing::Crop {
+            frame_width,
+            frame_height,
+            scale: [low, high],
+        } => {
+            let factor = if high > low {
+                rng.random_range(low..=high)
+            } else {
+                low
+            };
+            let fw = ((frame_width as f32 * factor).round() as usize).max(width);
+            let fh = ((frame_height as f32 * factor).round() as usize).max(height);
+            let x0 = rng.random_range(0..=fw - width);
+            let y0 = rng.random_range(0..=fh - height);
+            let (at, size) = ((x0, y0), (width, height));
+            let rgb = resize_rgb_to_unit(&s.rgb, s.width, s.height, fw, fh);
+            let sem = resize_nearest(&s.train_ids, s.width, s.height, fw, fh, 1);
+            let inst = resize_nearest(&s.instances, s.width, s.height, fw, fh, 1);
+            (
+                window(&rgb, fw, 3, at, size),
+                window(&sem, fw, 1, at, size),
+                window(&inst, fw, 1, at, size),
+                fh as f32 / 260.0,
+            )
+        }
+    };
     if augment.flip && rng.random_bool(0.5) {
         flip_rows(&mut rgb, width, 3);
         flip_rows(&mut sem, width, 1);
@@ -331,7 +397,7 @@ pub fn prepare(
     }
     Ok(Prepared {
         image,
-        targets: targets_at(width, height, &sem, &inst),
+        targets: targets_at(width, height, scale, &sem, &inst),
     })
 }
 
@@ -341,15 +407,16 @@ pub fn prepare(
 pub fn make_batch(
     list: &FrameList,
     indices: &[usize],
-    width: usize,
-    height: usize,
+    (width, height): (usize, usize),
+    framing: Framing,
     augment: Augment,
     seed: u64,
 ) -> Result<Batch, DataError> {
     let load = |k: usize, i: usize| {
         let frame = list.get(i % list.len());
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9));
-        prepare(frame, width, height, augment, &mut rng).map_err(|e| (frame.stem(), e))
+        prepare(frame, (width, height), framing, augment, &mut rng)
+            .map_err(|e| (frame.stem(), e))
     };
     let results: Vec<Result<Prepared, (String, DataError)>> = indices
         .par_iter()
@@ -411,6 +478,7 @@ pub struct BatchPlan {
     pub indices: Vec<usize>,
     pub width: usize,
     pub height: usize,
+    pub framing: Framing,
     pub seed: u64,
 }
 
@@ -428,8 +496,8 @@ impl Prefetcher {
                 let batch = make_batch(
                     &list,
                     &plan.indices,
-                    plan.width,
-                    plan.height,
+                    (plan.width, plan.height),
+                    plan.framing,
                     augment,
                     plan.seed,
                 );
@@ -473,6 +541,92 @@ mod tests {
         let flat = vec![128u8; 5 * 3 * 3];
         let up = resize_rgb_to_unit(&flat, 5, 3, 11, 7);
         assert!(up.iter().all(|&v| (v - 128.0 / 255.0).abs() < 1e-6));
+    }
+
+    /// A one-frame Cityscapes folder, 32x16: every pixel's colour is its own (x, y), the left
+    /// half is road and a car (instance 26001) stands in the right half.
+    fn one_frame_folder(name: &str) -> (PathBuf, FrameList) {
+        use wayguard_core::image::{write_gray8, write_gray16, write_rgb};
+        let root = std::env::temp_dir().join(format!("wayguard-data-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let (w, h) = (32, 16);
+        let frame = FrameName {
+            split: "train".into(),
+            city: "town".into(),
+            seq: 0,
+            frame: 0,
+        };
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|p| [(p % w * 8) as u8, (p / w * 16) as u8, 100])
+            .collect();
+        let car = |p: usize| p % w >= 20 && p % w < 28 && p / w >= 4 && p / w < 12;
+        let labels: Vec<u8> = (0..w * h)
+            .map(|p| if car(p) { 26 } else if p % w < 16 { 7 } else { 8 })
+            .collect();
+        let ids: Vec<u16> = (0..w * h)
+            .map(|p| if car(p) { 26001 } else { labels[p] as u16 })
+            .collect();
+        write_rgb(&frame.image(&root), w, h, &rgb).unwrap();
+        write_gray8(&frame.gt(&root, "labelIds"), w, h, &labels).unwrap();
+        write_gray16(&frame.gt(&root, "instanceIds"), w, h, &ids).unwrap();
+        let list = FrameList::cityscapes(&root, "train").unwrap();
+        (root, list)
+    }
+
+    #[test]
+    fn a_crop_is_a_window_of_the_frame_resized_to_its_scale() {
+        let (root, list) = one_frame_folder("crop");
+        let whole = |size: (usize, usize)| {
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            prepare(list.get(0), size, Framing::Resize, Augment::NONE, &mut rng).unwrap()
+        };
+        let crop = |scale: [f32; 2], seed: u64| {
+            let framing = Framing::Crop {
+                frame_width: 32,
+                frame_height: 16,
+                scale,
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            prepare(list.get(0), (8, 8), framing, Augment::NONE, &mut rng).unwrap()
+        };
+        // Where in `frame` (fw wide, fh high) the 8x8 sample sits, if anywhere: its red plane
+        // gives the column, its green plane the row.
+        let place = |sample: &Prepared, frame: &Prepared, (fw, fh): (usize, usize)| {
+            let planes = |p: &Prepared, n: usize| [p.image[..n].to_vec(), p.image[n..2 * n].to_vec()];
+            let full = planes(frame, fw * fh);
+            let cut = planes(sample, 64);
+            (0..=fh - 8)
+                .flat_map(|y| (0..=fw - 8).map(move |x| (x, y)))
+                .find(|&at| (0..2).all(|c| window(&full[c], fw, 1, at, (8, 8)) == cut[c]))
+        };
+        let mut places = Vec::new();
+        for seed in 0..6 {
+            let sample = crop([1.0, 1.0], seed);
+            let frame = whole((32, 16));
+            let at = place(&sample, &frame, (32, 16)).expect("the crop is a window of the frame");
+            // Its labels are the same window of the frame's labels.
+            assert_eq!(
+                sample.targets.semantic,
+                window(&frame.targets.semantic, 32, 1, at, (8, 8))
+            );
+            places.push(at);
+            // Seeded: the same seed cuts the same window.
+            assert_eq!(crop([1.0, 1.0], seed).image, sample.image);
+        }
+        places.dedup();
+        assert!(places.len() > 1, "the window moves with the seed: {places:?}");
+        // At scale 2 the window is cut from the frame resized to 64x32.
+        let doubled = crop([2.0, 2.0], 3);
+        assert!(place(&doubled, &whole((64, 32)), (64, 32)).is_some());
+        let _ = std::fs::remove_dir_all(root);
+    }
+
+    #[test]
+    fn window_cuts_rows_and_columns() {
+        let v: Vec<u8> = (0..20).collect();
+        assert_eq!(window(&v, 5, 1, (1, 2), (3, 2)), vec![11, 12, 13, 16, 17, 18]);
+        let rgb: Vec<u8> = (0..24).collect();
+        assert_eq!(window(&rgb, 4, 3, (2, 1), (1, 1)), vec![18, 19, 20]);
     }
 
     #[test]

@@ -200,7 +200,16 @@ impl Ledger {
             let resolution: Vec<String> = l
                 .resolution
                 .iter()
-                .map(|r| format!("{}: {}x{}", r.from_step, r.height, r.width))
+                .map(|r| {
+                    let crop = match (r.crop_from, r.scale) {
+                        (None, _) => String::new(),
+                        (Some([h, w]), None) => format!(" crops of {h}x{w}"),
+                        (Some([h, w]), Some([low, high])) => {
+                            format!(" crops of {h}x{w} x{low}-{high}")
+                        }
+                    };
+                    format!("{}: {}x{}{crop}", r.from_step, r.height, r.width)
+                })
                 .collect();
             out += &format!(
                 "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",

@@ -12,7 +12,9 @@
 //!   an uninterrupted one.
 
 use crate::checkpoint::{self, ModelFileError};
-use crate::data::{Augment, Batch, BatchPlan, DataError, FrameList, Layout, Prefetcher};
+use crate::data::{
+    Augment, Batch, BatchPlan, DataError, FrameList, Framing, Layout, Prefetcher,
+};
 use crate::loss::{LossConfig, TargetTensors, panoptic_loss};
 use crate::model::{ModelConfig, PanopticNet};
 use burn::grad_clipping::GradientClippingConfig;
@@ -201,8 +203,70 @@ fn d_log_every() -> u64 {
 pub struct ResolutionStage {
     /// First step of this stage.
     pub from_step: u64,
+    /// The network input of the stage's steps.
     pub height: usize,
     pub width: usize,
+    /// Crops (Panoptic-DeepLab's training crops): each frame is resized to this `[height,
+    /// width]` (times a factor drawn from `scale`) and a random `height` x `width` window of
+    /// it is the input, so a cheap small input keeps the pixel scale of a large one. Omitted:
+    /// the whole frame is resized to the input.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_from: Option<[usize; 2]>,
+    /// Random scale factors `[low, high]` applied to `crop_from` (uniform; Panoptic-DeepLab
+    /// draws from [0.5, 2.0]); only with `crop_from`; omitted: `[1, 1]`. `low` times
+    /// `crop_from` must still hold the input.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<[f32; 2]>,
+}
+
+impl ResolutionStage {
+    /// How the stage's frames become inputs.
+    pub fn framing(&self) -> Framing {
+        match self.crop_from {
+            None => Framing::Resize,
+            Some([frame_height, frame_width]) => Framing::Crop {
+                frame_height,
+                frame_width,
+                scale: self.scale.unwrap_or([1.0, 1.0]),
+            },
+        }
+    }
+
+    /// The size a whole frame has at this stage's pixel scale (the crops' frame, or the input):
+    /// what validation runs at.
+    pub fn frame_size(&self) -> (usize, usize) {
+        self.crop_from
+            .map_or((self.height, self.width), |[h, w]| (h, w))
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let at = format!("resolution (from_step {})", self.from_step);
+        if self.height < 32 || self.width < 32 {
+            return Err(format!("{at}: height and width must be at least 32"));
+        }
+        match (self.crop_from, self.scale) {
+            (None, Some(_)) => Err(format!("{at}: scale needs crop_from")),
+            (None, None) => Ok(()),
+            (Some([fh, fw]), scale) => {
+                let [low, high] = scale.unwrap_or([1.0, 1.0]);
+                if !(low.is_finite() && high.is_finite() && low > 0.0 && low <= high) {
+                    return Err(format!(
+                        "{at}: scale must be [low, high] with 0 < low <= high, got [{low}, {high}]"
+                    ));
+                }
+                if (fh as f32 * low).round() < self.height as f32
+                    || (fw as f32 * low).round() < self.width as f32
+                {
+                    return Err(format!(
+                        "{at}: crop_from [{fh}, {fw}] at scale {low} is smaller than the \
+                         {}x{} input",
+                        self.height, self.width
+                    ));
+                }
+                Ok(())
+            }
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -276,12 +340,8 @@ impl TrainConfig {
         {
             return Err("resolution: stages must be in increasing from_step order".into());
         }
-        if self
-            .resolution
-            .iter()
-            .any(|s| s.height < 32 || s.width < 32)
-        {
-            return Err("resolution: height and width must be at least 32".into());
+        for stage in &self.resolution {
+            stage.validate()?;
         }
         if self.data.train.is_empty() {
             return Err("data.train: name at least one folder".into());
@@ -292,14 +352,13 @@ impl TrainConfig {
         Ok(())
     }
 
-    pub fn resolution_at(&self, step: u64) -> (usize, usize) {
-        let s = self
-            .resolution
+    /// The resolution stage a step is in.
+    pub fn stage_at(&self, step: u64) -> &ResolutionStage {
+        self.resolution
             .iter()
             .rev()
             .find(|s| s.from_step <= step)
-            .expect("validated: the first stage starts at 0");
-        (s.height, s.width)
+            .expect("validated: the first stage starts at 0")
     }
 
     /// Learning rate at a step (see [`OptimConfig::lr_at`]).
@@ -501,12 +560,13 @@ pub fn train(
 
     let plans: Vec<BatchPlan> = (state.step..config.optim.steps)
         .map(|step| {
-            let (height, width) = config.resolution_at(step);
+            let stage = config.stage_at(step);
             BatchPlan {
                 step,
                 indices: step_indices(config.seed, step, config.optim.batch_size, list.len()),
-                width,
-                height,
+                width: stage.width,
+                height: stage.height,
+                framing: stage.framing(),
                 seed: config.seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15),
             }
         })
@@ -646,6 +706,35 @@ fn save_checkpoint(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn crop_stages_are_checked_and_validate_at_their_frame_size() {
+        let stage = |crop_from, scale| ResolutionStage {
+            from_step: 0,
+            height: 130,
+            width: 256,
+            crop_from,
+            scale,
+        };
+        let plain = stage(None, None);
+        assert_eq!((plain.framing(), plain.frame_size()), (Framing::Resize, (130, 256)));
+        let crops = stage(Some([260, 512]), Some([0.5, 1.5]));
+        assert!(crops.validate().is_ok());
+        assert_eq!(crops.frame_size(), (260, 512));
+        assert_eq!(
+            crops.framing(),
+            Framing::Crop {
+                frame_height: 260,
+                frame_width: 512,
+                scale: [0.5, 1.5]
+            }
+        );
+        let err = |s: ResolutionStage| s.validate().unwrap_err();
+        assert!(err(stage(None, Some([1.0, 1.0]))).contains("scale needs crop_from"));
+        assert!(err(stage(Some([260, 512]), Some([0.4, 1.0]))).contains("smaller than"));
+        assert!(err(stage(Some([260, 512]), Some([1.5, 1.0]))).contains("low <= high"));
+        assert!(err(stage(Some([100, 512]), None)).contains("smaller than"));
+    }
 
     #[test]
     fn sample_order_depends_only_on_seed_and_step_and_covers_each_epoch() {

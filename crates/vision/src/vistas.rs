@@ -593,7 +593,7 @@ pub fn load(frame: &VistasFrame) -> Result<LabelledImage, VistasError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::{Augment, FrameList, make_batch};
+    use crate::data::{Augment, FrameList, Framing, make_batch};
     use crate::targets::IGNORE;
     use wayguard_core::image::{write_gray8, write_gray16, write_rgb};
     use wayguard_datagen::dataset::FrameName;
@@ -789,8 +789,8 @@ mod tests {
             flip: true,
             jitter: 0.3,
         };
-        let a = make_batch(&vistas, &[0, 1, 2], 8, 6, augment, 5).unwrap();
-        let b = make_batch(&cityscapes, &[0, 1, 2], 8, 6, augment, 5).unwrap();
+        let a = make_batch(&vistas, &[0, 1, 2], (8, 6), Framing::Resize, augment, 5).unwrap();
+        let b = make_batch(&cityscapes, &[0, 1, 2], (8, 6), Framing::Resize, augment, 5).unwrap();
         let shape = |b: &crate::data::Batch| {
             (
                 b.size,
@@ -815,7 +815,7 @@ mod tests {
         both.append(vistas);
         assert_eq!(both.len(), 6);
         assert_eq!(
-            make_batch(&both, &[2, 3], 8, 6, augment, 5).unwrap().size,
+            make_batch(&both, &[2, 3], (8, 6), Framing::Resize, augment, 5).unwrap().size,
             2
         );
         let _ = (
@@ -835,7 +835,7 @@ mod tests {
         let list = FrameList::vistas(&root, "training", &SkipList::default())
             .unwrap()
             .0;
-        let batch = make_batch(&list, &[0, 1], 8, 6, Augment::NONE, 0).unwrap();
+        let batch = make_batch(&list, &[0, 1], (8, 6), Framing::Resize, Augment::NONE, 0).unwrap();
         assert_eq!((batch.size, batch.skipped.clone()), (2, vec!["aaa".into()]));
 
         // A corrupt JPEG.
