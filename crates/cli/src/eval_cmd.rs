@@ -1,6 +1,6 @@
 //! `wayguard eval ...`: score a stage's outputs with the public metrics.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use rand_chacha::ChaCha8Rng;
@@ -65,6 +65,57 @@ pub enum EvalCommand {
   wayguard eval tracker --scenario mixed --episodes 100 --seed 1 --out tracker.json"
     )]
     Tracker(TrackerArgs),
+    /// Every table of the report in one run, on the held-out evaluation seed: perception
+    /// (mIoU, PQ/SQ/DQ, AP@0.5 with intervals, the ledger's learning curve), the world model,
+    /// table 5.7 (each policy with and without the shield), table 5.4 of the shipped policy
+    /// (privileged, and learned through the deployed pipeline) and the pipeline's latency.
+    /// Writes OUT/results.json (schema wayguard-suite/1), OUT/report.md and OUT/charts/.
+    #[command(after_help = "Examples:
+  wayguard eval suite --quick --out /tmp/suite        # a few minutes: every section, tiny n
+  wayguard eval suite --out results                   # the committed report (hours on 2 cores)
+  wayguard eval suite --section perception --out /tmp/p")]
+    Suite(SuiteArgs),
+    /// Two suite results side by side: every figure with both values, their intervals, the
+    /// change, and whether the intervals separate.
+    #[command(after_help = "Example:
+  wayguard eval compare results/results.json /tmp/suite/results.json --out compare.md")]
+    Compare(CompareArgs),
+}
+
+#[derive(Args)]
+pub struct SuiteArgs {
+    /// The [quick] counts of the config (CI runs this), instead of [full].
+    #[arg(long)]
+    quick: bool,
+    /// Output folder: results.json, report.md, charts/.
+    #[arg(long)]
+    out: PathBuf,
+    /// Suite configuration.
+    #[arg(long, default_value = "configs/suite.toml")]
+    config: PathBuf,
+    /// Shipped models: perception/, policy/.
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// Engine of the perception network in the deployed pipeline (learned table 5.4,
+    /// latency): flex, onnx or auto (ONNX Runtime where it loads, else flex). The perception
+    /// section's scores always use flex, as `eval perception` does.
+    #[arg(long, default_value = "auto")]
+    runtime: wayguard_vision::onnx_runtime::Runtime,
+    /// Run only these sections (repeatable): perception, world-model, policies,
+    /// policy-privileged, policy-learned, latency, demo.
+    #[arg(long = "section")]
+    sections: Vec<String>,
+}
+
+#[derive(Args)]
+pub struct CompareArgs {
+    /// The baseline's results.json.
+    a: PathBuf,
+    /// The change's results.json.
+    b: PathBuf,
+    /// Also write the Markdown table here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -144,7 +195,82 @@ pub fn run(cmd: EvalCommand, json: bool) -> Result<()> {
         EvalCommand::Policy(args) => crate::policy_cmd::eval_policy(args, json),
         EvalCommand::Watchdog(args) => watchdog(args, json),
         EvalCommand::Tracker(args) => tracker(args, json),
+        EvalCommand::Suite(args) => suite(args, json),
+        EvalCommand::Compare(args) => compare(args, json),
     }
+}
+
+/// The suite's progress: one bar, restarted for each part.
+struct SuiteBar(ProgressBar);
+
+impl wayguard_eval::suite::Progress for SuiteBar {
+    fn start(&self, what: &str, total: u64) {
+        self.0.set_message(what.to_owned());
+        self.0.set_length(total);
+        self.0.set_position(0);
+        self.0.reset_eta();
+    }
+    fn tick(&self) {
+        self.0.inc(1);
+    }
+}
+
+fn suite(a: SuiteArgs, json: bool) -> Result<()> {
+    use wayguard_eval::suite::{SuiteConfig, SuiteJob, run};
+    let config = SuiteConfig::load(&a.config)?;
+    wayguard_core::output::dir(&a.out).context("--out")?;
+    let job = SuiteJob {
+        config: &config,
+        profile: if a.quick { "quick" } else { "full" },
+        models: &a.models,
+        out: &a.out,
+        runtime: a.runtime,
+        only: &a.sections,
+        config_path: &a.config,
+    };
+    let bar = SuiteBar(crate::common::progress(1, "suite", json));
+    let results = run(&job, &bar)?;
+    bar.0.finish_and_clear();
+    if json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        println!(
+            "suite ({} profile): {} sections, {:.1} min in this run; wrote {} and {}",
+            results.profile,
+            results.sections.len(),
+            results.run_wall_s / 60.0,
+            a.out.join("results.json").display(),
+            a.out.join("report.md").display()
+        );
+        for s in &results.sections {
+            println!("  {:<18} {:>7.1} min  {}", s.id, s.wall_s / 60.0, s.command);
+        }
+    }
+    Ok(())
+}
+
+fn compare(a: CompareArgs, json: bool) -> Result<()> {
+    use wayguard_eval::suite::results::{SuiteResults, compare, compare_markdown};
+    if let Some(out) = &a.out {
+        wayguard_core::output::file(out).context("--out")?;
+    }
+    let (ra, rb) = (SuiteResults::read(&a.a)?, SuiteResults::read(&a.b)?);
+    let changes = compare(&ra, &rb);
+    let md = format!(
+        "A: {} ({} profile, commit {})\nB: {} ({} profile, commit {})\n\n{}",
+        a.a.display(),
+        ra.profile,
+        ra.commit,
+        a.b.display(),
+        rb.profile,
+        rb.commit,
+        compare_markdown(&changes, "A", "B")
+    );
+    emit(&changes, &md, None, json)?;
+    if let Some(out) = &a.out {
+        wayguard_core::output::write_atomic(out, md.as_bytes())?;
+    }
+    Ok(())
 }
 
 fn tracker(a: TrackerArgs, json: bool) -> Result<()> {

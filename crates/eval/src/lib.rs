@@ -7,7 +7,8 @@
 //! guide's watchdog against corrupted camera frames ([`watchdog`]), the local world model's
 //! tracks against the simulator's road users ([`tracking`]), the deployed pipeline in
 //! closed loop ([`pipeline`]), table 5.4 for one policy however its decisions are executed
-//! ([`policy_eval`]), the shield ablation ([`ablation`]), and shipping trained models into
+//! ([`policy_eval`]), the shield ablation ([`ablation`]), every table of the report in one run with its charts
+//! and the comparison of two runs ([`suite`], [`chart`]), and shipping trained models into
 //! the models folder, perception only when it scores higher ([`ship`]).
 //!
 //! It depends on every stage crate (core, sim, render, datagen, shield, vision, forecast,
@@ -16,6 +17,7 @@
 pub mod ablation;
 pub mod ap;
 pub mod bench;
+pub mod chart;
 pub mod coco_panoptic;
 pub mod forecast;
 pub mod panoptic;
@@ -30,5 +32,6 @@ pub mod segmentation;
 pub mod shielded;
 pub mod ship;
 pub mod stats;
+pub mod suite;
 pub mod tracking;
 pub mod watchdog;

@@ -138,6 +138,17 @@ pub struct PolicyTable {
     pub constraint_violation_rate_ci95: (f64, f64),
     pub inference_ms_per_step: f64,
     pub action_distribution: ActionShares,
+    /// Collisions by what was hit, over every episode.
+    pub collision_parties: CollisionParties,
+}
+
+/// Collisions by their other party.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CollisionParties {
+    pub vehicle: u64,
+    pub walker: u64,
+    /// Walls, bollards, poles, trees, benches, parked vehicles' bodies.
+    pub static_objects: u64,
 }
 
 /// The whole report: the table over every episode, the shield's share when it was on, and
@@ -190,6 +201,11 @@ pub fn table(
         constraint_violation_rate_ci95: wilson_interval(violations, stats.len(), Z95),
         inference_ms_per_step: 1e3 * policy_s / decisions.max(1) as f64,
         action_distribution: ActionShares::of(actions),
+        collision_parties: CollisionParties {
+            vehicle: stats.iter().map(|s| s.vehicle_collisions as u64).sum(),
+            walker: stats.iter().map(|s| s.walker_collisions as u64).sum(),
+            static_objects: stats.iter().map(|s| s.static_collisions as u64).sum(),
+        },
     }
 }
 

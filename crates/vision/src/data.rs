@@ -415,8 +415,7 @@ pub fn make_batch(
     let load = |k: usize, i: usize| {
         let frame = list.get(i % list.len());
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (k as u64).wrapping_mul(0x9E37_79B9));
-        prepare(frame, (width, height), framing, augment, &mut rng)
-            .map_err(|e| (frame.stem(), e))
+        prepare(frame, (width, height), framing, augment, &mut rng).map_err(|e| (frame.stem(), e))
     };
     let results: Vec<Result<Prepared, (String, DataError)>> = indices
         .par_iter()
@@ -547,7 +546,8 @@ mod tests {
     /// half is road and a car (instance 26001) stands in the right half.
     fn one_frame_folder(name: &str) -> (PathBuf, FrameList) {
         use wayguard_core::image::{write_gray8, write_gray16, write_rgb};
-        let root = std::env::temp_dir().join(format!("wayguard-data-{name}-{}", std::process::id()));
+        let root =
+            std::env::temp_dir().join(format!("wayguard-data-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let (w, h) = (32, 16);
         let frame = FrameName {
@@ -561,7 +561,15 @@ mod tests {
             .collect();
         let car = |p: usize| p % w >= 20 && p % w < 28 && p / w >= 4 && p / w < 12;
         let labels: Vec<u8> = (0..w * h)
-            .map(|p| if car(p) { 26 } else if p % w < 16 { 7 } else { 8 })
+            .map(|p| {
+                if car(p) {
+                    26
+                } else if p % w < 16 {
+                    7
+                } else {
+                    8
+                }
+            })
             .collect();
         let ids: Vec<u16> = (0..w * h)
             .map(|p| if car(p) { 26001 } else { labels[p] as u16 })
@@ -592,7 +600,8 @@ mod tests {
         // Where in `frame` (fw wide, fh high) the 8x8 sample sits, if anywhere: its red plane
         // gives the column, its green plane the row.
         let place = |sample: &Prepared, frame: &Prepared, (fw, fh): (usize, usize)| {
-            let planes = |p: &Prepared, n: usize| [p.image[..n].to_vec(), p.image[n..2 * n].to_vec()];
+            let planes =
+                |p: &Prepared, n: usize| [p.image[..n].to_vec(), p.image[n..2 * n].to_vec()];
             let full = planes(frame, fw * fh);
             let cut = planes(sample, 64);
             (0..=fh - 8)
@@ -614,7 +623,10 @@ mod tests {
             assert_eq!(crop([1.0, 1.0], seed).image, sample.image);
         }
         places.dedup();
-        assert!(places.len() > 1, "the window moves with the seed: {places:?}");
+        assert!(
+            places.len() > 1,
+            "the window moves with the seed: {places:?}"
+        );
         // At scale 2 the window is cut from the frame resized to 64x32.
         let doubled = crop([2.0, 2.0], 3);
         assert!(place(&doubled, &whole((64, 32)), (64, 32)).is_some());
@@ -624,7 +636,10 @@ mod tests {
     #[test]
     fn window_cuts_rows_and_columns() {
         let v: Vec<u8> = (0..20).collect();
-        assert_eq!(window(&v, 5, 1, (1, 2), (3, 2)), vec![11, 12, 13, 16, 17, 18]);
+        assert_eq!(
+            window(&v, 5, 1, (1, 2), (3, 2)),
+            vec![11, 12, 13, 16, 17, 18]
+        );
         let rgb: Vec<u8> = (0..24).collect();
         assert_eq!(window(&rgb, 4, 3, (2, 1), (1, 1)), vec![18, 19, 20]);
     }

@@ -225,7 +225,8 @@ pub mod instance_branch {
             let rgb = resize_nearest(&d.rgb, d.width, d.height, width, height, 3);
             let sem = resize_nearest(&d.train_ids, d.width, d.height, width, height, 1);
             let inst = resize_nearest(&d.instances, d.width, d.height, width, height, 1);
-            let targets = crate::data::targets_at(width, height, height as f32 / 260.0, &sem, &inst);
+            let targets =
+                crate::data::targets_at(width, height, height as f32 / 260.0, &sem, &inst);
             let truth = PanopticFrame {
                 width,
                 height,

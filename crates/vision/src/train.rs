@@ -12,9 +12,7 @@
 //!   an uninterrupted one.
 
 use crate::checkpoint::{self, ModelFileError};
-use crate::data::{
-    Augment, Batch, BatchPlan, DataError, FrameList, Framing, Layout, Prefetcher,
-};
+use crate::data::{Augment, Batch, BatchPlan, DataError, FrameList, Framing, Layout, Prefetcher};
 use crate::loss::{LossConfig, TargetTensors, panoptic_loss};
 use crate::model::{ModelConfig, PanopticNet};
 use burn::grad_clipping::GradientClippingConfig;
@@ -717,7 +715,10 @@ mod tests {
             scale,
         };
         let plain = stage(None, None);
-        assert_eq!((plain.framing(), plain.frame_size()), (Framing::Resize, (130, 256)));
+        assert_eq!(
+            (plain.framing(), plain.frame_size()),
+            (Framing::Resize, (130, 256))
+        );
         let crops = stage(Some([260, 512]), Some([0.5, 1.5]));
         assert!(crops.validate().is_ok());
         assert_eq!(crops.frame_size(), (260, 512));

@@ -815,7 +815,9 @@ mod tests {
         both.append(vistas);
         assert_eq!(both.len(), 6);
         assert_eq!(
-            make_batch(&both, &[2, 3], (8, 6), Framing::Resize, augment, 5).unwrap().size,
+            make_batch(&both, &[2, 3], (8, 6), Framing::Resize, augment, 5)
+                .unwrap()
+                .size,
             2
         );
         let _ = (
