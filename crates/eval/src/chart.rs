@@ -58,6 +58,16 @@ fn segment(pm: &mut Pixmap, (x0, y0): (f32, f32), (x1, y1): (f32, f32), colour: 
     }
 }
 
+/// The chart's title, at double size where it fits the picture's width.
+fn title_text(pm: &mut Pixmap, title: &str) {
+    let scale = if text_width(title, 2) + 16 <= pm.width() {
+        2
+    } else {
+        1
+    };
+    blit_text(pm, 8.0, 8.0, title, scale, ink(INK));
+}
+
 fn save(pm: &Pixmap, out: &Path) -> Result<(), PlotError> {
     pm.save_png(out).map_err(|e| PlotError::Write {
         path: out.display().to_string(),
@@ -108,7 +118,7 @@ pub fn draw_bars(
     let height = (top + ROW_H * bars.len().max(1) as f32 + 24.0) as u32;
     let mut pm = Pixmap::new(width, height).expect("non-zero size");
     pm.fill(Color::WHITE);
-    blit_text(&mut pm, 8.0, 8.0, title, 2, ink(INK));
+    title_text(&mut pm, title);
     let (lo, hi) = range(
         bars.iter().flat_map(|b| {
             [Some(b.value), b.ci95.map(|c| c.1), b.reference]
@@ -178,11 +188,11 @@ pub fn draw_scatter(
     (x_range, y_range): (Option<(f64, f64)>, Option<(f64, f64)>),
     out: &Path,
 ) -> Result<(), PlotError> {
-    let (w, h, left, top) = (640u32, 420u32, 56.0f32, 40.0f32);
+    let (w, h, left, top) = (760u32, 460u32, 56.0f32, 56.0f32);
     let (pw, ph) = (w as f32 - left - 24.0, h as f32 - top - 40.0);
     let mut pm = Pixmap::new(w, h).expect("non-zero size");
     pm.fill(Color::WHITE);
-    blit_text(&mut pm, 8.0, 8.0, title, 2, ink(INK));
+    title_text(&mut pm, title);
     let (xl, xh) = range(
         points
             .iter()
@@ -208,7 +218,7 @@ pub fn draw_scatter(
     blit_text(&mut pm, right_x, top + ph + 6.0, &right, 1, ink(INK));
     let x_label_x = left + pw / 2.0 - text_width(x_name, 1) as f32 / 2.0;
     blit_text(&mut pm, x_label_x, top + ph + 20.0, x_name, 1, ink(INK));
-    blit_text(&mut pm, left + 4.0, top - 12.0, y_name, 1, ink(INK));
+    blit_text(&mut pm, left + 4.0, top - 16.0, y_name, 1, ink(INK));
     const COLOURS: [(u8, u8, u8); 6] = [
         (30, 90, 200),
         (220, 80, 40),
@@ -229,7 +239,14 @@ pub fn draw_scatter(
         if let Some(rect) = Rect::from_xywh(x - 3.0, y - 3.0, 6.0, 6.0) {
             pm.fill_rect(rect, &paint(c), Transform::identity(), None);
         }
-        blit_text(&mut pm, x + 5.0, y - 10.0, &p.label, 1, ink(c));
+        // Labels that would run off the right edge go to the left of their point.
+        let label_w = text_width(&p.label, 1) as f32;
+        let lx = if x + 5.0 + label_w > w as f32 - 4.0 {
+            (x - 5.0 - label_w).max(2.0)
+        } else {
+            x + 5.0
+        };
+        blit_text(&mut pm, lx, y - 10.0, &p.label, 1, ink(c));
     }
     save(&pm, out)
 }
