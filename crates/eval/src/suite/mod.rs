@@ -225,6 +225,7 @@ pub fn run(job: &SuiteJob<'_>, progress: &dyn Progress) -> Result<SuiteResults> 
             sections: Vec::new(),
         },
     };
+    // The commit is read once, as the run starts: edits made while it runs are not its code.
     results.commit = wayguard_core::run::git_commit();
     results.config = serde_json::json!({
         "file": job.config_path.display().to_string(),
@@ -248,6 +249,7 @@ pub fn run(job: &SuiteJob<'_>, progress: &dyn Progress) -> Result<SuiteResults> 
             _ => unreachable!("SECTIONS lists every arm"),
         };
         section.wall_s = t.elapsed().as_secs_f64();
+        section.commit = results.commit.clone();
         results.sections.retain(|s| s.id != id);
         results.sections.push(section);
         results.sections.sort_by_key(|s| {
@@ -351,7 +353,7 @@ fn section(id: &str, title: &str, command: String, seed: u64) -> Section {
     Section {
         id: id.into(),
         title: title.into(),
-        commit: wayguard_core::run::git_commit(),
+        commit: String::new(),
         command,
         seed,
         wall_s: 0.0,
