@@ -143,12 +143,14 @@ pub struct PolicyTable {
 }
 
 /// Collisions by their other party.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct CollisionParties {
     pub vehicle: u64,
     pub walker: u64,
     /// Walls, bollards, poles, trees, benches, parked vehicles' bodies.
     pub static_objects: u64,
+    /// The static ones by what was hit.
+    pub static_by_kind: BTreeMap<String, u64>,
 }
 
 /// The whole report: the table over every episode, the shield's share when it was on, and
@@ -205,6 +207,13 @@ pub fn table(
             vehicle: stats.iter().map(|s| s.vehicle_collisions as u64).sum(),
             walker: stats.iter().map(|s| s.walker_collisions as u64).sum(),
             static_objects: stats.iter().map(|s| s.static_collisions as u64).sum(),
+            static_by_kind: stats
+                .iter()
+                .flat_map(|s| &s.static_collisions_by_kind)
+                .fold(BTreeMap::new(), |mut m, (kind, n)| {
+                    *m.entry(kind.clone()).or_default() += *n as u64;
+                    m
+                }),
         },
     }
 }

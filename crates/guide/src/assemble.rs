@@ -87,20 +87,30 @@ pub fn learned_perception(
         wayguard_vision::infer::Panoptic::new(net, (CAMERA_HEIGHT, CAMERA_WIDTH), device.clone())
             .with_runtime(runtime, 0)
             .with_context(|| format!("{}: --runtime {}", model.display(), runtime.name()))?;
+    let requested = runtime;
     let runtime = p.runtime();
     let signals = models.join("perception/signals.safetensors");
+    // Said once, where the run starts: the pure-Rust engine is several times slower than
+    // ONNX Runtime on a CPU, and `auto` falls back to it silently otherwise.
+    let fallback = if requested == Runtime::Auto && runtime == Runtime::Flex {
+        "; ONNX Runtime was not found, so the network runs in pure Rust: `pip install \
+         onnxruntime` (or ORT_DYLIB_PATH=/path/to/libonnxruntime.so) makes it several times \
+         faster"
+    } else {
+        ""
+    };
     let note = if signals.is_file() {
         let net = wayguard_vision::traffic_light::load(&signals, device)?;
         p.signals = Some((net, wayguard_vision::traffic_light::Thresholds::default()));
         format!(
-            "perception: learned, {} on {} with traffic lights from {}",
+            "perception: learned, {} on {} with traffic lights from {}{fallback}",
             model.display(),
             runtime.name(),
             signals.display()
         )
     } else {
         format!(
-            "perception: learned, {} on {} (no {}: no traffic-light states)",
+            "perception: learned, {} on {} (no {}: no traffic-light states){fallback}",
             model.display(),
             runtime.name(),
             signals.display()

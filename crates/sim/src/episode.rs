@@ -151,6 +151,9 @@ pub struct EpisodeStats {
     pub vehicle_collisions: u32,
     pub walker_collisions: u32,
     pub static_collisions: u32,
+    /// The static collisions by what was hit (`ObstacleKind::name`, or "parked vehicle").
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub static_collisions_by_kind: std::collections::BTreeMap<String, u32>,
     /// Collisions whose other party was a compliant driver while the ego stood still.
     pub collisions_by_compliant_while_stopped: u32,
     pub ttc_conflicts: u32,
@@ -380,7 +383,12 @@ impl Env {
                 }
                 ContactTarget::Walker { .. } => st.walker_collisions += 1,
                 ContactTarget::Parked { .. } | ContactTarget::Static { .. } => {
-                    st.static_collisions += 1
+                    st.static_collisions += 1;
+                    let kind = match c.target {
+                        ContactTarget::Static { kind, .. } => kind.name(),
+                        _ => "parked vehicle",
+                    };
+                    *st.static_collisions_by_kind.entry(kind.into()).or_default() += 1;
                 }
             }
         }

@@ -212,9 +212,28 @@ pub fn run(job: &SuiteJob<'_>, progress: &dyn Progress) -> Result<SuiteResults> 
     // in the same folder (each names its commit); every finished section is written at once,
     // so an interrupted suite loses only the section it was in.
     let json = job.out.join("results.json");
-    let mut results = match SuiteResults::read(&json) {
-        Ok(earlier) if earlier.profile == job.profile && !job.only.is_empty() => earlier,
-        _ => SuiteResults {
+    let earlier = if json.exists() && !job.only.is_empty() {
+        let earlier = SuiteResults::read(&json).with_context(|| {
+            format!(
+                "--section adds to the results in {}; move the file away to start afresh",
+                job.out.display()
+            )
+        })?;
+        if earlier.profile != job.profile {
+            bail!(
+                "{}: holds a {} run; --section would mix it with {} sections",
+                json.display(),
+                earlier.profile,
+                job.profile
+            );
+        }
+        Some(earlier)
+    } else {
+        None
+    };
+    let mut results = match earlier {
+        Some(earlier) => earlier,
+        None => SuiteResults {
             schema: results::SCHEMA.into(),
             profile: job.profile.into(),
             commit: String::new(),
@@ -906,13 +925,13 @@ impl Sections<'_> {
                 ci95: None,
                 reference: None,
             },
-            Bar {
-                label: "static objects".into(),
-                value: per(parties.static_objects),
-                ci95: None,
-                reference: None,
-            },
         ];
+        bars.extend(parties.static_by_kind.iter().map(|(kind, n)| Bar {
+            label: kind.clone(),
+            value: per(*n),
+            ci95: None,
+            reference: None,
+        }));
         if let Some(shield) = &r.shield {
             bars.insert(
                 2,
@@ -1436,6 +1455,16 @@ fn policy_figures(r: &PolicyReport) -> Vec<Figure> {
         ),
     ] {
         out.push(plain(key, label, Some(count as f64), n, "", Better::Lower));
+    }
+    for (kind, count) in &parties.static_by_kind {
+        out.push(plain(
+            &format!("static_collisions_{}", kind.replace(' ', "_")),
+            &format!("  of them with a {kind}"),
+            Some(*count as f64),
+            n,
+            "",
+            Better::Lower,
+        ));
     }
     let a = &t.action_distribution;
     for (key, share, reference) in [

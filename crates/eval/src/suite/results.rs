@@ -155,6 +155,30 @@ impl SuiteResults {
             );
         }
         md += "\n";
+        let headline: Vec<String> = HEADLINE
+            .iter()
+            .filter_map(|(section, key, label)| {
+                let s = self.sections.iter().find(|s| s.id == *section)?;
+                let f = s.figures.iter().find(|f| f.key == *key)?;
+                let ci = f.ci95.map_or(String::new(), |(lo, hi)| {
+                    format!(
+                        " ({} - {})",
+                        number(Some(lo), &f.unit),
+                        number(Some(hi), &f.unit)
+                    )
+                });
+                Some(format!(
+                    "| {label} | {}{ci} | {} |",
+                    number(f.value, &f.unit),
+                    f.n
+                ))
+            })
+            .collect();
+        if !headline.is_empty() {
+            md += "| headline | value (95 % interval) | n |\n|---|---|---|\n";
+            md += &headline.join("\n");
+            md += "\n\n";
+        }
         let missing: Vec<&str> = super::SECTIONS
             .iter()
             .copied()
@@ -221,6 +245,36 @@ impl SuiteResults {
         md
     }
 }
+
+/// The figures the report opens with: (section, key, label).
+const HEADLINE: [(&str, &str, &str); 10] = [
+    ("perception", "miou", "perception: mIoU"),
+    ("perception", "pq", "perception: PQ"),
+    ("perception", "pq_things", "perception: things PQ"),
+    ("world-model", "mota", "world model: MOTA"),
+    (
+        "policy-privileged",
+        "all.success_rate",
+        "shipped policy, privileged, ground-truth shield: success",
+    ),
+    (
+        "policy-privileged",
+        "all.collision_episode_rate",
+        "shipped policy, privileged, ground-truth shield: collision episodes",
+    ),
+    (
+        "policy-learned",
+        "all.success_rate",
+        "shipped policy through the deployed pipeline: success",
+    ),
+    (
+        "policy-learned",
+        "all.collision_episode_rate",
+        "shipped policy through the deployed pipeline: collision episodes",
+    ),
+    ("latency", "end_to_end_p95_ms", "pipeline latency, p95"),
+    ("latency", "frames_per_s", "pipeline frames per second"),
+];
 
 /// A value as the report prints it: percentages for `%` (stored as fractions), else 3
 /// significant decimals; `n/a` for a value that does not exist.
