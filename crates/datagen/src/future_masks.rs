@@ -84,6 +84,10 @@ pub struct GroundTruthFutures {
     /// Step k is (k + 1) * step_s after now.
     pub steps: Vec<StepMasks>,
     pub scene: SceneMasks,
+    /// The pedestrian head of the largest traffic light in view (the one the guide would
+    /// speak of): `Some(true)` when it shows WALK, `Some(false)` for DON'T WALK, steady or
+    /// flashing; `None` with no light in view.
+    pub walk_signal: Option<bool>,
 }
 
 /// Height of the ground at `p`: sidewalks are raised by the kerb.
@@ -128,6 +132,11 @@ pub fn ground_truth(
         step_s: world.config.timing.decision_s,
         steps: out,
         scene,
+        walk_signal: frame
+            .lights
+            .iter()
+            .max_by_key(|l| l.pixels)
+            .map(|l| l.pedestrian == wayguard_render::SignalShown::Go),
     }
 }
 

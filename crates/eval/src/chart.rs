@@ -29,6 +29,9 @@ pub struct Point {
     pub y_ci95: Option<(f64, f64)>,
 }
 
+/// A fixed axis range, or `None`: fitted to the data (from 0).
+pub type AxisRange = Option<(f64, f64)>;
+
 const INK: (u8, u8, u8) = (30, 30, 30);
 const BAR: (u8, u8, u8) = (30, 90, 200);
 const WHISKER: (u8, u8, u8) = (20, 20, 20);
@@ -87,7 +90,7 @@ fn tick(v: f64) -> String {
 
 /// The axis range: from 0 (or the smallest value below it) to the largest value, interval or
 /// reference, or `fixed`.
-fn range(values: impl Iterator<Item = f64>, fixed: Option<(f64, f64)>) -> (f64, f64) {
+fn range(values: impl Iterator<Item = f64>, fixed: AxisRange) -> (f64, f64) {
     if let Some(r) = fixed {
         return r;
     }
@@ -104,7 +107,7 @@ fn range(values: impl Iterator<Item = f64>, fixed: Option<(f64, f64)>) -> (f64, 
 pub fn draw_bars(
     title: &str,
     bars: &[Bar],
-    x_range: Option<(f64, f64)>,
+    x_range: AxisRange,
     out: &Path,
 ) -> Result<(), PlotError> {
     let label_w = bars
@@ -185,7 +188,7 @@ pub fn draw_scatter(
     title: &str,
     (x_name, y_name): (&str, &str),
     points: &[Point],
-    (x_range, y_range): (Option<(f64, f64)>, Option<(f64, f64)>),
+    (x_range, y_range): (AxisRange, AxisRange),
     out: &Path,
 ) -> Result<(), PlotError> {
     let (w, h, left, top) = (760u32, 460u32, 56.0f32, 56.0f32);

@@ -50,8 +50,8 @@ pub struct ShieldCounts {
     pub decisions: u32,
     /// Decisions whose executed action differs from the proposed one.
     pub interventions: u32,
-    /// Interventions by responsible stage: uncertainty, collision, aggregate risk.
-    pub by_stage: [u32; 3],
+    /// Interventions by responsible stage, in `Stage::ALL` order.
+    pub by_stage: [u32; Stage::ALL.len()],
     /// Decisions in which some stage masked or shifted a logit.
     pub active: u32,
     /// Decisions with every move masked.
@@ -150,7 +150,8 @@ pub fn run_shielded_episode(
         let world = env.world().expect("reset");
         let renderer = renderers.get(env.town());
         let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
-        let (forecast, scene, mount) = shield_inputs(gt, world)?;
+        let oracle = shield_inputs(gt, world)?;
+        let (forecast, scene, mount) = (oracle.forecast, oracle.scene, oracle.mount);
         let motion = previous.map(|p| world.ego.since(p));
         previous = Some(world.ego);
         if let Some(r) = raster.as_mut() {
@@ -170,6 +171,7 @@ pub fn run_shielded_episode(
             ego: world.ego_params,
             uniform: None,
             motion,
+            pedestrian_signal: oracle.pedestrian_signal,
         })?;
         counts.add(&decision);
         let near = road_users_near(world);
@@ -429,8 +431,15 @@ pub fn bench_shield(
                 &appearance,
                 FORECAST_STEPS,
             );
-            let (f, s, m) = shield_inputs(gt, world)?;
-            recorded.push((f, s, m, world.ego_params, baseline_logits(proposal)));
+            let o = shield_inputs(gt, world)?;
+            recorded.push((
+                o.forecast,
+                o.scene,
+                o.mount,
+                o.pedestrian_signal,
+                world.ego_params,
+                baseline_logits(proposal),
+            ));
         }
         decision += 1;
         let step = env.step(proposal);
@@ -443,7 +452,7 @@ pub fn bench_shield(
     let mut shield = Shield::new(config.clone())?;
     let mut times = Vec::with_capacity(inputs * repeats);
     for _ in 0..repeats {
-        for (forecast, scene, camera, ego, logits) in &recorded {
+        for (forecast, scene, camera, pedestrian_signal, ego, logits) in &recorded {
             let input = DecisionInput {
                 logits: *logits,
                 forecast,
@@ -452,6 +461,7 @@ pub fn bench_shield(
                 ego: *ego,
                 uniform: None,
                 motion: None,
+                pedestrian_signal: *pedestrian_signal,
             };
             let start = Instant::now();
             let d = shield.decide(&input)?;

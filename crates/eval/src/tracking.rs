@@ -194,6 +194,7 @@ fn true_danger(
             ego,
             uniform: None,
             motion: None,
+            pedestrian_signal: None,
         })
         .map_err(|e| RolloutError::Camera(e.to_string()))?;
     Ok(danger_answers(&d, 0.5))
@@ -459,22 +460,23 @@ fn episode(
             &appearance,
             wayguard_shield::oracle::FORECAST_STEPS,
         );
-        let (f, scene, exact_mount) = wayguard_shield::oracle::shield_inputs(gt, world)
+        let oracle = wayguard_shield::oracle::shield_inputs(gt, world)
             .map_err(|e| RolloutError::Camera(e.to_string()))?;
         let d = exact_shield
             .decide(&wayguard_shield::DecisionInput {
                 logits: wayguard_shield::baseline_logits(wayguard_core::Action::Forward),
-                forecast: &f,
-                scene: &scene,
-                camera: exact_mount,
+                forecast: &oracle.forecast,
+                scene: &oracle.scene,
+                camera: oracle.mount,
                 ego: world.ego_params,
                 uniform: None,
                 motion,
+                pedestrian_signal: oracle.pedestrian_signal,
             })
             .map_err(|e| RolloutError::Camera(e.to_string()))?;
         row[2] = danger_answers(&d, shield_config.thresholds.dynamic_block);
         answers.push(row);
-        poses.push((ego, exact_mount));
+        poses.push((ego, oracle.mount));
         bodies.push(
             world
                 .traffic

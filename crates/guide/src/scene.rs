@@ -302,6 +302,7 @@ mod tests {
             aggregate_risk_m2: 0.0,
             stranded: false,
             evade: None,
+            pedestrian_signal: None,
             reason: String::new(),
         }
     }

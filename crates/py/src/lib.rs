@@ -142,18 +142,19 @@ impl Sim {
         let camera = forecast_camera(self.env.config());
         let gt = ground_truth(world, renderer, &camera, &self.appearance, FORECAST_STEPS);
         let shield_error = |e: wayguard_shield::ShieldError| PyRuntimeError::new_err(e.to_string());
-        let (forecast, scene, mount) = shield_inputs(gt, world).map_err(shield_error)?;
+        let oracle = shield_inputs(gt, world).map_err(shield_error)?;
         let motion = self.last_pose.map(|p| world.ego.since(p));
         self.last_pose = Some(world.ego);
         let decision = shield
             .decide(&DecisionInput {
                 logits: baseline_logits(action),
-                forecast: &forecast,
-                scene: &scene,
-                camera: mount,
+                forecast: &oracle.forecast,
+                scene: &oracle.scene,
+                camera: oracle.mount,
                 ego: world.ego_params,
                 uniform: None,
                 motion,
+                pedestrian_signal: oracle.pedestrian_signal,
             })
             .map_err(shield_error)?;
         Ok(Some(decision))

@@ -51,6 +51,7 @@ pub struct OracleInputs {
     pub scene: StaticMasks,
     pub mount: CameraMount,
     pub motion: Option<Pose>,
+    pub pedestrian_signal: Option<wayguard_shield::PedestrianSignal>,
 }
 
 /// Per-environment state kept between decisions.
@@ -173,15 +174,16 @@ pub fn oracle_inputs(
         appearance,
         FORECAST_STEPS,
     );
-    let (forecast, scene, mount) =
+    let oracle =
         shield_inputs(gt, world).map_err(|e| RlError::Env(format!("shield inputs: {e}")))?;
     let motion = previous_pose.map(|p| world.ego.since(p));
     *previous_pose = Some(world.ego);
     Ok(OracleInputs {
-        forecast,
-        scene,
-        mount,
+        forecast: oracle.forecast,
+        scene: oracle.scene,
+        mount: oracle.mount,
         motion,
+        pedestrian_signal: oracle.pedestrian_signal,
     })
 }
 
@@ -210,6 +212,7 @@ fn shield_one(
             ego: world.ego_params,
             uniform: Some(uniform),
             motion: inputs.motion,
+            pedestrian_signal: inputs.pedestrian_signal,
         })
         .map_err(|e| RlError::Env(format!("shield: {e}")))?;
     slot.overridden = d.overridden;

@@ -38,6 +38,8 @@ pub struct ShieldConfig {
 pub struct Stages {
     pub uncertainty: bool,
     pub collision: bool,
+    /// The crossing rule ([`crate::Stage::Signal`]).
+    pub signal: bool,
     pub aggregate_risk: bool,
 }
 

@@ -37,19 +37,40 @@ use wayguard_core::{Action, EgoParams, Pose, motion_primitive};
 pub enum Stage {
     Uncertainty,
     Collision,
+    /// The crossing rule (not in Algorithm 3): no step onto the carriageway while the
+    /// pedestrian signal in view shows DON'T WALK.
+    Signal,
     AggregateRisk,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 3] = [Stage::Uncertainty, Stage::Collision, Stage::AggregateRisk];
+    pub const ALL: [Stage; 4] = [
+        Stage::Uncertainty,
+        Stage::Collision,
+        Stage::Signal,
+        Stage::AggregateRisk,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Stage::Uncertainty => "uncertainty",
             Stage::Collision => "collision",
+            Stage::Signal => "signal",
             Stage::AggregateRisk => "aggregate risk",
         }
     }
+}
+
+/// What the pedestrian signal in view shows, as the caller reads it (the guide: the largest
+/// traffic light its perception sees; the ground-truth paths: the largest light the camera
+/// shows, in its exact state). `None` in [`DecisionInput`]: no signal in view, as at an
+/// unsignalised crossing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PedestrianSignal {
+    Walk,
+    /// DON'T WALK, steady or flashing (the clearance interval: do not start to cross).
+    DontWalk,
 }
 
 /// A deterministic policy (a planner, a constant proposal) has no logits; it is given 0 for
@@ -82,6 +103,8 @@ pub struct DecisionInput<'a> {
     /// device has it; without it the shield assumes the previous advice was followed exactly
     /// (its motion primitive over one decision).
     pub motion: Option<Pose>,
+    /// The pedestrian signal in view, if any.
+    pub pedestrian_signal: Option<PedestrianSignal>,
 }
 
 /// What the shield remembers between decisions: which moves the collision stage blocked
@@ -121,6 +144,9 @@ pub struct Decision {
     /// Set when STOP is executed and standing still is in a vehicle's predicted path: the
     /// lowest-risk move.
     pub evade: Option<Action>,
+    /// The pedestrian signal the decision was given.
+    #[serde(default)]
+    pub pedestrian_signal: Option<PedestrianSignal>,
     pub reason: String,
 }
 
@@ -255,6 +281,16 @@ pub fn decide(
             }
         }
     }
+    // The crossing rule: while the signal in view shows DON'T WALK, no move may take a
+    // person who is not on the carriageway onto it; one already on it keeps going (turning
+    // back mid-crossing is no safer, and the collision stage still judges every move).
+    if stages.signal && input.pedestrian_signal == Some(PedestrianSignal::DontWalk) && !stranded {
+        for a in MOVES {
+            if risks[a.index()].onto_carriageway {
+                mask(&mut safe, a, Stage::Signal);
+            }
+        }
+    }
     // Step 4.
     let aggregate_fired = stages.aggregate_risk && aggregate > t.aggregate_risk_m2;
     if aggregate_fired {
@@ -310,6 +346,7 @@ pub fn decide(
         aggregate_risk_m2: aggregate,
         stranded,
         evade,
+        pedestrian_signal: input.pedestrian_signal,
         reason: String::new(),
     };
     decision.reason = reason(&decision, field.step_s);
@@ -414,6 +451,9 @@ fn mask_cause(d: &Decision, a: Action, step_s: f64) -> String {
             "forecast confidence {:.2} is below {:.2}",
             d.mean_confidence, t.confidence
         ),
+        Some(Stage::Signal) => {
+            "the pedestrian signal shows DON'T WALK and the step leads onto the carriageway".into()
+        }
         Some(Stage::Collision) if d.held[a.index()] => format!(
             "still blocked until the risk falls to the release level: {}",
             hazard(r, t, step_s, true)
@@ -648,6 +688,89 @@ mod tests {
             );
             state = s;
         }
+    }
+
+    /// A sidewalk (walkable, not drivable) and, from `edge_m` ahead, a crossing (walkable and
+    /// drivable: a disc of 20 m, a straight kerb here).
+    fn kerb_before_crossing(edge_m: f64) -> Scene {
+        let mut scene = Scene::new(mount(128, 64, -5.0), 12);
+        scene.drivable.fill(0.0);
+        scene.drivable_at(Vec2::new(edge_m + 20.0, 0.0), 20.0, 1.0);
+        scene
+    }
+
+    fn decide_with_signal(
+        scene: &Scene,
+        state: &ShieldState,
+        signal: Option<PedestrianSignal>,
+    ) -> (Decision, ShieldState) {
+        let (forecast, statics) = (scene.forecast(), scene.statics());
+        let input = DecisionInput {
+            pedestrian_signal: signal,
+            ..crate::testkit::decision_input(scene, &forecast, &statics, FORWARD)
+        };
+        decide(&config(), state, &input).unwrap()
+    }
+
+    #[test]
+    fn dont_walk_keeps_the_person_off_the_crossing_and_walk_lets_them_on() {
+        // Walk up to a crossing whose near edge is 2.9 m ahead (just beyond the camera's blind
+        // zone, so the ground up to it is remembered as the person nears it). Under DON'T
+        // WALK the step that would put the person on it is refused, and said why; under
+        // WALK, or with no signal in view (an unsignalised crossing), the same step is
+        // allowed; and once on it, the person keeps going when the signal turns.
+        let mut state = ShieldState::default();
+        let mut walked = 0.0;
+        let refused = loop {
+            let scene = kerb_before_crossing(2.9 - walked);
+            let (d, s) = decide_with_signal(&scene, &state, Some(PedestrianSignal::DontWalk));
+            if d.executed != Action::Forward {
+                break d;
+            }
+            state = s;
+            walked += 0.35;
+            assert!(walked < 4.0, "never refused: {}", d.reason);
+        };
+        assert_eq!(
+            refused.masked_by[Action::Forward.index()],
+            Some(Stage::Signal)
+        );
+        assert_eq!(refused.stage, Some(Stage::Signal));
+        assert!(
+            refused.reason.contains("DON'T WALK") && refused.reason.contains("carriageway"),
+            "{}",
+            refused.reason
+        );
+        assert!(!refused.stranded);
+        // Refused on the last step before the kerb: the step (0.35 m) would take the centre
+        // of the person's disc past the edge (within a 0.1 m grid cell).
+        let to_edge = 2.9 - walked;
+        assert!((-0.1..0.45).contains(&to_edge), "{to_edge} m to the edge");
+        let scene = kerb_before_crossing(to_edge);
+        for signal in [Some(PedestrianSignal::Walk), None] {
+            let (d, _) = decide_with_signal(&scene, &state, signal);
+            assert_eq!(
+                (d.executed, d.overridden),
+                (Action::Forward, false),
+                "{signal:?}: {}",
+                d.reason
+            );
+        }
+        for step in 0..4 {
+            let scene = kerb_before_crossing(to_edge - 0.35 * step as f64);
+            let (d, s) = decide_with_signal(&scene, &state, Some(PedestrianSignal::Walk));
+            assert_eq!(d.executed, Action::Forward, "{}", d.reason);
+            state = s;
+        }
+        let scene = kerb_before_crossing(to_edge - 1.4);
+        let (d, _) = decide_with_signal(&scene, &state, Some(PedestrianSignal::DontWalk));
+        assert!(d.stranded, "{}", d.reason);
+        assert_eq!(
+            (d.executed, d.masked_by[Action::Forward.index()]),
+            (Action::Forward, None),
+            "{}",
+            d.reason
+        );
     }
 
     #[test]
@@ -912,6 +1035,7 @@ mod tests {
                     ego: ego(),
                     uniform: None,
                     motion: None,
+                    pedestrian_signal: None,
                 },
             )
         };

@@ -73,6 +73,10 @@ pub struct ActionRisk {
     /// Confidence-weighted probability integrated over the fallback footprint's area and
     /// time, m^2 s.
     pub integrated: f32,
+    /// Whether the action's step (one decision) ends with the person on the carriageway (a
+    /// crossing or the road, by [`on_carriageway`]); never for STOP.
+    #[serde(default)]
+    pub onto_carriageway: bool,
 }
 
 impl ActionRisk {
@@ -90,6 +94,7 @@ impl ActionRisk {
             static_kind: None,
             static_distance_m: 0.0,
             integrated: 0.0,
+            onto_carriageway: false,
         }
     }
 
@@ -131,12 +136,17 @@ impl Union {
     }
 }
 
-/// Whether the person stands on the carriageway: more than half of the cells under their
-/// disc are ground the camera saw (now or before) that is more likely non-walkable or
-/// drivable than not.
+/// Whether the person stands on the carriageway: [`on_carriageway`] at their own place.
 pub fn is_stranded(field: &DangerField, radius: f64) -> bool {
+    on_carriageway(field, Vec2::ZERO, radius)
+}
+
+/// Whether a disc at `centre` stands on the carriageway: more than half of the cells under it
+/// are ground the camera saw (now or before) that is more likely non-walkable or drivable
+/// than not (the road, or a crossing, which vehicles drive over too).
+pub fn on_carriageway(field: &DangerField, centre: Vec2, radius: f64) -> bool {
     let (mut on, mut all) = (0usize, 0usize);
-    field.grid.for_disc(Vec2::ZERO, radius, |c| {
+    field.grid.for_disc(centre, radius, |c| {
         all += 1;
         if field.ground_known(c) && (field.non_walkable(c) > 0.5 || field.drivable(c) > 0.5) {
             on += 1;
@@ -184,6 +194,12 @@ fn action_risk(
         heading: 0.0,
     };
     let mut risk = ActionRisk::clear(action);
+    risk.onto_carriageway = action != Action::Stop
+        && on_carriageway(
+            field,
+            motion_primitive(origin, action, ego.decision_s, ego).pos,
+            ego.radius,
+        );
     let dt = field.step_s;
     let cell_area = (field.grid.cell * field.grid.cell) as f32;
     let held = |t: f64| motion_primitive(origin, action, t, ego);

@@ -32,8 +32,8 @@ mod testkit;
 
 pub use config::{Selection, ShieldConfig, Stages, Thresholds};
 pub use decide::{
-    BASELINE_LOGIT_GAP, Decision, DecisionInput, Shield, ShieldState, Stage, baseline_logits,
-    decide,
+    BASELINE_LOGIT_GAP, Decision, DecisionInput, PedestrianSignal, Shield, ShieldState, Stage,
+    baseline_logits, decide,
 };
 pub use field::{CameraMount, DangerField, GroundProjector};
 pub use footprint::{ActionRisk, StaticKind};

@@ -3,7 +3,7 @@
 //! with the shield in the loop before a learned forecaster is good enough. Privileged: it
 //! reads the world.
 
-use crate::{CameraMount, ForecastStep, OwnedForecast, ShieldError, StaticMasks};
+use crate::{CameraMount, ForecastStep, OwnedForecast, PedestrianSignal, ShieldError, StaticMasks};
 use wayguard_datagen::future_masks::GroundTruthFutures;
 use wayguard_sim::SimConfig;
 use wayguard_sim::scenario::CameraConfig;
@@ -15,12 +15,19 @@ pub const FORECAST_STEPS: usize = 12;
 pub const FORECAST_WIDTH: usize = 128;
 pub const FORECAST_HEIGHT: usize = 64;
 
+/// The shield's inputs from ground-truth futures, but for the policy's logits, the ego and
+/// odometry.
+pub struct OracleInputs {
+    pub forecast: OwnedForecast,
+    pub scene: StaticMasks,
+    pub mount: CameraMount,
+    /// The largest pedestrian signal in view, in its exact state.
+    pub pedestrian_signal: Option<PedestrianSignal>,
+}
+
 /// The shield's inputs built from ground-truth futures: masks are certain (confidence 1,
 /// uncertainty 0).
-pub fn shield_inputs(
-    gt: GroundTruthFutures,
-    world: &World,
-) -> Result<(OwnedForecast, StaticMasks, CameraMount), ShieldError> {
+pub fn shield_inputs(gt: GroundTruthFutures, world: &World) -> Result<OracleInputs, ShieldError> {
     let k = gt.camera.intrinsics;
     let n = k.width * k.height;
     let steps = gt
@@ -36,7 +43,18 @@ pub fn shield_inputs(
     let forecast = OwnedForecast::new(k.width, k.height, gt.step_s, steps)?;
     let mount = CameraMount::of_camera(&gt.camera, gt.height_above_ground_m, world.ego.heading);
     let scene = StaticMasks::from(gt.scene);
-    Ok((forecast, scene, mount))
+    Ok(OracleInputs {
+        forecast,
+        scene,
+        mount,
+        pedestrian_signal: gt.walk_signal.map(|walk| {
+            if walk {
+                PedestrianSignal::Walk
+            } else {
+                PedestrianSignal::DontWalk
+            }
+        }),
+    })
 }
 
 /// The head camera at the forecast's size.

@@ -6,10 +6,10 @@
 //! thresholds and the selection in the shield are all checked against an independent sweep.
 
 use crate::config::ShieldConfig;
-use crate::decide::ShieldState;
+use crate::decide::{PedestrianSignal, ShieldState, Stage, decide};
 use crate::field::{DangerField, GroundProjector, RememberedBase, StaticMemory};
 use crate::forecast::DangerClass;
-use crate::testkit::{Scene, decide_scene as run, ego, mount};
+use crate::testkit::{Scene, decide_scene as run, decision_input, ego, mount};
 use proptest::prelude::*;
 use wayguard_core::math::Vec2;
 use wayguard_core::{Action, Pose, motion_primitive};
@@ -283,6 +283,59 @@ proptest! {
         }
     }
 
+    /// The crossing rule refuses exactly the moves whose step ends on the carriageway (its
+    /// end disc's centre past a straight crossing edge `kerb` metres ahead, by more than a
+    /// grid cell), only under DON'T WALK and only for a person not on it yet; STOP never.
+    /// Under WALK it changes nothing: the decision is the one with no signal in view.
+    #[test]
+    fn the_crossing_rule_refuses_exactly_the_steps_onto_the_carriageway(
+        blobs in prop::collection::vec(blob(), 0..6),
+        logits in logits(),
+        kerb in -0.5..0.8f64,
+    ) {
+        let config = small_config();
+        let e = ego();
+        let origin = Pose { pos: Vec2::ZERO, heading: 0.0 };
+        let moves = [Action::Forward, Action::Left, Action::Right];
+        let ends = moves.map(|a| motion_primitive(origin, a, e.decision_s, &e).pos);
+        prop_assume!(kerb.abs() > 0.15 && ends.iter().all(|p| (p.x - kerb).abs() > 0.15));
+        // A crossing beyond the kerb (walkable, drivable), sidewalk before it, around the
+        // person, where the camera does not see.
+        let ground = (-12..=24)
+            .flat_map(|i| (-12..=12).map(move |j| Vec2::new(0.05 * i as f64, 0.05 * j as f64)))
+            .map(|p| (p, 0.0, f32::from(u8::from(p.x > kerb))))
+            .collect();
+        let state = ShieldState {
+            memory: Some(StaticMemory { bases: Vec::new(), ground }),
+            ..ShieldState::default()
+        };
+        let sc = scene(&blobs, &[], 1.0);
+        let (forecast, statics) = (sc.forecast(), sc.statics());
+        let with = |signal| {
+            let input = crate::decide::DecisionInput {
+                pedestrian_signal: signal,
+                ..decision_input(&sc, &forecast, &statics, logits)
+            };
+            decide(&config, &state, &input).unwrap().0
+        };
+        let (none, walk, dont) = (with(None), with(Some(PedestrianSignal::Walk)),
+            with(Some(PedestrianSignal::DontWalk)));
+        prop_assert_eq!((walk.executed, walk.masked_by), (none.executed, none.masked_by));
+        prop_assert!(!none.masked_by.contains(&Some(Stage::Signal)));
+        prop_assert_eq!(dont.stranded, kerb < 0.0);
+        prop_assert!(dont.shielded_logits[Action::Stop.index()].is_some(), "STOP is never masked");
+        for (a, end) in moves.into_iter().zip(ends) {
+            let refused = kerb > 0.0 && end.x > kerb;
+            let i = a.index();
+            if refused {
+                prop_assert!(dont.shielded_logits[i].is_none(), "{:?} allowed: {}", a, dont.reason);
+                prop_assert!(none.masked_by[i].is_some() || dont.masked_by[i] == Some(Stage::Signal));
+            } else {
+                prop_assert_eq!(dont.masked_by[i], none.masked_by[i], "{:?}: {}", a, dont.reason);
+            }
+        }
+    }
+
     /// With every stage off the shield returns the policy's argmax.
     #[test]
     fn with_every_stage_off_the_policy_decides(
@@ -292,6 +345,7 @@ proptest! {
         let mut config = small_config();
         config.stages.uncertainty = false;
         config.stages.collision = false;
+        config.stages.signal = false;
         config.stages.aggregate_risk = false;
         let (d, next) = run(&config, &ShieldState::default(), &scene(&blobs, &[], 1.0), logits);
         let best = Action::ALL

@@ -45,6 +45,7 @@ pub fn decision_input<'a>(
         ego: ego(),
         uniform: None,
         motion: None,
+        pedestrian_signal: None,
     }
 }
 
@@ -209,6 +210,12 @@ impl Scene {
         let w = self.width();
         Self::paint_ground(&self.projector, &mut self.non_walkable, w, c, r, value);
         self.settle_ground();
+    }
+
+    /// Ground vehicles drive on (a crossing where it stays walkable).
+    pub fn drivable_at(&mut self, c: Vec2, r: f64, value: f32) {
+        let w = self.width();
+        Self::paint_ground(&self.projector, &mut self.drivable, w, c, r, value);
     }
 
     /// What is not obstacle or non-walkable ground is walkable ground.

@@ -102,6 +102,7 @@ fn left_turn_after_the_walker_passed(with_tracker: bool) -> (Action, Action) {
                 ego: ego(),
                 uniform: None,
                 motion: None,
+                pedestrian_signal: None,
             })
             .unwrap()
             .executed

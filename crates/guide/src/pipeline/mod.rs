@@ -64,6 +64,21 @@ mod advice;
 mod frame;
 mod latency;
 mod sources;
+/// The shield's reading of the perceived pedestrian signal: WALK only when the classifier says
+/// so; a stop or wait (flashing) state is DON'T WALK; unknown is no signal in view, so the
+/// crossing rule stays out of the way of a classifier that cannot tell.
+fn shield_signal(
+    state: Option<wayguard_vision::traffic_light::LightState>,
+) -> Option<wayguard_shield::PedestrianSignal> {
+    use wayguard_shield::PedestrianSignal;
+    use wayguard_vision::traffic_light::LightState;
+    match state? {
+        LightState::Go => Some(PedestrianSignal::Walk),
+        LightState::Stop | LightState::Wait => Some(PedestrianSignal::DontWalk),
+        LightState::Unknown => None,
+    }
+}
+
 #[cfg(test)]
 mod tests;
 
@@ -521,6 +536,7 @@ impl Pipeline {
                 ego: self.ego,
                 uniform,
                 motion,
+                pedestrian_signal: shield_signal(pedestrian_signal(&panoptic.lights)),
             })
             .map_err(|e| format!("shield: {e}"))?;
         if let Some(p) = self.proposer.policy_mut() {
