@@ -317,6 +317,26 @@ struct Sections<'a> {
     progress: &'a dyn Progress,
 }
 
+/// The guide's pipeline as deployed (learned perception, configs/guide.toml, the suite's
+/// shield preset) proposing with `policy`, on the learned observation or the simulator's.
+fn deployed_stages(
+    config: &SuiteConfig,
+    models: &Path,
+    runtime: Runtime,
+    policy: PolicySource,
+    learned_observation: bool,
+) -> Result<LiveStages> {
+    Ok(LiveStages {
+        config: GuideConfig::load(None)?,
+        shield: ShieldConfig::load(&config.shield_preset, None)?,
+        models: models.to_path_buf(),
+        perception: PerceptionChoice::Learned,
+        runtime,
+        policy: Box::new(move |params| policy.make(params)),
+        learned_observation,
+    })
+}
+
 /// A figure with no interval.
 fn plain(key: &str, label: &str, value: Option<f64>, n: u64, unit: &str, better: Better) -> Figure {
     Figure {
@@ -635,31 +655,33 @@ impl Sections<'_> {
         }
         for d in &r.danger {
             let key = d.forecast.replace([' ', '+'], "");
-            let n = (d.true_positives + d.false_negatives) as u64;
-            s.figures.push(detail(ranged(
-                &format!("vehicle_danger_recall_{key}_{}s", d.horizon_s),
-                &format!(
-                    "vehicle danger recall within {} s, {}",
-                    d.horizon_s, d.forecast
+            for (what, value, ci95, n) in [
+                (
+                    "recall",
+                    d.recall,
+                    d.recall_ci95,
+                    d.true_positives + d.false_negatives,
                 ),
-                d.recall,
-                d.recall_ci95,
-                n,
-                "%",
-                Better::Higher,
-            )));
-            s.figures.push(detail(ranged(
-                &format!("vehicle_danger_precision_{key}_{}s", d.horizon_s),
-                &format!(
-                    "vehicle danger precision within {} s, {}",
-                    d.horizon_s, d.forecast
+                (
+                    "precision",
+                    d.precision,
+                    d.precision_ci95,
+                    d.true_positives + d.false_positives,
                 ),
-                d.precision,
-                d.precision_ci95,
-                (d.true_positives + d.false_positives) as u64,
-                "%",
-                Better::Higher,
-            )));
+            ] {
+                s.figures.push(detail(ranged(
+                    &format!("vehicle_danger_{what}_{key}_{}s", d.horizon_s),
+                    &format!(
+                        "vehicle danger {what} within {} s, {}",
+                        d.horizon_s, d.forecast
+                    ),
+                    value,
+                    ci95,
+                    n as u64,
+                    "%",
+                    Better::Higher,
+                )));
+            }
         }
         self.charts_dir()?;
         let (path, file) = self.chart("world-model-displacement");
@@ -819,15 +841,7 @@ impl Sections<'_> {
         let execution = Execution::Pipeline {
             stages: Box::new(move || {
                 let source = PolicySource::parse(&policy)?;
-                Ok(LiveStages {
-                    config: GuideConfig::load(None)?,
-                    shield: ShieldConfig::load(&config.shield_preset, None)?,
-                    models: models.clone(),
-                    perception: PerceptionChoice::Learned,
-                    runtime,
-                    policy: Box::new(move |params| source.make(params)),
-                    learned_observation: true,
-                })
+                deployed_stages(&config, &models, runtime, source, true)
             }),
             threads: 0,
         };
@@ -959,15 +973,13 @@ impl Sections<'_> {
         let frames = self.profile.latency_frames;
         let config = self.job.config;
         let scenario = Scenario::load(&config.latency_scenario, None)?;
-        let stages = LiveStages {
-            config: GuideConfig::load(None)?,
-            shield: ShieldConfig::load(&config.shield_preset, None)?,
-            models: self.job.models.to_path_buf(),
-            perception: PerceptionChoice::Learned,
-            runtime: self.job.runtime,
-            policy: Box::new(|params| PolicySource::Baseline("heuristic".into()).make(params)),
-            learned_observation: false,
-        };
+        let stages = deployed_stages(
+            config,
+            self.job.models,
+            self.job.runtime,
+            PolicySource::Baseline("heuristic".into()),
+            false,
+        )?;
         self.progress.start("latency", frames as u64);
         let b = crate::bench::bench_guide(&stages, scenario, frames, config.seed, || {
             self.progress.tick()
@@ -1091,15 +1103,7 @@ impl Sections<'_> {
         let scenario = Scenario::load(&config.demo_scenario, None)?;
         let policy = self.shipped_policy();
         let source = PolicySource::parse(&policy)?;
-        let stages = LiveStages {
-            config: GuideConfig::load(None)?,
-            shield: ShieldConfig::load(&config.shield_preset, None)?,
-            models: self.job.models.to_path_buf(),
-            perception: PerceptionChoice::Learned,
-            runtime: self.job.runtime,
-            policy: Box::new(move |params| source.make(params)),
-            learned_observation: true,
-        };
+        let stages = deployed_stages(config, self.job.models, self.job.runtime, source, true)?;
         let scratch =
             std::env::temp_dir().join(format!("wayguard-suite-demo-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&scratch);
