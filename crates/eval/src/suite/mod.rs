@@ -1039,34 +1039,26 @@ impl Sections<'_> {
         let mut bars = Vec::new();
         for st in &l.stages {
             let name = st.stage.name();
-            s.figures.push(plain(
-                &format!("{name}_p50_ms"),
-                &format!("{name}, median"),
-                Some(st.latency.p50_ms),
-                st.latency.frames as u64,
-                "ms",
-                Better::Lower,
-            ));
-            s.figures.push(plain(
-                &format!("{name}_p95_ms"),
-                &format!("{name}, 95th percentile"),
-                Some(st.latency.p95_ms),
-                st.latency.frames as u64,
-                "ms",
-                Better::Lower,
-            ));
-            bars.push(Bar {
-                label: format!("{name} p50"),
-                value: st.latency.p50_ms,
-                ci95: None,
-                reference: None,
-            });
-            bars.push(Bar {
-                label: format!("{name} p95"),
-                value: st.latency.p95_ms,
-                ci95: None,
-                reference: None,
-            });
+            let lat = &st.latency;
+            for (key, label, ms) in [
+                ("p50", "median", lat.p50_ms),
+                ("p95", "95th percentile", lat.p95_ms),
+            ] {
+                s.figures.push(plain(
+                    &format!("{name}_{key}_ms"),
+                    &format!("{name}, {label}"),
+                    Some(ms),
+                    lat.frames as u64,
+                    "ms",
+                    Better::Lower,
+                ));
+                bars.push(Bar {
+                    label: format!("{name} {key}"),
+                    value: ms,
+                    ci95: None,
+                    reference: None,
+                });
+            }
         }
         self.charts_dir()?;
         let (path, file) = self.chart("latency");
