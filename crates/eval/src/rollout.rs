@@ -180,9 +180,9 @@ impl RasterOracle {
         )
         .map_err(|e| RolloutError::Raster(e.to_string()))?;
         self.from_masks(
-            &inputs.forecast,
-            &inputs.scene,
-            &inputs.mount,
+            &inputs.oracle.forecast,
+            &inputs.oracle.scene,
+            &inputs.oracle.mount,
             inputs.motion,
         )
     }

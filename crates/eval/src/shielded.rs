@@ -20,7 +20,7 @@ use wayguard_datagen::future_masks::ground_truth;
 use wayguard_render::RendererCache;
 use wayguard_render::shade::Appearance;
 use wayguard_shield::audit::{AuditContact, AuditRecord};
-use wayguard_shield::{DecisionInput, Shield, ShieldConfig, ShieldError, Stage};
+use wayguard_shield::{Shield, ShieldConfig, ShieldError, Stage};
 use wayguard_sim::episode::EpisodeStats;
 use wayguard_sim::policy::{EgoPolicy, baseline};
 use wayguard_sim::world::{ContactTarget, World};
@@ -151,11 +151,15 @@ pub fn run_shielded_episode(
         let renderer = renderers.get(env.town());
         let gt = ground_truth(world, renderer, &camera, &appearance, FORECAST_STEPS);
         let oracle = shield_inputs(gt, world)?;
-        let (forecast, scene, mount) = (oracle.forecast, oracle.scene, oracle.mount);
         let motion = previous.map(|p| world.ego.since(p));
         previous = Some(world.ego);
         if let Some(r) = raster.as_mut() {
-            policy.set_raster(r.from_masks(&forecast, &scene, &mount, motion)?);
+            policy.set_raster(r.from_masks(
+                &oracle.forecast,
+                &oracle.scene,
+                &oracle.mount,
+                motion,
+            )?);
         }
         let t = std::time::Instant::now();
         let logits = match policy.logits(&obs, env.town()) {
@@ -163,16 +167,8 @@ pub fn run_shielded_episode(
             None => baseline_logits(policy.act(&obs, env.town())),
         };
         let policy_s = t.elapsed().as_secs_f64();
-        let decision = shield.decide(&DecisionInput {
-            logits,
-            forecast: &forecast,
-            scene: &scene,
-            camera: mount,
-            ego: world.ego_params,
-            uniform: None,
-            motion,
-            pedestrian_signal: oracle.pedestrian_signal,
-        })?;
+        let decision =
+            shield.decide(&oracle.decision_input(logits, world.ego_params, None, motion))?;
         counts.add(&decision);
         let near = road_users_near(world);
         let hfov_rad = world.config.camera.hfov_deg.to_radians();
@@ -431,12 +427,8 @@ pub fn bench_shield(
                 &appearance,
                 FORECAST_STEPS,
             );
-            let o = shield_inputs(gt, world)?;
             recorded.push((
-                o.forecast,
-                o.scene,
-                o.mount,
-                o.pedestrian_signal,
+                shield_inputs(gt, world)?,
                 world.ego_params,
                 baseline_logits(proposal),
             ));
@@ -452,17 +444,8 @@ pub fn bench_shield(
     let mut shield = Shield::new(config.clone())?;
     let mut times = Vec::with_capacity(inputs * repeats);
     for _ in 0..repeats {
-        for (forecast, scene, camera, pedestrian_signal, ego, logits) in &recorded {
-            let input = DecisionInput {
-                logits: *logits,
-                forecast,
-                scene,
-                camera: *camera,
-                ego: *ego,
-                uniform: None,
-                motion: None,
-                pedestrian_signal: *pedestrian_signal,
-            };
+        for (oracle, ego, logits) in &recorded {
+            let input = oracle.decision_input(*logits, *ego, None, None);
             let start = Instant::now();
             let d = shield.decide(&input)?;
             times.push(start.elapsed().as_secs_f64() * 1e6);

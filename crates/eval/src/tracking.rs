@@ -462,17 +462,9 @@ fn episode(
         );
         let oracle = wayguard_shield::oracle::shield_inputs(gt, world)
             .map_err(|e| RolloutError::Camera(e.to_string()))?;
+        let forward = wayguard_shield::baseline_logits(wayguard_core::Action::Forward);
         let d = exact_shield
-            .decide(&wayguard_shield::DecisionInput {
-                logits: wayguard_shield::baseline_logits(wayguard_core::Action::Forward),
-                forecast: &oracle.forecast,
-                scene: &oracle.scene,
-                camera: oracle.mount,
-                ego: world.ego_params,
-                uniform: None,
-                motion,
-                pedestrian_signal: oracle.pedestrian_signal,
-            })
+            .decide(&oracle.decision_input(forward, world.ego_params, None, motion))
             .map_err(|e| RolloutError::Camera(e.to_string()))?;
         row[2] = danger_answers(&d, shield_config.thresholds.dynamic_block);
         answers.push(row);

@@ -27,7 +27,7 @@ use wayguard_render::{RenderedFrame, RendererCache};
 use wayguard_rl::env::VecEnvironment;
 use wayguard_rl::sim_env::{ACTIONS, SimVecEnv, VECTOR_MAP_OBS_DIM, VECTOR_OBS_DIM, policy_obs};
 use wayguard_shield::oracle::{FORECAST_STEPS, forecast_camera, shield_inputs};
-use wayguard_shield::{Decision, DecisionInput, Shield, ShieldConfig, baseline_logits};
+use wayguard_shield::{Decision, Shield, ShieldConfig, baseline_logits};
 use wayguard_sim::episode::{Outcome, StepInfo};
 use wayguard_sim::scenario::{CameraConfig, preset_names};
 use wayguard_sim::{Env, Observation, Scenario, derive_seed};
@@ -146,16 +146,7 @@ impl Sim {
         let motion = self.last_pose.map(|p| world.ego.since(p));
         self.last_pose = Some(world.ego);
         let decision = shield
-            .decide(&DecisionInput {
-                logits: baseline_logits(action),
-                forecast: &oracle.forecast,
-                scene: &oracle.scene,
-                camera: oracle.mount,
-                ego: world.ego_params,
-                uniform: None,
-                motion,
-                pedestrian_signal: oracle.pedestrian_signal,
-            })
+            .decide(&oracle.decision_input(baseline_logits(action), world.ego_params, None, motion))
             .map_err(shield_error)?;
         Ok(Some(decision))
     }

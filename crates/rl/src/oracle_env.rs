@@ -32,10 +32,8 @@ use wayguard_datagen::future_masks::ground_truth;
 use wayguard_render::RendererCache;
 use wayguard_render::shade::Appearance;
 use wayguard_shield::config::FieldConfig;
-use wayguard_shield::oracle::{FORECAST_STEPS, forecast_camera, shield_inputs};
-use wayguard_shield::{
-    CameraMount, DecisionInput, OwnedForecast, Selection, Shield, ShieldConfig, StaticMasks,
-};
+use wayguard_shield::oracle::{FORECAST_STEPS, OracleInputs, forecast_camera, shield_inputs};
+use wayguard_shield::{Selection, Shield, ShieldConfig};
 use wayguard_sim::Env;
 
 /// The shield in the loop: one shield per environment and the cost of an override.
@@ -46,19 +44,16 @@ pub struct InLoopShield {
 
 /// The oracle's masks of one environment's current state and the person's motion since the
 /// decision before.
-pub struct OracleInputs {
-    pub forecast: OwnedForecast,
-    pub scene: StaticMasks,
-    pub mount: CameraMount,
+pub struct OracleStep {
+    pub oracle: OracleInputs,
     pub motion: Option<Pose>,
-    pub pedestrian_signal: Option<wayguard_shield::PedestrianSignal>,
 }
 
 /// Per-environment state kept between decisions.
 #[derive(Default)]
 struct Slot {
     renderers: RendererCache,
-    inputs: Option<OracleInputs>,
+    inputs: Option<OracleStep>,
     previous_pose: Option<Pose>,
     shield: Option<Shield>,
     overridden: bool,
@@ -134,9 +129,9 @@ impl OracleSimVecEnv {
                 if let Some(tracker) = slot.tracker.as_mut() {
                     let r = tracker
                         .next(
-                            &inputs.forecast,
-                            &inputs.scene,
-                            &inputs.mount,
+                            &inputs.oracle.forecast,
+                            &inputs.oracle.scene,
+                            &inputs.oracle.mount,
                             inputs.motion,
                         )
                         .map_err(|e| RlError::Env(format!("raster field: {e}")))?;
@@ -162,7 +157,7 @@ pub fn oracle_inputs(
     renderers: &mut RendererCache,
     appearance: &Appearance,
     previous_pose: &mut Option<Pose>,
-) -> Result<OracleInputs, RlError> {
+) -> Result<OracleStep, RlError> {
     let world = env
         .world()
         .ok_or_else(|| RlError::Env("environment without a world".into()))?;
@@ -178,13 +173,7 @@ pub fn oracle_inputs(
         shield_inputs(gt, world).map_err(|e| RlError::Env(format!("shield inputs: {e}")))?;
     let motion = previous_pose.map(|p| world.ego.since(p));
     *previous_pose = Some(world.ego);
-    Ok(OracleInputs {
-        forecast: oracle.forecast,
-        scene: oracle.scene,
-        mount: oracle.mount,
-        motion,
-        pedestrian_signal: oracle.pedestrian_signal,
-    })
+    Ok(OracleStep { oracle, motion })
 }
 
 /// The shield's filter for one environment's logits.
@@ -204,16 +193,11 @@ fn shield_one(
         .ok_or_else(|| RlError::Env("environment without a world".into()))?;
     let raw = [0, 1, 2, 3].map(|a| logits[a] as f64);
     let d = shield
-        .decide(&DecisionInput {
-            logits: raw,
-            forecast: &inputs.forecast,
-            scene: &inputs.scene,
-            camera: inputs.mount,
-            ego: world.ego_params,
-            uniform: Some(uniform),
-            motion: inputs.motion,
-            pedestrian_signal: inputs.pedestrian_signal,
-        })
+        .decide(
+            &inputs
+                .oracle
+                .decision_input(raw, world.ego_params, Some(uniform), inputs.motion),
+        )
         .map_err(|e| RlError::Env(format!("shield: {e}")))?;
     slot.overridden = d.overridden;
     Ok(LogitFilter {

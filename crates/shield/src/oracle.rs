@@ -3,7 +3,11 @@
 //! with the shield in the loop before a learned forecaster is good enough. Privileged: it
 //! reads the world.
 
-use crate::{CameraMount, ForecastStep, OwnedForecast, PedestrianSignal, ShieldError, StaticMasks};
+use crate::{
+    CameraMount, DecisionInput, ForecastStep, OwnedForecast, PedestrianSignal, ShieldError,
+    StaticMasks,
+};
+use wayguard_core::{EgoParams, Pose};
 use wayguard_datagen::future_masks::GroundTruthFutures;
 use wayguard_sim::SimConfig;
 use wayguard_sim::scenario::CameraConfig;
@@ -23,6 +27,29 @@ pub struct OracleInputs {
     pub mount: CameraMount,
     /// The largest pedestrian signal in view, in its exact state.
     pub pedestrian_signal: Option<PedestrianSignal>,
+}
+
+impl OracleInputs {
+    /// The decision input for these masks: the policy's `logits`, the person `ego`, the
+    /// sampling draw and the odometry since the decision before.
+    pub fn decision_input(
+        &self,
+        logits: [f64; 4],
+        ego: EgoParams,
+        uniform: Option<f64>,
+        motion: Option<Pose>,
+    ) -> DecisionInput<'_> {
+        DecisionInput {
+            logits,
+            forecast: &self.forecast,
+            scene: &self.scene,
+            camera: self.mount,
+            ego,
+            uniform,
+            motion,
+            pedestrian_signal: self.pedestrian_signal,
+        }
+    }
 }
 
 /// The shield's inputs built from ground-truth futures: masks are certain (confidence 1,

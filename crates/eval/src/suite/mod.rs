@@ -1224,19 +1224,13 @@ fn perception_figures(r: &EvalReport) -> Vec<Figure> {
         fig("map50", "mAP@0.5 (things)", r.map50, "ap50_things"),
     ];
     for c in &r.classes {
-        out.push(detail(plain(
-            &format!("iou_{}", c.name.replace(' ', "_")),
-            &format!("IoU {}", c.name),
-            c.iou,
-            n,
-            "",
-            Better::Higher,
-        )));
-        if c.isthing {
+        let name = c.name.replace(' ', "_");
+        let pq = c.isthing.then_some(("pq", "PQ", c.pq));
+        for (key, label, value) in std::iter::once(("iou", "IoU", c.iou)).chain(pq) {
             out.push(detail(plain(
-                &format!("pq_{}", c.name.replace(' ', "_")),
-                &format!("PQ {}", c.name),
-                c.pq,
+                &format!("{key}_{name}"),
+                &format!("{label} {}", c.name),
+                value,
                 n,
                 "",
                 Better::Higher,
