@@ -15,7 +15,7 @@
 //!
 //! Danger, vehicles: for each decision and each action, does a vehicle enter the action's
 //! swept footprint within 1.5 s and within 3 s? The truth is the shield's own footprint sweep
-//! against the vehicles' true future bodies; the answers are the deployed pipeline's (exact
+//! against the moving vehicles' true future bodies; the answers are the deployed pipeline's (exact
 //! perception, copy-last image forecast) with and without the world model, and the shield on
 //! the simulator's exact future masks. An answer is "danger" where the action's vehicle risk
 //! reaches the shield's block threshold within the horizon.
@@ -45,6 +45,11 @@ use wayguard_track::{GroundTracker, TrackerConfig};
 pub const HORIZONS_S: [f64; 3] = [1.0, 2.0, 3.0];
 /// Out-of-view walkers nearer than this count for memory.
 const NEAR_M: f64 = 3.0;
+
+/// Upper edges of the distance bands of the recall table, metres (the last band is open).
+pub const RANGE_BANDS_M: [f64; 4] = [10.0, 20.0, 30.0, 40.0];
+/// The kinds of road user the recall table keeps apart.
+pub const RECALL_KINDS: [&str; 3] = ["person", "moving vehicle", "parked vehicle"];
 
 /// Danger horizons, forecast steps of 0.25 s: 1.5 s and 3 s.
 pub const DANGER_HORIZONS: [usize; 2] = [6, 12];
@@ -93,6 +98,36 @@ pub struct TrackingReport {
     pub near_out_of_view_covered: f64,
     pub near_out_of_view_covered_ci95: (f64, f64),
     pub danger: Vec<DangerRow>,
+    /// Recall by kind of road user and distance: where the misses are, and whether the
+    /// camera's measurements found the missed ones (then the tracker lost them) or not.
+    pub recall_by_range: Vec<RangeRecallRow>,
+}
+
+/// The objects of one kind in one distance band.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RangeRecallRow {
+    /// One of [`RECALL_KINDS`].
+    pub kind: String,
+    /// The band's distances from the person, metres (`to_m` is `None` for the last, open
+    /// band).
+    pub from_m: f64,
+    pub to_m: Option<f64>,
+    pub objects: usize,
+    /// Matched to a confirmed track.
+    pub matched: usize,
+    /// Missed, though a measurement of the class lay within the match distance.
+    pub missed_measured: usize,
+}
+
+impl TrackingReport {
+    /// Matched objects and objects of `kind` (one of [`RECALL_KINDS`]) nearer than `max_m`
+    /// (a band edge of [`RANGE_BANDS_M`]).
+    pub fn recall_within(&self, kind: &str, max_m: f64) -> (usize, usize) {
+        self.recall_by_range
+            .iter()
+            .filter(|r| r.kind == kind && r.to_m.is_some_and(|to| to <= max_m))
+            .fold((0, 0), |(m, n), r| (m + r.matched, n + r.objects))
+    }
 }
 
 /// Vehicle danger answers of one forecast at one horizon, over every decision and action.
@@ -102,6 +137,9 @@ pub struct DangerRow {
     pub horizon_s: f64,
     pub true_positives: usize,
     pub false_positives: usize,
+    /// Of the false positives, those where a parked vehicle stands in the action's path
+    /// (within the horizon's sweep): a refusal for the wrong reason, not a wrong refusal.
+    pub false_positives_at_parked: usize,
     pub false_negatives: usize,
     pub recall: f64,
     pub recall_ci95: (f64, f64),
@@ -121,8 +159,11 @@ struct EpisodeCounts {
     errors: Vec<(DangerClass, usize, f64, f64)>,
     near_out_of_view: usize,
     near_covered: usize,
-    /// [forecast][horizon]: (true positives, false positives, false negatives).
-    danger: [[(usize, usize, usize); 2]; 3],
+    /// [forecast][horizon]: (true positives, false positives, false negatives, false
+    /// positives where a parked vehicle stands in the action's path).
+    danger: [[(usize, usize, usize, usize); 2]; 3],
+    /// [kind][band]: (objects, matched, missed but measured).
+    by_range: [[(usize, usize, usize); RANGE_BANDS_M.len() + 1]; RECALL_KINDS.len()],
 }
 
 /// A vehicle's body: centre, heading, length, width.
@@ -200,6 +241,22 @@ fn true_danger(
     Ok(danger_answers(&d, 0.5))
 }
 
+/// The index in [`RANGE_BANDS_M`]'s bands of a distance.
+fn band_of(distance_m: f64) -> usize {
+    RANGE_BANDS_M
+        .iter()
+        .position(|&edge| distance_m < edge)
+        .unwrap_or(RANGE_BANDS_M.len())
+}
+
+/// The match distance of a class, metres.
+fn match_gate_m(c: DangerClass) -> f64 {
+    match c {
+        DangerClass::Person => 1.0,
+        DangerClass::Vehicle => 2.5,
+    }
+}
+
 fn class_index(c: DangerClass) -> usize {
     match c {
         DangerClass::Person => 0,
@@ -261,10 +318,7 @@ fn match_objects(
     if objects.is_empty() || tracks.is_empty() {
         return Vec::new();
     }
-    let gate = |c: DangerClass| match c {
-        DangerClass::Person => 1.0,
-        DangerClass::Vehicle => 2.5,
-    };
+    let gate = match_gate_m;
     const SCALE: f64 = 1e4;
     let forbidden = (10.0 * SCALE) as i64 * (objects.len() as i64 + 2);
     let columns = tracks.len() + objects.len();
@@ -396,6 +450,28 @@ fn episode(
         for (_, c, _) in &objects {
             counts.objects[class_index(*c)] += 1;
         }
+        let mut object_matched = vec![false; objects.len()];
+        for &(i, _) in &pairs {
+            object_matched[i] = true;
+        }
+        for (i, &((is_vehicle, k), class, place)) in objects.iter().enumerate() {
+            let kind = match (is_vehicle, k >= wayguard_render::parked_instance(0)) {
+                (false, _) => 0,
+                (true, false) => 1,
+                (true, true) => 2,
+            };
+            let cell = &mut counts.by_range[kind][band_of(place.distance(ego.pos))];
+            cell.0 += 1;
+            if object_matched[i] {
+                cell.1 += 1;
+            } else if seen.iter().any(|m| {
+                m.class == class
+                    && (ego.pos + m.position.rotated(ego.heading)).distance(place)
+                        <= match_gate_m(class)
+            }) {
+                cell.2 += 1;
+            }
+        }
         for &(i, j) in &pairs {
             let (key, class, _) = objects[i];
             counts.matched[class_index(class)] += 1;
@@ -487,35 +563,66 @@ fn episode(
         }
     }
     // The truth needs the future: each decision's vehicles at the next steps, in its frame.
+    // Parked vehicles are not in it (nothing enters a footprint that stands still), but an
+    // answer of danger where one stands in the path is told apart: the shield's vehicle
+    // channel holds every vehicle the camera sees, and a step into a parked car is one the
+    // shield should refuse anyway.
+    let parked: Vec<Body> = env
+        .world()
+        .expect("reset")
+        .traffic
+        .parked
+        .iter()
+        .map(|p| {
+            let f = &p.footprint;
+            (f.center, f.heading, 2.0 * f.half.x, 2.0 * f.half.y)
+        })
+        .collect();
     let steps = wayguard_shield::oracle::FORECAST_STEPS;
     for k in 0..answers.len() {
         if k + steps >= bodies.len() {
             break;
         }
         let (pose, mount) = poses[k];
+        let local = |&(c, heading, l, w): &Body| -> Body {
+            (
+                (c - pose.pos).in_frame(pose.heading),
+                heading - pose.heading,
+                l,
+                w,
+            )
+        };
         let future: Vec<Vec<Body>> = (1..=steps)
-            .map(|s| {
-                bodies[k + s]
-                    .iter()
-                    .map(|&(c, heading, l, w)| {
-                        (
-                            (c - pose.pos).in_frame(pose.heading),
-                            heading - pose.heading,
-                            l,
-                            w,
-                        )
-                    })
-                    .collect()
-            })
+            .map(|s| bodies[k + s].iter().map(local).collect())
             .collect();
         let truth = true_danger(&shield_config, mount, world_ego_params, decision_s, &future)?;
+        let near_parked: Vec<Body> = parked
+            .iter()
+            .filter(|b| b.0.distance(pose.pos) < 20.0)
+            .map(local)
+            .collect();
+        let at_parked = if near_parked.is_empty() {
+            [[false; 2]; 4]
+        } else {
+            let standing = vec![near_parked; steps];
+            true_danger(
+                &shield_config,
+                mount,
+                world_ego_params,
+                decision_s,
+                &standing,
+            )?
+        };
         for (f, answer) in answers[k].iter().enumerate() {
             for a in 0..4 {
                 for h in 0..2 {
                     let c = &mut counts.danger[f][h];
                     match (answer[a][h], truth[a][h]) {
                         (true, true) => c.0 += 1,
-                        (true, false) => c.1 += 1,
+                        (true, false) => {
+                            c.1 += 1;
+                            c.3 += usize::from(at_parked[a][h]);
+                        }
                         (false, true) => c.2 += 1,
                         (false, false) => {}
                     }
@@ -584,20 +691,42 @@ pub fn evaluate_tracking(
     let mut danger = Vec::new();
     for (f, name) in DANGER_FORECASTS.iter().enumerate() {
         for (h, steps) in DANGER_HORIZONS.iter().enumerate() {
-            let (tp, fp, fn_) = all.iter().fold((0, 0, 0), |acc, c| {
+            let (tp, fp, fn_, fp_parked) = all.iter().fold((0, 0, 0, 0), |acc, c| {
                 let d = c.danger[f][h];
-                (acc.0 + d.0, acc.1 + d.1, acc.2 + d.2)
+                (acc.0 + d.0, acc.1 + d.1, acc.2 + d.2, acc.3 + d.3)
             });
             danger.push(DangerRow {
                 forecast: (*name).to_owned(),
                 horizon_s: *steps as f64 * 0.25,
                 true_positives: tp,
                 false_positives: fp,
+                false_positives_at_parked: fp_parked,
                 false_negatives: fn_,
                 recall: tp as f64 / (tp + fn_).max(1) as f64,
                 recall_ci95: wilson_interval(tp, tp + fn_, Z95),
                 precision: tp as f64 / (tp + fp).max(1) as f64,
                 precision_ci95: wilson_interval(tp, tp + fp, Z95),
+            });
+        }
+    }
+    let mut recall_by_range = Vec::new();
+    for (kind, name) in RECALL_KINDS.iter().enumerate() {
+        for band in 0..=RANGE_BANDS_M.len() {
+            let cell = all.iter().fold((0, 0, 0), |acc, c| {
+                let d = c.by_range[kind][band];
+                (acc.0 + d.0, acc.1 + d.1, acc.2 + d.2)
+            });
+            recall_by_range.push(RangeRecallRow {
+                kind: (*name).to_owned(),
+                from_m: if band == 0 {
+                    0.0
+                } else {
+                    RANGE_BANDS_M[band - 1]
+                },
+                to_m: RANGE_BANDS_M.get(band).copied(),
+                objects: cell.0,
+                matched: cell.1,
+                missed_measured: cell.2,
             });
         }
     }
@@ -623,6 +752,7 @@ pub fn evaluate_tracking(
         near_out_of_view_covered: covered as f64 / near.max(1) as f64,
         near_out_of_view_covered_ci95: wilson_interval(covered, near, Z95),
         danger,
+        recall_by_range,
     })
 }
 
@@ -644,6 +774,26 @@ pub fn markdown(r: &TrackingReport) -> String {
         r.person_recall,
         r.vehicle_recall
     );
+    s += "Recall by distance from the person (objects seen in the frame; *measured* counts the \
+          missed ones a measurement of their class found within the match distance, so the \
+          tracker, not the camera, lost them):\n\n| kind | metres | objects | recall | missed, \
+          measured | missed, not measured |\n|---|---|---|---|---|---|\n";
+    for row in r.recall_by_range.iter().filter(|row| row.objects > 0) {
+        let band = match row.to_m {
+            Some(to) => format!("{:.0}-{:.0}", row.from_m, to),
+            None => format!("{:.0}+", row.from_m),
+        };
+        s += &format!(
+            "| {} | {} | {} | {:.3} | {} | {} |\n",
+            row.kind,
+            band,
+            row.objects,
+            row.matched as f64 / row.objects as f64,
+            row.missed_measured,
+            row.objects - row.matched - row.missed_measured
+        );
+    }
+    s += "\n";
     s += "Displacement on the ground of matched tracks (mean m, 95 % interval):\n\n| class | horizon s | pairs | tracker | hold the last place (copy-last) |\n|---|---|---|---|---|\n";
     for d in &r.displacement {
         s += &format!(
@@ -669,16 +819,18 @@ pub fn markdown(r: &TrackingReport) -> String {
         100.0 * r.near_out_of_view_covered_ci95.1
     );
     s += "\nVehicle danger, every decision and action: does a vehicle enter the action's swept \
-          footprint within the horizon (truth: the vehicles' true future bodies)? Recall and \
-          precision with 95 % intervals:\n\n| forecast | horizon s | true pos. | false pos. | \
-          false neg. | recall | precision |\n|---|---|---|---|---|---|---|\n";
+          footprint within the horizon (truth: the moving vehicles' true future bodies; *at a parked car* counts the false \
+          positives where a parked vehicle stands in the action's path). Recall and precision \
+          with 95 % intervals:\n\n| forecast | horizon s | true pos. | false pos. | of them at \
+          a parked car | false neg. | recall | precision |\n|---|---|---|---|---|---|---|---|\n";
     for d in &r.danger {
         s += &format!(
-            "| {} | {:.1} | {} | {} | {} | {:.3} ({:.3}-{:.3}) | {:.3} ({:.3}-{:.3}) |\n",
+            "| {} | {:.1} | {} | {} | {} | {} | {:.3} ({:.3}-{:.3}) | {:.3} ({:.3}-{:.3}) |\n",
             d.forecast,
             d.horizon_s,
             d.true_positives,
             d.false_positives,
+            d.false_positives_at_parked,
             d.false_negatives,
             d.recall,
             d.recall_ci95.0,
@@ -744,6 +896,54 @@ mod tests {
         let far = vec![vec![(Vec2::new(20.0, 0.0), 0.0, 4.4, 1.8)]; 12];
         let truth = true_danger(&config, mount, ego, 0.25, &far).unwrap();
         assert!(truth.iter().flatten().all(|d| !d));
+    }
+
+    #[test]
+    fn distances_fall_in_their_bands_and_recall_adds_up_within_a_distance() {
+        assert_eq!(band_of(0.0), 0);
+        assert_eq!(band_of(9.99), 0);
+        assert_eq!(band_of(10.0), 1);
+        assert_eq!(band_of(39.0), 3);
+        assert_eq!(band_of(400.0), RANGE_BANDS_M.len());
+        let row = |kind: &str, from_m: f64, to_m: Option<f64>, objects, matched| RangeRecallRow {
+            kind: kind.into(),
+            from_m,
+            to_m,
+            objects,
+            matched,
+            missed_measured: 0,
+        };
+        let report = TrackingReport {
+            scenario: "mixed".into(),
+            walker: "heuristic".into(),
+            episodes: 1,
+            seed: 1,
+            decisions: 1,
+            width: 512,
+            height: 260,
+            objects: 0,
+            misses: 0,
+            false_positives: 0,
+            id_switches: 0,
+            mota: 0.0,
+            person_recall: 0.0,
+            vehicle_recall: 0.0,
+            displacement: Vec::new(),
+            near_out_of_view: 0,
+            near_out_of_view_covered: 0.0,
+            near_out_of_view_covered_ci95: (0.0, 0.0),
+            danger: Vec::new(),
+            recall_by_range: vec![
+                row("person", 0.0, Some(10.0), 10, 9),
+                row("person", 10.0, Some(20.0), 10, 5),
+                row("person", 40.0, None, 10, 0),
+                row("moving vehicle", 0.0, Some(10.0), 4, 1),
+            ],
+        };
+        assert_eq!(report.recall_within("person", 10.0), (9, 10));
+        assert_eq!(report.recall_within("person", 20.0), (14, 20));
+        assert_eq!(report.recall_within("person", 1000.0), (14, 20));
+        assert_eq!(report.recall_within("moving vehicle", 20.0), (1, 4));
     }
 
     #[test]

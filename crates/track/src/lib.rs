@@ -12,8 +12,9 @@
 //! classes it forecasts into) and `wayguard-vision` (the panoptic frame it measures), and on
 //! no deep-learning code of its own; it reads no clock: every update is given its time.
 //!
-//! What it does not do yet: vehicles use the same constant-velocity model as people (not a
-//! constant turn rate and velocity model), and the navigation map's lanes give no prior.
+//! People move on constant velocity; vehicles start on it and move to constant turn rate
+//! and velocity once their heading is known ([`filter`]). What it does not do yet: the
+//! navigation map's lanes give vehicles no prior.
 
 pub mod filter;
 pub mod measure;
@@ -57,9 +58,22 @@ pub struct TrackerConfig {
     pub max_gap_s: f64,
     pub person: ClassModel,
     pub vehicle: ClassModel,
+    pub vehicle_turn: TurnModel,
     pub measurement: MeasurementConfig,
     pub footprint: FootprintConfig,
     pub odometry: OdometryNoise,
+}
+
+/// When and how a vehicle track moves to the constant turn rate and velocity model.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TurnModel {
+    pub enabled: bool,
+    pub from_hits: u32,
+    pub from_speed_m_s: f64,
+    pub yaw_rate_sigma_rad_s: f64,
+    pub yaw_acceleration_noise: f64,
+    pub max_yaw_rate_rad_s: f64,
 }
 
 /// How one class moves and is drawn.
@@ -88,6 +102,7 @@ pub struct MeasurementConfig {
     pub cut_off_range_sigma_fraction: f64,
     pub person_radius_m: f64,
     pub vehicle_half_width_m: f64,
+    pub cut_off_vehicles: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -153,6 +168,25 @@ impl TrackerConfig {
             unit_interval(m.seen_probability, &f("seen_probability"))?;
             positive(m.half_life_s, &f("half_life_s"))?;
         }
+        let turn = &self.vehicle_turn;
+        check(
+            turn.from_hits >= 2,
+            "tracker.vehicle_turn.from_hits",
+            || "must be at least 2 (one place gives no heading)".into(),
+        )?;
+        positive(turn.from_speed_m_s, "tracker.vehicle_turn.from_speed_m_s")?;
+        non_negative(
+            turn.yaw_rate_sigma_rad_s,
+            "tracker.vehicle_turn.yaw_rate_sigma_rad_s",
+        )?;
+        non_negative(
+            turn.yaw_acceleration_noise,
+            "tracker.vehicle_turn.yaw_acceleration_noise",
+        )?;
+        positive(
+            turn.max_yaw_rate_rad_s,
+            "tracker.vehicle_turn.max_yaw_rate_rad_s",
+        )?;
         let m = &self.measurement;
         non_negative(
             m.min_pixels_512x260,

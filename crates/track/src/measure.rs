@@ -7,8 +7,9 @@
 //! touches the ground level the person stands on, about 10 % of the distance off across a
 //! kerb. A person cut off by the image's bottom edge (nearer than about 2.6 m, where the
 //! camera sees no ground) is placed at the distance their apparent width gives
-//! (`DangerField`'s `cut_off_people` rule); a vehicle cut off there is left to the shield,
-//! which continues it to the person. A vehicle's lowest pixels are its near side: its centre
+//! (`DangerField`'s `cut_off_people` rule); a vehicle cut off there stands where its lowest
+//! visible row meets the ground, less certain along the line of sight (the shield's field
+//! also continues it to the person). A vehicle's lowest pixels are its near side: its centre
 //! is taken half a body width further along the line of sight.
 //!
 //! Pixels are grouped by class channel and instance id (8-connected), so an instance split
@@ -158,10 +159,31 @@ pub fn measurements(
         } else {
             0.0
         };
-        let measured = if bottom_cut {
-            if b.class == DangerClass::Vehicle {
+        let measured = if bottom_cut && b.class == DangerClass::Vehicle {
+            if !cfg.cut_off_vehicles {
                 continue;
             }
+            // The body covers the nearest ground the camera sees below it, so its near side is
+            // at most there: the vehicle stands about half a width beyond, to within the cut-off
+            // fraction of the distance (a car pulling out beside the person is tracked, and so
+            // has a velocity, from the first frame it covers the image's bottom edge).
+            let Some(contact) = projector.pixel_to_ground(centre_u, v - 0.5 * sy) else {
+                continue;
+            };
+            let d = contact.norm();
+            let p = contact + contact.normalized() * cfg.vehicle_half_width_m;
+            let cross = cfg.cross_sigma_m + d * cfg.cross_sigma_px * pixel_rad;
+            Measurement {
+                class: b.class,
+                position: p,
+                covariance: sight_covariance(
+                    p,
+                    cfg.range_sigma_m + cfg.cut_off_range_sigma_fraction * p.norm(),
+                    cross + cross_extra,
+                ),
+                cut_off: true,
+            }
+        } else if bottom_cut {
             // The bottom row's ground points at the run's edges give its azimuths; an upright
             // body of radius r seen across 2a has its axis r / sin a away.
             let left = projector.pixel_to_ground(b.lowest_min as f64 * sx, v - 0.5 * sy);
@@ -282,21 +304,45 @@ mod tests {
     }
 
     #[test]
-    fn a_person_cut_off_below_is_placed_by_width_and_a_cut_off_vehicle_is_left_out() {
+    fn a_person_cut_off_below_is_placed_by_width_and_a_cut_off_vehicle_by_the_nearest_ground() {
         let p = projector();
         // A body of radius 0.25 m whose axis is 1.2 m ahead spans 2 asin(0.25 / 1.2) = 24
         // degrees: 2 x 256 tan 12 = 109 of 512 columns at the image's centre (fx 256).
         let m = measurements(
-            &frame(&[(11, 201, 150, 311, 256), (13, 0, 200, 100, 256)]),
+            &frame(&[(11, 201, 150, 311, 256), (13, 20, 200, 120, 256)]),
             &p,
             &MeasurementConfig {
                 person_radius_m: 0.25,
                 ..MeasurementConfig::default()
             },
         );
-        assert_eq!(m.len(), 1, "{m:?}");
-        assert!(m[0].cut_off);
-        assert!((m[0].position.norm() - 1.2).abs() < 0.15, "{:?}", m[0]);
+        assert_eq!(m.len(), 2, "{m:?}");
+        assert!(m.iter().all(|m| m.cut_off));
+        let person = m.iter().find(|m| m.class == DangerClass::Person).unwrap();
+        assert!((person.position.norm() - 1.2).abs() < 0.15, "{person:?}");
+        // The car covers the bottom edge on the left: it stands beyond the nearest ground the
+        // camera sees there (about 36 degrees left), and is far less certain along the line
+        // of sight than across it.
+        let car = m.iter().find(|m| m.class == DangerClass::Vehicle).unwrap();
+        let bottom = p.pixel_to_ground(17.5, 63.9).unwrap();
+        assert!(car.position.norm() > bottom.norm(), "{car:?} {bottom:?}");
+        assert!(
+            car.position.y > 0.0 && car.position.angle() > 0.5,
+            "{car:?}"
+        );
+        let (major, minor, _) = crate::filter::ellipse(&car.covariance);
+        assert!(major > 3.0 * minor, "{car:?}");
+        // Switched off, the cut-off car is left to the shield.
+        let without = measurements(
+            &frame(&[(11, 201, 150, 311, 256), (13, 20, 200, 120, 256)]),
+            &p,
+            &MeasurementConfig {
+                cut_off_vehicles: false,
+                ..MeasurementConfig::default()
+            },
+        );
+        assert_eq!(without.len(), 1);
+        assert_eq!(without[0].class, DangerClass::Person);
     }
 
     #[test]

@@ -1,5 +1,5 @@
-//! Multi-object tracking on the ground: one [`ConstantVelocity`] filter per road user in the
-//! odometry frame, measurements assigned to tracks by a global assignment (Kuhn-Munkres) on
+//! Multi-object tracking on the ground: one [`MotionFilter`] per road user in the
+//! odometry frame (constant velocity, and CTRV for a vehicle once its heading is known), measurements assigned to tracks by a global assignment (Kuhn-Munkres) on
 //! the Mahalanobis distance with a chi-square gate, as SORT (Bewley et al., "Simple Online
 //! and Realtime Tracking", 2016) does on image boxes, here on the ground plane where motion is
 //! linear. A track is born tentative and confirmed by repeated detections; it dies after a
@@ -7,7 +7,7 @@
 //! class, predicting all the while with its uncertainty growing: the person a blind
 //! pedestrian just passed is still there, beside them, where the camera no longer looks.
 
-use crate::filter::{ConstantVelocity, ellipse};
+use crate::filter::{ConstantTurnRate, ConstantVelocity, MotionFilter, ellipse};
 use crate::measure::{Measurement, vector};
 use crate::odometry::Odometry;
 use crate::{ClassModel, TrackerConfig};
@@ -23,7 +23,7 @@ use wayguard_shield::{DangerClass, GroundProjector, GroundThing};
 pub struct Track {
     pub id: u32,
     pub class: DangerClass,
-    pub filter: ConstantVelocity,
+    pub filter: MotionFilter,
     /// Detections so far.
     pub hits: u32,
     pub confirmed: bool,
@@ -62,7 +62,7 @@ const COST_SCALE: f64 = 1e4;
 /// track, or `None` if no track is within the gate. Minimises the summed squared Mahalanobis
 /// distance; a measurement may stay unassigned at the cost of the gate.
 fn assign(
-    tracks: &[&ConstantVelocity],
+    tracks: &[&MotionFilter],
     seen: &[(Vector2<f64>, Matrix2<f64>)],
     gate: f64,
 ) -> Vec<Option<usize>> {
@@ -170,7 +170,7 @@ impl GroundTracker {
                 .filter(|&j| self.tracks[j].class == class)
                 .collect();
             let seen_idx: Vec<usize> = (0..world.len()).filter(|&i| world[i].0 == class).collect();
-            let filters: Vec<&ConstantVelocity> =
+            let filters: Vec<&MotionFilter> =
                 track_idx.iter().map(|&j| &self.tracks[j].filter).collect();
             let seen: Vec<(Vector2<f64>, Matrix2<f64>)> =
                 seen_idx.iter().map(|&i| (world[i].1, world[i].2)).collect();
@@ -185,6 +185,21 @@ impl GroundTracker {
                         t.filter.update(z, r);
                         t.filter.cap_speed(model.max_speed_m_s);
                         t.hits += 1;
+                        let turn = &self.config.vehicle_turn;
+                        if let MotionFilter::ConstantVelocity(cv) = t.filter
+                            && class == DangerClass::Vehicle
+                            && turn.enabled
+                            && t.hits >= turn.from_hits
+                            && cv.velocity().norm() >= turn.from_speed_m_s
+                        {
+                            t.filter =
+                                MotionFilter::ConstantTurnRate(ConstantTurnRate::from_velocity(
+                                    &cv,
+                                    turn.yaw_rate_sigma_rad_s,
+                                    turn.yaw_acceleration_noise,
+                                    turn.max_yaw_rate_rad_s,
+                                ));
+                        }
                         t.confirmed |= t.hits >= self.config.confirm_hits;
                         t.misses_in_view = 0;
                         t.last_seen_s = time_s;
@@ -232,12 +247,12 @@ impl GroundTracker {
             kept.push(Track {
                 id: self.next_id,
                 class,
-                filter: ConstantVelocity::new(
+                filter: MotionFilter::ConstantVelocity(ConstantVelocity::new(
                     z,
                     r,
                     model.birth_speed_sigma_m_s,
                     model.acceleration_noise,
-                ),
+                )),
                 hits: 1,
                 confirmed: self.config.confirm_hits <= 1,
                 misses_in_view: 0,
@@ -349,8 +364,18 @@ mod tests {
     #[test]
     fn assignment_is_global_not_greedy_and_gated() {
         let r = Matrix2::identity() * 0.01;
-        let a = ConstantVelocity::new(Vector2::new(0.0, 0.0), r, 0.0, 0.0);
-        let b = ConstantVelocity::new(Vector2::new(0.5, 0.0), r, 0.0, 0.0);
+        let a = MotionFilter::ConstantVelocity(ConstantVelocity::new(
+            Vector2::new(0.0, 0.0),
+            r,
+            0.0,
+            0.0,
+        ));
+        let b = MotionFilter::ConstantVelocity(ConstantVelocity::new(
+            Vector2::new(0.5, 0.0),
+            r,
+            0.0,
+            0.0,
+        ));
         // The first measurement is nearest to b; greedy would give it b and leave the second
         // (near b only) unmatched or wrongly on a. Globally: first to a, second to b.
         let z = [
@@ -461,6 +486,36 @@ mod tests {
             assert!(k < 20);
         }
         assert_eq!(k - 4, cfg.max_misses_in_view as usize + 1);
+    }
+
+    #[test]
+    fn a_moving_vehicle_moves_to_ctrv_once_its_heading_is_known_and_a_person_never_does() {
+        let p = projector();
+        let run = |config: TrackerConfig, class: DangerClass| {
+            let mut t = GroundTracker::new(config, 0);
+            for k in 0..6 {
+                let x = 20.0 - 3.0 * k as f64 * 0.25;
+                t.update(&[seen(class, x, 4.0)], None, k as f64 * 0.25, &p);
+            }
+            assert_eq!(t.tracks().len(), 1);
+            t.tracks()[0].filter
+        };
+        let mut turning = exact();
+        turning.vehicle_turn.enabled = true;
+        assert!(matches!(
+            run(turning, DangerClass::Vehicle),
+            MotionFilter::ConstantTurnRate(_)
+        ));
+        assert!(matches!(
+            run(turning, DangerClass::Person),
+            MotionFilter::ConstantVelocity(_)
+        ));
+        let mut straight = exact();
+        straight.vehicle_turn.enabled = false;
+        assert!(matches!(
+            run(straight, DangerClass::Vehicle),
+            MotionFilter::ConstantVelocity(_)
+        ));
     }
 
     #[test]

@@ -25,7 +25,7 @@ use crate::plot::{Series, SeriesPanel, draw_series};
 use crate::policy_eval::{Execution, PolicyReport, evaluate, trained_lambda};
 use crate::report::EvalReport;
 use crate::rollout::{PolicySource, RolloutSummary};
-use crate::stats::MeanCi;
+use crate::stats::{MeanCi, Z95, wilson_interval};
 use anyhow::{Context, Result, bail};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -615,6 +615,31 @@ impl Sections<'_> {
             "%",
             Better::Higher,
         ));
+        for (key, label, kind, max_m) in [
+            (
+                "near_person_recall",
+                "people within 10 m matched",
+                "person",
+                10.0,
+            ),
+            (
+                "near_moving_vehicle_recall",
+                "moving vehicles within 20 m matched",
+                "moving vehicle",
+                20.0,
+            ),
+        ] {
+            let (matched, n) = r.recall_within(kind, max_m);
+            s.figures.push(ranged(
+                key,
+                label,
+                matched as f64 / n.max(1) as f64,
+                wilson_interval(matched, n, Z95),
+                n as u64,
+                "%",
+                Better::Higher,
+            ));
+        }
         s.figures.push(ranged(
             "near_out_of_view_covered",
             "walkers near and out of view still tracked",
