@@ -46,6 +46,8 @@ pub fn evaluate(
     }
     let categories = Categories::cityscapes();
     let mut semantic = ConfusionMatrix::cityscapes();
+    // Each frame's per-class counts, for the per-class IoU intervals.
+    let mut frame_counts: Vec<Vec<(u64, u64, u64)>> = Vec::with_capacity(list.frames.len());
     let mut panoptic = PanopticStats::new(&categories);
     let table = train_id_table();
     for (i, (dir, name)) in list.frames.iter().enumerate() {
@@ -62,9 +64,12 @@ pub fn evaluate(
             frame: name.stem(),
             cause,
         };
-        semantic
+        let mut counts = ConfusionMatrix::cityscapes();
+        counts
             .add(&gt_train, &frame.semantic)
             .expect("same size, ids below 19 or 255 by construction");
+        semantic.merge(&counts).expect("both Cityscapes-sized");
+        frame_counts.push((0..counts.classes()).map(|c| counts.tp_fp_fn(c)).collect());
         let gt = cityscapes_panoptic(&gt_train, &sample.instances, w, h).map_err(wrap)?;
         let pred =
             PanopticImage::from_labels(&frame.semantic, &frame.instance, w, h, &categories, |id| {
@@ -74,12 +79,14 @@ pub fn evaluate(
         panoptic.add(&categories, &gt, &pred).map_err(wrap)?;
         on_frame(i + 1);
     }
-    EvalReport::new(&categories, &semantic, &panoptic, replicates, rng).map_err(|cause| {
-        PerceptionEvalError::Panoptic {
-            frame: root.display().to_string(),
-            cause,
-        }
-    })
+    let report =
+        EvalReport::new(&categories, &semantic, &panoptic, replicates, rng).map_err(|cause| {
+            PerceptionEvalError::Panoptic {
+                frame: root.display().to_string(),
+                cause,
+            }
+        })?;
+    Ok(report.with_iou_intervals(&frame_counts, replicates, rng))
 }
 
 /// Semantic validation at a fixed size on the first `frames` frames of a split, on `device`

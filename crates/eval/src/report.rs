@@ -1,6 +1,7 @@
 //! The perception evaluation's report: headline numbers first (`miou`, `pq`, `sq`, `dq`,
 //! `map50`, as JSON consumers expect them at the top level), then per-class detail and the
-//! class-macro bootstrap intervals; and its Markdown rendering, laid out like the reference
+//! class-macro bootstrap intervals (and, where the frames' own counts are given, each class's
+//! IoU interval from an image-level bootstrap); and its Markdown rendering, laid out like the reference
 //! thesis' tables 5.1 (overall), 5.2 (AP@0.5 per thing class) and 5.5 (bootstrap intervals),
 //! followed by a per-class table.
 //!
@@ -9,7 +10,8 @@
 
 use crate::panoptic::{Categories, Group, PanopticError, PanopticStats, PqGroup};
 use crate::segmentation::ConfusionMatrix;
-use crate::stats::{BootstrapCi, bootstrap_mean_ci};
+use crate::stats::{BootstrapCi, bootstrap_mean_ci, percentile_sorted};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;
@@ -45,6 +47,11 @@ pub struct ClassReport {
     pub name: String,
     pub isthing: bool,
     pub iou: Option<f64>,
+    /// 95 % interval of `iou`: frames resampled with replacement
+    /// ([`EvalReport::with_iou_intervals`]); `None` when the frames' counts were not kept or
+    /// the class never appears.
+    #[serde(default)]
+    pub iou_ci95: Option<(f64, f64)>,
     /// `None` for a category PQ skips (TP + FP + FN = 0).
     pub pq: Option<f64>,
     pub sq: Option<f64>,
@@ -112,6 +119,7 @@ impl EvalReport {
                     name: c.name.clone(),
                     isthing: c.isthing,
                     iou: iou[i],
+                    iou_ci95: None,
                     pq: pq.map(|t| t.0),
                     sq: pq.map(|t| t.1),
                     dq: pq.map(|t| t.2),
@@ -186,6 +194,52 @@ impl EvalReport {
         })
     }
 
+    /// Each class's IoU interval by a percentile bootstrap over frames: `replicates`
+    /// resamples of the frames with replacement, each class's IoU from the resample's summed
+    /// counts, and the 2.5th and 97.5th percentiles (resamples in which a class never
+    /// appears are left out of its percentiles). Pixels within a frame are not independent,
+    /// so the frame is the unit resampled, as in the per-image bootstrap of segmentation
+    /// benchmarks. `frames[f][c]` is frame `f`'s (true positive, false positive, false
+    /// negative) pixels of class `c`; the draws follow the class-macro rows, whose intervals
+    /// they leave as they were.
+    pub fn with_iou_intervals(
+        mut self,
+        frames: &[Vec<(u64, u64, u64)>],
+        replicates: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let classes = self.classes.len();
+        let n = frames.len();
+        if n == 0 || replicates == 0 || frames.iter().any(|f| f.len() != classes) {
+            return self;
+        }
+        let mut samples: Vec<Vec<f64>> = vec![Vec::with_capacity(replicates); classes];
+        let mut sums = vec![(0u64, 0u64, 0u64); classes];
+        for _ in 0..replicates {
+            sums.fill((0, 0, 0));
+            for _ in 0..n {
+                for (sum, &(tp, fp, fn_)) in sums.iter_mut().zip(&frames[rng.random_range(0..n)]) {
+                    sum.0 += tp;
+                    sum.1 += fp;
+                    sum.2 += fn_;
+                }
+            }
+            for (c, &(tp, fp, fn_)) in sums.iter().enumerate() {
+                let union = tp + fp + fn_;
+                if union > 0 {
+                    samples[c].push(tp as f64 / union as f64);
+                }
+            }
+        }
+        for (class, mut s) in self.classes.iter_mut().zip(samples) {
+            if class.iou.is_some() && !s.is_empty() {
+                s.sort_by(f64::total_cmp);
+                class.iou_ci95 = Some((percentile_sorted(&s, 2.5), percentile_sorted(&s, 97.5)));
+            }
+        }
+        self
+    }
+
     /// The report as Markdown tables.
     pub fn markdown(&self) -> String {
         let mut s = String::new();
@@ -240,16 +294,20 @@ impl EvalReport {
         let _ = writeln!(s, "\nPer-class results\n");
         let _ = writeln!(
             s,
-            "| Class | Class ID | Kind | IoU | PQ | SQ | DQ | TP | FP | FN |\n|---|---|---|---|---|---|---|---|---|---|"
+            "| Class | Class ID | Kind | IoU | IoU 95 % interval | PQ | SQ | DQ | TP | FP | FN |\n|---|---|---|---|---|---|---|---|---|---|---|"
         );
         for c in &self.classes {
+            let interval = c
+                .iou_ci95
+                .map_or("n/a".to_owned(), |(lo, hi)| format!("{lo:.4} - {hi:.4}"));
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 title(&c.name),
                 c.id,
                 if c.isthing { "thing" } else { "stuff" },
                 num(c.iou),
+                interval,
                 num(c.pq),
                 num(c.sq),
                 num(c.dq),

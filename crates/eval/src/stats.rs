@@ -158,7 +158,7 @@ pub fn bootstrap_mean_ci(xs: &[f64], replicates: usize, rng: &mut impl Rng) -> O
 }
 
 /// The `q`-th percentile (0-100) of sorted, non-empty `v`, interpolating linearly.
-fn percentile_sorted(v: &[f64], q: f64) -> f64 {
+pub(crate) fn percentile_sorted(v: &[f64], q: f64) -> f64 {
     let pos = q / 100.0 * (v.len() - 1) as f64;
     let lo = pos.floor() as usize;
     let hi = (lo + 1).min(v.len() - 1);

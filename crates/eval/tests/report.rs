@@ -109,7 +109,7 @@ fn markdown_has_the_thesis_tables() {
         "| Train | 16 | n/a |",
         "| Metric | Mean | 95% CI Lower | 95% CI Upper |",
         "| AP@0.5 (thing classes) | 0.5000 | 0.0000 | 1.0000 |",
-        "| Traffic light | 6 | stuff | n/a | n/a | n/a | n/a | 0 | 0 | 0 |",
+        "| Traffic light | 6 | stuff | n/a | n/a | n/a | n/a | n/a | 0 | 0 | 0 |",
     ] {
         assert!(md.contains(line), "missing {line:?} in\n{md}");
     }
@@ -121,4 +121,43 @@ fn mismatched_inputs_are_refused() {
     let sem = ConfusionMatrix::new(5).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     assert!(EvalReport::new(&cats, &sem, &pan, 10, &mut rng).is_err());
+}
+
+#[test]
+fn per_class_iou_intervals_resample_frames_and_leave_the_class_macro_rows_alone() {
+    let base = report(3);
+    // Road: frame 0 perfect (10 of 10), frame 1 half wrong (5 TP, 5 FN); car: IoU 3/4 in both
+    // frames; every other class absent.
+    let mut frames = vec![vec![(0u64, 0u64, 0u64); 19]; 2];
+    frames[0][0] = (10, 0, 0);
+    frames[1][0] = (5, 0, 5);
+    frames[0][13] = (3, 1, 0);
+    frames[1][13] = (3, 0, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let plain = EvalReport::new(
+        &Categories::cityscapes(),
+        &stats().1,
+        &stats().2,
+        BOOTSTRAP_REPLICATES,
+        &mut rng,
+    )
+    .unwrap();
+    let with = plain.with_iou_intervals(&frames, 2000, &mut rng);
+    assert_eq!(with.bootstrap, base.bootstrap);
+    // Road's resampled IoU is 1 (frame 0 twice), 15/20 or 1/2 (frame 1 twice).
+    let (lo, hi) = with.classes[0].iou_ci95.unwrap();
+    assert!(
+        (lo - 0.5).abs() < 1e-12 && (hi - 1.0).abs() < 1e-12,
+        "{lo} {hi}"
+    );
+    // Car is 3/4 in every resample; person (IoU 0 in the report, no counts here) and the
+    // absent classes get no interval.
+    assert_eq!(with.classes[13].iou_ci95, Some((0.75, 0.75)));
+    assert_eq!(with.classes[2].iou_ci95, None);
+    assert_eq!(with.classes[11].iou_ci95, None);
+    // Frames whose class count is wrong leave the report as it was.
+    let untouched = base
+        .clone()
+        .with_iou_intervals(&[vec![(1, 0, 0); 3]], 10, &mut rng);
+    assert_eq!(untouched, base);
 }

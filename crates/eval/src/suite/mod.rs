@@ -486,7 +486,7 @@ impl Sections<'_> {
             .map(|c| Bar {
                 label: c.name.clone(),
                 value: c.iou.unwrap_or(f64::NAN),
-                ci95: None,
+                ci95: c.iou_ci95,
                 reference: None,
             })
             .collect();
@@ -1250,16 +1250,21 @@ fn perception_figures(r: &EvalReport) -> Vec<Figure> {
     ];
     for c in &r.classes {
         let name = c.name.replace(' ', "_");
-        let pq = c.isthing.then_some(("pq", "PQ", c.pq));
-        for (key, label, value) in std::iter::once(("iou", "IoU", c.iou)).chain(pq) {
-            out.push(detail(plain(
-                &format!("{key}_{name}"),
-                &format!("{label} {}", c.name),
-                value,
-                n,
-                "",
-                Better::Higher,
-            )));
+        let pq = c.isthing.then_some(("pq", "PQ", c.pq, None));
+        for (key, label, value, ci95) in
+            std::iter::once(("iou", "IoU", c.iou, c.iou_ci95)).chain(pq)
+        {
+            out.push(detail(Figure {
+                ci95,
+                ..plain(
+                    &format!("{key}_{name}"),
+                    &format!("{label} {}", c.name),
+                    value,
+                    n,
+                    "",
+                    Better::Higher,
+                )
+            }));
         }
     }
     out
