@@ -15,7 +15,7 @@
 //!   track is born (one place says nothing about it), so a vehicle starts on constant
 //!   velocity and moves to CTRV once its velocity is known ([`ConstantTurnRate::from_velocity`]).
 
-use nalgebra::{Matrix2, Matrix2x4, Matrix2x5, Matrix4, Matrix5, Vector2, Vector4, Vector5};
+use nalgebra::{Matrix2, Matrix4, Matrix5, SMatrix, SVector, Vector2, Vector4, Vector5};
 use wayguard_core::math::wrap_angle;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,7 +26,56 @@ pub struct ConstantVelocity {
     pub acceleration_noise: f64,
 }
 
-const H: Matrix2x4<f64> = Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
+/// The measurement model of both filters: their states begin with the place `[x, y]`.
+fn place_rows<const N: usize>() -> SMatrix<f64, 2, N> {
+    let mut h = SMatrix::zeros();
+    h[(0, 0)] = 1.0;
+    h[(1, 1)] = 1.0;
+    h
+}
+
+/// The innovation of a place measurement `z` (covariance `r`) and its covariance.
+fn innovation<const N: usize>(
+    state: &SVector<f64, N>,
+    covariance: &SMatrix<f64, N, N>,
+    z: Vector2<f64>,
+    r: Matrix2<f64>,
+) -> (Vector2<f64>, Matrix2<f64>) {
+    let h = place_rows::<N>();
+    (z - h * state, h * covariance * h.transpose() + r)
+}
+
+/// Squared Mahalanobis distance of a place measurement from the predicted place (infinite if
+/// the innovation covariance is singular).
+fn mahalanobis2<const N: usize>(
+    state: &SVector<f64, N>,
+    covariance: &SMatrix<f64, N, N>,
+    z: Vector2<f64>,
+    r: Matrix2<f64>,
+) -> f64 {
+    let (y, s) = innovation(state, covariance, z, r);
+    s.try_inverse()
+        .map_or(f64::INFINITY, |si| (y.transpose() * si * y)[(0, 0)])
+}
+
+/// Takes a place measurement in (Joseph form, which keeps the covariance symmetric and
+/// positive definite under rounding). A singular innovation covariance leaves it as is.
+fn update_place<const N: usize>(
+    state: &mut SVector<f64, N>,
+    covariance: &mut SMatrix<f64, N, N>,
+    z: Vector2<f64>,
+    r: Matrix2<f64>,
+) {
+    let (y, s) = innovation(state, covariance, z, r);
+    let Some(si) = s.try_inverse() else {
+        return;
+    };
+    let h = place_rows::<N>();
+    let k = *covariance * h.transpose() * si;
+    *state += k * y;
+    let a = SMatrix::<f64, N, N>::identity() - k * h;
+    *covariance = a * *covariance * a.transpose() + k * r * k.transpose();
+}
 
 fn transition(dt: f64) -> Matrix4<f64> {
     Matrix4::new(
@@ -90,30 +139,15 @@ impl ConstantVelocity {
         }
     }
 
-    /// The innovation of a measurement and its covariance.
-    fn innovation(&self, z: Vector2<f64>, r: Matrix2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
-        (z - H * self.state, H * self.covariance * H.transpose() + r)
-    }
-
     /// Squared Mahalanobis distance of a measurement from the predicted position (infinite if
     /// the innovation covariance is singular).
     pub fn mahalanobis2(&self, z: Vector2<f64>, r: Matrix2<f64>) -> f64 {
-        let (y, s) = self.innovation(z, r);
-        s.try_inverse()
-            .map_or(f64::INFINITY, |si| (y.transpose() * si * y)[(0, 0)])
+        mahalanobis2(&self.state, &self.covariance, z, r)
     }
 
-    /// Takes a position measurement in (Joseph form, which keeps the covariance symmetric and
-    /// positive definite under rounding). A singular innovation covariance leaves it as is.
+    /// Takes a position measurement in (Joseph form).
     pub fn update(&mut self, z: Vector2<f64>, r: Matrix2<f64>) {
-        let (y, s) = self.innovation(z, r);
-        let Some(si) = s.try_inverse() else {
-            return;
-        };
-        let k = self.covariance * H.transpose() * si;
-        self.state += k * y;
-        let a = Matrix4::identity() - k * H;
-        self.covariance = a * self.covariance * a.transpose() + k * r * k.transpose();
+        update_place(&mut self.state, &mut self.covariance, z, r);
     }
 
     /// Caps the speed at `max` (m/s): a person does not run at 10 m/s because two noisy
@@ -142,8 +176,6 @@ pub struct ConstantTurnRate {
     /// Turn rates beyond this (rad/s) are noise: no road vehicle turns faster at speed.
     pub max_yaw_rate: f64,
 }
-
-const H5: Matrix2x5<f64> = Matrix2x5::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0);
 
 /// Below this turn rate (rad/s) the arc is taken as its second-order expansion, which is
 /// exact to rounding there and has no division by the rate.
@@ -262,31 +294,15 @@ impl ConstantTurnRate {
         }
     }
 
-    fn innovation(&self, z: Vector2<f64>, r: Matrix2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
-        (
-            z - H5 * self.state,
-            H5 * self.covariance * H5.transpose() + r,
-        )
-    }
-
     /// Squared Mahalanobis distance of a measurement from the predicted position.
     pub fn mahalanobis2(&self, z: Vector2<f64>, r: Matrix2<f64>) -> f64 {
-        let (y, s) = self.innovation(z, r);
-        s.try_inverse()
-            .map_or(f64::INFINITY, |si| (y.transpose() * si * y)[(0, 0)])
+        mahalanobis2(&self.state, &self.covariance, z, r)
     }
 
     /// Takes a position measurement in (Joseph form), keeps the heading in (-pi, pi] and the
     /// yaw rate within its bound.
     pub fn update(&mut self, z: Vector2<f64>, r: Matrix2<f64>) {
-        let (y, s) = self.innovation(z, r);
-        let Some(si) = s.try_inverse() else {
-            return;
-        };
-        let k = self.covariance * H5.transpose() * si;
-        self.state += k * y;
-        let a = Matrix5::identity() - k * H5;
-        self.covariance = a * self.covariance * a.transpose() + k * r * k.transpose();
+        update_place(&mut self.state, &mut self.covariance, z, r);
         self.state[2] = wrap_angle(self.state[2]);
         self.state[4] = self.state[4].clamp(-self.max_yaw_rate, self.max_yaw_rate);
     }
