@@ -159,31 +159,7 @@ pub fn measurements(
         } else {
             0.0
         };
-        let measured = if bottom_cut && b.class == DangerClass::Vehicle {
-            if !cfg.cut_off_vehicles {
-                continue;
-            }
-            // The body covers the nearest ground the camera sees below it, so its near side is
-            // at most there: the vehicle stands about half a width beyond, to within the cut-off
-            // fraction of the distance (a car pulling out beside the person is tracked, and so
-            // has a velocity, from the first frame it covers the image's bottom edge).
-            let Some(contact) = projector.pixel_to_ground(centre_u, v - 0.5 * sy) else {
-                continue;
-            };
-            let d = contact.norm();
-            let p = contact + contact.normalized() * cfg.vehicle_half_width_m;
-            let cross = cfg.cross_sigma_m + d * cfg.cross_sigma_px * pixel_rad;
-            Measurement {
-                class: b.class,
-                position: p,
-                covariance: sight_covariance(
-                    p,
-                    cfg.range_sigma_m + cfg.cut_off_range_sigma_fraction * p.norm(),
-                    cross + cross_extra,
-                ),
-                cut_off: true,
-            }
-        } else if bottom_cut {
+        let measured = if bottom_cut && b.class == DangerClass::Person {
             // The bottom row's ground points at the run's edges give its azimuths; an upright
             // body of radius r seen across 2a has its axis r / sin a away.
             let left = projector.pixel_to_ground(b.lowest_min as f64 * sx, v - 0.5 * sy);
@@ -210,7 +186,16 @@ pub fn measurements(
                 cut_off: true,
             }
         } else {
-            let Some(contact) = projector.pixel_to_ground(centre_u, v) else {
+            if bottom_cut && !cfg.cut_off_vehicles {
+                continue;
+            }
+            // Where the lowest pixels meet the ground. A vehicle the bottom edge cuts off
+            // covers the nearest ground the camera sees below it (the middle of the last row),
+            // so its near side is at most there, and its place is known to the cut-off
+            // fraction of its distance: a car pulling out beside the person is tracked, and so
+            // has a velocity, from the first frame it covers the image's bottom edge.
+            let row = if bottom_cut { v - 0.5 * sy } else { v };
+            let Some(contact) = projector.pixel_to_ground(centre_u, row) else {
                 continue;
             };
             let d = contact.norm();
@@ -221,16 +206,17 @@ pub fn measurements(
                 DangerClass::Person => contact,
                 DangerClass::Vehicle => contact + contact.normalized() * cfg.vehicle_half_width_m,
             };
+            let range = if bottom_cut {
+                cfg.range_sigma_m + cfg.cut_off_range_sigma_fraction * p.norm()
+            } else {
+                cfg.range_sigma_m + cfg.range_sigma_fraction * d
+            };
             let cross = cfg.cross_sigma_m + d * cfg.cross_sigma_px * pixel_rad;
             Measurement {
                 class: b.class,
                 position: p,
-                covariance: sight_covariance(
-                    p,
-                    cfg.range_sigma_m + cfg.range_sigma_fraction * d,
-                    cross + cross_extra,
-                ),
-                cut_off: b.touches_side,
+                covariance: sight_covariance(p, range, cross + cross_extra),
+                cut_off: bottom_cut || b.touches_side,
             }
         };
         out.push(measured);
